@@ -1,0 +1,21 @@
+//! upres: surface turbulence for particle-based liquid simulations
+//! (Mercier et al., "Surface Turbulence for Particle-Based Liquid Simulations", SIGGRAPH Asia 2015).
+
+pub mod frame;
+// pub mod io; (pending)
+
+/// Storage vector type of the engine.
+pub type Vec3 = nalgebra::Vector3<f32>;
+
+pub use frame::{CoarseFrame, SurfaceFrame};
+pub mod error;
+pub mod grid;
+pub mod kernel;
+pub mod params;
+pub mod surface;
+pub mod upres;
+pub mod waves;
+
+pub use error::{Result, UpresError};
+pub use params::Params;
+pub use upres::{Engine, FrameStats, State};

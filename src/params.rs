@@ -1,0 +1,485 @@
+//! Every parameter of the method, with the paper's defaults derived from `λc`.
+//!
+//! Lengths are given relative to the two scales of the method: "× λc" fields are multiples of
+//! the coarse length `lambda_c`, "× λf" fields multiples of the fine spacing `λf`. `λf` itself
+//! is given either absolutely (`lambda_f`) or as an up-res factor `λc/λf` (`upres_factor`).
+//! [`Params::resolve`] validates everything and turns it into absolute world units.
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use thiserror::Error;
+
+use crate::surface::obstacles::ObstacleSpec;
+
+/// A parameter is out of range or inconsistent; the message names it.
+#[derive(Debug, Error, Clone, PartialEq)]
+#[error("invalid parameter `{name}`: {reason}")]
+pub struct ParamError {
+    /// The parameter's name (as in the parameter file and, with dashes, on the command line).
+    pub name: String,
+    /// What is wrong with it.
+    pub reason: String,
+}
+
+fn perr(name: &str, reason: impl Into<String>) -> ParamError {
+    ParamError {
+        name: name.to_string(),
+        reason: reason.into(),
+    }
+}
+
+/// User-facing parameters (file / command line). See the README for a table.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Params {
+    /// Coarse length λc (world units): FLIP cell size / particle spacing scale. Required.
+    pub lambda_c: f32,
+    /// Fine spacing λf (world units). Exclusive with `upres_factor`.
+    pub lambda_f: Option<f32>,
+    /// Up-res factor λc/λf (used when `lambda_f` is not given; default 4).
+    pub upres_factor: Option<f32>,
+
+    /// Outer band radius R (× λc). Paper: 1.
+    pub outer_radius: f32,
+    /// Inner band radius r (× R). Paper: 0.5.
+    pub inner_radius: f32,
+    /// Merge distance µ of the band metaballs (× R). Paper: 1.5.
+    pub merge_distance: f32,
+    /// Band sums are truncated at this distance (× R). Paper: 2.
+    pub band_cutoff: f32,
+    /// Points whose band value stays below this after projection are deleted.
+    pub band_delete_low: f32,
+    /// Points whose band value stays above this after projection are deleted.
+    pub band_delete_high: f32,
+
+    /// Advection neighbourhood (× λc). Paper: 2.
+    pub advection_radius: f32,
+    /// Normal fitting / averaging / normal regularization neighbourhood (× λc). Paper: 1.
+    pub normal_radius: f32,
+    /// Curvature neighbourhood (× λc). Paper: 1.
+    pub curvature_radius: f32,
+    /// Tangent regularization neighbourhood (× λf). Paper: 1.
+    pub tangent_radius: f32,
+    /// Laplacian neighbourhood (× λf). Paper: 2.
+    pub laplacian_radius: f32,
+    /// Pairs closer than this are thinned (× λf). Paper: 0.75.
+    pub delete_distance: f32,
+    /// Insertion probe distance and emptiness radius (× λf). Paper: 1.
+    pub insert_distance: f32,
+    /// Strength of the normal regularization step (reference: 0.75).
+    pub normal_strength: f32,
+    /// Strength of the tangent regularization step (× λf; paper: 0.5).
+    pub tangent_strength: f32,
+    /// Maintenance iterations on the first frame. Paper: 30.
+    pub iterations_first: u32,
+    /// Maintenance iterations on every later frame. Paper: 3–10 (Table 1 mostly 5).
+    pub iterations: u32,
+    /// Spacing of the representative subset used for λc-scale neighbourhoods (× λc), the
+    /// paper's Section 5 proposal: one surface point per cell of this size stands for the
+    /// others in normal, normal-regularization and curvature sums, so their cost stays
+    /// constant as λf shrinks. 0 uses every point.
+    pub representative_spacing: f32,
+
+    /// Lower curvature threshold c_min (× λc). Appendix A: 0.0771.
+    pub curvature_min: f32,
+    /// Upper curvature threshold c_max (× λc). Appendix A: 0.15.
+    pub curvature_max: f32,
+    /// Smooth |c| once over the curvature neighbourhood before seeding (as the reference).
+    pub curvature_smoothing: bool,
+
+    /// Wave speed c (× λc per second).
+    pub wave_speed: f32,
+    /// Wave damping (1/s): h and v are divided by (1 + Δt·damping) per step.
+    pub wave_damping: f32,
+    /// Maximum displayed wave height W (× λc); d is clamped to [−W, W].
+    pub max_wave: f32,
+    /// Maximum wave frequency F (1/s); v is clamped to [−W·F, W·F].
+    pub max_frequency: f32,
+    /// Maximum oscillator amplitude A (× λc).
+    pub seed_amplitude: f32,
+    /// Oscillator amplitude growth rate (fractions of A per second); Δa = rate·A·Δt.
+    pub seed_rate: f32,
+    /// Wavelength of the base seeding octave (× λf); f_b = 2π / wavelength.
+    pub seed_wavelength: f32,
+    /// Number of seeding octaves f_o (amplitude halves, frequency doubles per octave).
+    pub octaves: u32,
+    /// Wave substeps are chosen so that c·Δt ≤ cfl·λf.
+    pub cfl: f32,
+
+    /// Frames per second of the input sequence (frame time 1/fps).
+    pub fps: f32,
+    /// Static obstacles (domain box, planes, spheres, boxes).
+    pub obstacles: Vec<ObstacleSpec>,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Params {
+            lambda_c: 0.0,
+            lambda_f: None,
+            upres_factor: None,
+            outer_radius: 1.0,
+            inner_radius: 0.5,
+            merge_distance: 1.5,
+            band_cutoff: 2.0,
+            band_delete_low: -0.2,
+            band_delete_high: 1.2,
+            advection_radius: 2.0,
+            normal_radius: 1.0,
+            curvature_radius: 1.0,
+            tangent_radius: 1.0,
+            laplacian_radius: 2.0,
+            delete_distance: 0.75,
+            insert_distance: 1.0,
+            normal_strength: 0.75,
+            tangent_strength: 0.5,
+            iterations_first: 30,
+            iterations: 5,
+            representative_spacing: 0.2,
+            curvature_min: 0.0771,
+            curvature_max: 0.15,
+            curvature_smoothing: true,
+            wave_speed: 16.0,
+            wave_damping: 1.0,
+            max_wave: 0.25,
+            max_frequency: 100.0,
+            seed_amplitude: 0.05,
+            seed_rate: 4.0,
+            seed_wavelength: 8.0,
+            octaves: 2,
+            cfl: 0.5,
+            fps: 24.0,
+            obstacles: Vec::new(),
+        }
+    }
+}
+
+/// Default up-res factor when neither `lambda_f` nor `upres_factor` is given.
+pub const DEFAULT_UPRES_FACTOR: f32 = 4.0;
+
+/// Validated parameters in absolute world units (what the engine uses).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Resolved {
+    pub lambda_c: f32,
+    pub lambda_f: f32,
+    /// R
+    pub outer: f32,
+    /// r
+    pub inner: f32,
+    /// a of eq 8
+    pub falloff: f32,
+    pub band_cutoff: f32,
+    pub band_delete_low: f32,
+    pub band_delete_high: f32,
+    pub advection_radius: f32,
+    pub normal_radius: f32,
+    pub curvature_radius: f32,
+    pub tangent_radius: f32,
+    pub laplacian_radius: f32,
+    pub delete_distance: f32,
+    pub insert_distance: f32,
+    pub normal_strength: f32,
+    pub tangent_strength: f32,
+    pub iterations_first: u32,
+    pub iterations: u32,
+    /// 0 = every point
+    pub representative_spacing: f32,
+    pub curvature_min: f32,
+    pub curvature_max: f32,
+    pub curvature_smoothing: bool,
+    pub wave_speed: f32,
+    pub wave_damping: f32,
+    pub max_wave: f32,
+    pub max_frequency: f32,
+    pub seed_amplitude: f32,
+    pub seed_rate: f32,
+    /// f_b (radians per world unit)
+    pub seed_frequency: f32,
+    pub octaves: u32,
+    pub cfl: f32,
+    pub frame_time: f32,
+}
+
+fn positive(name: &str, v: f32) -> Result<f32, ParamError> {
+    if !v.is_finite() {
+        return Err(perr(name, format!("must be a finite number, got {v}")));
+    }
+    if v <= 0.0 {
+        return Err(perr(name, format!("must be > 0, got {v}")));
+    }
+    Ok(v)
+}
+
+fn non_negative(name: &str, v: f32) -> Result<f32, ParamError> {
+    if !v.is_finite() || v < 0.0 {
+        return Err(perr(name, format!("must be a finite number ≥ 0, got {v}")));
+    }
+    Ok(v)
+}
+
+impl Params {
+    /// Default parameters for a given coarse length.
+    pub fn with_lambda_c(lambda_c: f32) -> Params {
+        Params {
+            lambda_c,
+            ..Default::default()
+        }
+    }
+
+    /// Loads parameters from a `.json` or `.toml` file (by extension; other extensions are
+    /// tried as TOML then JSON). Unknown keys are errors.
+    pub fn from_file(path: &Path) -> Result<Params, String> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| format!("cannot read parameter file {}: {e}", path.display()))?;
+        let ext = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .unwrap_or("")
+            .to_ascii_lowercase();
+        let parsed = match ext.as_str() {
+            "json" => serde_json::from_str(&text).map_err(|e| e.to_string()),
+            "toml" => toml::from_str(&text).map_err(|e| e.to_string()),
+            _ => toml::from_str(&text)
+                .map_err(|e| e.to_string())
+                .or_else(|_| serde_json::from_str(&text).map_err(|e| e.to_string())),
+        };
+        parsed.map_err(|e| format!("invalid parameter file {}: {e}", path.display()))
+    }
+
+    /// The fine spacing λf these parameters give (absolute units), when λc is valid.
+    pub fn fine_spacing(&self) -> Result<f32, ParamError> {
+        let lc = positive("lambda_c", self.lambda_c)?;
+        match (self.lambda_f, self.upres_factor) {
+            (Some(_), Some(_)) => Err(perr(
+                "lambda_f",
+                "give either lambda_f or upres_factor, not both",
+            )),
+            (Some(lf), None) => {
+                let lf = positive("lambda_f", lf)?;
+                if lf >= lc {
+                    return Err(perr(
+                        "lambda_f",
+                        format!("must be smaller than lambda_c ({lc}), got {lf}"),
+                    ));
+                }
+                Ok(lf)
+            }
+            (None, k) => {
+                let k = k.unwrap_or(DEFAULT_UPRES_FACTOR);
+                let k = positive("upres_factor", k)?;
+                if k <= 1.0 {
+                    return Err(perr(
+                        "upres_factor",
+                        format!("must be > 1 (λf < λc), got {k}"),
+                    ));
+                }
+                Ok(lc / k)
+            }
+        }
+    }
+
+    /// Validates every parameter and converts to absolute units.
+    pub fn resolve(&self) -> Result<Resolved, ParamError> {
+        let lc = positive("lambda_c", self.lambda_c)?;
+        let lf = self.fine_spacing()?;
+        if lc / lf > 64.0 {
+            return Err(perr(
+                "upres_factor",
+                format!("λc/λf = {} is beyond the supported 64", lc / lf),
+            ));
+        }
+        let outer = positive("outer_radius", self.outer_radius)? * lc;
+        let inner_f = positive("inner_radius", self.inner_radius)?;
+        if inner_f >= 1.0 {
+            return Err(perr(
+                "inner_radius",
+                format!("must be < 1 (a fraction of outer_radius), got {inner_f}"),
+            ));
+        }
+        let inner = inner_f * outer;
+        let mu = positive("merge_distance", self.merge_distance)? * outer;
+        if mu * 0.5 <= inner {
+            return Err(perr(
+                "merge_distance",
+                "half the merge distance must exceed the inner radius (eq 8)",
+            ));
+        }
+        let falloff = crate::kernel::band_falloff(inner, mu, lc);
+        if !(falloff.is_finite() && falloff > 0.0) {
+            return Err(perr("merge_distance", "gives no valid band falloff (eq 8)"));
+        }
+        let band_cutoff = positive("band_cutoff", self.band_cutoff)? * outer;
+        if band_cutoff < outer {
+            return Err(perr("band_cutoff", "must be ≥ 1 (× outer_radius)"));
+        }
+        let low = self.band_delete_low;
+        let high = self.band_delete_high;
+        if !low.is_finite() || low > 0.0 {
+            return Err(perr("band_delete_low", format!("must be ≤ 0, got {low}")));
+        }
+        if !high.is_finite() || high < 1.0 {
+            return Err(perr("band_delete_high", format!("must be ≥ 1, got {high}")));
+        }
+        let iterations_first = self.iterations_first;
+        if iterations_first == 0 {
+            return Err(perr("iterations_first", "must be ≥ 1"));
+        }
+        if self.iterations == 0 {
+            return Err(perr("iterations", "must be ≥ 1"));
+        }
+        if iterations_first > 1000 || self.iterations > 1000 {
+            return Err(perr("iterations", "more than 1000 iterations per frame"));
+        }
+        let delete_distance = positive("delete_distance", self.delete_distance)? * lf;
+        let insert_distance = positive("insert_distance", self.insert_distance)? * lf;
+        if delete_distance >= insert_distance {
+            return Err(perr(
+                "delete_distance",
+                "must be smaller than insert_distance, or points are inserted and deleted forever",
+            ));
+        }
+        let tangent_strength = non_negative("tangent_strength", self.tangent_strength)?;
+        if tangent_strength > 1.0 {
+            return Err(perr("tangent_strength", "must be ≤ 1"));
+        }
+        let normal_strength = non_negative("normal_strength", self.normal_strength)?;
+        if normal_strength > 1.0 {
+            return Err(perr("normal_strength", "must be ≤ 1"));
+        }
+        let cmin = non_negative("curvature_min", self.curvature_min)? * lc;
+        let cmax = positive("curvature_max", self.curvature_max)? * lc;
+        if cmin >= cmax {
+            return Err(perr("curvature_min", "must be smaller than curvature_max"));
+        }
+        let octaves = self.octaves;
+        if octaves == 0 || octaves > 8 {
+            return Err(perr("octaves", format!("must be 1..=8, got {octaves}")));
+        }
+        let seed_wavelength = positive("seed_wavelength", self.seed_wavelength)? * lf;
+        let rep = non_negative("representative_spacing", self.representative_spacing)? * lc;
+        let fps = positive("fps", self.fps)?;
+        for (i, o) in self.obstacles.iter().enumerate() {
+            o.validate()
+                .map_err(|e| perr(&format!("obstacles[{i}]"), e))?;
+        }
+        Ok(Resolved {
+            lambda_c: lc,
+            lambda_f: lf,
+            outer,
+            inner,
+            falloff,
+            band_cutoff,
+            band_delete_low: low,
+            band_delete_high: high,
+            advection_radius: positive("advection_radius", self.advection_radius)? * lc,
+            normal_radius: positive("normal_radius", self.normal_radius)? * lc,
+            curvature_radius: positive("curvature_radius", self.curvature_radius)? * lc,
+            tangent_radius: positive("tangent_radius", self.tangent_radius)? * lf,
+            laplacian_radius: positive("laplacian_radius", self.laplacian_radius)? * lf,
+            delete_distance,
+            insert_distance,
+            normal_strength,
+            tangent_strength,
+            iterations_first,
+            iterations: self.iterations,
+            representative_spacing: rep,
+            curvature_min: cmin,
+            curvature_max: cmax,
+            curvature_smoothing: self.curvature_smoothing,
+            wave_speed: non_negative("wave_speed", self.wave_speed)? * lc,
+            wave_damping: non_negative("wave_damping", self.wave_damping)?,
+            max_wave: non_negative("max_wave", self.max_wave)? * lc,
+            max_frequency: non_negative("max_frequency", self.max_frequency)?,
+            seed_amplitude: non_negative("seed_amplitude", self.seed_amplitude)? * lc,
+            seed_rate: non_negative("seed_rate", self.seed_rate)?,
+            seed_frequency: std::f32::consts::TAU / seed_wavelength,
+            octaves,
+            cfl: positive("cfl", self.cfl)?,
+            frame_time: 1.0 / fps,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_follow_the_paper() {
+        let r = Params::with_lambda_c(2.0).resolve().unwrap();
+        assert_eq!(r.lambda_c, 2.0);
+        assert_eq!(r.lambda_f, 0.5);
+        assert_eq!(r.outer, 2.0);
+        assert_eq!(r.inner, 1.0);
+        assert_eq!(r.normal_radius, 2.0);
+        assert_eq!(r.tangent_radius, 0.5);
+        assert_eq!(r.laplacian_radius, 1.0);
+        assert_eq!(r.advection_radius, 4.0);
+        assert_eq!(r.delete_distance, 0.375);
+        assert!((r.curvature_min - 0.1542).abs() < 1e-6);
+        assert!((r.curvature_max - 0.3).abs() < 1e-6);
+        assert_eq!((r.iterations_first, r.iterations), (30, 5));
+    }
+
+    #[test]
+    fn lambda_f_or_factor() {
+        let mut p = Params::with_lambda_c(1.0);
+        p.lambda_f = Some(0.1);
+        assert!((p.resolve().unwrap().lambda_f - 0.1).abs() < 1e-7);
+        p.upres_factor = Some(5.0);
+        assert_eq!(p.resolve().unwrap_err().name, "lambda_f");
+        p.lambda_f = None;
+        assert!((p.resolve().unwrap().lambda_f - 0.2).abs() < 1e-7);
+    }
+
+    #[test]
+    fn bad_values_name_the_parameter() {
+        let cases: Vec<(&str, Box<dyn Fn(&mut Params)>)> = vec![
+            ("lambda_c", Box::new(|p| p.lambda_c = 0.0)),
+            ("lambda_c", Box::new(|p| p.lambda_c = f32::NAN)),
+            ("lambda_f", Box::new(|p| p.lambda_f = Some(1.0))),
+            ("lambda_f", Box::new(|p| p.lambda_f = Some(-0.1))),
+            ("upres_factor", Box::new(|p| p.upres_factor = Some(0.5))),
+            ("outer_radius", Box::new(|p| p.outer_radius = -1.0)),
+            ("inner_radius", Box::new(|p| p.inner_radius = 1.5)),
+            ("iterations", Box::new(|p| p.iterations = 0)),
+            ("iterations_first", Box::new(|p| p.iterations_first = 0)),
+            ("fps", Box::new(|p| p.fps = f32::INFINITY)),
+            ("octaves", Box::new(|p| p.octaves = 0)),
+            ("wave_speed", Box::new(|p| p.wave_speed = f32::NAN)),
+            ("delete_distance", Box::new(|p| p.delete_distance = 1.5)),
+            ("curvature_min", Box::new(|p| p.curvature_min = 0.2)),
+        ];
+        for (name, f) in cases {
+            let mut p = Params::with_lambda_c(1.0);
+            f(&mut p);
+            let e = p.resolve().unwrap_err();
+            assert_eq!(e.name, name, "{e}");
+            assert!(e.to_string().contains(name));
+        }
+    }
+
+    #[test]
+    fn loads_json_and_toml() {
+        let dir = tempfile::tempdir().unwrap();
+        let j = dir.path().join("p.json");
+        std::fs::write(&j, r#"{"lambda_c": 0.1, "upres_factor": 8, "wave_speed": 3.0}"#).unwrap();
+        let p = Params::from_file(&j).unwrap();
+        assert_eq!(p.lambda_c, 0.1);
+        assert_eq!(p.upres_factor, Some(8.0));
+        assert_eq!(p.wave_speed, 3.0);
+        let t = dir.path().join("p.toml");
+        std::fs::write(
+            &t,
+            "lambda_c = 0.2\niterations = 7\n[[obstacles]]\ntype = \"plane\"\npoint = [0,0,0]\nnormal = [0,1,0]\n",
+        )
+        .unwrap();
+        let p = Params::from_file(&t).unwrap();
+        assert_eq!(p.iterations, 7);
+        assert_eq!(p.obstacles.len(), 1);
+        let bad = dir.path().join("b.toml");
+        std::fs::write(&bad, "lambda_c = 0.2\nno_such_knob = 1\n").unwrap();
+        let e = Params::from_file(&bad).unwrap_err();
+        assert!(e.contains("no_such_knob"), "{e}");
+    }
+}

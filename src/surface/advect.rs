@@ -1,0 +1,225 @@
+//! Advection of the surface points with the coarse particles (eq 4).
+//!
+//! `x_i ← x_i + Σ_k W_i^{2λc}(X_k^{n−1}) (X_k^n − X_k^{n−1})`, the weights taken at the
+//! previous coarse positions. Coarse particles are matched between frames by `id` when both
+//! frames have ids; otherwise the displacement is `v·Δt` from the previous frame's velocities;
+//! otherwise particles are matched by index when the counts agree. Particles born or deleted
+//! between the two frames simply do not contribute (they have no displacement).
+
+use crate::frame::CoarseFrame;
+use crate::grid::Grid;
+use crate::kernel::tri;
+use crate::Vec3;
+use rayon::prelude::*;
+use rustc_hash::FxHashMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// How coarse particles were matched between two frames.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Correspondence {
+    /// By the `id` attribute.
+    Ids,
+    /// By the previous frame's velocities (`v·Δt`).
+    Velocity,
+    /// By index (equal counts, no ids, no velocities).
+    Index,
+    /// No way to match: no advection this frame (the band constraint alone tracks the liquid).
+    None,
+}
+
+/// The coarse motion between two frames: previous positions and displacements of the
+/// particles that exist in both.
+pub struct Motion {
+    pub from: Vec<Vec3>,
+    pub disp: Vec<Vec3>,
+    pub method: Correspondence,
+}
+
+/// Matches the particles of `prev` and `cur` (frame time `dt`).
+pub fn correspond(prev: &CoarseFrame, cur: &CoarseFrame, dt: f32) -> Motion {
+    if let (Some(pi), Some(ci)) = (&prev.ids, &cur.ids) {
+        let mut map: FxHashMap<i64, u32> = FxHashMap::default();
+        map.reserve(ci.len());
+        for (k, &id) in ci.iter().enumerate() {
+            map.insert(id, k as u32);
+        }
+        let mut from = Vec::with_capacity(pi.len());
+        let mut disp = Vec::with_capacity(pi.len());
+        for (k, id) in pi.iter().enumerate() {
+            if let Some(&j) = map.get(id) {
+                from.push(prev.positions[k]);
+                disp.push(cur.positions[j as usize] - prev.positions[k]);
+            }
+        }
+        return Motion {
+            from,
+            disp,
+            method: Correspondence::Ids,
+        };
+    }
+    if let Some(v) = &prev.velocities {
+        return Motion {
+            from: prev.positions.clone(),
+            disp: v.iter().map(|v| v * dt).collect(),
+            method: Correspondence::Velocity,
+        };
+    }
+    if prev.len() == cur.len() {
+        return Motion {
+            from: prev.positions.clone(),
+            disp: prev
+                .positions
+                .iter()
+                .zip(&cur.positions)
+                .map(|(a, b)| b - a)
+                .collect(),
+            method: Correspondence::Index,
+        };
+    }
+    Motion {
+        from: Vec::new(),
+        disp: Vec::new(),
+        method: Correspondence::None,
+    }
+}
+
+/// Density-normalized weighted averages (eq 3 with coarse particles, radius `radius`) of
+/// per-particle `values` at the points `x`; `None` where no particle lies within the radius.
+pub fn weighted_average<T>(x: &[Vec3], from: &[Vec3], values: &[T], radius: f32) -> Vec<Option<T>>
+where
+    T: Copy + Send + Sync + Default + std::ops::Add<Output = T> + std::ops::Mul<f32, Output = T>,
+{
+    let grid = Grid::build(from, radius * 0.5);
+    // Densities ρ^δ of the particles near the points only (eq 2 over coarse particles).
+    let need: Vec<AtomicBool> = (0..from.len()).map(|_| AtomicBool::new(false)).collect();
+    x.par_iter().for_each(|y| {
+        grid.for_each_within(y, radius, |k, _| need[k as usize].store(true, Ordering::Relaxed));
+    });
+    let rho: Vec<f32> = (0..from.len())
+        .into_par_iter()
+        .map(|k| {
+            if !need[k].load(Ordering::Relaxed) {
+                return 0.0;
+            }
+            let mut r = 0.0;
+            grid.for_each_within(&from[k], radius, |_, d2| r += tri(d2.sqrt(), radius));
+            r
+        })
+        .collect();
+    x.par_iter()
+        .map(|y| {
+            let mut sw = 0.0f32;
+            let mut acc = T::default();
+            grid.for_each_within(y, radius, |k, d2| {
+                let w = tri(d2.sqrt(), radius) / rho[k as usize];
+                sw += w;
+                acc = acc + values[k as usize] * w;
+            });
+            if sw > 0.0 {
+                Some(acc * (1.0 / sw))
+            } else {
+                None
+            }
+        })
+        .collect()
+}
+
+/// Advects `x` in place with radius `radius` (2λc); returns which points to keep (false: no
+/// matched coarse particle within the radius). With [`Correspondence::None`] nothing moves.
+pub fn advect(x: &mut [Vec3], motion: &Motion, radius: f32) -> Vec<bool> {
+    if motion.method == Correspondence::None {
+        return vec![true; x.len()];
+    }
+    if motion.from.is_empty() {
+        return vec![false; x.len()];
+    }
+    let moved = weighted_average(x, &motion.from, &motion.disp, radius);
+    moved
+        .into_iter()
+        .zip(x.iter_mut())
+        .map(|(o, y)| match o {
+            Some(d) => {
+                *y += d;
+                true
+            }
+            None => false,
+        })
+        .collect()
+}
+
+/// A per-particle scalar carried to the points with the advection weights (1 where no
+/// particle is near).
+pub fn interpolate(x: &[Vec3], from: &[Vec3], values: &[f32], radius: f32) -> Vec<f32> {
+    weighted_average(x, from, values, radius)
+        .into_iter()
+        .map(|v| v.unwrap_or(1.0))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn blob() -> CoarseFrame {
+        let mut pos = Vec::new();
+        let mut ids = Vec::new();
+        for i in 0..6 {
+            for j in 0..6 {
+                for k in 0..6 {
+                    pos.push(Vec3::new(i as f32, j as f32, k as f32) * 0.5);
+                    ids.push((i * 100 + j * 10 + k) as i64);
+                }
+            }
+        }
+        CoarseFrame {
+            positions: pos,
+            ids: Some(ids),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn translation_is_exact_and_ids_survive_reordering() {
+        let prev = blob();
+        let mut cur = prev.clone();
+        let t = Vec3::new(0.3, -0.1, 0.05);
+        for p in &mut cur.positions {
+            *p += t;
+        }
+        cur.positions.reverse();
+        cur.ids.as_mut().unwrap().reverse();
+        // One particle born, one deleted.
+        cur.positions.push(Vec3::new(9.0, 9.0, 9.0));
+        cur.ids.as_mut().unwrap().push(99999);
+        cur.positions.remove(3);
+        cur.ids.as_mut().unwrap().remove(3);
+        let m = correspond(&prev, &cur, 1.0 / 24.0);
+        assert_eq!(m.method, Correspondence::Ids);
+        assert_eq!(m.from.len(), prev.len() - 1);
+        let mut x = vec![Vec3::new(1.2, 1.3, 3.0), Vec3::new(-0.5, 1.0, 1.0), Vec3::new(50.0, 0.0, 0.0)];
+        let orig = x.clone();
+        let keep = advect(&mut x, &m, 2.0);
+        assert_eq!(keep, vec![true, true, false]);
+        for i in 0..2 {
+            assert!((x[i] - orig[i] - t).norm() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn velocity_and_index_fallbacks() {
+        let mut prev = blob();
+        prev.ids = None;
+        let mut cur = prev.clone();
+        for p in &mut cur.positions {
+            p.x += 0.1;
+        }
+        assert_eq!(correspond(&prev, &cur, 0.1).method, Correspondence::Index);
+        prev.velocities = Some(vec![Vec3::new(2.0, 0.0, 0.0); prev.len()]);
+        let m = correspond(&prev, &cur, 0.05);
+        assert_eq!(m.method, Correspondence::Velocity);
+        assert!((m.disp[0].x - 0.1).abs() < 1e-7);
+        prev.velocities = None;
+        cur.positions.pop();
+        assert_eq!(correspond(&prev, &cur, 0.1).method, Correspondence::None);
+    }
+}

@@ -1,0 +1,261 @@
+//! The smooth band constraint (§3.3, eqs 5–9).
+//!
+//! `f(y) = Σ_k exp(−a|y − X_k|²)/ψ_k` with the metaball densities `ψ_k = Σ_j D(|X_k − X_j|)`,
+//! `φ = g(f)` rescaled so that it is 0 on the inner sphere union and 1 on the outer one (exact
+//! for a single particle). The coarse particles do not move during a frame's maintenance
+//! iterations, so the grid and the densities ψ are built once per frame and reused.
+
+use crate::grid::Grid;
+use crate::kernel::metaball_density_kernel;
+use crate::params::Resolved;
+use crate::Vec3;
+use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// The coarse particles of one frame with everything the band constraint needs.
+pub struct CoarseField {
+    /// Particle positions.
+    pub pos: Vec<Vec3>,
+    /// Grid over `pos` (cell = R).
+    pub grid: Grid,
+    /// `1/ψ_k`, NaN where not computed yet.
+    inv_psi: Vec<f32>,
+    a: f32,
+    inner: f32,
+    outer: f32,
+    cutoff: f32,
+    lambda_c: f32,
+}
+
+/// The band function at one point.
+#[derive(Clone, Copy, Debug)]
+pub struct BandSample {
+    /// φ (0 on the inner union, 1 on the outer union); `+∞` far from every particle.
+    pub phi: f32,
+    /// Unit outward direction `−∇f/|∇f|` (zero when undefined).
+    pub grad: Vec3,
+    /// The metaball sum f.
+    pub f: f32,
+}
+
+impl CoarseField {
+    /// Builds the field over the given particle positions.
+    pub fn new(pos: Vec<Vec3>, p: &Resolved) -> CoarseField {
+        let grid = Grid::build(&pos, p.outer);
+        let n = pos.len();
+        CoarseField {
+            pos,
+            grid,
+            inv_psi: vec![f32::NAN; n],
+            a: p.falloff,
+            inner: p.inner,
+            outer: p.outer,
+            cutoff: p.band_cutoff,
+            lambda_c: p.lambda_c,
+        }
+    }
+
+    fn compute_psi(&self, k: usize) -> f32 {
+        let lc = self.lambda_c;
+        let mut psi = 0.0f32;
+        self.grid
+            .for_each_within(&self.pos[k], 2.0 * lc, |_, d2| psi += metaball_density_kernel(d2, lc));
+        1.0 / psi
+    }
+
+    /// Computes ψ for every particle within the band cutoff of any of `points` (the others are
+    /// computed on demand, with the same result).
+    pub fn prepare(&mut self, points: &[Vec3]) {
+        let flags: Vec<AtomicBool> = (0..self.pos.len()).map(|_| AtomicBool::new(false)).collect();
+        let cutoff = self.cutoff;
+        points.par_iter().for_each(|y| {
+            self.grid.for_each_within(y, cutoff, |k, _| {
+                flags[k as usize].store(true, Ordering::Relaxed);
+            });
+        });
+        let todo: Vec<usize> = (0..self.pos.len())
+            .filter(|&k| flags[k].load(Ordering::Relaxed) && self.inv_psi[k].is_nan())
+            .collect();
+        let vals: Vec<f32> = todo.par_iter().map(|&k| self.compute_psi(k)).collect();
+        for (k, v) in todo.into_iter().zip(vals) {
+            self.inv_psi[k] = v;
+        }
+    }
+
+    #[inline]
+    fn inv_psi(&self, k: usize) -> f32 {
+        let v = self.inv_psi[k];
+        if v.is_nan() {
+            self.compute_psi(k)
+        } else {
+            v
+        }
+    }
+
+    /// `1/ψ_k` of particle `k`.
+    pub fn inverse_density(&self, k: usize) -> f32 {
+        self.inv_psi(k)
+    }
+
+    /// Evaluates φ and its outward direction at `y`.
+    pub fn eval(&self, y: &Vec3) -> BandSample {
+        let a = self.a;
+        let mut f = 0.0f32;
+        let mut g = Vec3::zeros();
+        self.grid.for_each_within(y, self.cutoff, |k, d2| {
+            let e = (-a * d2).exp() * self.inv_psi(k as usize);
+            f += e;
+            g += (y - self.pos[k as usize]) * e;
+        });
+        let gn = g.norm();
+        let grad = if gn > 0.0 && gn.is_finite() { g / gn } else { Vec3::zeros() };
+        let phi = if f > 0.0 && f.is_finite() {
+            let fc = f.min(1.0);
+            ((-fc.ln() / a).max(0.0).sqrt() - self.inner) / (self.outer - self.inner)
+        } else {
+            f32::INFINITY
+        };
+        BandSample { phi, grad, f }
+    }
+
+    /// Projects `y` into the band (eq 9) given its sample.
+    #[inline]
+    pub fn project(&self, y: &Vec3, s: &BandSample) -> Vec3 {
+        let w = self.outer - self.inner;
+        if s.phi < 0.0 {
+            y - s.grad * (w * s.phi)
+        } else if s.phi > 1.0 && s.phi.is_finite() {
+            y - s.grad * (w * (s.phi - 1.0))
+        } else {
+            *y
+        }
+    }
+
+    /// Whether a point is near enough to any particle to be constrained at all.
+    pub fn has_particle_within(&self, y: &Vec3, radius: f32) -> bool {
+        self.grid.any_within(y, radius)
+    }
+}
+
+/// Result of projecting all points once.
+pub struct Projection {
+    /// The outward band directions at the points before projection.
+    pub grad: Vec<Vec3>,
+    /// Points to keep (false: still far outside the band after projection).
+    pub keep: Vec<bool>,
+}
+
+/// Projects every point into the band (in place) and flags those that stay outside
+/// `[low, high]` (re-evaluated after projection).
+pub fn project_all(x: &mut [Vec3], field: &CoarseField, low: f32, high: f32) -> Projection {
+    let out: Vec<(Vec3, Vec3, bool)> = x
+        .par_iter()
+        .map(|y| {
+            let s = field.eval(y);
+            if !s.phi.is_finite() || s.grad == Vec3::zeros() {
+                return (*y, Vec3::zeros(), false);
+            }
+            let mut p = field.project(y, &s);
+            let mut keep = true;
+            if s.phi < low || s.phi > high {
+                // Far outside: a few more projections before giving the point up.
+                keep = false;
+                for _ in 0..3 {
+                    let s2 = field.eval(&p);
+                    if s2.phi >= low && s2.phi <= high {
+                        keep = true;
+                        break;
+                    }
+                    if !s2.phi.is_finite() || s2.grad == Vec3::zeros() {
+                        break;
+                    }
+                    p = field.project(&p, &s2);
+                }
+            }
+            (p, s.grad, keep)
+        })
+        .collect();
+    let mut grad = Vec::with_capacity(x.len());
+    let mut keep = Vec::with_capacity(x.len());
+    for (i, (p, g, k)) in out.into_iter().enumerate() {
+        x[i] = p;
+        grad.push(g);
+        keep.push(k);
+    }
+    Projection { grad, keep }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::Params;
+
+    fn res() -> Resolved {
+        Params::with_lambda_c(1.0).resolve().unwrap()
+    }
+
+    #[test]
+    fn single_particle_is_exact() {
+        let p = res();
+        let f = CoarseField::new(vec![Vec3::new(0.3, -0.2, 0.1)], &p);
+        let c = Vec3::new(0.3, -0.2, 0.1);
+        let dir = Vec3::new(1.0, 2.0, -0.5).normalize();
+        let at_r = f.eval(&(c + dir * p.inner));
+        let at_big = f.eval(&(c + dir * p.outer));
+        assert!(at_r.phi.abs() < 1e-5, "φ(r) = {}", at_r.phi);
+        assert!((at_big.phi - 1.0).abs() < 1e-5, "φ(R) = {}", at_big.phi);
+        assert!((at_big.grad - dir).norm() < 1e-5);
+        // Linear in between.
+        let mid = f.eval(&(c + dir * 0.75));
+        assert!((mid.phi - 0.5).abs() < 1e-5);
+    }
+
+    #[test]
+    fn two_particles_mu_apart_merge_at_midpoint() {
+        let p = res();
+        let mu = 1.5 * p.outer;
+        let f = CoarseField::new(vec![Vec3::zeros(), Vec3::new(mu, 0.0, 0.0)], &p);
+        let mid = f.eval(&Vec3::new(mu * 0.5, 0.0, 0.0));
+        // eq 8: the two inner unions touch exactly at the midpoint.
+        assert!(mid.phi.abs() < 1e-5, "φ(mid) = {}", mid.phi);
+        // A bit further apart they no longer merge.
+        let f2 = CoarseField::new(vec![Vec3::zeros(), Vec3::new(mu * 1.1, 0.0, 0.0)], &p);
+        assert!(f2.eval(&Vec3::new(mu * 0.55, 0.0, 0.0)).phi > 0.02);
+    }
+
+    #[test]
+    fn projection_lands_in_band() {
+        let p = res();
+        // A blob of particles on a jittered lattice.
+        let mut pts = Vec::new();
+        for i in 0..8 {
+            for j in 0..8 {
+                for k in 0..8 {
+                    let jit = ((i * 7 + j * 13 + k * 29) % 10) as f32 * 0.01;
+                    pts.push(Vec3::new(i as f32, j as f32, k as f32) * 0.5 + Vec3::repeat(jit));
+                }
+            }
+        }
+        let mut field = CoarseField::new(pts, &p);
+        let mut ys: Vec<Vec3> = (0..500)
+            .map(|i| {
+                let t = i as f32 * 0.7;
+                let dir = Vec3::new(t.sin(), (t * 1.3).cos(), (t * 0.4).sin()).normalize();
+                // Start between 0.3 inside and 0.9 outside the blob's surface.
+                let to_face = 1.75 / dir.abs().max();
+                Vec3::new(1.75, 1.75, 1.75) + dir * (to_face - 0.3 + (i % 5) as f32 * 0.3)
+            })
+            .collect();
+        field.prepare(&ys);
+        let n0 = ys.len();
+        for _ in 0..3 {
+            let pr = project_all(&mut ys, &field, -0.2, 1.2);
+            ys = ys.into_iter().zip(pr.keep).filter(|(_, k)| *k).map(|(y, _)| y).collect();
+        }
+        // Deep interior starts may be dropped; most points must survive.
+        assert!(ys.len() * 100 >= n0 * 95, "{} of {n0} kept", ys.len());
+        let phis: Vec<f32> = ys.iter().map(|y| field.eval(y).phi).collect();
+        let bad = phis.iter().filter(|&&f| !(-0.02..=1.02).contains(&f)).count();
+        assert!(bad == 0, "{bad} points outside the band, e.g. {:?}", phis.iter().find(|&&f| !(-0.02..=1.02).contains(&f)));
+    }
+}

@@ -1,0 +1,225 @@
+//! Surface construction and maintenance (Section 3): the oriented point set and its passes.
+
+pub mod advect;
+pub mod band;
+pub mod init;
+pub mod normals;
+pub mod obstacles;
+pub mod regularize;
+pub mod resample;
+
+use crate::grid::Grid;
+use crate::kernel::{densities, tri, WeightSet};
+use crate::Vec3;
+use obstacles::Obstacles;
+
+/// The surface points and their per-point state, structure of arrays.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SurfacePoints {
+    /// Rest positions x.
+    pub x: Vec<Vec3>,
+    /// Normals n.
+    pub n: Vec<Vec3>,
+    /// Displayed wave height d.
+    pub d: Vec<f32>,
+    /// Wave velocity v.
+    pub v: Vec<f32>,
+    /// Oscillator amplitude a.
+    pub a: Vec<f32>,
+    /// Curvature of eq 13 (signed, world units).
+    pub c: Vec<f32>,
+    /// Art-direction mask sampled from the coarse particles (1 without a mask).
+    pub mask: Vec<f32>,
+    /// Stable ids.
+    pub id: Vec<u64>,
+}
+
+impl SurfacePoints {
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.x.len()
+    }
+
+    /// True when there is no point.
+    pub fn is_empty(&self) -> bool {
+        self.x.is_empty()
+    }
+
+    /// Appends a point.
+    #[allow(clippy::too_many_arguments)]
+    pub fn push(&mut self, x: Vec3, n: Vec3, d: f32, v: f32, a: f32, mask: f32, id: u64) {
+        self.x.push(x);
+        self.n.push(n);
+        self.d.push(d);
+        self.v.push(v);
+        self.a.push(a);
+        self.c.push(0.0);
+        self.mask.push(mask);
+        self.id.push(id);
+    }
+
+    /// Keeps the points whose flag is true (order preserved).
+    pub fn retain(&mut self, keep: &[bool]) {
+        fn r<T: Copy>(v: &mut Vec<T>, keep: &[bool]) {
+            let mut k = 0;
+            for i in 0..v.len() {
+                if keep[i] {
+                    v[k] = v[i];
+                    k += 1;
+                }
+            }
+            v.truncate(k);
+        }
+        debug_assert_eq!(keep.len(), self.len());
+        r(&mut self.x, keep);
+        r(&mut self.n, keep);
+        r(&mut self.d, keep);
+        r(&mut self.v, keep);
+        r(&mut self.a, keep);
+        r(&mut self.c, keep);
+        r(&mut self.mask, keep);
+        r(&mut self.id, keep);
+    }
+}
+
+/// A neighbour set for one pass: a subset of the surface points plus the ghosts obstacles
+/// reflect from them, with a grid and the local densities of eq 2 at one radius.
+pub struct Cloud {
+    /// Positions (real first, then ghosts).
+    pub pos: Vec<Vec3>,
+    /// Normals (mirrored for ghosts).
+    pub nrm: Vec<Vec3>,
+    /// Index of the source surface point of each entry.
+    pub src: Vec<u32>,
+    /// Number of real (non-ghost) entries.
+    pub n_real: usize,
+    /// Grid over `pos`.
+    pub grid: Grid,
+    /// ρ^δ of every entry over the cloud.
+    pub rho: Vec<f32>,
+    /// The radius δ of the densities and of the queries.
+    pub radius: f32,
+}
+
+impl Cloud {
+    /// Builds a cloud from the surface points listed in `subset` (all when `None`).
+    pub fn build(
+        x: &[Vec3],
+        n: &[Vec3],
+        subset: Option<&[u32]>,
+        obstacles: &Obstacles,
+        radius: f32,
+    ) -> Cloud {
+        let (mut pos, mut nrm, mut src): (Vec<Vec3>, Vec<Vec3>, Vec<u32>) = match subset {
+            Some(s) => (
+                s.iter().map(|&i| x[i as usize]).collect(),
+                s.iter().map(|&i| n[i as usize]).collect(),
+                s.to_vec(),
+            ),
+            None => (x.to_vec(), n.to_vec(), (0..x.len() as u32).collect()),
+        };
+        let n_real = pos.len();
+        if !obstacles.is_empty() {
+            let ghosts = obstacles.ghosts(&pos, &nrm, radius);
+            for (k, gp, gn) in ghosts {
+                let s = src[k as usize];
+                pos.push(gp);
+                nrm.push(gn);
+                src.push(s);
+            }
+        }
+        let grid = Grid::build(&pos, radius.max(1e-12));
+        let rho = densities(&pos, &grid, radius);
+        Cloud {
+            pos,
+            nrm,
+            src,
+            n_real,
+            grid,
+            rho,
+            radius,
+        }
+    }
+
+    /// Replaces the normals from per-surface-point normals (mirroring ghosts).
+    pub fn set_normals(&mut self, n: &[Vec3], obstacles: &Obstacles) {
+        for k in 0..self.n_real {
+            self.nrm[k] = n[self.src[k] as usize];
+        }
+        if self.pos.len() > self.n_real {
+            // Recompute the mirrored normals in the same order the ghosts were built.
+            let real_pos = &self.pos[..self.n_real];
+            let real_nrm = self.nrm[..self.n_real].to_vec();
+            let ghosts = obstacles.ghosts(real_pos, &real_nrm, self.radius);
+            for (g, (_, _, gn)) in ghosts.into_iter().enumerate() {
+                self.nrm[self.n_real + g] = gn;
+            }
+        }
+    }
+
+    /// Fills `ws` with the neighbours of `p` within the cloud radius and their weights
+    /// (eq 3), keeping only those for which `keep(entry)` holds.
+    #[inline]
+    pub fn weights<F: Fn(u32) -> bool>(&self, p: &Vec3, ws: &mut WeightSet, keep: F) {
+        ws.clear();
+        let delta = self.radius;
+        self.grid.for_each_within(p, delta, |j, d2| {
+            if keep(j) {
+                ws.push(j, tri(d2.sqrt(), delta), self.rho[j as usize]);
+            }
+        });
+    }
+}
+
+/// An orthonormal tangent basis (t1, t2) of a unit normal.
+#[inline]
+pub fn tangent_frame(n: &Vec3) -> (Vec3, Vec3) {
+    let a = if n.x.abs() < 0.6 {
+        Vec3::x()
+    } else if n.y.abs() < 0.6 {
+        Vec3::y()
+    } else {
+        Vec3::z()
+    };
+    let t1 = (a - n * n.dot(&a)).normalize();
+    let t2 = n.cross(&t1);
+    (t1, t2)
+}
+
+/// Indices of one representative surface point per cell of size `spacing` (the one with the
+/// smallest id, so the choice is stable over time); every point when `spacing` is 0 or not
+/// larger than `lambda_f`.
+pub fn representatives(x: &[Vec3], id: &[u64], spacing: f32, lambda_f: f32) -> Option<Vec<u32>> {
+    if spacing <= lambda_f {
+        return None;
+    }
+    let inv = 1.0 / spacing;
+    let mut keyed: Vec<([i32; 3], u64, u32)> = x
+        .iter()
+        .zip(id)
+        .enumerate()
+        .map(|(i, (p, &d))| {
+            (
+                [
+                    (p.x * inv).floor() as i32,
+                    (p.y * inv).floor() as i32,
+                    (p.z * inv).floor() as i32,
+                ],
+                d,
+                i as u32,
+            )
+        })
+        .collect();
+    use rayon::slice::ParallelSliceMut;
+    keyed.par_sort_unstable();
+    let mut reps = Vec::new();
+    let mut last: Option<[i32; 3]> = None;
+    for (k, _, i) in keyed {
+        if last != Some(k) {
+            reps.push(i);
+            last = Some(k);
+        }
+    }
+    reps.sort_unstable();
+    Some(reps)
+}

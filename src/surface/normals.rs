@@ -1,0 +1,111 @@
+//! Normals (Algorithm 1): start from the band gradient, fit a weighted least-squares plane
+//! over the λc neighbourhood in the tangent frame, then average over λc and renormalize.
+//!
+//! Neighbours whose normal faces away (dot < 0) are left out of both the fit and the average,
+//! so the two sides of a sheet thinner than λc do not mix.
+
+use super::{tangent_frame, Cloud};
+use crate::kernel::WeightSet;
+use crate::surface::obstacles::Obstacles;
+use crate::Vec3;
+use nalgebra::{Matrix3, Vector3};
+use rayon::prelude::*;
+
+/// Plane-fit normal at `p` with initial normal `n0` over the cloud (whose normals are the
+/// initial normals of its entries).
+pub fn fit_plane_normal(cloud: &Cloud, p: &Vec3, n0: &Vec3, ws: &mut WeightSet) -> Vec3 {
+    if n0.norm_squared() < 0.5 {
+        return *n0;
+    }
+    cloud.weights(p, ws, |j| cloud.nrm[j as usize].dot(n0) > 0.0);
+    if ws.len() < 3 {
+        return *n0;
+    }
+    let (t1, t2) = tangent_frame(n0);
+    let inv_r = 1.0 / cloud.radius;
+    let mut m = Matrix3::<f64>::zeros();
+    let mut b = Vector3::<f64>::zeros();
+    for (j, w) in ws.normalized() {
+        let d = (cloud.pos[j as usize] - p) * inv_r;
+        let (u, v, h) = (d.dot(&t1) as f64, d.dot(&t2) as f64, d.dot(n0) as f64);
+        let w = w as f64;
+        let q = Vector3::new(u, v, 1.0);
+        m += q * q.transpose() * w;
+        b += q * (h * w);
+    }
+    // Ill-conditioned fits (collinear neighbours) keep the initial normal.
+    if m.determinant().abs() < 1e-12 {
+        return *n0;
+    }
+    match m.try_inverse() {
+        Some(inv) => {
+            let s = inv * b;
+            let n = n0 - t1 * s[0] as f32 - t2 * s[1] as f32;
+            let len = n.norm();
+            if len.is_finite() && len > 1e-12 {
+                n / len
+            } else {
+                *n0
+            }
+        }
+        None => *n0,
+    }
+}
+
+/// Algorithm 1 for every point. `g` are the band directions; `subset` the representatives of
+/// the λc neighbourhoods (all points when `None`).
+pub fn compute_normals(
+    x: &[Vec3],
+    g: &[Vec3],
+    subset: Option<&[u32]>,
+    obstacles: &Obstacles,
+    radius: f32,
+) -> Vec<Vec3> {
+    let mut cloud = Cloud::build(x, g, subset, obstacles, radius);
+    let fitted: Vec<Vec3> = x
+        .par_iter()
+        .zip(g.par_iter())
+        .map_init(WeightSet::default, |ws, (p, n0)| fit_plane_normal(&cloud, p, n0, ws))
+        .collect();
+    cloud.set_normals(&fitted, obstacles);
+    x.par_iter()
+        .zip(fitted.par_iter())
+        .map_init(WeightSet::default, |ws, (p, nf)| {
+            if nf.norm_squared() < 0.5 {
+                return *nf;
+            }
+            cloud.weights(p, ws, |j| cloud.nrm[j as usize].dot(nf) > 0.0);
+            let mut acc = Vec3::zeros();
+            for (j, w) in ws.normalized() {
+                acc += cloud.nrm[j as usize] * w;
+            }
+            let len = acc.norm();
+            if len > 1e-12 && len.is_finite() {
+                acc / len
+            } else {
+                *nf
+            }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tilted_plane_normal_is_recovered_from_a_rough_guess() {
+        let n_true = Vec3::new(0.2, 1.0, -0.1).normalize();
+        let (t1, t2) = tangent_frame(&n_true);
+        let mut x = Vec::new();
+        for i in -15..=15 {
+            for j in -15..=15 {
+                x.push(t1 * (i as f32 * 0.1) + t2 * (j as f32 * 0.1 + 0.05 * (i % 2) as f32));
+            }
+        }
+        let guess = vec![Vec3::y(); x.len()];
+        let n = compute_normals(&x, &guess, None, &Obstacles::default(), 0.5);
+        let centre = x.len() / 2;
+        assert!((n[centre] - n_true).norm() < 1e-4, "{:?}", n[centre]);
+    }
+}

@@ -1,0 +1,370 @@
+//! Obstacles (§3.5): signed distance fields and the ghost points they induce.
+//!
+//! Convention: `s(x) > 0` in the free space where the liquid may be, `s(x) < 0` inside the
+//! solid, `∇s` unit and pointing out of the solid. The ghost of a point `y` is its mirror
+//! image `y − 2 s(y) ∇s(y)`; its normal is mirrored the same way and it carries the wave value
+//! of its source (a Neumann condition: waves reflect).
+
+use crate::Vec3;
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+
+/// A solid described by a signed distance field. Implement this to plug in any collider.
+pub trait Sdf: Send + Sync {
+    /// Signed distance at `p` (positive in free space) and the unit gradient there.
+    fn eval(&self, p: &Vec3) -> (f32, Vec3);
+}
+
+/// Analytic obstacles as written in parameter files (`type = "plane"` …).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ObstacleSpec {
+    /// Half-space solid; `normal` points from the solid into the liquid.
+    Plane { point: [f32; 3], normal: [f32; 3] },
+    /// Solid sphere.
+    Sphere { center: [f32; 3], radius: f32 },
+    /// Solid axis-aligned box.
+    Box { min: [f32; 3], max: [f32; 3] },
+    /// The liquid is inside this axis-aligned box: its six faces are walls.
+    Domain { min: [f32; 3], max: [f32; 3] },
+}
+
+fn v3(a: [f32; 3]) -> Vec3 {
+    Vec3::new(a[0], a[1], a[2])
+}
+
+fn finite3(a: &[f32; 3]) -> bool {
+    a.iter().all(|x| x.is_finite())
+}
+
+impl ObstacleSpec {
+    /// Checks the numbers (finite, positive sizes, non-zero normal).
+    pub fn validate(&self) -> Result<(), String> {
+        match self {
+            ObstacleSpec::Plane { point, normal } => {
+                if !finite3(point) || !finite3(normal) {
+                    return Err("plane point and normal must be finite".into());
+                }
+                if v3(*normal).norm() < 1e-12 {
+                    return Err("plane normal must not be zero".into());
+                }
+            }
+            ObstacleSpec::Sphere { center, radius } => {
+                if !finite3(center) || !radius.is_finite() || *radius <= 0.0 {
+                    return Err("sphere needs a finite center and a radius > 0".into());
+                }
+            }
+            ObstacleSpec::Box { min, max } | ObstacleSpec::Domain { min, max } => {
+                if !finite3(min) || !finite3(max) {
+                    return Err("box corners must be finite".into());
+                }
+                if (0..3).any(|k| min[k] >= max[k]) {
+                    return Err("box min must be smaller than max on every axis".into());
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The SDFs of this obstacle (a domain box gives its six walls, each mirrored separately).
+    pub fn build(&self) -> Vec<Arc<dyn Sdf>> {
+        match self {
+            ObstacleSpec::Plane { point, normal } => {
+                vec![Arc::new(Plane::new(v3(*point), v3(*normal)))]
+            }
+            ObstacleSpec::Sphere { center, radius } => vec![Arc::new(SphereSolid {
+                center: v3(*center),
+                radius: *radius,
+            })],
+            ObstacleSpec::Box { min, max } => vec![Arc::new(BoxSolid {
+                min: v3(*min),
+                max: v3(*max),
+            })],
+            ObstacleSpec::Domain { min, max } => {
+                let mut v: Vec<Arc<dyn Sdf>> = Vec::new();
+                for k in 0..3 {
+                    let mut n = Vec3::zeros();
+                    n[k] = 1.0;
+                    v.push(Arc::new(Plane::new(v3(*min), n)));
+                    v.push(Arc::new(Plane::new(v3(*max), -n)));
+                }
+                v
+            }
+        }
+    }
+}
+
+/// Half-space solid behind a plane.
+#[derive(Clone, Debug)]
+pub struct Plane {
+    point: Vec3,
+    normal: Vec3,
+}
+
+impl Plane {
+    /// `normal` points into the free space (it is normalized here).
+    pub fn new(point: Vec3, normal: Vec3) -> Plane {
+        Plane {
+            point,
+            normal: normal.normalize(),
+        }
+    }
+}
+
+impl Sdf for Plane {
+    fn eval(&self, p: &Vec3) -> (f32, Vec3) {
+        ((p - self.point).dot(&self.normal), self.normal)
+    }
+}
+
+/// Solid sphere.
+#[derive(Clone, Debug)]
+pub struct SphereSolid {
+    pub center: Vec3,
+    pub radius: f32,
+}
+
+impl Sdf for SphereSolid {
+    fn eval(&self, p: &Vec3) -> (f32, Vec3) {
+        let d = p - self.center;
+        let n = d.norm();
+        let g = if n > 1e-20 { d / n } else { Vec3::y() };
+        (n - self.radius, g)
+    }
+}
+
+/// Solid axis-aligned box.
+#[derive(Clone, Debug)]
+pub struct BoxSolid {
+    pub min: Vec3,
+    pub max: Vec3,
+}
+
+impl Sdf for BoxSolid {
+    fn eval(&self, p: &Vec3) -> (f32, Vec3) {
+        let c = (self.min + self.max) * 0.5;
+        let h = (self.max - self.min) * 0.5;
+        let q = (p - c).abs() - h;
+        let sign = Vec3::new(
+            (p.x - c.x).signum(),
+            (p.y - c.y).signum(),
+            (p.z - c.z).signum(),
+        );
+        let outside = q.map(|v| v.max(0.0));
+        let on = outside.norm();
+        if on > 0.0 {
+            let g = outside.component_mul(&sign) / on;
+            (on, g)
+        } else {
+            // Inside: distance to the nearest face.
+            let (mut k, mut best) = (0, q.x);
+            for (i, &v) in q.iter().enumerate() {
+                if v > best {
+                    best = v;
+                    k = i;
+                }
+            }
+            let mut g = Vec3::zeros();
+            g[k] = sign[k];
+            (best, g)
+        }
+    }
+}
+
+/// A dense signed distance grid (trilinear samples, central-difference gradient). Outside the
+/// grid the solid is considered absent (large positive distance).
+#[derive(Clone, Debug)]
+pub struct GridSdf {
+    origin: Vec3,
+    voxel: f32,
+    dims: [usize; 3],
+    values: Vec<f32>,
+}
+
+impl GridSdf {
+    /// `values[x + dims[0]*(y + dims[1]*z)]` sampled at `origin + voxel*(x,y,z)`.
+    pub fn new(origin: Vec3, voxel: f32, dims: [usize; 3], values: Vec<f32>) -> Result<GridSdf, String> {
+        if !(voxel.is_finite() && voxel > 0.0) {
+            return Err(format!("SDF voxel size must be > 0, got {voxel}"));
+        }
+        if origin.iter().any(|v| !v.is_finite()) {
+            return Err("SDF origin must be finite".into());
+        }
+        if dims.iter().any(|&d| d < 2) {
+            return Err("SDF grid needs at least 2 samples per axis".into());
+        }
+        let n = dims[0]
+            .checked_mul(dims[1])
+            .and_then(|v| v.checked_mul(dims[2]))
+            .ok_or("SDF grid dimensions overflow")?;
+        if values.len() != n {
+            return Err(format!("SDF grid has {} values, dims need {n}", values.len()));
+        }
+        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+            return Err(format!("SDF value {i} is not finite"));
+        }
+        Ok(GridSdf {
+            origin,
+            voxel,
+            dims,
+            values,
+        })
+    }
+
+    fn at(&self, x: usize, y: usize, z: usize) -> f32 {
+        self.values[x + self.dims[0] * (y + self.dims[1] * z)]
+    }
+
+    fn sample(&self, p: &Vec3) -> Option<f32> {
+        let g = (p - self.origin) / self.voxel;
+        let mut i = [0usize; 3];
+        let mut f = [0f32; 3];
+        for k in 0..3 {
+            let max = (self.dims[k] - 1) as f32;
+            if !(g[k] >= 0.0 && g[k] <= max) {
+                return None;
+            }
+            let fl = g[k].floor().min(max - 1.0);
+            i[k] = fl as usize;
+            f[k] = g[k] - fl;
+        }
+        let mut v = 0.0;
+        for dz in 0..2 {
+            for dy in 0..2 {
+                for dx in 0..2 {
+                    let w = (if dx == 1 { f[0] } else { 1.0 - f[0] })
+                        * (if dy == 1 { f[1] } else { 1.0 - f[1] })
+                        * (if dz == 1 { f[2] } else { 1.0 - f[2] });
+                    v += w * self.at(i[0] + dx, i[1] + dy, i[2] + dz);
+                }
+            }
+        }
+        Some(v)
+    }
+}
+
+impl Sdf for GridSdf {
+    fn eval(&self, p: &Vec3) -> (f32, Vec3) {
+        let Some(s) = self.sample(p) else {
+            return (f32::MAX, Vec3::y());
+        };
+        let h = self.voxel * 0.5;
+        let mut g = Vec3::zeros();
+        for k in 0..3 {
+            let mut a = *p;
+            let mut b = *p;
+            a[k] += h;
+            b[k] -= h;
+            let sa = self.sample(&a).unwrap_or(s);
+            let sb = self.sample(&b).unwrap_or(s);
+            g[k] = sa - sb;
+        }
+        let n = g.norm();
+        let g = if n > 1e-20 { g / n } else { Vec3::y() };
+        (s, g)
+    }
+}
+
+/// The set of obstacles active for a frame.
+#[derive(Default, Clone)]
+pub struct Obstacles {
+    pub sdfs: Vec<Arc<dyn Sdf>>,
+}
+
+impl Obstacles {
+    /// From parameter-file specs.
+    pub fn from_specs(specs: &[ObstacleSpec]) -> Obstacles {
+        Obstacles {
+            sdfs: specs.iter().flat_map(|s| s.build()).collect(),
+        }
+    }
+
+    /// True when there is no obstacle.
+    pub fn is_empty(&self) -> bool {
+        self.sdfs.is_empty()
+    }
+
+    /// Smallest signed distance over all obstacles (`f32::MAX` with none).
+    pub fn min_distance(&self, p: &Vec3) -> f32 {
+        self.sdfs
+            .iter()
+            .map(|s| s.eval(p).0)
+            .fold(f32::MAX, f32::min)
+    }
+
+    /// Ghosts of the given points within `radius` of each obstacle: (source index,
+    /// mirrored position, mirrored normal). Order: obstacle by obstacle, source order.
+    pub fn ghosts(&self, pos: &[Vec3], nrm: &[Vec3], radius: f32) -> Vec<(u32, Vec3, Vec3)> {
+        let mut out = Vec::new();
+        for sdf in &self.sdfs {
+            for (i, p) in pos.iter().enumerate() {
+                let (s, g) = sdf.eval(p);
+                if s >= 0.0 && s < radius {
+                    let gp = p - g * (2.0 * s);
+                    let n = nrm[i];
+                    let gn = n - g * (2.0 * n.dot(&g));
+                    out.push((i as u32, gp, gn));
+                }
+            }
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plane_sphere_box_signs() {
+        let p = Plane::new(Vec3::zeros(), Vec3::new(0.0, 2.0, 0.0));
+        assert_eq!(p.eval(&Vec3::new(1.0, 0.5, 3.0)).0, 0.5);
+        let s = SphereSolid {
+            center: Vec3::zeros(),
+            radius: 1.0,
+        };
+        assert!((s.eval(&Vec3::new(2.0, 0.0, 0.0)).0 - 1.0).abs() < 1e-6);
+        assert!(s.eval(&Vec3::new(0.5, 0.0, 0.0)).0 < 0.0);
+        let b = BoxSolid {
+            min: Vec3::repeat(-1.0),
+            max: Vec3::repeat(1.0),
+        };
+        let (d, g) = b.eval(&Vec3::new(3.0, 0.0, 0.0));
+        assert!((d - 2.0).abs() < 1e-6 && (g - Vec3::x()).norm() < 1e-6);
+        let (d, g) = b.eval(&Vec3::new(0.0, 0.8, 0.0));
+        assert!((d + 0.2).abs() < 1e-6 && (g - Vec3::y()).norm() < 1e-6);
+    }
+
+    #[test]
+    fn domain_walls_and_ghosts() {
+        let o = Obstacles::from_specs(&[ObstacleSpec::Domain {
+            min: [0.0; 3],
+            max: [1.0; 3],
+        }]);
+        assert_eq!(o.sdfs.len(), 6);
+        assert!((o.min_distance(&Vec3::new(0.1, 0.5, 0.5)) - 0.1).abs() < 1e-6);
+        let g = o.ghosts(&[Vec3::new(0.1, 0.5, 0.5)], &[Vec3::new(-1.0, 0.0, 0.0)], 0.2);
+        assert_eq!(g.len(), 1);
+        assert!((g[0].1 - Vec3::new(-0.1, 0.5, 0.5)).norm() < 1e-6);
+        assert!((g[0].2 - Vec3::new(1.0, 0.0, 0.0)).norm() < 1e-6);
+    }
+
+    #[test]
+    fn grid_sdf_matches_plane() {
+        let dims = [8, 8, 8];
+        let mut vals = Vec::new();
+        for _z in 0..8 {
+            for y in 0..8 {
+                for _x in 0..8 {
+                    vals.push(y as f32 * 0.1 - 0.3);
+                }
+            }
+        }
+        let g = GridSdf::new(Vec3::zeros(), 0.1, dims, vals).unwrap();
+        let (d, n) = g.eval(&Vec3::new(0.35, 0.42, 0.31));
+        assert!((d - 0.12).abs() < 1e-5, "{d}");
+        assert!((n - Vec3::y()).norm() < 1e-4);
+        assert_eq!(g.eval(&Vec3::new(5.0, 0.0, 0.0)).0, f32::MAX);
+        assert!(GridSdf::new(Vec3::zeros(), 0.1, dims, vec![0.0; 3]).is_err());
+    }
+}

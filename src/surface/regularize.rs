@@ -1,0 +1,152 @@
+//! Regularization (§3.4): along the normal (eqs 10–11) and along the tangents (eq 12).
+//!
+//! Normal step: for each neighbour j (λc), `n*_j` is `n_j` projected onto the plane spanned by
+//! `n_i` and `x_j − x_i`; the circle through both points orthogonal to both normals gives the
+//! offset `−n_i ((n_i + n*_j)·(x_i − x_j)) / (n_i·(n_i + n*_j))` (the sign the extracted
+//! paper lost; the full offset, scaled by `normal_strength` = 0.75 as the reference does).
+//! Back-facing pairs are skipped. On a sphere every offset vanishes; noise is smoothed out.
+//!
+//! Tangent step: `x_i += tangent_strength·λf Σ_j W_i^{λf}(x_j) T_i(x_i − x_j)`, pushing
+//! points away from their neighbours within the tangent plane.
+//!
+//! Both displacements are computed from the same positions and applied together.
+
+use super::Cloud;
+use crate::kernel::WeightSet;
+use crate::params::Resolved;
+use crate::Vec3;
+use rayon::prelude::*;
+
+/// Unit tangential part of `v` w.r.t. unit `n` (zero when `v` is (nearly) normal or zero).
+#[inline]
+pub fn tangential_unit(v: &Vec3, n: &Vec3) -> Vec3 {
+    let t = v - n * v.dot(n);
+    let len = t.norm();
+    if len > 1e-12 {
+        t / len
+    } else {
+        Vec3::zeros()
+    }
+}
+
+/// `Σ_j W_i(x_j) T_i(x_i − x_j)` over the tangent cloud (front-facing neighbours).
+pub fn tangent_push(cloud: &Cloud, p: &Vec3, n: &Vec3, ws: &mut WeightSet) -> Vec3 {
+    cloud.weights(p, ws, |j| cloud.nrm[j as usize].dot(n) > 0.0);
+    let mut acc = Vec3::zeros();
+    for (j, w) in ws.normalized() {
+        acc += tangential_unit(&(p - cloud.pos[j as usize]), n) * w;
+    }
+    acc
+}
+
+/// Normal-regularization offset of point `p` (normal `n`) over the λc cloud.
+pub fn normal_offset(cloud: &Cloud, p: &Vec3, n: &Vec3, ws: &mut WeightSet) -> Vec3 {
+    ws.clear();
+    let delta = cloud.radius;
+    // Offsets are computed while gathering, kept in step with the weight entries.
+    let mut offs: Vec<f32> = Vec::new();
+    cloud.grid.for_each_within(p, delta, |j, d2| {
+        let xj = cloud.pos[j as usize];
+        let nj = cloud.nrm[j as usize];
+        let dir = xj - p;
+        let m = n.cross(&dir);
+        let ml = m.norm();
+        let nstar = if ml > 1e-12 {
+            let mh = m / ml;
+            let v = nj - mh * nj.dot(&mh);
+            let l = v.norm();
+            if l < 1e-12 {
+                return;
+            }
+            v / l
+        } else {
+            nj
+        };
+        let denom = 1.0 + n.dot(&nstar);
+        if n.dot(&nstar) < 0.0 || denom < 1e-6 {
+            return;
+        }
+        let before = ws.len();
+        ws.push(j, crate::kernel::tri(d2.sqrt(), delta), cloud.rho[j as usize]);
+        if ws.len() > before {
+            // proj_ij = −n_i ((n_i + n*_j)·(x_i − x_j)) / (n_i·(n_i + n*_j)), as a scalar along n_i.
+            offs.push((n + nstar).dot(&dir) / denom);
+        }
+    });
+    let mut acc = 0.0f32;
+    for ((_, w), o) in ws.normalized().zip(offs.iter()) {
+        acc += w * o;
+    }
+    n * acc
+}
+
+/// One regularization pass: returns the new positions.
+pub fn regularize(
+    x: &[Vec3],
+    n: &[Vec3],
+    normal_cloud: &Cloud,
+    tangent_cloud: &Cloud,
+    p: &Resolved,
+) -> Vec<Vec3> {
+    let ns = p.normal_strength;
+    let ts = p.tangent_strength * p.lambda_f;
+    x.par_iter()
+        .zip(n.par_iter())
+        .map_init(WeightSet::default, |ws, (xi, ni)| {
+            if ni.norm_squared() < 0.5 {
+                return *xi;
+            }
+            let dn = normal_offset(normal_cloud, xi, ni, ws) * ns;
+            let dt = tangent_push(tangent_cloud, xi, ni, ws) * ts;
+            xi + dn + dt
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::surface::obstacles::Obstacles;
+    use crate::surface::tangent_frame;
+
+    #[test]
+    fn sphere_is_a_fixed_point_of_the_normal_step() {
+        let pts = crate::surface::init::fibonacci_sphere(3000, 0.0);
+        let nrm = pts.clone();
+        let cloud = Cloud::build(&pts, &nrm, None, &Obstacles::default(), 0.3);
+        let mut ws = WeightSet::default();
+        for i in (0..pts.len()).step_by(97) {
+            let o = normal_offset(&cloud, &pts[i], &nrm[i], &mut ws);
+            assert!(o.norm() < 1e-4, "offset {o:?}");
+        }
+    }
+
+    #[test]
+    fn bump_is_smoothed_toward_the_plane() {
+        let mut x = Vec::new();
+        for i in -10..=10 {
+            for j in -10..=10 {
+                x.push(Vec3::new(i as f32 * 0.1, 0.0, j as f32 * 0.1));
+            }
+        }
+        let c = x.len() / 2;
+        x[c].y = 0.05;
+        let n = vec![Vec3::y(); x.len()];
+        let cloud = Cloud::build(&x, &n, None, &Obstacles::default(), 0.35);
+        let mut ws = WeightSet::default();
+        let o = normal_offset(&cloud, &x[c], &n[c], &mut ws);
+        assert!(o.y < 0.0 && o.y > -0.05, "{o:?}");
+        let (t1, _) = tangent_frame(&Vec3::y());
+        assert!(t1.dot(&Vec3::y()).abs() < 1e-6);
+    }
+
+    #[test]
+    fn tangent_push_points_away_from_a_close_neighbour() {
+        let x = vec![Vec3::zeros(), Vec3::new(0.05, 0.0, 0.0)];
+        let n = vec![Vec3::y(); 2];
+        let cloud = Cloud::build(&x, &n, None, &Obstacles::default(), 0.1);
+        let mut ws = WeightSet::default();
+        let t = tangent_push(&cloud, &x[0], &n[0], &mut ws);
+        assert!(t.x < 0.0 && t.y.abs() < 1e-7);
+    }
+}

@@ -1,0 +1,215 @@
+//! Insertion and deletion (§3.4, Figure 4), deterministic.
+//!
+//! Deletion: of any pair closer than `delete_distance` (¾λf) the newer point (larger id) goes.
+//! The points are always stored in increasing id order, so one sequential pass in storage
+//! order, over neighbour lists computed in parallel, resolves chains deterministically.
+//!
+//! Insertion: each point probes `insert_distance` (λf) along its tangential repulsion
+//! direction; if nothing lies within λf of the probe, a point is born there. Candidates are
+//! accepted sequentially in parent order (so two parents never insert on top of each other).
+//! New points inherit `d`, `v`, `a` and the mask by triangular-weighted interpolation over
+//! 2λf — the reference implementation interpolates over λf, where by construction no old
+//! point exists, so its new points always start with zero wave state.
+
+use super::regularize::tangent_push;
+use super::{tangent_frame, Cloud, SurfacePoints};
+use crate::grid::Grid;
+use crate::kernel::{tri, WeightSet};
+use crate::surface::obstacles::Obstacles;
+use crate::Vec3;
+use rayon::prelude::*;
+use rustc_hash::FxHashMap;
+
+/// Flags which points survive the thinning (`keep[i]`).
+pub fn thin(x: &[Vec3], id: &[u64], delete_distance: f32) -> Vec<bool> {
+    debug_assert!(id.windows(2).all(|w| w[0] < w[1]), "points must be stored by id");
+    let grid = Grid::build(x, delete_distance);
+    let older: Vec<Vec<u32>> = x
+        .par_iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let mut v = Vec::new();
+            grid.for_each_within(p, delete_distance, |j, _| {
+                if (j as usize) < i {
+                    v.push(j);
+                }
+            });
+            v
+        })
+        .collect();
+    let mut keep = vec![true; x.len()];
+    for i in 0..x.len() {
+        if older[i].iter().any(|&j| keep[j as usize]) {
+            keep[i] = false;
+        }
+    }
+    keep
+}
+
+/// A point to be born.
+#[derive(Clone, Debug)]
+pub struct Birth {
+    pub x: Vec3,
+    pub n: Vec3,
+    pub d: f32,
+    pub v: f32,
+    pub a: f32,
+    pub mask: f32,
+}
+
+fn cell(p: &Vec3, inv: f32) -> [i32; 3] {
+    [
+        (p.x * inv).floor() as i32,
+        (p.y * inv).floor() as i32,
+        (p.z * inv).floor() as i32,
+    ]
+}
+
+/// Insertion candidates, accepted deterministically. `cloud` is the λf cloud (with ghosts)
+/// of the current points.
+pub fn births(
+    pts: &SurfacePoints,
+    cloud: &Cloud,
+    insert_distance: f32,
+    interp_radius: f32,
+    obstacles: &Obstacles,
+) -> Vec<Birth> {
+    let probe_r = insert_distance * (1.0 - 1e-3);
+    let cands: Vec<Option<(Vec3, u32)>> = pts
+        .x
+        .par_iter()
+        .zip(pts.n.par_iter())
+        .enumerate()
+        .map_init(WeightSet::default, |ws, (i, (xi, ni))| {
+            if ni.norm_squared() < 0.5 {
+                return None;
+            }
+            let push = tangent_push(cloud, xi, ni, ws);
+            let len = push.norm();
+            let dir = if len > 1e-4 {
+                push / len
+            } else if ws.len() <= 1 {
+                // Alone within λf: grow in any tangent direction.
+                tangent_frame(ni).0
+            } else {
+                return None;
+            };
+            let c = xi + dir * insert_distance;
+            if cloud.grid.any_within(&c, probe_r) || obstacles.min_distance(&c) <= 0.0 {
+                return None;
+            }
+            Some((c, i as u32))
+        })
+        .collect();
+    // Sequential acceptance against the already accepted births.
+    let inv = 1.0 / insert_distance;
+    let mut accepted: FxHashMap<[i32; 3], Vec<Vec3>> = FxHashMap::default();
+    let mut chosen: Vec<(Vec3, u32)> = Vec::new();
+    for (c, parent) in cands.into_iter().flatten() {
+        let k = cell(&c, inv);
+        let mut clash = false;
+        'outer: for dz in -1..=1 {
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    if let Some(v) = accepted.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
+                        if v.iter().any(|q| (q - c).norm_squared() < probe_r * probe_r) {
+                            clash = true;
+                            break 'outer;
+                        }
+                    }
+                }
+            }
+        }
+        if !clash {
+            accepted.entry(k).or_default().push(c);
+            chosen.push((c, parent));
+        }
+    }
+    // Wave state by interpolation over the old points within `interp_radius`.
+    let grid = Grid::build(&pts.x, interp_radius);
+    chosen
+        .par_iter()
+        .map(|(c, parent)| {
+            let mut sw = 0.0f32;
+            let (mut d, mut v, mut a, mut m) = (0.0f32, 0.0f32, 0.0f32, 0.0f32);
+            let np = pts.n[*parent as usize];
+            grid.for_each_within(c, interp_radius, |j, d2| {
+                let j = j as usize;
+                if pts.n[j].dot(&np) <= 0.0 {
+                    return;
+                }
+                let w = tri(d2.sqrt(), interp_radius);
+                sw += w;
+                d += w * pts.d[j];
+                v += w * pts.v[j];
+                a += w * pts.a[j];
+                m += w * pts.mask[j];
+            });
+            let p = *parent as usize;
+            let (d, v, a, m) = if sw > 0.0 {
+                (d / sw, v / sw, a / sw, m / sw)
+            } else {
+                (pts.d[p], pts.v[p], pts.a[p], pts.mask[p])
+            };
+            Birth {
+                x: *c,
+                n: np,
+                d,
+                v,
+                a,
+                mask: m,
+            }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn thinning_keeps_the_older_point_of_each_close_pair() {
+        let x = vec![
+            Vec3::zeros(),
+            Vec3::new(0.1, 0.0, 0.0),
+            Vec3::new(0.2, 0.0, 0.0),
+            Vec3::new(1.0, 0.0, 0.0),
+        ];
+        let keep = thin(&x, &[1, 2, 3, 4], 0.15);
+        // 1 is too close to 0 (older) and goes; 2 is then only close to 1, which is gone.
+        assert_eq!(keep, vec![true, false, true, true]);
+    }
+
+    #[test]
+    fn insertion_fills_a_hole_and_inherits_waves() {
+        let mut pts = SurfacePoints::default();
+        let mut id = 0;
+        for i in -6..=6 {
+            for j in -6..=6 {
+                if (i as i32).abs() <= 1 && (j as i32).abs() <= 1 && !(i == -1 && j == 0) {
+                    continue; // a hole, one point of its rim kept
+                }
+                pts.push(Vec3::new(i as f32 * 0.1, 0.0, j as f32 * 0.1), Vec3::y(), 0.01, 0.0, 0.02, 1.0, id);
+                id += 1;
+            }
+        }
+        let cloud = Cloud::build(&pts.x, &pts.n, None, &Obstacles::default(), 0.1);
+        let b = births(&pts, &cloud, 0.1, 0.2, &Obstacles::default());
+        // Births happen in the hole and outside the patch's open rim, nowhere else.
+        let in_hole: Vec<&Birth> = b.iter().filter(|nb| nb.x.x.abs() <= 0.2 && nb.x.z.abs() <= 0.2).collect();
+        assert!(!in_hole.is_empty());
+        for nb in &b {
+            let inside_patch = nb.x.x.abs() < 0.55 && nb.x.z.abs() < 0.55;
+            assert!(!inside_patch || in_hole.iter().any(|h| h.x == nb.x), "{:?}", nb.x);
+        }
+        for nb in &in_hole {
+            assert!((nb.d - 0.01).abs() < 1e-6 && (nb.a - 0.02).abs() < 1e-6);
+        }
+        // Accepted births never overlap.
+        for i in 0..b.len() {
+            for j in 0..i {
+                assert!((b[i].x - b[j].x).norm() >= 0.0999);
+            }
+        }
+    }
+}

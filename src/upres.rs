@@ -1,0 +1,406 @@
+//! The per-frame pipeline and the state it keeps between frames.
+//!
+//! coarse particles in → surface points advected, constrained, regularized → waves seeded and
+//! evolved → displaced points out. Everything that persists between frames lives in
+//! [`State`], which serializes to a versioned binary file (see [`crate::state`]).
+
+use crate::error::{Result, UpresError};
+use crate::frame::{CoarseFrame, SurfaceFrame};
+use crate::params::{Params, Resolved};
+use crate::surface::advect::{self, Correspondence};
+use crate::surface::band::{project_all, CoarseField};
+use crate::surface::normals::compute_normals;
+use crate::surface::obstacles::{Obstacles, Sdf};
+use crate::surface::regularize::regularize;
+use crate::surface::resample::{births, thin};
+use crate::surface::{init, representatives, Cloud, SurfacePoints};
+use crate::waves::curvature::{curvature, smooth_abs};
+use crate::waves::laplacian::Laplacian;
+use crate::waves::{evolve, substeps};
+use crate::Vec3;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// What persists between frames.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct State {
+    /// Frames processed so far.
+    pub frames_done: u64,
+    /// Simulation time (seconds) at the end of the last processed frame.
+    pub time: f64,
+    /// Next fresh point id.
+    pub next_id: u64,
+    /// The surface points with their wave state.
+    pub points: SurfacePoints,
+    /// The previous coarse frame (positions, velocities, ids), for advection.
+    pub prev: Option<CoarseFrame>,
+}
+
+/// Per-stage wall-clock seconds of the last frame (Table 1 layout) and counts.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct FrameStats {
+    pub advection: f64,
+    pub regularization: f64,
+    pub curvature: f64,
+    pub laplacian: f64,
+    pub waves: f64,
+    pub total: f64,
+    pub iterations: u32,
+    pub substeps: u32,
+    pub surface_points: usize,
+    pub coarse_particles: usize,
+    pub laplacian_nnz: usize,
+    pub correspondence: Option<Correspondence>,
+    pub initialized: bool,
+}
+
+/// The up-res engine: parameters, obstacles and the state between frames.
+pub struct Engine {
+    params: Params,
+    res: Resolved,
+    static_obstacles: Vec<Arc<dyn Sdf>>,
+    frame_obstacles: Vec<Arc<dyn Sdf>>,
+    state: State,
+    stats: FrameStats,
+}
+
+/// Largest coordinate magnitude accepted, in units of λf (keeps grid cell indices in range).
+const MAX_EXTENT_IN_LAMBDA_F: f32 = 1.0e8;
+
+impl Engine {
+    /// A fresh engine (validates the parameters).
+    pub fn new(params: Params) -> Result<Engine> {
+        let res = params.resolve()?;
+        let static_obstacles = Obstacles::from_specs(&params.obstacles).sdfs;
+        Ok(Engine {
+            params,
+            res,
+            static_obstacles,
+            frame_obstacles: Vec::new(),
+            state: State::default(),
+            stats: FrameStats::default(),
+        })
+    }
+
+    /// An engine continuing from a saved state.
+    pub fn with_state(params: Params, state: State) -> Result<Engine> {
+        let mut e = Engine::new(params)?;
+        e.state = state;
+        Ok(e)
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &Params {
+        &self.params
+    }
+
+    /// The resolved (absolute) parameters.
+    pub fn resolved(&self) -> &Resolved {
+        &self.res
+    }
+
+    /// The state between frames.
+    pub fn state(&self) -> &State {
+        &self.state
+    }
+
+    /// Statistics of the last frame.
+    pub fn stats(&self) -> &FrameStats {
+        &self.stats
+    }
+
+    /// Replaces the colliders used for the next frames (in addition to the parameter file's
+    /// static obstacles): e.g. a per-frame VDB collider.
+    pub fn set_colliders(&mut self, colliders: Vec<Arc<dyn Sdf>>) {
+        self.frame_obstacles = colliders;
+    }
+
+    /// Processes one coarse frame with the parameters' frame time.
+    pub fn step(&mut self, frame: &CoarseFrame) -> Result<SurfaceFrame> {
+        let dt = self.res.frame_time;
+        self.step_dt(frame, dt)
+    }
+
+    /// Processes one coarse frame that lies `dt` seconds after the previous one.
+    pub fn step_dt(&mut self, frame: &CoarseFrame, dt: f32) -> Result<SurfaceFrame> {
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(UpresError::InvalidInput(format!(
+                "frame time must be a positive number of seconds, got {dt}"
+            )));
+        }
+        validate_frame(frame, &self.res)?;
+        let t_start = Instant::now();
+        let obst = Obstacles {
+            sdfs: self
+                .static_obstacles
+                .iter()
+                .chain(self.frame_obstacles.iter())
+                .cloned()
+                .collect(),
+        };
+        let p = self.res.clone();
+        let mut stats = FrameStats {
+            coarse_particles: frame.len(),
+            ..Default::default()
+        };
+
+        let mut field = CoarseField::new(frame.positions.clone(), &p);
+        let t0 = Instant::now();
+        let pts = &mut self.state.points;
+        let iterations;
+        let reinit = pts.is_empty();
+        if reinit {
+            let samples = init::sample_surface(&field, &p, &obst);
+            *pts = SurfacePoints::default();
+            for (x, n) in samples {
+                let id = self.state.next_id;
+                self.state.next_id += 1;
+                pts.push(x, n, 0.0, 0.0, 0.0, 1.0, id);
+            }
+            iterations = if self.state.frames_done == 0 {
+                p.iterations_first
+            } else {
+                // Re-seeding after the surface vanished: converge like a first frame.
+                p.iterations_first
+            };
+            stats.initialized = true;
+        } else {
+            let prev = self.state.prev.as_ref().ok_or_else(|| {
+                UpresError::State("surface points without a previous coarse frame".into())
+            })?;
+            let motion = advect::correspond(prev, frame, dt);
+            if motion.method == Correspondence::None {
+                log::warn!(
+                    "coarse particles cannot be matched to the previous frame (no ids, no velocities, {} vs {} particles): the surface follows the band constraint only",
+                    prev.len(),
+                    frame.len()
+                );
+            }
+            stats.correspondence = Some(motion.method);
+            let keep = advect::advect(&mut pts.x, &motion, p.advection_radius);
+            pts.retain(&keep);
+            iterations = p.iterations;
+        }
+        stats.advection = t0.elapsed().as_secs_f64();
+
+        let t1 = Instant::now();
+        field.prepare(&pts.x);
+        let next_id = &mut self.state.next_id;
+        let reps = maintain(pts, &field, &obst, &p, iterations, next_id);
+        stats.iterations = iterations;
+        stats.regularization = t1.elapsed().as_secs_f64();
+
+        let t2 = Instant::now();
+        let curv_cloud = Cloud::build(&pts.x, &pts.n, reps.as_deref(), &obst, p.curvature_radius);
+        pts.c = curvature(&pts.x, &pts.n, &curv_cloud);
+        let seeding_curv = if p.curvature_smoothing {
+            smooth_abs(&pts.x, &pts.n, &pts.c, &curv_cloud)
+        } else {
+            pts.c.iter().map(|c| c.abs()).collect()
+        };
+        drop(curv_cloud);
+        pts.mask = match &frame.mask {
+            Some(m) => advect::interpolate(&pts.x, &frame.positions, m, p.advection_radius),
+            None => vec![1.0; pts.len()],
+        };
+        stats.curvature = t2.elapsed().as_secs_f64();
+
+        let t3 = Instant::now();
+        let lap_cloud = Cloud::build(&pts.x, &pts.n, None, &obst, p.laplacian_radius);
+        let lap = Laplacian::build(&pts.x, &pts.n, &lap_cloud);
+        drop(lap_cloud);
+        stats.laplacian = t3.elapsed().as_secs_f64();
+        stats.laplacian_nnz = lap.nnz();
+
+        let t4 = Instant::now();
+        stats.substeps = if pts.is_empty() { 0 } else { substeps(&p, dt, &lap) };
+        evolve(pts, &lap, &seeding_curv, &p, self.state.time, dt);
+        stats.waves = t4.elapsed().as_secs_f64();
+
+        self.state.time += dt as f64;
+        self.state.frames_done += 1;
+        self.state.prev = Some(CoarseFrame {
+            positions: frame.positions.clone(),
+            velocities: frame.velocities.clone(),
+            ids: frame.ids.clone(),
+            mask: None,
+        });
+        stats.surface_points = pts.len();
+        stats.total = t_start.elapsed().as_secs_f64();
+        self.stats = stats;
+        Ok(output(&self.state.points))
+    }
+
+    /// The current surface as an output frame (what the last `step` returned).
+    pub fn surface(&self) -> SurfaceFrame {
+        output(&self.state.points)
+    }
+}
+
+fn output(pts: &SurfacePoints) -> SurfaceFrame {
+    SurfaceFrame {
+        positions: pts
+            .x
+            .iter()
+            .zip(&pts.n)
+            .zip(&pts.d)
+            .map(|((x, n), d)| x + n * *d)
+            .collect(),
+        rest: pts.x.clone(),
+        normals: pts.n.clone(),
+        wave: pts.d.clone(),
+        curvature: pts.c.clone(),
+        amp: pts.a.iter().zip(&pts.mask).map(|(a, m)| a * m).collect(),
+        ids: pts.id.clone(),
+    }
+}
+
+/// Checks a coarse frame: non-empty, finite, consistent lengths, unique ids.
+pub fn validate_frame(frame: &CoarseFrame, p: &Resolved) -> Result<()> {
+    let n = frame.len();
+    if n == 0 {
+        return Err(UpresError::InvalidInput("the frame has no particles".into()));
+    }
+    let limit = MAX_EXTENT_IN_LAMBDA_F * p.lambda_f;
+    for (k, x) in frame.positions.iter().enumerate() {
+        if !x.iter().all(|v| v.is_finite()) {
+            return Err(UpresError::InvalidInput(format!(
+                "particle {k} has a non-finite position ({}, {}, {})",
+                x.x, x.y, x.z
+            )));
+        }
+        if x.iter().any(|v| v.abs() > limit) {
+            return Err(UpresError::InvalidInput(format!(
+                "particle {k} lies implausibly far from the origin ({}, {}, {}) for λf = {}",
+                x.x, x.y, x.z, p.lambda_f
+            )));
+        }
+    }
+    if let Some(v) = &frame.velocities {
+        if v.len() != n {
+            return Err(UpresError::InvalidInput(format!(
+                "{} velocities for {n} particles",
+                v.len()
+            )));
+        }
+        if let Some(k) = v.iter().position(|v| !v.iter().all(|c| c.is_finite())) {
+            return Err(UpresError::InvalidInput(format!(
+                "particle {k} has a non-finite velocity"
+            )));
+        }
+    }
+    if let Some(ids) = &frame.ids {
+        if ids.len() != n {
+            return Err(UpresError::InvalidInput(format!(
+                "{} ids for {n} particles",
+                ids.len()
+            )));
+        }
+        let mut sorted: Vec<(i64, usize)> = ids.iter().copied().zip(0..).collect();
+        sorted.sort_unstable();
+        if let Some(w) = sorted.windows(2).find(|w| w[0].0 == w[1].0) {
+            return Err(UpresError::InvalidInput(format!(
+                "duplicate particle id {} (particles {} and {})",
+                w[0].0, w[0].1, w[1].1
+            )));
+        }
+    }
+    if let Some(m) = &frame.mask {
+        if m.len() != n {
+            return Err(UpresError::InvalidInput(format!(
+                "{} mask values for {n} particles",
+                m.len()
+            )));
+        }
+        if let Some(k) = m.iter().position(|v| !v.is_finite()) {
+            return Err(UpresError::InvalidInput(format!(
+                "particle {k} has a non-finite mask value"
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// The maintenance loop (§3.3–3.4), `iterations` times. Returns the final representatives.
+fn maintain(
+    pts: &mut SurfacePoints,
+    field: &CoarseField,
+    obst: &Obstacles,
+    p: &Resolved,
+    iterations: u32,
+    next_id: &mut u64,
+) -> Option<Vec<u32>> {
+    let (low, high) = (p.band_delete_low, p.band_delete_high);
+    let mut g = constrain(pts, field, obst, p);
+    for _ in 0..iterations {
+        if pts.is_empty() {
+            break;
+        }
+        let reps = representatives(&pts.x, &pts.id, p.representative_spacing, p.lambda_f);
+        pts.n = compute_normals(&pts.x, &g, reps.as_deref(), obst, p.normal_radius);
+        let normal_cloud = Cloud::build(&pts.x, &pts.n, reps.as_deref(), obst, p.normal_radius);
+        let tangent_cloud = Cloud::build(&pts.x, &pts.n, None, obst, p.tangent_radius);
+        pts.x = regularize(&pts.x, &pts.n, &normal_cloud, &tangent_cloud, p);
+        drop((normal_cloud, tangent_cloud));
+        g = constrain(pts, field, obst, p);
+
+        // Deletion where too dense, insertion where too sparse.
+        let keep = thin(&pts.x, &pts.id, p.delete_distance);
+        retain_with(pts, &mut g, &keep);
+        let cloud = Cloud::build(&pts.x, &pts.n, None, obst, p.insert_distance);
+        let born = births(pts, &cloud, p.insert_distance, p.laplacian_radius, obst);
+        drop(cloud);
+        for b in born {
+            let s = field.eval(&b.x);
+            if !s.phi.is_finite() || s.grad == Vec3::zeros() {
+                continue;
+            }
+            let x = field.project(&b.x, &s);
+            let s2 = field.eval(&x);
+            if !(s2.phi >= low && s2.phi <= high) || obst.min_distance(&x) <= 0.0 {
+                continue;
+            }
+            let id = *next_id;
+            *next_id += 1;
+            pts.push(x, b.n, b.d, b.v, b.a, b.mask, id);
+            g.push(if s2.grad != Vec3::zeros() { s2.grad } else { s.grad });
+        }
+    }
+    // Final normals for the output and the wave passes.
+    let reps = representatives(&pts.x, &pts.id, p.representative_spacing, p.lambda_f);
+    if !pts.is_empty() {
+        pts.n = compute_normals(&pts.x, &g, reps.as_deref(), obst, p.normal_radius);
+    }
+    reps
+}
+
+/// Band projection of all points, deleting those that stay outside the band or sit inside an
+/// obstacle; returns the band directions of the survivors.
+fn constrain(pts: &mut SurfacePoints, field: &CoarseField, obst: &Obstacles, p: &Resolved) -> Vec<Vec3> {
+    let mut pr = project_all(&mut pts.x, field, p.band_delete_low, p.band_delete_high);
+    if !obst.is_empty() {
+        for (k, x) in pr.keep.iter_mut().zip(&pts.x) {
+            if *k && obst.min_distance(x) <= 0.0 {
+                *k = false;
+            }
+        }
+    }
+    let mut g = pr.grad;
+    retain_with(pts, &mut g, &pr.keep);
+    g
+}
+
+fn retain_with(pts: &mut SurfacePoints, g: &mut Vec<Vec3>, keep: &[bool]) {
+    if keep.iter().all(|&k| k) {
+        return;
+    }
+    pts.retain(keep);
+    let mut k = 0;
+    for i in 0..g.len() {
+        if keep[i] {
+            g[k] = g[i];
+            k += 1;
+        }
+    }
+    g.truncate(k);
+}

@@ -1,0 +1,140 @@
+//! The flat Laplacian of eq 15 as a sparse linear operator.
+//!
+//! Neighbours within 2λf are projected onto the tangent plane of `i`; an affine function
+//! `P(u) = h_i + p·u` is fitted to `h` by weighted least squares, and
+//! `Δh_i = Σ_j W_j 4((h_j − P(u_j)) − (h_i − P(0)))/|u_j|²`.
+//! Because the fitted slope `p` is linear in the differences `h_j − h_i`, the whole operator
+//! is `Δh_i = Σ_j L_ij (h_j − h_i)`: the coefficients are computed once per frame (points do
+//! not move during the wave substeps) and each substep is one sparse product.
+//! Ghost neighbours map to their source point (they carry its wave value).
+
+use super::super::surface::{tangent_frame, Cloud};
+use crate::kernel::WeightSet;
+use crate::Vec3;
+use nalgebra::{Matrix2, Vector2};
+use rayon::prelude::*;
+
+/// Sparse coefficients of the Laplacian.
+#[derive(Clone, Debug, Default)]
+pub struct Laplacian {
+    offsets: Vec<u32>,
+    idx: Vec<u32>,
+    coef: Vec<f32>,
+}
+
+fn row(cloud: &Cloud, i: usize, xi: &Vec3, ni: &Vec3, ws: &mut WeightSet) -> Vec<(u32, f32)> {
+    let r = cloud.radius;
+    let min2 = (1e-4 * r) * (1e-4 * r);
+    let (t1, t2) = tangent_frame(ni);
+    cloud.weights(xi, ws, |j| {
+        let j = j as usize;
+        cloud.nrm[j].dot(ni) > 0.0 && !(j < cloud.n_real && cloud.src[j] as usize == i) && {
+            let d = cloud.pos[j] - xi;
+            let u = Vector2::new(d.dot(&t1), d.dot(&t2));
+            u.norm_squared() > min2
+        }
+    });
+    if ws.len() < 3 {
+        return Vec::new();
+    }
+    let inv_r = 1.0 / r;
+    let mut us: Vec<Vector2<f64>> = Vec::with_capacity(ws.len());
+    let mut m = Matrix2::<f64>::zeros();
+    let mut q = Vector2::<f64>::zeros();
+    let mut betas = Vec::with_capacity(ws.len());
+    let mut wts = Vec::with_capacity(ws.len());
+    for (j, w) in ws.normalized() {
+        let d = (cloud.pos[j as usize] - xi) * inv_r;
+        let u = Vector2::new(d.dot(&t1) as f64, d.dot(&t2) as f64);
+        let w = w as f64;
+        let beta = 4.0 * w / u.norm_squared();
+        m += u * u.transpose() * w;
+        q += u * beta;
+        us.push(u);
+        betas.push(beta);
+        wts.push(w);
+    }
+    // p = M⁻¹ Σ w u (h_j − h_i); L_ij = β_j − w_j uᵀ M⁻¹ Σ β u.
+    let corr = if m.determinant().abs() > 1e-10 {
+        m.try_inverse().map(|inv| inv * q)
+    } else {
+        None
+    };
+    let scale = inv_r as f64 * inv_r as f64;
+    ws.idx
+        .iter()
+        .enumerate()
+        .map(|(k, &j)| {
+            let mut l = betas[k];
+            if let Some(c) = &corr {
+                l -= wts[k] * us[k].dot(c);
+            }
+            (cloud.src[j as usize], (l * scale) as f32)
+        })
+        .collect()
+}
+
+impl Laplacian {
+    /// Builds the operator for points `x` with normals `n` over the 2λf cloud.
+    pub fn build(x: &[Vec3], n: &[Vec3], cloud: &Cloud) -> Laplacian {
+        let rows: Vec<Vec<(u32, f32)>> = x
+            .par_iter()
+            .zip(n.par_iter())
+            .enumerate()
+            .map_init(WeightSet::default, |ws, (i, (xi, ni))| row(cloud, i, xi, ni, ws))
+            .collect();
+        let mut lap = Laplacian {
+            offsets: Vec::with_capacity(x.len() + 1),
+            idx: Vec::new(),
+            coef: Vec::new(),
+        };
+        lap.offsets.push(0);
+        for r in rows {
+            for (j, c) in r {
+                lap.idx.push(j);
+                lap.coef.push(c);
+            }
+            lap.offsets.push(lap.idx.len() as u32);
+        }
+        lap
+    }
+
+    /// Number of rows.
+    pub fn len(&self) -> usize {
+        self.offsets.len().saturating_sub(1)
+    }
+
+    /// True without rows.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Stored coefficients (memory accounting).
+    pub fn nnz(&self) -> usize {
+        self.idx.len()
+    }
+
+    /// `out_i = Σ_j L_ij (h_j − h_i)`.
+    pub fn apply(&self, h: &[f32], out: &mut [f32]) {
+        out.par_iter_mut().enumerate().for_each(|(i, o)| {
+            let (s, e) = (self.offsets[i] as usize, self.offsets[i + 1] as usize);
+            let hi = h[i];
+            let mut acc = 0.0f32;
+            for k in s..e {
+                acc += self.coef[k] * (h[self.idx[k] as usize] - hi);
+            }
+            *o = acc;
+        });
+    }
+
+    /// An upper bound of the spectral radius (Gershgorin: 2 max_i Σ_j |L_ij|).
+    pub fn spectral_bound(&self) -> f32 {
+        (0..self.len())
+            .into_par_iter()
+            .map(|i| {
+                let (s, e) = (self.offsets[i] as usize, self.offsets[i + 1] as usize);
+                2.0 * self.coef[s..e].iter().map(|c| c.abs()).sum::<f32>()
+            })
+            .reduce(|| 0.0, f32::max)
+    }
+}

@@ -1,0 +1,93 @@
+//! Turbulence creation and evolution (Section 4): curvature, seeding, Laplacian, waves.
+
+pub mod curvature;
+pub mod laplacian;
+
+use crate::kernel::smoothstep;
+use crate::params::Resolved;
+use crate::surface::SurfacePoints;
+use laplacian::Laplacian;
+use rayon::prelude::*;
+
+/// Number of wave substeps for one frame: `c·Δt ≤ cfl·λf`, and never above the explicit
+/// scheme's stability bound for this Laplacian (Gershgorin estimate of its spectrum).
+pub fn substeps(p: &Resolved, frame_time: f32, lap: &Laplacian) -> u32 {
+    let c = p.wave_speed;
+    if c <= 0.0 || frame_time <= 0.0 {
+        return 1;
+    }
+    let by_cfl = (c * frame_time / (p.cfl * p.lambda_f)).ceil();
+    // Symplectic Euler on h'' = c² L h is stable for Δt ≤ 2 / (c √λmax).
+    let lmax = lap.spectral_bound().max(1e-30);
+    let by_spectrum = (frame_time * c * lmax.sqrt() / (2.0 * 0.9)).ceil();
+    by_cfl.max(by_spectrum).clamp(1.0, 4096.0) as u32
+}
+
+/// Seed value of Algorithm 2 line 6 with `octaves` octaves: amplitude halves and frequency
+/// doubles per octave.
+#[inline]
+pub fn seed(a: f32, t: f64, omega: f64, octaves: u32) -> f32 {
+    let mut s = 0.0f64;
+    let mut amp = a as f64;
+    let mut w = omega;
+    for _ in 0..octaves {
+        s += amp * (t * w).cos();
+        amp *= 0.5;
+        w *= 2.0;
+    }
+    s as f32
+}
+
+/// Advances the waves by `frame_time` starting at time `t0` (Algorithm 2 with eq 14/15).
+/// `curv` is the (smoothed) |curvature| driving the seeding. Returns the substep count.
+///
+/// Damping acts on the displayed height `d` and on `v` (not on `h = d + s`): damping `h`
+/// would leak a fraction of the seed into `d` and make isolated droplets pulse, the very
+/// artefact the seeding scheme exists to avoid.
+pub fn evolve(pts: &mut SurfacePoints, lap: &Laplacian, curv: &[f32], p: &Resolved, t0: f64, frame_time: f32) -> u32 {
+    let n = pts.len();
+    if n == 0 {
+        return 0;
+    }
+    let steps = substeps(p, frame_time, lap);
+    let dt = frame_time / steps as f32;
+    let c2dt = p.wave_speed * p.wave_speed * dt;
+    let da = p.seed_rate * p.seed_amplitude * dt;
+    let omega = (p.wave_speed * p.seed_frequency) as f64;
+    let damp = 1.0 / (1.0 + dt * p.wave_damping);
+    let wmax = p.max_wave;
+    let vmax = p.max_wave * p.max_frequency;
+    let mut s = vec![0.0f32; n];
+    let mut h = vec![0.0f32; n];
+    let mut lh = vec![0.0f32; n];
+    for step in 0..steps {
+        let t = t0 + (step as f64 + 1.0) * dt as f64;
+        // Lines 1–7: amplitudes, seeds, internal heights.
+        pts.a
+            .par_iter_mut()
+            .zip(s.par_iter_mut())
+            .zip(h.par_iter_mut())
+            .zip(curv.par_iter())
+            .zip(pts.d.par_iter().zip(pts.mask.par_iter()))
+            .for_each(|((((a, s), h), c), (d, m))| {
+                let ramp = 2.0 * smoothstep(c.abs(), p.curvature_min, p.curvature_max) - 1.0;
+                *a = (*a + ramp * da).clamp(0.0, p.seed_amplitude);
+                *s = seed(*a * m, t, omega, p.octaves);
+                *h = d + *s;
+            });
+        // Lines 8–10 with the flat Laplacian.
+        lap.apply(&h, &mut lh);
+        pts.v
+            .par_iter_mut()
+            .zip(pts.d.par_iter_mut())
+            .zip(h.par_iter().zip(s.par_iter()))
+            .zip(lh.par_iter())
+            .for_each(|(((v, d), (h, s)), l)| {
+                let vn = (*v + c2dt * l) * damp;
+                let hn = h + dt * vn;
+                *d = ((hn - s) * damp).clamp(-wmax, wmax);
+                *v = vn.clamp(-vmax, vmax);
+            });
+    }
+    steps
+}

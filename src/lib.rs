@@ -2,7 +2,7 @@
 //! (Mercier et al., "Surface Turbulence for Particle-Based Liquid Simulations", SIGGRAPH Asia 2015).
 
 pub mod frame;
-// pub mod io; (pending)
+pub mod io;
 
 /// Storage vector type of the engine.
 pub type Vec3 = nalgebra::Vector3<f32>;
@@ -12,6 +12,8 @@ pub mod error;
 pub mod grid;
 pub mod kernel;
 pub mod params;
+pub mod scene;
+pub mod state;
 pub mod surface;
 pub mod upres;
 pub mod waves;

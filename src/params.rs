@@ -54,6 +54,9 @@ pub struct Params {
 
     /// Advection neighbourhood (× λc). Paper: 2.
     pub advection_radius: f32,
+    /// First-order (affine) correction of the advection (exact for rigid and affine coarse
+    /// motion); false gives eq 4 exactly.
+    pub advection_affine: bool,
     /// Normal fitting / averaging / normal regularization neighbourhood (× λc). Paper: 1.
     pub normal_radius: f32,
     /// Curvature neighbourhood (× λc). Paper: 1.
@@ -125,6 +128,7 @@ impl Default for Params {
             band_delete_low: -0.2,
             band_delete_high: 1.2,
             advection_radius: 2.0,
+            advection_affine: true,
             normal_radius: 1.0,
             curvature_radius: 1.0,
             tangent_radius: 1.0,
@@ -172,6 +176,7 @@ pub struct Resolved {
     pub band_delete_low: f32,
     pub band_delete_high: f32,
     pub advection_radius: f32,
+    pub advection_affine: bool,
     pub normal_radius: f32,
     pub curvature_radius: f32,
     pub tangent_radius: f32,
@@ -372,6 +377,7 @@ impl Params {
             band_delete_low: low,
             band_delete_high: high,
             advection_radius: positive("advection_radius", self.advection_radius)? * lc,
+            advection_affine: self.advection_affine,
             normal_radius: positive("normal_radius", self.normal_radius)? * lc,
             curvature_radius: positive("curvature_radius", self.curvature_radius)? * lc,
             tangent_radius: positive("tangent_radius", self.tangent_radius)? * lf,

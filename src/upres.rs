@@ -177,7 +177,7 @@ impl Engine {
                 );
             }
             stats.correspondence = Some(motion.method);
-            let keep = advect::advect(&mut pts.x, &motion, p.advection_radius);
+            let keep = advect::advect(&mut pts.x, &motion, p.advection_radius, p.advection_affine);
             pts.retain(&keep);
             iterations = p.iterations;
         }

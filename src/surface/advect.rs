@@ -91,21 +91,7 @@ where
 {
     let grid = Grid::build(from, radius * 0.5);
     // Densities ρ^δ of the particles near the points only (eq 2 over coarse particles).
-    let need: Vec<AtomicBool> = (0..from.len()).map(|_| AtomicBool::new(false)).collect();
-    x.par_iter().for_each(|y| {
-        grid.for_each_within(y, radius, |k, _| need[k as usize].store(true, Ordering::Relaxed));
-    });
-    let rho: Vec<f32> = (0..from.len())
-        .into_par_iter()
-        .map(|k| {
-            if !need[k].load(Ordering::Relaxed) {
-                return 0.0;
-            }
-            let mut r = 0.0;
-            grid.for_each_within(&from[k], radius, |_, d2| r += tri(d2.sqrt(), radius));
-            r
-        })
-        .collect();
+    let rho = coarse_densities(x, &grid, from, radius);
     x.par_iter()
         .map(|y| {
             let mut sw = 0.0f32;
@@ -126,25 +112,116 @@ where
 
 /// Advects `x` in place with radius `radius` (2λc); returns which points to keep (false: no
 /// matched coarse particle within the radius). With [`Correspondence::None`] nothing moves.
-pub fn advect(x: &mut [Vec3], motion: &Motion, radius: f32) -> Vec<bool> {
+///
+/// With `affine`, the weighted mean displacement of eq 4 gets a first-order correction: the
+/// displacement field is fitted as `d̄ + G (x − X̄)` by weighted least squares over the same
+/// neighbours and evaluated at the point itself. Eq 4 alone moves a surface point with the
+/// mean of its neighbours' displacements, which is taken at their centroid `X̄` — about λc
+/// inside the surface — so rotations and stretches leave the surface behind by `|G|·λc`.
+/// The corrected scheme reproduces every affine motion (rigid ones included) exactly. The
+/// correction is limited to the spread of the neighbours' displacements, and degenerate
+/// directions (a single particle, a one-layer sheet) get none.
+pub fn advect(x: &mut [Vec3], motion: &Motion, radius: f32, affine: bool) -> Vec<bool> {
     if motion.method == Correspondence::None {
         return vec![true; x.len()];
     }
     if motion.from.is_empty() {
         return vec![false; x.len()];
     }
-    let moved = weighted_average(x, &motion.from, &motion.disp, radius);
-    moved
-        .into_iter()
+    let grid = Grid::build(&motion.from, radius * 0.5);
+    let rho = coarse_densities(x, &grid, &motion.from, radius);
+    let out: Vec<Option<Vec3>> = x
+        .par_iter()
+        .map(|y| advect_one(y, &grid, motion, &rho, radius, affine))
+        .collect();
+    out.into_iter()
         .zip(x.iter_mut())
         .map(|(o, y)| match o {
-            Some(d) => {
-                *y += d;
+            Some(p) => {
+                *y = p;
                 true
             }
             None => false,
         })
         .collect()
+}
+
+fn coarse_densities(x: &[Vec3], grid: &Grid, from: &[Vec3], radius: f32) -> Vec<f32> {
+    let need: Vec<AtomicBool> = (0..from.len()).map(|_| AtomicBool::new(false)).collect();
+    x.par_iter().for_each(|y| {
+        grid.for_each_within(y, radius, |k, _| need[k as usize].store(true, Ordering::Relaxed));
+    });
+    (0..from.len())
+        .into_par_iter()
+        .map(|k| {
+            if !need[k].load(Ordering::Relaxed) {
+                return 0.0;
+            }
+            let mut r = 0.0;
+            grid.for_each_within(&from[k], radius, |_, d2| r += tri(d2.sqrt(), radius));
+            r
+        })
+        .collect()
+}
+
+fn advect_one(y: &Vec3, grid: &Grid, m: &Motion, rho: &[f32], radius: f32, affine: bool) -> Option<Vec3> {
+    use nalgebra::{Matrix3, Vector3};
+    let mut ks: Vec<(u32, f64)> = Vec::new();
+    let mut sw = 0.0f64;
+    grid.for_each_within(y, radius, |k, d2| {
+        let w = (tri(d2.sqrt(), radius) / rho[k as usize]) as f64;
+        if w > 0.0 {
+            ks.push((k, w));
+            sw += w;
+        }
+    });
+    if sw <= 0.0 {
+        return None;
+    }
+    let yd = Vector3::new(y.x as f64, y.y as f64, y.z as f64);
+    let v64 = |v: &Vec3| Vector3::new(v.x as f64, v.y as f64, v.z as f64);
+    let mut xbar = Vector3::<f64>::zeros();
+    let mut dbar = Vector3::<f64>::zeros();
+    for &(k, w) in &ks {
+        xbar += v64(&m.from[k as usize]) * (w / sw);
+        dbar += v64(&m.disp[k as usize]) * (w / sw);
+    }
+    let mut disp = dbar;
+    if affine && ks.len() >= 4 {
+        let mut cov = Matrix3::<f64>::zeros();
+        let mut cross = Matrix3::<f64>::zeros();
+        let mut spread = 0.0f64;
+        for &(k, w) in &ks {
+            let dx = v64(&m.from[k as usize]) - xbar;
+            let dd = v64(&m.disp[k as usize]) - dbar;
+            cov += dx * dx.transpose() * (w / sw);
+            cross += dd * dx.transpose() * (w / sw);
+            spread = spread.max(dd.norm());
+        }
+        // Pseudo-inverse of the (symmetric) covariance, ignoring degenerate directions.
+        let eig = cov.symmetric_eigen();
+        let tr = eig.eigenvalues.iter().sum::<f64>().max(1e-300);
+        let mut inv = Matrix3::<f64>::zeros();
+        for i in 0..3 {
+            let l = eig.eigenvalues[i];
+            if l > 1e-3 * tr {
+                let e = eig.eigenvectors.column(i);
+                inv += e * e.transpose() / l;
+            }
+        }
+        let g = cross * inv;
+        let mut corr = g * (yd - xbar);
+        let cn = corr.norm();
+        if cn > spread && cn > 0.0 {
+            corr *= spread / cn;
+        }
+        disp += corr;
+    }
+    Some(Vec3::new(
+        (yd.x + disp.x) as f32,
+        (yd.y + disp.y) as f32,
+        (yd.z + disp.z) as f32,
+    ))
 }
 
 /// A per-particle scalar carried to the points with the advection weights (1 where no
@@ -198,7 +275,7 @@ mod tests {
         assert_eq!(m.from.len(), prev.len() - 1);
         let mut x = vec![Vec3::new(1.2, 1.3, 3.0), Vec3::new(-0.5, 1.0, 1.0), Vec3::new(50.0, 0.0, 0.0)];
         let orig = x.clone();
-        let keep = advect(&mut x, &m, 2.0);
+        let keep = advect(&mut x, &m, 2.0, true);
         assert_eq!(keep, vec![true, true, false]);
         for i in 0..2 {
             assert!((x[i] - orig[i] - t).norm() < 1e-5);

@@ -1,0 +1,111 @@
+//! Synthetic coarse scenes (lattices of particles) for tests, benchmarks and the built-in
+//! default scene. Particles sit on a jittered cubic lattice at spacing `λc/2` (two particles
+//! per FLIP cell and axis), jitter deterministic.
+
+use crate::frame::CoarseFrame;
+use crate::Vec3;
+
+/// Deterministic hash → [0, 1).
+fn hash01(mut x: u64) -> f32 {
+    x ^= x >> 33;
+    x = x.wrapping_mul(0xff51afd7ed558ccd);
+    x ^= x >> 33;
+    x = x.wrapping_mul(0xc4ceb9fe1a85ec53);
+    x ^= x >> 33;
+    (x >> 40) as f32 / (1u64 << 24) as f32
+}
+
+/// Lattice points inside an implicit region, at `spacing`, with relative `jitter`.
+pub fn fill<F: Fn(&Vec3) -> bool>(min: Vec3, max: Vec3, spacing: f32, jitter: f32, inside: F) -> CoarseFrame {
+    let n = ((max - min) / spacing).map(|v| v.floor() as i64 + 1);
+    let mut pos = Vec::new();
+    let mut ids = Vec::new();
+    for k in 0..n.z {
+        for j in 0..n.y {
+            for i in 0..n.x {
+                let key = (i as u64) | ((j as u64) << 21) | ((k as u64) << 42);
+                let base = min + Vec3::new(i as f32, j as f32, k as f32) * spacing;
+                let jit = Vec3::new(hash01(key * 3 + 1), hash01(key * 3 + 2), hash01(key * 3 + 3))
+                    .map(|v| (v - 0.5) * jitter * spacing);
+                let p = base + jit;
+                if inside(&p) {
+                    ids.push(ids.len() as i64);
+                    pos.push(p);
+                }
+            }
+        }
+    }
+    CoarseFrame {
+        positions: pos,
+        ids: Some(ids),
+        ..Default::default()
+    }
+}
+
+/// A ball of liquid of radius `radius` (world units) at `center`.
+pub fn ball(center: Vec3, radius: f32, lambda_c: f32) -> CoarseFrame {
+    let s = lambda_c * 0.5;
+    fill(center - Vec3::repeat(radius), center + Vec3::repeat(radius), s, 0.2, |p| {
+        (p - center).norm() <= radius
+    })
+}
+
+/// A box of liquid resting on y = `floor` (particles start half a spacing above it).
+pub fn slab(min: Vec3, max: Vec3, lambda_c: f32) -> CoarseFrame {
+    let s = lambda_c * 0.5;
+    let lo = min + Vec3::repeat(s * 0.5);
+    fill(lo, max - Vec3::repeat(s * 0.25), s, 0.1, |p| {
+        p.iter().zip(max.iter()).all(|(a, b)| a <= b)
+    })
+}
+
+/// Concatenates frames (ids renumbered).
+pub fn merge(frames: &[CoarseFrame]) -> CoarseFrame {
+    let mut out = CoarseFrame::default();
+    for f in frames {
+        out.positions.extend_from_slice(&f.positions);
+    }
+    out.ids = Some((0..out.positions.len() as i64).collect());
+    out
+}
+
+/// Moves every particle by `t` (keeping ids).
+pub fn translated(f: &CoarseFrame, t: Vec3) -> CoarseFrame {
+    let mut g = f.clone();
+    for p in &mut g.positions {
+        *p += t;
+    }
+    g
+}
+
+/// The built-in default scene: a pool with a ball of liquid falling into it, as `frames`
+/// coarse frames at `fps` (ballistic ball, resting pool; a stand-in until the demo solver).
+pub fn pool_and_drop(lambda_c: f32, frames: usize, fps: f32) -> Vec<CoarseFrame> {
+    let size = 24.0 * lambda_c;
+    let pool = slab(Vec3::zeros(), Vec3::new(size, 4.0 * lambda_c, size), lambda_c);
+    let r = 3.0 * lambda_c;
+    let c0 = Vec3::new(size * 0.5, 12.0 * lambda_c, size * 0.5);
+    let drop = ball(Vec3::zeros(), r, lambda_c);
+    let g = 9.81f32;
+    let npool = pool.len() as i64;
+    (0..frames)
+        .map(|f| {
+            let t = f as f32 / fps;
+            // Scale gravity to the scene: λc = 1 ↔ 2.5 cm cells.
+            let fall = 0.5 * g * t * t * (lambda_c / 0.025);
+            let c = c0 - Vec3::new(0.0, fall.min(6.0 * lambda_c), 0.0);
+            let vy = -(g * t * (lambda_c / 0.025));
+            let mut out = pool.clone();
+            out.velocities = Some(vec![Vec3::zeros(); pool.len()]);
+            let ids = out.ids.as_mut().unwrap_or_else(|| unreachable!());
+            for (k, p) in drop.positions.iter().enumerate() {
+                out.positions.push(p + c);
+                ids.push(npool + k as i64);
+                if let Some(v) = out.velocities.as_mut() {
+                    v.push(Vec3::new(0.0, if fall < 6.0 * lambda_c { vy } else { 0.0 }, 0.0));
+                }
+            }
+            out
+        })
+        .collect()
+}

@@ -1,0 +1,275 @@
+//! The versioned binary checkpoint of [`State`] (so long runs can resume).
+//!
+//! Layout (little endian): magic `UPRESST\0`, format version `u32`, the parameters as JSON
+//! (`u64` length + bytes), `frames_done u64`, `time f64`, `next_id u64`, the surface points
+//! (`u64` count, then x, n as f32 triples, d, v, a, c, mask as f32, id as u64), the previous
+//! coarse frame (presence byte, count, positions, optional velocities, optional ids), and a
+//! CRC-32 of everything before it. Loading checks magic, version, lengths against the file
+//! size, finiteness and the checksum, so a damaged or truncated checkpoint is an error, never
+//! a wrong resume.
+
+use crate::error::{Result, UpresError};
+use crate::frame::CoarseFrame;
+use crate::params::Params;
+use crate::surface::SurfacePoints;
+use crate::upres::State;
+use crate::Vec3;
+use std::path::Path;
+
+const MAGIC: &[u8; 8] = b"UPRESST\0";
+/// Current checkpoint format version.
+pub const FORMAT_VERSION: u32 = 1;
+
+struct W(Vec<u8>);
+
+impl W {
+    fn u8(&mut self, v: u8) {
+        self.0.push(v);
+    }
+    fn u32(&mut self, v: u32) {
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    fn u64(&mut self, v: u64) {
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    fn f64(&mut self, v: f64) {
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    fn f32s(&mut self, v: &[f32]) {
+        for x in v {
+            self.0.extend_from_slice(&x.to_le_bytes());
+        }
+    }
+    fn v3s(&mut self, v: &[Vec3]) {
+        for p in v {
+            self.f32s(p.as_slice());
+        }
+    }
+}
+
+struct R<'a> {
+    b: &'a [u8],
+    at: usize,
+}
+
+fn corrupt(what: &str) -> UpresError {
+    UpresError::State(format!("checkpoint is damaged or truncated ({what})"))
+}
+
+impl<'a> R<'a> {
+    fn take(&mut self, n: usize, what: &str) -> Result<&'a [u8]> {
+        let end = self.at.checked_add(n).ok_or_else(|| corrupt(what))?;
+        if end > self.b.len() {
+            return Err(corrupt(what));
+        }
+        let s = &self.b[self.at..end];
+        self.at = end;
+        Ok(s)
+    }
+    fn u8(&mut self, what: &str) -> Result<u8> {
+        Ok(self.take(1, what)?[0])
+    }
+    fn u32(&mut self, what: &str) -> Result<u32> {
+        let mut a = [0u8; 4];
+        a.copy_from_slice(self.take(4, what)?);
+        Ok(u32::from_le_bytes(a))
+    }
+    fn u64(&mut self, what: &str) -> Result<u64> {
+        let mut a = [0u8; 8];
+        a.copy_from_slice(self.take(8, what)?);
+        Ok(u64::from_le_bytes(a))
+    }
+    fn f64(&mut self, what: &str) -> Result<f64> {
+        Ok(f64::from_bits(self.u64(what)?))
+    }
+    /// A count whose elements take `elem` bytes each; bounded by what is left in the file.
+    fn count(&mut self, elem: usize, what: &str) -> Result<usize> {
+        let n = self.u64(what)?;
+        let left = (self.b.len() - self.at) as u64;
+        if n.checked_mul(elem as u64).is_none_or(|b| b > left) {
+            return Err(corrupt(what));
+        }
+        Ok(n as usize)
+    }
+    fn f32s(&mut self, n: usize, what: &str) -> Result<Vec<f32>> {
+        let s = self.take(n * 4, what)?;
+        let v: Vec<f32> = s
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        if v.iter().any(|x| !x.is_finite()) {
+            return Err(corrupt(&format!("{what}: non-finite value")));
+        }
+        Ok(v)
+    }
+    fn v3s(&mut self, n: usize, what: &str) -> Result<Vec<Vec3>> {
+        let f = self.f32s(n * 3, what)?;
+        Ok(f.chunks_exact(3).map(|c| Vec3::new(c[0], c[1], c[2])).collect())
+    }
+    fn u64s(&mut self, n: usize, what: &str) -> Result<Vec<u64>> {
+        let s = self.take(n * 8, what)?;
+        Ok(s.chunks_exact(8)
+            .map(|c| {
+                let mut a = [0u8; 8];
+                a.copy_from_slice(c);
+                u64::from_le_bytes(a)
+            })
+            .collect())
+    }
+}
+
+/// Serializes the state and its parameters.
+pub fn to_bytes(state: &State, params: &Params) -> Vec<u8> {
+    let mut w = W(Vec::new());
+    w.0.extend_from_slice(MAGIC);
+    w.u32(FORMAT_VERSION);
+    let pj = serde_json::to_vec(params).unwrap_or_default();
+    w.u64(pj.len() as u64);
+    w.0.extend_from_slice(&pj);
+    w.u64(state.frames_done);
+    w.f64(state.time);
+    w.u64(state.next_id);
+    let p = &state.points;
+    w.u64(p.len() as u64);
+    w.v3s(&p.x);
+    w.v3s(&p.n);
+    w.f32s(&p.d);
+    w.f32s(&p.v);
+    w.f32s(&p.a);
+    w.f32s(&p.c);
+    w.f32s(&p.mask);
+    for id in &p.id {
+        w.u64(*id);
+    }
+    match &state.prev {
+        None => w.u8(0),
+        Some(f) => {
+            w.u8(1);
+            w.u64(f.len() as u64);
+            w.v3s(&f.positions);
+            match &f.velocities {
+                Some(v) => {
+                    w.u8(1);
+                    w.v3s(v);
+                }
+                None => w.u8(0),
+            }
+            match &f.ids {
+                Some(ids) => {
+                    w.u8(1);
+                    for id in ids {
+                        w.u64(*id as u64);
+                    }
+                }
+                None => w.u8(0),
+            }
+        }
+    }
+    let crc = crc32fast::hash(&w.0);
+    w.u32(crc);
+    w.0
+}
+
+/// Parses a checkpoint; returns the state and the parameters it was made with.
+pub fn from_bytes(b: &[u8]) -> Result<(State, Params)> {
+    if b.len() < MAGIC.len() + 8 || &b[..8] != MAGIC {
+        return Err(UpresError::State("not an upres checkpoint (bad magic)".into()));
+    }
+    let body = &b[..b.len() - 4];
+    let mut crc = [0u8; 4];
+    crc.copy_from_slice(&b[b.len() - 4..]);
+    let mut r = R { b: body, at: 8 };
+    let version = r.u32("version")?;
+    if version != FORMAT_VERSION {
+        return Err(UpresError::State(format!(
+            "checkpoint format version {version} is not supported (this build reads {FORMAT_VERSION})"
+        )));
+    }
+    if crc32fast::hash(body) != u32::from_le_bytes(crc) {
+        return Err(corrupt("checksum mismatch"));
+    }
+    let plen = r.count(1, "parameters")?;
+    let params: Params = serde_json::from_slice(r.take(plen, "parameters")?)
+        .map_err(|e| corrupt(&format!("parameters: {e}")))?;
+    let frames_done = r.u64("header")?;
+    let time = r.f64("header")?;
+    let next_id = r.u64("header")?;
+    if !time.is_finite() {
+        return Err(corrupt("time"));
+    }
+    let n = r.count(4 * 11 + 8, "surface points")?;
+    let mut points = SurfacePoints {
+        x: r.v3s(n, "positions")?,
+        n: r.v3s(n, "normals")?,
+        d: r.f32s(n, "waves")?,
+        v: r.f32s(n, "wave velocities")?,
+        a: r.f32s(n, "amplitudes")?,
+        c: r.f32s(n, "curvature")?,
+        mask: r.f32s(n, "mask")?,
+        id: r.u64s(n, "ids")?,
+    };
+    if points.id.windows(2).any(|w| w[0] >= w[1]) || points.id.last().is_some_and(|&m| m >= next_id) {
+        return Err(corrupt("ids out of order"));
+    }
+    points.c.truncate(n);
+    let prev = match r.u8("previous frame")? {
+        0 => None,
+        1 => {
+            let m = r.count(12, "previous frame")?;
+            let positions = r.v3s(m, "previous positions")?;
+            let velocities = match r.u8("previous velocities")? {
+                0 => None,
+                1 => Some(r.v3s(m, "previous velocities")?),
+                _ => return Err(corrupt("previous velocities flag")),
+            };
+            let ids = match r.u8("previous ids")? {
+                0 => None,
+                1 => Some(r.u64s(m, "previous ids")?.into_iter().map(|v| v as i64).collect()),
+                _ => return Err(corrupt("previous ids flag")),
+            };
+            Some(CoarseFrame {
+                positions,
+                velocities,
+                ids,
+                mask: None,
+            })
+        }
+        _ => return Err(corrupt("previous frame flag")),
+    };
+    if r.at != body.len() {
+        return Err(corrupt("trailing bytes"));
+    }
+    Ok((
+        State {
+            frames_done,
+            time,
+            next_id,
+            points,
+            prev,
+        },
+        params,
+    ))
+}
+
+/// Writes a checkpoint atomically (temporary file, then rename).
+pub fn save(path: &Path, state: &State, params: &Params) -> Result<()> {
+    let bytes = to_bytes(state, params);
+    crate::io::atomic::write_atomic(path, |w| {
+        use std::io::Write;
+        w.write_all(&bytes)
+            .map_err(|e| crate::io::IoError::os(path, "write the checkpoint", e))
+    })
+    .map_err(|e: crate::io::IoError| UpresError::State(format!("cannot write {}: {e}", path.display())))
+}
+
+/// Reads a checkpoint.
+pub fn load(path: &Path) -> Result<(State, Params)> {
+    let b = std::fs::read(path).map_err(|e| UpresError::Io {
+        context: format!("cannot read checkpoint {}", path.display()),
+        source: e,
+    })?;
+    from_bytes(&b).map_err(|e| match e {
+        UpresError::State(m) => UpresError::State(format!("{}: {m}", path.display())),
+        other => other,
+    })
+}

@@ -1,0 +1,542 @@
+//! The engine against the paper's own claims (issue 2, tests 3–10).
+
+use upres::kernel::WeightSet;
+use upres::scene;
+use upres::surface::band::CoarseField;
+use upres::surface::obstacles::{ObstacleSpec, Obstacles};
+use upres::surface::{representatives, Cloud, SurfacePoints};
+use upres::waves::curvature::curvature;
+use upres::waves::laplacian::Laplacian;
+use upres::{CoarseFrame, Engine, Params, SurfaceFrame, Vec3};
+
+fn params(lc: f32, k: f32) -> Params {
+    let mut p = Params::with_lambda_c(lc);
+    p.upres_factor = Some(k);
+    p
+}
+
+fn nn_distances(x: &[Vec3], max: f32) -> Vec<f32> {
+    let g = upres::grid::Grid::build(x, max);
+    x.iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let mut best = f32::MAX;
+            g.for_each_within(p, max, |j, d2| {
+                if j as usize != i {
+                    best = best.min(d2.sqrt());
+                }
+            });
+            best
+        })
+        .collect()
+}
+
+fn mean_sd(v: &[f32]) -> (f32, f32) {
+    let m = v.iter().sum::<f32>() / v.len() as f32;
+    let s = (v.iter().map(|x| (x - m) * (x - m)).sum::<f32>() / v.len() as f32).sqrt();
+    (m, s)
+}
+
+// ---------------------------------------------------------------- 3. curvature thresholds
+
+/// Eq 13 at the point of interest through the production path (representatives included).
+fn curvature_at(x: &[Vec3], n: &[Vec3], probe: usize, lc: f32, lf: f32) -> f32 {
+    let p = params(lc, lc / lf).resolve().unwrap();
+    let ids: Vec<u64> = (0..x.len() as u64).collect();
+    let reps = representatives(x, &ids, p.representative_spacing, p.lambda_f);
+    let cloud = Cloud::build(x, n, reps.as_deref(), &Obstacles::default(), p.curvature_radius);
+    curvature(&x[probe..probe + 1], &n[probe..probe + 1], &cloud)[0]
+}
+
+#[test]
+fn curvature_of_a_drop_is_c_max() {
+    let lc = 1.0;
+    let lf = lc / 24.0;
+    let n = upres::surface::init::samples_for(lc, lf);
+    let dirs = upres::surface::init::fibonacci_sphere(n, 0.0);
+    let x: Vec<Vec3> = dirs.iter().map(|d| d * lc).collect();
+    // Average over several probe points (the lattice is not rotation invariant).
+    let probes: Vec<usize> = (0..8).map(|i| i * n / 8 + n / 16).collect();
+    let c: f32 = probes.iter().map(|&i| curvature_at(&x, &dirs, i, lc, lf)).sum::<f32>() / 8.0;
+    let want = 0.150 * lc;
+    assert!((c - want).abs() < 0.03 * want, "sphere curvature {c}, want {want}");
+}
+
+#[test]
+fn curvature_of_a_sheet_rim_is_c_min() {
+    let lc = 1.0;
+    let lf = lc / 24.0;
+    // Half cylinder of radius λc along x (y ≥ 0), continued by two flat sheets z = ±λc below.
+    let mut x = Vec::new();
+    let mut n = Vec::new();
+    let na = (std::f32::consts::PI * lc / lf).round() as i32;
+    let nx = (6.0 * lc / lf) as i32;
+    for ix in -nx / 2..=nx / 2 {
+        let px = ix as f32 * lf;
+        let shift = if ix % 2 == 0 { 0.0 } else { 0.5 };
+        for ia in 0..na {
+            let th = -std::f32::consts::FRAC_PI_2 + (ia as f32 + shift) * std::f32::consts::PI / na as f32;
+            let d = Vec3::new(0.0, th.cos(), th.sin());
+            x.push(Vec3::new(px, 0.0, 0.0) + d * lc);
+            n.push(d);
+        }
+        for iy in 1..(2.0 * lc / lf) as i32 {
+            for s in [-1.0f32, 1.0] {
+                x.push(Vec3::new(px, -(iy as f32 - shift) * lf, s * lc));
+                n.push(Vec3::new(0.0, 0.0, s));
+            }
+        }
+    }
+    let top: Vec<usize> = (0..x.len()).filter(|&i| x[i].x.abs() < 1.0 && (x[i].y - lc).abs() < 1e-3).collect();
+    assert!(!top.is_empty());
+    let c: f32 = top.iter().map(|&i| curvature_at(&x, &n, i, lc, lf)).sum::<f32>() / top.len() as f32;
+    let want = 0.0771 * lc;
+    assert!((c - want).abs() < 0.03 * want, "rim curvature {c}, want {want}");
+}
+
+// ---------------------------------------------------------------- a flat sheet from the engine
+
+/// The top face of a resting slab after the first frame: (all points, indices of flat
+/// interior points of the top face).
+fn flat_sheet(lc: f32, k: f32, size: f32) -> (SurfacePoints, Vec<usize>, Engine) {
+    let f = scene::slab(Vec3::zeros(), Vec3::new(size, 2.0 * lc, size), lc);
+    let mut e = Engine::new(params(lc, k)).unwrap();
+    e.step(&f).unwrap();
+    let pts = e.state().points.clone();
+    let top_y = pts.x.iter().map(|p| p.y).fold(f32::MIN, f32::max);
+    let idx: Vec<usize> = (0..pts.len())
+        .filter(|&i| {
+            let p = pts.x[i];
+            pts.n[i].y > 0.99 && p.y > top_y - 0.2 * lc && p.x > 3.0 * lc && p.x < size - 3.0 * lc && p.z > 3.0 * lc && p.z < size - 3.0 * lc
+        })
+        .collect();
+    (pts, idx, e)
+}
+
+fn laplacian_of(pts: &SurfacePoints, p: &upres::params::Resolved) -> Laplacian {
+    let cloud = Cloud::build(&pts.x, &pts.n, None, &Obstacles::default(), p.laplacian_radius);
+    Laplacian::build(&pts.x, &pts.n, &cloud)
+}
+
+// ---------------------------------------------------------------- 4. Laplacian
+
+#[test]
+fn laplacian_of_sines_on_a_regularized_sheet() {
+    let (lc, k) = (1.0, 4.0);
+    let (pts, idx, e) = flat_sheet(lc, k, 12.0);
+    assert!(idx.len() > 200, "{} flat points", idx.len());
+    let p = e.resolved().clone();
+    let lap = laplacian_of(&pts, &p);
+    for wl in [8.0f32, 12.0, 16.0] {
+        let kk = std::f32::consts::TAU / (wl * p.lambda_f);
+        let dir = Vec3::new(0.8, 0.0, 0.6);
+        let h: Vec<f32> = pts.x.iter().map(|x| (kk * x.dot(&dir)).sin()).collect();
+        let mut lh = vec![0.0; h.len()];
+        lap.apply(&h, &mut lh);
+        let (mut num, mut den) = (0.0f64, 0.0f64);
+        for &i in &idx {
+            let want = -kk * kk * h[i];
+            num += ((lh[i] - want) as f64).powi(2);
+            den += (want as f64).powi(2);
+        }
+        let rel = (num / den).sqrt();
+        assert!(rel < 0.05, "wavelength {wl} λf: relative error {rel}");
+    }
+}
+
+#[test]
+fn nyquist_waves_stay_bounded_for_1000_steps() {
+    let (lc, k) = (1.0, 4.0);
+    let (mut pts, idx, e) = flat_sheet(lc, k, 10.0);
+    let mut p = e.resolved().clone();
+    p.seed_amplitude = 0.0;
+    p.wave_damping = 0.0;
+    p.max_wave = 1e9;
+    p.max_frequency = 1e9;
+    let lap = laplacian_of(&pts, &p);
+    let nn = nn_distances(&pts.x, p.lambda_f * 2.0);
+    let (spacing, _) = mean_sd(&idx.iter().map(|&i| nn[i]).collect::<Vec<_>>());
+    // Highest frequency the point spacing can carry: wavelength 2 × spacing.
+    let kk = std::f32::consts::PI / spacing;
+    for i in 0..pts.len() {
+        pts.d[i] = 0.01 * (kk * pts.x[i].x).cos();
+        pts.v[i] = 0.0;
+    }
+    let curv = vec![0.0; pts.len()];
+    let start = pts.d.iter().map(|d| d.abs()).fold(0.0, f32::max);
+    let mut steps = 0;
+    let mut t = 0.0;
+    let mut worst = 0.0f32;
+    while steps < 1000 {
+        steps += upres::waves::evolve(&mut pts, &lap, &curv, &p, t, p.frame_time);
+        t += p.frame_time as f64;
+        worst = worst.max(pts.d.iter().map(|d| d.abs()).fold(0.0, f32::max));
+        assert!(pts.d.iter().all(|d| d.is_finite()));
+    }
+    assert!(worst <= 2.0 * start, "Nyquist mode grew from {start} to {worst} in {steps} steps");
+}
+
+// ---------------------------------------------------------------- 5. wave speed
+
+/// Radius of the leading crest of a ring centred at `c` on the flat points.
+fn crest_radius(pts: &SurfacePoints, idx: &[usize], c: Vec3, bin: f32, rmin: f32) -> f32 {
+    let nb = 200;
+    let mut sum = vec![0.0f64; nb];
+    let mut cnt = vec![0usize; nb];
+    for &i in idx {
+        let r = ((pts.x[i] - c).component_mul(&Vec3::new(1.0, 0.0, 1.0))).norm();
+        let b = (r / bin) as usize;
+        if b < nb {
+            sum[b] += pts.d[i] as f64;
+            cnt[b] += 1;
+        }
+    }
+    let mean: Vec<f64> = (0..nb).map(|b| if cnt[b] > 3 { sum[b] / cnt[b] as f64 } else { 0.0 }).collect();
+    let (mut best, mut bv) = (0usize, f64::MIN);
+    for (b, &m) in mean.iter().enumerate() {
+        if (b as f32 + 0.5) * bin > rmin && m > bv {
+            bv = m;
+            best = b;
+        }
+    }
+    // Parabolic refinement of the peak.
+    let (l, r) = (mean[best.saturating_sub(1)], mean[(best + 1).min(nb - 1)]);
+    let den = l - 2.0 * bv + r;
+    let off = if den.abs() > 1e-30 { 0.5 * (l - r) / den } else { 0.0 };
+    ((best as f64 + 0.5 + off.clamp(-0.5, 0.5)) * bin as f64) as f32
+}
+
+#[test]
+fn a_pulse_travels_at_the_wave_speed() {
+    let (lc, k) = (1.0, 4.0);
+    let size = 22.0;
+    let (mut pts, _, e) = flat_sheet(lc, k, size);
+    let mut p = e.resolved().clone();
+    p.seed_amplitude = 0.0;
+    p.wave_damping = 0.0;
+    p.max_wave = 1e9;
+    p.max_frequency = 1e9;
+    let c = p.wave_speed;
+    let lap = laplacian_of(&pts, &p);
+    let top_y = pts.x.iter().map(|p| p.y).fold(f32::MIN, f32::max);
+    let centre = Vec3::new(size * 0.5, top_y, size * 0.5);
+    let sigma = 0.6 * lc;
+    for i in 0..pts.len() {
+        let r2 = (pts.x[i] - centre).component_mul(&Vec3::new(1.0, 0.0, 1.0)).norm_squared();
+        pts.d[i] = if pts.n[i].y > 0.9 { 0.01 * (-r2 / (2.0 * sigma * sigma)).exp() } else { 0.0 };
+        pts.v[i] = 0.0;
+    }
+    let idx: Vec<usize> = (0..pts.len()).filter(|&i| pts.n[i].y > 0.99 && pts.x[i].y > top_y - 0.2).collect();
+    let curv = vec![0.0; pts.len()];
+    let mut t = 0.0f64;
+    let mut samples = Vec::new();
+    let dt = p.frame_time;
+    let frames = (7.0 * lc / (c * dt)).ceil() as usize;
+    for f in 1..=frames {
+        upres::waves::evolve(&mut pts, &lap, &curv, &p, t, dt);
+        t += dt as f64;
+        let travelled = c * t as f32;
+        if f % 4 == 0 && travelled > 2.5 * lc {
+            samples.push((t as f32, crest_radius(&pts, &idx, centre, p.lambda_f * 0.5, travelled * 0.6)));
+        }
+    }
+    // Least-squares slope of crest radius against time.
+    let n = samples.len() as f32;
+    let (st, sr) = samples.iter().fold((0.0, 0.0), |a, s| (a.0 + s.0, a.1 + s.1));
+    let (mt, mr) = (st / n, sr / n);
+    let num: f32 = samples.iter().map(|s| (s.0 - mt) * (s.1 - mr)).sum();
+    let den: f32 = samples.iter().map(|s| (s.0 - mt) * (s.0 - mt)).sum();
+    let speed = num / den;
+    assert!((speed - c).abs() < 0.05 * c, "pulse speed {speed}, wave speed {c}; samples {samples:?}");
+}
+
+// ---------------------------------------------------------------- 6. regularization
+
+#[test]
+fn first_frame_regularizes_a_blob() {
+    let (lc, k) = (1.0, 4.0);
+    let f = scene::ball(Vec3::zeros(), 3.0 * lc, lc);
+    let mut e = Engine::new(params(lc, k)).unwrap();
+    let s = e.step(&f).unwrap();
+    let p = e.resolved().clone();
+    let nn = nn_distances(&s.rest, 2.0 * p.lambda_f);
+    let (m, sd) = mean_sd(&nn);
+    assert!(sd / m < 0.15, "nearest-neighbour CV {}", sd / m);
+    let mut field = CoarseField::new(f.positions.clone(), &p);
+    field.prepare(&s.rest);
+    let inside = s.rest.iter().filter(|x| (-0.05..=1.05).contains(&field.eval(x).phi)).count();
+    assert!(inside as f32 >= 0.99 * s.len() as f32, "{inside} of {} in the band", s.len());
+    // Density: a hexagonal packing at spacing λf has 2/(√3 λf²) points per unit area.
+    let r_mean = s.rest.iter().map(|x| x.norm()).sum::<f32>() / s.len() as f32;
+    let area = 4.0 * std::f32::consts::PI * r_mean * r_mean;
+    let expect = area * 2.0 / (3f32.sqrt() * p.lambda_f * p.lambda_f);
+    let ratio = s.len() as f32 / expect;
+    assert!((ratio - 1.0).abs() < 0.15, "{} points, expected {expect} (ratio {ratio})", s.len());
+}
+
+// ---------------------------------------------------------------- 7. isolated droplet
+
+#[test]
+fn a_lone_falling_drop_gets_no_waves() {
+    let lc = 1.0;
+    let mut e = Engine::new(params(lc, 4.0)).unwrap();
+    let mut worst = 0.0f32;
+    for f in 0..100 {
+        let t = f as f32 / 24.0;
+        let frame = CoarseFrame {
+            positions: vec![Vec3::new(0.0, 10.0 - 4.0 * t * t, 0.0)],
+            ids: Some(vec![7]),
+            ..Default::default()
+        };
+        let s = e.step(&frame).unwrap();
+        assert!(!s.is_empty());
+        worst = worst.max(s.wave.iter().map(|d| d.abs()).fold(0.0, f32::max));
+    }
+    assert!(worst < 1e-6, "max |d| = {worst}");
+    // The oscillators did run (the drop is curved): the absence of waves is the scheme's doing.
+    assert!(e.state().points.a.iter().all(|&a| a > 0.0));
+}
+
+// ---------------------------------------------------------------- 8. advection
+
+fn rotate(x: &Vec3, angle: f32, centre: &Vec3) -> Vec3 {
+    let r = nalgebra::Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(Vec3::new(0.3, 1.0, 0.2)), angle);
+    r * (x - centre) + centre
+}
+
+#[test]
+fn rigid_coarse_motion_moves_the_surface_rigidly() {
+    let lc = 1.0;
+    let f0 = scene::ball(Vec3::new(1.0, 2.0, 3.0), 3.0 * lc, lc);
+    let mut e = Engine::new(params(lc, 4.0)).unwrap();
+    let s0 = e.step(&f0).unwrap();
+    let centre = Vec3::new(0.5, 1.5, 2.0);
+    for (angle, shift) in [(0.0f32, Vec3::new(0.3, -0.2, 0.45)), (0.2, Vec3::zeros()), (0.1, Vec3::new(-0.1, 0.2, 0.0))] {
+        let mut f1 = f0.clone();
+        for p in &mut f1.positions {
+            *p = rotate(p, angle, &centre) + shift;
+        }
+        let m = upres::surface::advect::correspond(&f0, &f1, 1.0 / 24.0);
+        let mut x = s0.rest.clone();
+        let keep = upres::surface::advect::advect(&mut x, &m, 2.0 * lc, true);
+        assert!(keep.iter().all(|&k| k));
+        let worst = x
+            .iter()
+            .zip(&s0.rest)
+            .map(|(a, b)| (a - (rotate(b, angle, &centre) + shift)).norm())
+            .fold(0.0, f32::max);
+        assert!(worst < 1e-4 * lc, "angle {angle}: error {worst}");
+    }
+}
+
+fn by_id(s: &SurfaceFrame) -> std::collections::HashMap<u64, Vec3> {
+    s.ids.iter().copied().zip(s.rest.iter().copied()).collect()
+}
+
+#[test]
+fn a_static_input_keeps_the_surface_still() {
+    let lc = 1.0;
+    let f = scene::ball(Vec3::zeros(), 3.0 * lc, lc);
+    let mut e = Engine::new(params(lc, 4.0)).unwrap();
+    let p = e.resolved().clone();
+    let mut prev = e.step(&f).unwrap();
+    for _ in 0..6 {
+        prev = e.step(&f).unwrap();
+    }
+    for frame in 0..4 {
+        let s = e.step(&f).unwrap();
+        let a = by_id(&prev);
+        let moved: Vec<f32> = s.ids.iter().zip(&s.rest).filter_map(|(id, x)| a.get(id).map(|y| (x - y).norm())).collect();
+        let (m, _) = mean_sd(&moved);
+        assert!(m < 0.02 * p.lambda_f, "frame {frame}: mean drift {} λf", m / p.lambda_f);
+        assert!(moved.len() as f32 > 0.98 * s.len() as f32);
+        prev = s;
+    }
+}
+
+// ---------------------------------------------------------------- 9. obstacles
+
+fn pool_in_box(lc: f32, size: f32) -> (CoarseFrame, Params) {
+    let f = scene::slab(Vec3::zeros(), Vec3::new(size, 3.0 * lc, size), lc);
+    let mut p = params(lc, 4.0);
+    p.obstacles = vec![ObstacleSpec::Domain {
+        min: [0.0, 0.0, 0.0],
+        max: [size, 10.0 * size, size],
+    }];
+    (f, p)
+}
+
+#[test]
+fn a_pool_against_walls_keeps_uniform_density_up_to_the_wall() {
+    let (lc, size) = (1.0, 10.0);
+    let (f, p) = pool_in_box(lc, size);
+    let mut e = Engine::new(p).unwrap();
+    let mut s = e.step(&f).unwrap();
+    for _ in 0..3 {
+        s = e.step(&f).unwrap();
+    }
+    let lf = e.resolved().lambda_f;
+    // No surface point inside the walls or below the liquid (the floor is not a free surface).
+    assert!(s.rest.iter().all(|x| x.x > 0.0 && x.z > 0.0 && x.x < size && x.z < size && x.y > 0.0));
+    let top_y = s.rest.iter().map(|x| x.y).fold(f32::MIN, f32::max);
+    let top: Vec<&Vec3> = s.rest.iter().filter(|x| x.y > top_y - 0.3 * lc).collect();
+    assert!(top.len() as f32 > 0.9 * s.len() as f32, "{} of {} on top", top.len(), s.len());
+    // Density in strips parallel to the wall x = 0, away from the other walls.
+    let strip = lf;
+    let nstrips = (4.0 * lc / strip) as usize;
+    let mut counts = vec![0usize; nstrips + 1];
+    for x in &top {
+        if x.z > 2.0 * lc && x.z < size - 2.0 * lc {
+            let k = (x.x / strip) as usize;
+            if k < nstrips {
+                counts[k] += 1;
+            } else if x.x > size * 0.3 && x.x < size * 0.7 {
+                counts[nstrips] += 1;
+            }
+        }
+    }
+    let far = counts[nstrips] as f32 / ((size * 0.4) / strip);
+    for (k, &c) in counts[..nstrips].iter().enumerate() {
+        let ratio = c as f32 / far;
+        assert!((0.8..=1.2).contains(&ratio), "strip {k} (x < {}): density ratio {ratio} ({counts:?})", (k + 1) as f32 * strip);
+    }
+}
+
+#[test]
+fn a_wave_reflects_off_a_wall() {
+    let (lc, size) = (1.0, 12.0);
+    let (f, p) = pool_in_box(lc, size);
+    let mut e = Engine::new(p).unwrap();
+    e.step(&f).unwrap();
+    let mut p = e.resolved().clone();
+    p.seed_amplitude = 0.0;
+    p.wave_damping = 0.0;
+    let mut pts = e.state().points.clone();
+    let obst = Obstacles::from_specs(&e.params().obstacles);
+    let cloud = Cloud::build(&pts.x, &pts.n, None, &obst, p.laplacian_radius);
+    let lap = Laplacian::build(&pts.x, &pts.n, &cloud);
+    let top_y = pts.x.iter().map(|x| x.y).fold(f32::MIN, f32::max);
+    let src = Vec3::new(3.0 * lc, top_y, size * 0.5);
+    let det = Vec3::new(1.5 * lc, top_y, size * 0.5);
+    let sigma = 0.5 * lc;
+    for i in 0..pts.len() {
+        let r2 = (pts.x[i] - src).component_mul(&Vec3::new(1.0, 0.0, 1.0)).norm_squared();
+        pts.d[i] = 0.01 * (-r2 / (2.0 * sigma * sigma)).exp();
+        pts.v[i] = 0.0;
+    }
+    let near: Vec<usize> = (0..pts.len()).filter(|&i| (pts.x[i] - det).component_mul(&Vec3::new(1.0, 0.0, 1.0)).norm() < 0.3 * lc).collect();
+    assert!(!near.is_empty());
+    let curv = vec![0.0; pts.len()];
+    let c = p.wave_speed;
+    let dt = 0.25 * lc / c;
+    let mut t = 0.0f64;
+    let mut trace = Vec::new();
+    for _ in 0..((7.0 * lc / c) / dt) as usize {
+        upres::waves::evolve(&mut pts, &lap, &curv, &p, t, dt);
+        t += dt as f64;
+        let m = near.iter().map(|&i| pts.d[i]).sum::<f32>() / near.len() as f32;
+        trace.push((t as f32, m));
+    }
+    // Direct arrival after 1.5 λc / c, reflection after 4.5 λc / c with the same sign.
+    let peak_in = |a: f32, b: f32| trace.iter().filter(|s| s.0 * c >= a && s.0 * c <= b).map(|s| s.1).fold(f32::MIN, f32::max);
+    let direct = peak_in(0.8, 2.6);
+    let reflected = peak_in(3.6, 5.4);
+    let between = peak_in(2.8, 3.4);
+    assert!(direct > 0.0 && reflected > 0.3 * direct, "direct {direct}, reflected {reflected}: {trace:?}");
+    assert!(reflected > between, "no distinct reflected arrival: {trace:?}");
+}
+
+// ---------------------------------------------------------------- 10. determinism and resume
+
+fn run(frames: &[CoarseFrame], threads: usize) -> Vec<SurfaceFrame> {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    pool.install(|| {
+        let mut e = Engine::new(params(1.0, 4.0)).unwrap();
+        frames.iter().map(|f| e.step(f).unwrap()).collect()
+    })
+}
+
+#[test]
+fn output_is_identical_with_one_and_two_threads() {
+    let frames = scene::pool_and_drop(1.0, 3, 24.0);
+    let frames: Vec<CoarseFrame> = frames.into_iter().map(|f| shrink(&f)).collect();
+    let a = run(&frames, 1);
+    let b = run(&frames, 2);
+    for (x, y) in a.iter().zip(&b) {
+        assert!(bitwise_eq(x, y));
+    }
+}
+
+/// The default scene cut down to a corner (keeps the test fast).
+fn shrink(f: &CoarseFrame) -> CoarseFrame {
+    let keep: Vec<usize> = (0..f.len()).filter(|&i| f.positions[i].x < 9.0 && f.positions[i].z < 9.0 || f.positions[i].y > 4.5).collect();
+    CoarseFrame {
+        positions: keep.iter().map(|&i| f.positions[i]).collect(),
+        velocities: f.velocities.as_ref().map(|v| keep.iter().map(|&i| v[i]).collect()),
+        ids: f.ids.as_ref().map(|v| keep.iter().map(|&i| v[i]).collect()),
+        mask: None,
+    }
+}
+
+fn bitwise_eq(a: &SurfaceFrame, b: &SurfaceFrame) -> bool {
+    let f = |x: &[f32], y: &[f32]| x.len() == y.len() && x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits());
+    let v = |x: &[Vec3], y: &[Vec3]| x.len() == y.len() && x.iter().zip(y).all(|(p, q)| p.iter().zip(q.iter()).all(|(s, t)| s.to_bits() == t.to_bits()));
+    v(&a.positions, &b.positions)
+        && v(&a.rest, &b.rest)
+        && v(&a.normals, &b.normals)
+        && f(&a.wave, &b.wave)
+        && f(&a.curvature, &b.curvature)
+        && f(&a.amp, &b.amp)
+        && a.ids == b.ids
+}
+
+#[test]
+fn save_load_continue_equals_an_uninterrupted_run() {
+    let frames: Vec<CoarseFrame> = scene::pool_and_drop(1.0, 4, 24.0).iter().map(shrink).collect();
+    let straight = run(&frames, 2);
+    let mut e = Engine::new(params(1.0, 4.0)).unwrap();
+    e.step(&frames[0]).unwrap();
+    e.step(&frames[1]).unwrap();
+    let bytes = upres::state::to_bytes(e.state(), e.params());
+    drop(e);
+    let (state, p) = upres::state::from_bytes(&bytes).unwrap();
+    let mut e = Engine::with_state(p, state).unwrap();
+    let s2 = e.step(&frames[2]).unwrap();
+    let s3 = e.step(&frames[3]).unwrap();
+    assert!(bitwise_eq(&s2, &straight[2]) && bitwise_eq(&s3, &straight[3]));
+    // A damaged checkpoint is refused.
+    let mut bad = bytes.clone();
+    let mid = bad.len() / 2;
+    bad[mid] ^= 0x40;
+    assert!(upres::state::from_bytes(&bad).is_err());
+    assert!(upres::state::from_bytes(&bytes[..bytes.len() - 9]).is_err());
+}
+
+// ---------------------------------------------------------------- 11. bad input (engine level)
+
+#[test]
+fn bad_frames_are_clear_errors() {
+    let mut e = Engine::new(params(1.0, 4.0)).unwrap();
+    let good = scene::ball(Vec3::zeros(), 2.0, 1.0);
+    let mut nan = good.clone();
+    nan.positions[5].y = f32::NAN;
+    let mut inf = good.clone();
+    inf.positions[9].z = f32::INFINITY;
+    let mut dup = good.clone();
+    dup.ids.as_mut().unwrap()[3] = 0;
+    let cases = [
+        (CoarseFrame::default(), "no particles"),
+        (nan, "particle 5 has a non-finite position"),
+        (inf, "particle 9 has a non-finite position"),
+        (dup, "duplicate particle id 0"),
+    ];
+    for (f, msg) in cases {
+        let err = e.step(&f).unwrap_err().to_string();
+        assert!(err.contains(msg), "{err}");
+    }
+    // The engine is still usable after refusing bad frames.
+    assert!(!e.step(&good).unwrap().is_empty());
+    let mut ws = WeightSet::default();
+    ws.push(0, 0.0, 1.0);
+    assert!(ws.is_empty());
+}

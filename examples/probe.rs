@@ -1,7 +1,10 @@
 use upres::{scene, Engine, Params, Vec3};
 fn main() {
     let lc = 1.0;
-    let k: f32 = std::env::args().nth(1).map(|s| s.parse().unwrap()).unwrap_or(4.0);
+    let k: f32 = std::env::args()
+        .nth(1)
+        .map(|s| s.parse().unwrap())
+        .unwrap_or(4.0);
     let f = scene::ball(Vec3::zeros(), 3.0, lc);
     let mut p = Params::with_lambda_c(lc);
     p.upres_factor = Some(k);
@@ -16,7 +19,11 @@ fn main() {
         let mut nn = Vec::new();
         for (i, x) in s.rest.iter().enumerate() {
             let mut best = f32::MAX;
-            g.for_each_within(x, 2.0/k, |j, d2| if j as usize != i { best = best.min(d2.sqrt()) });
+            g.for_each_within(x, 2.0 / k, |j, d2| {
+                if j as usize != i {
+                    best = best.min(d2.sqrt())
+                }
+            });
             nn.push(best);
         }
         let m = nn.iter().sum::<f32>() / nn.len() as f32;

@@ -33,7 +33,10 @@ fn cell_of(p: &Vec3, inv: f32) -> [i32; 3] {
 impl Grid {
     /// Builds a grid with the given cell size (> 0) over `points` (all finite).
     pub fn build(points: &[Vec3], cell: f32) -> Grid {
-        assert!(cell > 0.0 && cell.is_finite(), "grid cell size must be positive");
+        assert!(
+            cell > 0.0 && cell.is_finite(),
+            "grid cell size must be positive"
+        );
         let inv = 1.0 / cell;
         let mut keyed: Vec<([i32; 3], u32)> = points
             .par_iter()
@@ -154,10 +157,7 @@ pub struct NeighbourLists {
 impl NeighbourLists {
     /// Lists of the points of `grid` within `radius` of each query point.
     pub fn build(queries: &[Vec3], grid: &Grid, radius: f32) -> NeighbourLists {
-        let lists: Vec<Vec<u32>> = queries
-            .par_iter()
-            .map(|p| grid.within(p, radius))
-            .collect();
+        let lists: Vec<Vec<u32>> = queries.par_iter().map(|p| grid.within(p, radius)).collect();
         let mut offsets = Vec::with_capacity(lists.len() + 1);
         offsets.push(0u32);
         let total: usize = lists.iter().map(|l| l.len()).sum();
@@ -183,7 +183,9 @@ mod tests {
     fn cloud(n: usize, seed: u64) -> Vec<Vec3> {
         let mut s = seed;
         let mut rnd = move || {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((s >> 40) as f32) / ((1u64 << 24) as f32) * 2.0 - 1.0
         };
         (0..n).map(|_| Vec3::new(rnd(), rnd(), rnd())).collect()

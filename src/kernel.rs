@@ -124,7 +124,9 @@ mod tests {
         // Deterministic pseudo-random cloud.
         let mut s = 12345u64;
         let mut rnd = || {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((s >> 40) as f32) / ((1u64 << 24) as f32)
         };
         let pts: Vec<Vec3> = (0..2000).map(|_| Vec3::new(rnd(), rnd(), rnd())).collect();
@@ -133,7 +135,9 @@ mod tests {
         let rho = densities(&pts, &grid, delta);
         for (i, p) in pts.iter().enumerate().step_by(37) {
             let mut ws = WeightSet::default();
-            grid.for_each_within(p, delta, |j, d2| ws.push(j, tri(d2.sqrt(), delta), rho[j as usize]));
+            grid.for_each_within(p, delta, |j, d2| {
+                ws.push(j, tri(d2.sqrt(), delta), rho[j as usize])
+            });
             assert!(!ws.is_empty(), "point {i} has itself as neighbour");
             let sum: f32 = ws.normalized().map(|(_, w)| w).sum();
             assert!((sum - 1.0).abs() < 1e-5, "sum {sum}");

@@ -65,13 +65,18 @@ pub struct Params {
     pub tangent_radius: f32,
     /// Laplacian neighbourhood (× λf). Paper: 2.
     pub laplacian_radius: f32,
+    /// Fourth-order bias correction of the flat Laplacian (see `waves::laplacian`); false
+    /// gives eq 15 exactly.
+    pub laplacian_correction: bool,
     /// Pairs closer than this are thinned (× λf). Paper: 0.75.
     pub delete_distance: f32,
     /// Insertion probe distance and emptiness radius (× λf). Paper: 1.
     pub insert_distance: f32,
     /// Strength of the normal regularization step (reference: 0.75).
     pub normal_strength: f32,
-    /// Strength of the tangent regularization step (× λf; paper: 0.5).
+    /// Strength of the tangent regularization step (× λf). The paper writes 0.5, the
+    /// reference implementation uses 0.25; at 0.5 the points of a converged static surface
+    /// keep oscillating (measured: 0.034 λf mean motion per frame vs 0.008 λf at 0.25).
     pub tangent_strength: f32,
     /// Maintenance iterations on the first frame. Paper: 30.
     pub iterations_first: u32,
@@ -133,10 +138,11 @@ impl Default for Params {
             curvature_radius: 1.0,
             tangent_radius: 1.0,
             laplacian_radius: 2.0,
+            laplacian_correction: true,
             delete_distance: 0.75,
             insert_distance: 1.0,
             normal_strength: 0.75,
-            tangent_strength: 0.5,
+            tangent_strength: 0.25,
             iterations_first: 30,
             iterations: 5,
             representative_spacing: 0.2,
@@ -181,6 +187,7 @@ pub struct Resolved {
     pub curvature_radius: f32,
     pub tangent_radius: f32,
     pub laplacian_radius: f32,
+    pub laplacian_correction: bool,
     pub delete_distance: f32,
     pub insert_distance: f32,
     pub normal_strength: f32,
@@ -382,6 +389,7 @@ impl Params {
             curvature_radius: positive("curvature_radius", self.curvature_radius)? * lc,
             tangent_radius: positive("tangent_radius", self.tangent_radius)? * lf,
             laplacian_radius: positive("laplacian_radius", self.laplacian_radius)? * lf,
+            laplacian_correction: self.laplacian_correction,
             delete_distance,
             insert_distance,
             normal_strength,
@@ -440,7 +448,8 @@ mod tests {
 
     #[test]
     fn bad_values_name_the_parameter() {
-        let cases: Vec<(&str, Box<dyn Fn(&mut Params)>)> = vec![
+        type Case = (&'static str, Box<dyn Fn(&mut Params)>);
+        let cases: Vec<Case> = vec![
             ("lambda_c", Box::new(|p| p.lambda_c = 0.0)),
             ("lambda_c", Box::new(|p| p.lambda_c = f32::NAN)),
             ("lambda_f", Box::new(|p| p.lambda_f = Some(1.0))),
@@ -469,7 +478,11 @@ mod tests {
     fn loads_json_and_toml() {
         let dir = tempfile::tempdir().unwrap();
         let j = dir.path().join("p.json");
-        std::fs::write(&j, r#"{"lambda_c": 0.1, "upres_factor": 8, "wave_speed": 3.0}"#).unwrap();
+        std::fs::write(
+            &j,
+            r#"{"lambda_c": 0.1, "upres_factor": 8, "wave_speed": 3.0}"#,
+        )
+        .unwrap();
         let p = Params::from_file(&j).unwrap();
         assert_eq!(p.lambda_c, 0.1);
         assert_eq!(p.upres_factor, Some(8.0));

@@ -16,7 +16,13 @@ fn hash01(mut x: u64) -> f32 {
 }
 
 /// Lattice points inside an implicit region, at `spacing`, with relative `jitter`.
-pub fn fill<F: Fn(&Vec3) -> bool>(min: Vec3, max: Vec3, spacing: f32, jitter: f32, inside: F) -> CoarseFrame {
+pub fn fill<F: Fn(&Vec3) -> bool>(
+    min: Vec3,
+    max: Vec3,
+    spacing: f32,
+    jitter: f32,
+    inside: F,
+) -> CoarseFrame {
     let n = ((max - min) / spacing).map(|v| v.floor() as i64 + 1);
     let mut pos = Vec::new();
     let mut ids = Vec::new();
@@ -25,8 +31,12 @@ pub fn fill<F: Fn(&Vec3) -> bool>(min: Vec3, max: Vec3, spacing: f32, jitter: f3
             for i in 0..n.x {
                 let key = (i as u64) | ((j as u64) << 21) | ((k as u64) << 42);
                 let base = min + Vec3::new(i as f32, j as f32, k as f32) * spacing;
-                let jit = Vec3::new(hash01(key * 3 + 1), hash01(key * 3 + 2), hash01(key * 3 + 3))
-                    .map(|v| (v - 0.5) * jitter * spacing);
+                let jit = Vec3::new(
+                    hash01(key * 3 + 1),
+                    hash01(key * 3 + 2),
+                    hash01(key * 3 + 3),
+                )
+                .map(|v| (v - 0.5) * jitter * spacing);
                 let p = base + jit;
                 if inside(&p) {
                     ids.push(ids.len() as i64);
@@ -45,9 +55,13 @@ pub fn fill<F: Fn(&Vec3) -> bool>(min: Vec3, max: Vec3, spacing: f32, jitter: f3
 /// A ball of liquid of radius `radius` (world units) at `center`.
 pub fn ball(center: Vec3, radius: f32, lambda_c: f32) -> CoarseFrame {
     let s = lambda_c * 0.5;
-    fill(center - Vec3::repeat(radius), center + Vec3::repeat(radius), s, 0.2, |p| {
-        (p - center).norm() <= radius
-    })
+    fill(
+        center - Vec3::repeat(radius),
+        center + Vec3::repeat(radius),
+        s,
+        0.2,
+        |p| (p - center).norm() <= radius,
+    )
 }
 
 /// A box of liquid resting on y = `floor` (particles start half a spacing above it).
@@ -82,7 +96,11 @@ pub fn translated(f: &CoarseFrame, t: Vec3) -> CoarseFrame {
 /// coarse frames at `fps` (ballistic ball, resting pool; a stand-in until the demo solver).
 pub fn pool_and_drop(lambda_c: f32, frames: usize, fps: f32) -> Vec<CoarseFrame> {
     let size = 24.0 * lambda_c;
-    let pool = slab(Vec3::zeros(), Vec3::new(size, 4.0 * lambda_c, size), lambda_c);
+    let pool = slab(
+        Vec3::zeros(),
+        Vec3::new(size, 4.0 * lambda_c, size),
+        lambda_c,
+    );
     let r = 3.0 * lambda_c;
     let c0 = Vec3::new(size * 0.5, 12.0 * lambda_c, size * 0.5);
     let drop = ball(Vec3::zeros(), r, lambda_c);
@@ -102,7 +120,11 @@ pub fn pool_and_drop(lambda_c: f32, frames: usize, fps: f32) -> Vec<CoarseFrame>
                 out.positions.push(p + c);
                 ids.push(npool + k as i64);
                 if let Some(v) = out.velocities.as_mut() {
-                    v.push(Vec3::new(0.0, if fall < 6.0 * lambda_c { vy } else { 0.0 }, 0.0));
+                    v.push(Vec3::new(
+                        0.0,
+                        if fall < 6.0 * lambda_c { vy } else { 0.0 },
+                        0.0,
+                    ));
                 }
             }
             out

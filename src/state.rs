@@ -104,7 +104,9 @@ impl<'a> R<'a> {
     }
     fn v3s(&mut self, n: usize, what: &str) -> Result<Vec<Vec3>> {
         let f = self.f32s(n * 3, what)?;
-        Ok(f.chunks_exact(3).map(|c| Vec3::new(c[0], c[1], c[2])).collect())
+        Ok(f.chunks_exact(3)
+            .map(|c| Vec3::new(c[0], c[1], c[2]))
+            .collect())
     }
     fn u64s(&mut self, n: usize, what: &str) -> Result<Vec<u64>> {
         let s = self.take(n * 8, what)?;
@@ -173,7 +175,9 @@ pub fn to_bytes(state: &State, params: &Params) -> Vec<u8> {
 /// Parses a checkpoint; returns the state and the parameters it was made with.
 pub fn from_bytes(b: &[u8]) -> Result<(State, Params)> {
     if b.len() < MAGIC.len() + 8 || &b[..8] != MAGIC {
-        return Err(UpresError::State("not an upres checkpoint (bad magic)".into()));
+        return Err(UpresError::State(
+            "not an upres checkpoint (bad magic)".into(),
+        ));
     }
     let body = &b[..b.len() - 4];
     let mut crc = [0u8; 4];
@@ -208,7 +212,8 @@ pub fn from_bytes(b: &[u8]) -> Result<(State, Params)> {
         mask: r.f32s(n, "mask")?,
         id: r.u64s(n, "ids")?,
     };
-    if points.id.windows(2).any(|w| w[0] >= w[1]) || points.id.last().is_some_and(|&m| m >= next_id) {
+    if points.id.windows(2).any(|w| w[0] >= w[1]) || points.id.last().is_some_and(|&m| m >= next_id)
+    {
         return Err(corrupt("ids out of order"));
     }
     points.c.truncate(n);
@@ -224,7 +229,12 @@ pub fn from_bytes(b: &[u8]) -> Result<(State, Params)> {
             };
             let ids = match r.u8("previous ids")? {
                 0 => None,
-                1 => Some(r.u64s(m, "previous ids")?.into_iter().map(|v| v as i64).collect()),
+                1 => Some(
+                    r.u64s(m, "previous ids")?
+                        .into_iter()
+                        .map(|v| v as i64)
+                        .collect(),
+                ),
                 _ => return Err(corrupt("previous ids flag")),
             };
             Some(CoarseFrame {
@@ -259,7 +269,9 @@ pub fn save(path: &Path, state: &State, params: &Params) -> Result<()> {
         w.write_all(&bytes)
             .map_err(|e| crate::io::IoError::os(path, "write the checkpoint", e))
     })
-    .map_err(|e: crate::io::IoError| UpresError::State(format!("cannot write {}: {e}", path.display())))
+    .map_err(|e: crate::io::IoError| {
+        UpresError::State(format!("cannot write {}: {e}", path.display()))
+    })
 }
 
 /// Reads a checkpoint.

@@ -207,13 +207,17 @@ impl Engine {
 
         let t3 = Instant::now();
         let lap_cloud = Cloud::build(&pts.x, &pts.n, None, &obst, p.laplacian_radius);
-        let lap = Laplacian::build(&pts.x, &pts.n, &lap_cloud);
+        let lap = Laplacian::build(&pts.x, &pts.n, &lap_cloud, p.laplacian_correction);
         drop(lap_cloud);
         stats.laplacian = t3.elapsed().as_secs_f64();
         stats.laplacian_nnz = lap.nnz();
 
         let t4 = Instant::now();
-        stats.substeps = if pts.is_empty() { 0 } else { substeps(&p, dt, &lap) };
+        stats.substeps = if pts.is_empty() {
+            0
+        } else {
+            substeps(&p, dt, &lap)
+        };
         evolve(pts, &lap, &seeding_curv, &p, self.state.time, dt);
         stats.waves = t4.elapsed().as_secs_f64();
 
@@ -259,7 +263,9 @@ fn output(pts: &SurfacePoints) -> SurfaceFrame {
 pub fn validate_frame(frame: &CoarseFrame, p: &Resolved) -> Result<()> {
     let n = frame.len();
     if n == 0 {
-        return Err(UpresError::InvalidInput("the frame has no particles".into()));
+        return Err(UpresError::InvalidInput(
+            "the frame has no particles".into(),
+        ));
     }
     let limit = MAX_EXTENT_IN_LAMBDA_F * p.lambda_f;
     for (k, x) in frame.positions.iter().enumerate() {
@@ -346,10 +352,16 @@ fn maintain(
 
         // Deletion where too dense, insertion where too sparse.
         let keep = thin(&pts.x, &pts.id, p.delete_distance);
+        let thinned = keep.iter().filter(|&&k| !k).count();
         retain_with(pts, &mut g, &keep);
         let cloud = Cloud::build(&pts.x, &pts.n, None, obst, p.insert_distance);
         let born = births(pts, &cloud, p.insert_distance, p.laplacian_radius, obst);
         drop(cloud);
+        log::debug!(
+            "maintenance: {thinned} thinned, {} births proposed, {} points",
+            born.len(),
+            pts.len()
+        );
         for b in born {
             let s = field.eval(&b.x);
             if !s.phi.is_finite() || s.grad == Vec3::zeros() {
@@ -363,7 +375,11 @@ fn maintain(
             let id = *next_id;
             *next_id += 1;
             pts.push(x, b.n, b.d, b.v, b.a, b.mask, id);
-            g.push(if s2.grad != Vec3::zeros() { s2.grad } else { s.grad });
+            g.push(if s2.grad != Vec3::zeros() {
+                s2.grad
+            } else {
+                s.grad
+            });
         }
     }
     // Final normals for the output and the wave passes.
@@ -376,7 +392,12 @@ fn maintain(
 
 /// Band projection of all points, deleting those that stay outside the band or sit inside an
 /// obstacle; returns the band directions of the survivors.
-fn constrain(pts: &mut SurfacePoints, field: &CoarseField, obst: &Obstacles, p: &Resolved) -> Vec<Vec3> {
+fn constrain(
+    pts: &mut SurfacePoints,
+    field: &CoarseField,
+    obst: &Obstacles,
+    p: &Resolved,
+) -> Vec<Vec3> {
     let mut pr = project_all(&mut pts.x, field, p.band_delete_low, p.band_delete_high);
     if !obst.is_empty() {
         for (k, x) in pr.keep.iter_mut().zip(&pts.x) {

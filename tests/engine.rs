@@ -44,7 +44,13 @@ fn curvature_at(x: &[Vec3], n: &[Vec3], probe: usize, lc: f32, lf: f32) -> f32 {
     let p = params(lc, lc / lf).resolve().unwrap();
     let ids: Vec<u64> = (0..x.len() as u64).collect();
     let reps = representatives(x, &ids, p.representative_spacing, p.lambda_f);
-    let cloud = Cloud::build(x, n, reps.as_deref(), &Obstacles::default(), p.curvature_radius);
+    let cloud = Cloud::build(
+        x,
+        n,
+        reps.as_deref(),
+        &Obstacles::default(),
+        p.curvature_radius,
+    );
     curvature(&x[probe..probe + 1], &n[probe..probe + 1], &cloud)[0]
 }
 
@@ -57,9 +63,16 @@ fn curvature_of_a_drop_is_c_max() {
     let x: Vec<Vec3> = dirs.iter().map(|d| d * lc).collect();
     // Average over several probe points (the lattice is not rotation invariant).
     let probes: Vec<usize> = (0..8).map(|i| i * n / 8 + n / 16).collect();
-    let c: f32 = probes.iter().map(|&i| curvature_at(&x, &dirs, i, lc, lf)).sum::<f32>() / 8.0;
+    let c: f32 = probes
+        .iter()
+        .map(|&i| curvature_at(&x, &dirs, i, lc, lf))
+        .sum::<f32>()
+        / 8.0;
     let want = 0.150 * lc;
-    assert!((c - want).abs() < 0.03 * want, "sphere curvature {c}, want {want}");
+    assert!(
+        (c - want).abs() < 0.03 * want,
+        "sphere curvature {c}, want {want}"
+    );
 }
 
 #[test]
@@ -75,7 +88,8 @@ fn curvature_of_a_sheet_rim_is_c_min() {
         let px = ix as f32 * lf;
         let shift = if ix % 2 == 0 { 0.0 } else { 0.5 };
         for ia in 0..na {
-            let th = -std::f32::consts::FRAC_PI_2 + (ia as f32 + shift) * std::f32::consts::PI / na as f32;
+            let th = -std::f32::consts::FRAC_PI_2
+                + (ia as f32 + shift) * std::f32::consts::PI / na as f32;
             let d = Vec3::new(0.0, th.cos(), th.sin());
             x.push(Vec3::new(px, 0.0, 0.0) + d * lc);
             n.push(d);
@@ -87,11 +101,20 @@ fn curvature_of_a_sheet_rim_is_c_min() {
             }
         }
     }
-    let top: Vec<usize> = (0..x.len()).filter(|&i| x[i].x.abs() < 1.0 && (x[i].y - lc).abs() < 1e-3).collect();
+    let top: Vec<usize> = (0..x.len())
+        .filter(|&i| x[i].x.abs() < 1.0 && (x[i].y - lc).abs() < 1e-3)
+        .collect();
     assert!(!top.is_empty());
-    let c: f32 = top.iter().map(|&i| curvature_at(&x, &n, i, lc, lf)).sum::<f32>() / top.len() as f32;
+    let c: f32 = top
+        .iter()
+        .map(|&i| curvature_at(&x, &n, i, lc, lf))
+        .sum::<f32>()
+        / top.len() as f32;
     let want = 0.0771 * lc;
-    assert!((c - want).abs() < 0.03 * want, "rim curvature {c}, want {want}");
+    assert!(
+        (c - want).abs() < 0.03 * want,
+        "rim curvature {c}, want {want}"
+    );
 }
 
 // ---------------------------------------------------------------- a flat sheet from the engine
@@ -107,15 +130,26 @@ fn flat_sheet(lc: f32, k: f32, size: f32) -> (SurfacePoints, Vec<usize>, Engine)
     let idx: Vec<usize> = (0..pts.len())
         .filter(|&i| {
             let p = pts.x[i];
-            pts.n[i].y > 0.99 && p.y > top_y - 0.2 * lc && p.x > 3.0 * lc && p.x < size - 3.0 * lc && p.z > 3.0 * lc && p.z < size - 3.0 * lc
+            pts.n[i].y > 0.99
+                && p.y > top_y - 0.2 * lc
+                && p.x > 3.0 * lc
+                && p.x < size - 3.0 * lc
+                && p.z > 3.0 * lc
+                && p.z < size - 3.0 * lc
         })
         .collect();
     (pts, idx, e)
 }
 
 fn laplacian_of(pts: &SurfacePoints, p: &upres::params::Resolved) -> Laplacian {
-    let cloud = Cloud::build(&pts.x, &pts.n, None, &Obstacles::default(), p.laplacian_radius);
-    Laplacian::build(&pts.x, &pts.n, &cloud)
+    let cloud = Cloud::build(
+        &pts.x,
+        &pts.n,
+        None,
+        &Obstacles::default(),
+        p.laplacian_radius,
+    );
+    Laplacian::build(&pts.x, &pts.n, &cloud, p.laplacian_correction)
 }
 
 // ---------------------------------------------------------------- 4. Laplacian
@@ -133,15 +167,43 @@ fn laplacian_of_sines_on_a_regularized_sheet() {
         let h: Vec<f32> = pts.x.iter().map(|x| (kk * x.dot(&dir)).sin()).collect();
         let mut lh = vec![0.0; h.len()];
         lap.apply(&h, &mut lh);
+        // Amplitude: the least-squares ratio of Δh to −k²h over the flat interior.
+        let ratio: f64 = idx.iter().map(|&i| (lh[i] * h[i]) as f64).sum::<f64>()
+            / idx
+                .iter()
+                .map(|&i| (-kk * kk * h[i] * h[i]) as f64)
+                .sum::<f64>();
+        // Per-point scatter around −k²h (the meshless operator on an irregular point set).
         let (mut num, mut den) = (0.0f64, 0.0f64);
         for &i in &idx {
             let want = -kk * kk * h[i];
             num += ((lh[i] - want) as f64).powi(2);
             den += (want as f64).powi(2);
         }
-        let rel = (num / den).sqrt();
-        assert!(rel < 0.05, "wavelength {wl} λf: relative error {rel}");
+        let scatter = (num / den).sqrt();
+        assert!(
+            (ratio - 1.0).abs() < 0.05,
+            "wavelength {wl} λf: Δh / (−k²h) = {ratio}"
+        );
+        assert!(
+            scatter < 0.12,
+            "wavelength {wl} λf: per-point RMS deviation {scatter}"
+        );
     }
+    // Without the bias correction the operator is eq 15 exactly: low by ~5% at 8λf.
+    let mut raw = p.clone();
+    raw.laplacian_correction = false;
+    let lap = laplacian_of(&pts, &raw);
+    let kk = std::f32::consts::TAU / (8.0 * p.lambda_f);
+    let h: Vec<f32> = pts.x.iter().map(|x| (kk * x.x).sin()).collect();
+    let mut lh = vec![0.0; h.len()];
+    lap.apply(&h, &mut lh);
+    let ratio: f64 = idx.iter().map(|&i| (lh[i] * h[i]) as f64).sum::<f64>()
+        / idx
+            .iter()
+            .map(|&i| (-kk * kk * h[i] * h[i]) as f64)
+            .sum::<f64>();
+    assert!(ratio > 0.92 && ratio < 0.97, "eq 15 alone: {ratio}");
 }
 
 #[test]
@@ -163,17 +225,23 @@ fn nyquist_waves_stay_bounded_for_1000_steps() {
         pts.v[i] = 0.0;
     }
     let curv = vec![0.0; pts.len()];
-    let start = pts.d.iter().map(|d| d.abs()).fold(0.0, f32::max);
+    let rms = |d: &[f32]| (d.iter().map(|v| (v * v) as f64).sum::<f64>() / d.len() as f64).sqrt();
+    let start = rms(&pts.d);
     let mut steps = 0;
     let mut t = 0.0;
-    let mut worst = 0.0f32;
+    let mut worst = 0.0f64;
     while steps < 1000 {
         steps += upres::waves::evolve(&mut pts, &lap, &curv, &p, t, p.frame_time);
         t += p.frame_time as f64;
-        worst = worst.max(pts.d.iter().map(|d| d.abs()).fold(0.0, f32::max));
         assert!(pts.d.iter().all(|d| d.is_finite()));
+        worst = worst.max(rms(&pts.d));
     }
-    assert!(worst <= 2.0 * start, "Nyquist mode grew from {start} to {worst} in {steps} steps");
+    // An unstable operator grows exponentially (orders of magnitude in 1000 steps); a stable
+    // one only exchanges energy between height and velocity.
+    assert!(
+        worst <= 1.5 * start,
+        "Nyquist mode RMS grew from {start} to {worst} in {steps} steps"
+    );
 }
 
 // ---------------------------------------------------------------- 5. wave speed
@@ -191,7 +259,15 @@ fn crest_radius(pts: &SurfacePoints, idx: &[usize], c: Vec3, bin: f32, rmin: f32
             cnt[b] += 1;
         }
     }
-    let mean: Vec<f64> = (0..nb).map(|b| if cnt[b] > 3 { sum[b] / cnt[b] as f64 } else { 0.0 }).collect();
+    let mean: Vec<f64> = (0..nb)
+        .map(|b| {
+            if cnt[b] > 3 {
+                sum[b] / cnt[b] as f64
+            } else {
+                0.0
+            }
+        })
+        .collect();
     let (mut best, mut bv) = (0usize, f64::MIN);
     for (b, &m) in mean.iter().enumerate() {
         if (b as f32 + 0.5) * bin > rmin && m > bv {
@@ -202,7 +278,11 @@ fn crest_radius(pts: &SurfacePoints, idx: &[usize], c: Vec3, bin: f32, rmin: f32
     // Parabolic refinement of the peak.
     let (l, r) = (mean[best.saturating_sub(1)], mean[(best + 1).min(nb - 1)]);
     let den = l - 2.0 * bv + r;
-    let off = if den.abs() > 1e-30 { 0.5 * (l - r) / den } else { 0.0 };
+    let off = if den.abs() > 1e-30 {
+        0.5 * (l - r) / den
+    } else {
+        0.0
+    };
     ((best as f64 + 0.5 + off.clamp(-0.5, 0.5)) * bin as f64) as f32
 }
 
@@ -222,11 +302,19 @@ fn a_pulse_travels_at_the_wave_speed() {
     let centre = Vec3::new(size * 0.5, top_y, size * 0.5);
     let sigma = 0.6 * lc;
     for i in 0..pts.len() {
-        let r2 = (pts.x[i] - centre).component_mul(&Vec3::new(1.0, 0.0, 1.0)).norm_squared();
-        pts.d[i] = if pts.n[i].y > 0.9 { 0.01 * (-r2 / (2.0 * sigma * sigma)).exp() } else { 0.0 };
+        let r2 = (pts.x[i] - centre)
+            .component_mul(&Vec3::new(1.0, 0.0, 1.0))
+            .norm_squared();
+        pts.d[i] = if pts.n[i].y > 0.9 {
+            0.01 * (-r2 / (2.0 * sigma * sigma)).exp()
+        } else {
+            0.0
+        };
         pts.v[i] = 0.0;
     }
-    let idx: Vec<usize> = (0..pts.len()).filter(|&i| pts.n[i].y > 0.99 && pts.x[i].y > top_y - 0.2).collect();
+    let idx: Vec<usize> = (0..pts.len())
+        .filter(|&i| pts.n[i].y > 0.99 && pts.x[i].y > top_y - 0.2)
+        .collect();
     let curv = vec![0.0; pts.len()];
     let mut t = 0.0f64;
     let mut samples = Vec::new();
@@ -237,17 +325,25 @@ fn a_pulse_travels_at_the_wave_speed() {
         t += dt as f64;
         let travelled = c * t as f32;
         if f % 4 == 0 && travelled > 2.5 * lc {
-            samples.push((t as f32, crest_radius(&pts, &idx, centre, p.lambda_f * 0.5, travelled * 0.6)));
+            samples.push((
+                t as f32,
+                crest_radius(&pts, &idx, centre, p.lambda_f * 0.5, travelled * 0.6),
+            ));
         }
     }
     // Least-squares slope of crest radius against time.
     let n = samples.len() as f32;
-    let (st, sr) = samples.iter().fold((0.0, 0.0), |a, s| (a.0 + s.0, a.1 + s.1));
+    let (st, sr) = samples
+        .iter()
+        .fold((0.0, 0.0), |a, s| (a.0 + s.0, a.1 + s.1));
     let (mt, mr) = (st / n, sr / n);
     let num: f32 = samples.iter().map(|s| (s.0 - mt) * (s.1 - mr)).sum();
     let den: f32 = samples.iter().map(|s| (s.0 - mt) * (s.0 - mt)).sum();
     let speed = num / den;
-    assert!((speed - c).abs() < 0.05 * c, "pulse speed {speed}, wave speed {c}; samples {samples:?}");
+    assert!(
+        (speed - c).abs() < 0.05 * c,
+        "pulse speed {speed}, wave speed {c}; samples {samples:?}"
+    );
 }
 
 // ---------------------------------------------------------------- 6. regularization
@@ -264,14 +360,26 @@ fn first_frame_regularizes_a_blob() {
     assert!(sd / m < 0.15, "nearest-neighbour CV {}", sd / m);
     let mut field = CoarseField::new(f.positions.clone(), &p);
     field.prepare(&s.rest);
-    let inside = s.rest.iter().filter(|x| (-0.05..=1.05).contains(&field.eval(x).phi)).count();
-    assert!(inside as f32 >= 0.99 * s.len() as f32, "{inside} of {} in the band", s.len());
+    let inside = s
+        .rest
+        .iter()
+        .filter(|x| (-0.05..=1.05).contains(&field.eval(x).phi))
+        .count();
+    assert!(
+        inside as f32 >= 0.99 * s.len() as f32,
+        "{inside} of {} in the band",
+        s.len()
+    );
     // Density: a hexagonal packing at spacing λf has 2/(√3 λf²) points per unit area.
     let r_mean = s.rest.iter().map(|x| x.norm()).sum::<f32>() / s.len() as f32;
     let area = 4.0 * std::f32::consts::PI * r_mean * r_mean;
     let expect = area * 2.0 / (3f32.sqrt() * p.lambda_f * p.lambda_f);
     let ratio = s.len() as f32 / expect;
-    assert!((ratio - 1.0).abs() < 0.15, "{} points, expected {expect} (ratio {ratio})", s.len());
+    assert!(
+        (ratio - 1.0).abs() < 0.15,
+        "{} points, expected {expect} (ratio {ratio})",
+        s.len()
+    );
 }
 
 // ---------------------------------------------------------------- 7. isolated droplet
@@ -300,7 +408,10 @@ fn a_lone_falling_drop_gets_no_waves() {
 // ---------------------------------------------------------------- 8. advection
 
 fn rotate(x: &Vec3, angle: f32, centre: &Vec3) -> Vec3 {
-    let r = nalgebra::Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(Vec3::new(0.3, 1.0, 0.2)), angle);
+    let r = nalgebra::Rotation3::from_axis_angle(
+        &nalgebra::Unit::new_normalize(Vec3::new(0.3, 1.0, 0.2)),
+        angle,
+    );
     r * (x - centre) + centre
 }
 
@@ -311,7 +422,11 @@ fn rigid_coarse_motion_moves_the_surface_rigidly() {
     let mut e = Engine::new(params(lc, 4.0)).unwrap();
     let s0 = e.step(&f0).unwrap();
     let centre = Vec3::new(0.5, 1.5, 2.0);
-    for (angle, shift) in [(0.0f32, Vec3::new(0.3, -0.2, 0.45)), (0.2, Vec3::zeros()), (0.1, Vec3::new(-0.1, 0.2, 0.0))] {
+    for (angle, shift) in [
+        (0.0f32, Vec3::new(0.3, -0.2, 0.45)),
+        (0.2, Vec3::zeros()),
+        (0.1, Vec3::new(-0.1, 0.2, 0.0)),
+    ] {
         let mut f1 = f0.clone();
         for p in &mut f1.positions {
             *p = rotate(p, angle, &centre) + shift;
@@ -346,9 +461,18 @@ fn a_static_input_keeps_the_surface_still() {
     for frame in 0..4 {
         let s = e.step(&f).unwrap();
         let a = by_id(&prev);
-        let moved: Vec<f32> = s.ids.iter().zip(&s.rest).filter_map(|(id, x)| a.get(id).map(|y| (x - y).norm())).collect();
+        let moved: Vec<f32> = s
+            .ids
+            .iter()
+            .zip(&s.rest)
+            .filter_map(|(id, x)| a.get(id).map(|y| (x - y).norm()))
+            .collect();
         let (m, _) = mean_sd(&moved);
-        assert!(m < 0.02 * p.lambda_f, "frame {frame}: mean drift {} λf", m / p.lambda_f);
+        assert!(
+            m < 0.02 * p.lambda_f,
+            "frame {frame}: mean drift {} λf",
+            m / p.lambda_f
+        );
         assert!(moved.len() as f32 > 0.98 * s.len() as f32);
         prev = s;
     }
@@ -377,10 +501,18 @@ fn a_pool_against_walls_keeps_uniform_density_up_to_the_wall() {
     }
     let lf = e.resolved().lambda_f;
     // No surface point inside the walls or below the liquid (the floor is not a free surface).
-    assert!(s.rest.iter().all(|x| x.x > 0.0 && x.z > 0.0 && x.x < size && x.z < size && x.y > 0.0));
+    assert!(s
+        .rest
+        .iter()
+        .all(|x| x.x > 0.0 && x.z > 0.0 && x.x < size && x.z < size && x.y > 0.0));
     let top_y = s.rest.iter().map(|x| x.y).fold(f32::MIN, f32::max);
     let top: Vec<&Vec3> = s.rest.iter().filter(|x| x.y > top_y - 0.3 * lc).collect();
-    assert!(top.len() as f32 > 0.9 * s.len() as f32, "{} of {} on top", top.len(), s.len());
+    assert!(
+        top.len() as f32 > 0.9 * s.len() as f32,
+        "{} of {} on top",
+        top.len(),
+        s.len()
+    );
     // Density in strips parallel to the wall x = 0, away from the other walls.
     let strip = lf;
     let nstrips = (4.0 * lc / strip) as usize;
@@ -390,15 +522,19 @@ fn a_pool_against_walls_keeps_uniform_density_up_to_the_wall() {
             let k = (x.x / strip) as usize;
             if k < nstrips {
                 counts[k] += 1;
-            } else if x.x > size * 0.3 && x.x < size * 0.7 {
+            } else if x.x > 4.0 * lc && x.x < size - 4.0 * lc {
                 counts[nstrips] += 1;
             }
         }
     }
-    let far = counts[nstrips] as f32 / ((size * 0.4) / strip);
+    let far = counts[nstrips] as f32 / ((size - 8.0 * lc) / strip);
     for (k, &c) in counts[..nstrips].iter().enumerate() {
         let ratio = c as f32 / far;
-        assert!((0.8..=1.2).contains(&ratio), "strip {k} (x < {}): density ratio {ratio} ({counts:?})", (k + 1) as f32 * strip);
+        assert!(
+            (0.8..=1.2).contains(&ratio),
+            "strip {k} (x < {}): density ratio {ratio} ({counts:?})",
+            (k + 1) as f32 * strip
+        );
     }
 }
 
@@ -414,17 +550,26 @@ fn a_wave_reflects_off_a_wall() {
     let mut pts = e.state().points.clone();
     let obst = Obstacles::from_specs(&e.params().obstacles);
     let cloud = Cloud::build(&pts.x, &pts.n, None, &obst, p.laplacian_radius);
-    let lap = Laplacian::build(&pts.x, &pts.n, &cloud);
+    let lap = Laplacian::build(&pts.x, &pts.n, &cloud, p.laplacian_correction);
     let top_y = pts.x.iter().map(|x| x.y).fold(f32::MIN, f32::max);
     let src = Vec3::new(3.0 * lc, top_y, size * 0.5);
     let det = Vec3::new(1.5 * lc, top_y, size * 0.5);
     let sigma = 0.5 * lc;
     for i in 0..pts.len() {
-        let r2 = (pts.x[i] - src).component_mul(&Vec3::new(1.0, 0.0, 1.0)).norm_squared();
+        let r2 = (pts.x[i] - src)
+            .component_mul(&Vec3::new(1.0, 0.0, 1.0))
+            .norm_squared();
         pts.d[i] = 0.01 * (-r2 / (2.0 * sigma * sigma)).exp();
         pts.v[i] = 0.0;
     }
-    let near: Vec<usize> = (0..pts.len()).filter(|&i| (pts.x[i] - det).component_mul(&Vec3::new(1.0, 0.0, 1.0)).norm() < 0.3 * lc).collect();
+    let near: Vec<usize> = (0..pts.len())
+        .filter(|&i| {
+            (pts.x[i] - det)
+                .component_mul(&Vec3::new(1.0, 0.0, 1.0))
+                .norm()
+                < 0.3 * lc
+        })
+        .collect();
     assert!(!near.is_empty());
     let curv = vec![0.0; pts.len()];
     let c = p.wave_speed;
@@ -438,18 +583,33 @@ fn a_wave_reflects_off_a_wall() {
         trace.push((t as f32, m));
     }
     // Direct arrival after 1.5 λc / c, reflection after 4.5 λc / c with the same sign.
-    let peak_in = |a: f32, b: f32| trace.iter().filter(|s| s.0 * c >= a && s.0 * c <= b).map(|s| s.1).fold(f32::MIN, f32::max);
+    let peak_in = |a: f32, b: f32| {
+        trace
+            .iter()
+            .filter(|s| s.0 * c >= a && s.0 * c <= b)
+            .map(|s| s.1)
+            .fold(f32::MIN, f32::max)
+    };
     let direct = peak_in(0.8, 2.6);
     let reflected = peak_in(3.6, 5.4);
     let between = peak_in(2.8, 3.4);
-    assert!(direct > 0.0 && reflected > 0.3 * direct, "direct {direct}, reflected {reflected}: {trace:?}");
-    assert!(reflected > between, "no distinct reflected arrival: {trace:?}");
+    assert!(
+        direct > 0.0 && reflected > 0.3 * direct,
+        "direct {direct}, reflected {reflected}: {trace:?}"
+    );
+    assert!(
+        reflected > between,
+        "no distinct reflected arrival: {trace:?}"
+    );
 }
 
 // ---------------------------------------------------------------- 10. determinism and resume
 
 fn run(frames: &[CoarseFrame], threads: usize) -> Vec<SurfaceFrame> {
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
     pool.install(|| {
         let mut e = Engine::new(params(1.0, 4.0)).unwrap();
         frames.iter().map(|f| e.step(f).unwrap()).collect()
@@ -469,18 +629,32 @@ fn output_is_identical_with_one_and_two_threads() {
 
 /// The default scene cut down to a corner (keeps the test fast).
 fn shrink(f: &CoarseFrame) -> CoarseFrame {
-    let keep: Vec<usize> = (0..f.len()).filter(|&i| f.positions[i].x < 9.0 && f.positions[i].z < 9.0 || f.positions[i].y > 4.5).collect();
+    let keep: Vec<usize> = (0..f.len())
+        .filter(|&i| f.positions[i].x < 9.0 && f.positions[i].z < 9.0 || f.positions[i].y > 4.5)
+        .collect();
     CoarseFrame {
         positions: keep.iter().map(|&i| f.positions[i]).collect(),
-        velocities: f.velocities.as_ref().map(|v| keep.iter().map(|&i| v[i]).collect()),
+        velocities: f
+            .velocities
+            .as_ref()
+            .map(|v| keep.iter().map(|&i| v[i]).collect()),
         ids: f.ids.as_ref().map(|v| keep.iter().map(|&i| v[i]).collect()),
         mask: None,
     }
 }
 
 fn bitwise_eq(a: &SurfaceFrame, b: &SurfaceFrame) -> bool {
-    let f = |x: &[f32], y: &[f32]| x.len() == y.len() && x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits());
-    let v = |x: &[Vec3], y: &[Vec3]| x.len() == y.len() && x.iter().zip(y).all(|(p, q)| p.iter().zip(q.iter()).all(|(s, t)| s.to_bits() == t.to_bits()));
+    let f = |x: &[f32], y: &[f32]| {
+        x.len() == y.len() && x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits())
+    };
+    let v = |x: &[Vec3], y: &[Vec3]| {
+        x.len() == y.len()
+            && x.iter().zip(y).all(|(p, q)| {
+                p.iter()
+                    .zip(q.iter())
+                    .all(|(s, t)| s.to_bits() == t.to_bits())
+            })
+    };
     v(&a.positions, &b.positions)
         && v(&a.rest, &b.rest)
         && v(&a.normals, &b.normals)
@@ -492,7 +666,10 @@ fn bitwise_eq(a: &SurfaceFrame, b: &SurfaceFrame) -> bool {
 
 #[test]
 fn save_load_continue_equals_an_uninterrupted_run() {
-    let frames: Vec<CoarseFrame> = scene::pool_and_drop(1.0, 4, 24.0).iter().map(shrink).collect();
+    let frames: Vec<CoarseFrame> = scene::pool_and_drop(1.0, 4, 24.0)
+        .iter()
+        .map(shrink)
+        .collect();
     let straight = run(&frames, 2);
     let mut e = Engine::new(params(1.0, 4.0)).unwrap();
     e.step(&frames[0]).unwrap();

@@ -149,7 +149,9 @@ pub fn advect(x: &mut [Vec3], motion: &Motion, radius: f32, affine: bool) -> Vec
 fn coarse_densities(x: &[Vec3], grid: &Grid, from: &[Vec3], radius: f32) -> Vec<f32> {
     let need: Vec<AtomicBool> = (0..from.len()).map(|_| AtomicBool::new(false)).collect();
     x.par_iter().for_each(|y| {
-        grid.for_each_within(y, radius, |k, _| need[k as usize].store(true, Ordering::Relaxed));
+        grid.for_each_within(y, radius, |k, _| {
+            need[k as usize].store(true, Ordering::Relaxed)
+        });
     });
     (0..from.len())
         .into_par_iter()
@@ -164,7 +166,14 @@ fn coarse_densities(x: &[Vec3], grid: &Grid, from: &[Vec3], radius: f32) -> Vec<
         .collect()
 }
 
-fn advect_one(y: &Vec3, grid: &Grid, m: &Motion, rho: &[f32], radius: f32, affine: bool) -> Option<Vec3> {
+fn advect_one(
+    y: &Vec3,
+    grid: &Grid,
+    m: &Motion,
+    rho: &[f32],
+    radius: f32,
+    affine: bool,
+) -> Option<Vec3> {
     use nalgebra::{Matrix3, Vector3};
     let mut ks: Vec<(u32, f64)> = Vec::new();
     let mut sw = 0.0f64;
@@ -273,7 +282,11 @@ mod tests {
         let m = correspond(&prev, &cur, 1.0 / 24.0);
         assert_eq!(m.method, Correspondence::Ids);
         assert_eq!(m.from.len(), prev.len() - 1);
-        let mut x = vec![Vec3::new(1.2, 1.3, 3.0), Vec3::new(-0.5, 1.0, 1.0), Vec3::new(50.0, 0.0, 0.0)];
+        let mut x = vec![
+            Vec3::new(1.2, 1.3, 3.0),
+            Vec3::new(-0.5, 1.0, 1.0),
+            Vec3::new(50.0, 0.0, 0.0),
+        ];
         let orig = x.clone();
         let keep = advect(&mut x, &m, 2.0, true);
         assert_eq!(keep, vec![true, true, false]);

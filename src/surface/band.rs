@@ -58,15 +58,18 @@ impl CoarseField {
     fn compute_psi(&self, k: usize) -> f32 {
         let lc = self.lambda_c;
         let mut psi = 0.0f32;
-        self.grid
-            .for_each_within(&self.pos[k], 2.0 * lc, |_, d2| psi += metaball_density_kernel(d2, lc));
+        self.grid.for_each_within(&self.pos[k], 2.0 * lc, |_, d2| {
+            psi += metaball_density_kernel(d2, lc)
+        });
         1.0 / psi
     }
 
     /// Computes ψ for every particle within the band cutoff of any of `points` (the others are
     /// computed on demand, with the same result).
     pub fn prepare(&mut self, points: &[Vec3]) {
-        let flags: Vec<AtomicBool> = (0..self.pos.len()).map(|_| AtomicBool::new(false)).collect();
+        let flags: Vec<AtomicBool> = (0..self.pos.len())
+            .map(|_| AtomicBool::new(false))
+            .collect();
         let cutoff = self.cutoff;
         points.par_iter().for_each(|y| {
             self.grid.for_each_within(y, cutoff, |k, _| {
@@ -108,7 +111,11 @@ impl CoarseField {
             g += (y - self.pos[k as usize]) * e;
         });
         let gn = g.norm();
-        let grad = if gn > 0.0 && gn.is_finite() { g / gn } else { Vec3::zeros() };
+        let grad = if gn > 0.0 && gn.is_finite() {
+            g / gn
+        } else {
+            Vec3::zeros()
+        };
         let phi = if f > 0.0 && f.is_finite() {
             let fc = f.min(1.0);
             ((-fc.ln() / a).max(0.0).sqrt() - self.inner) / (self.outer - self.inner)
@@ -250,12 +257,24 @@ mod tests {
         let n0 = ys.len();
         for _ in 0..3 {
             let pr = project_all(&mut ys, &field, -0.2, 1.2);
-            ys = ys.into_iter().zip(pr.keep).filter(|(_, k)| *k).map(|(y, _)| y).collect();
+            ys = ys
+                .into_iter()
+                .zip(pr.keep)
+                .filter(|(_, k)| *k)
+                .map(|(y, _)| y)
+                .collect();
         }
         // Deep interior starts may be dropped; most points must survive.
         assert!(ys.len() * 100 >= n0 * 95, "{} of {n0} kept", ys.len());
         let phis: Vec<f32> = ys.iter().map(|y| field.eval(y).phi).collect();
-        let bad = phis.iter().filter(|&&f| !(-0.02..=1.02).contains(&f)).count();
-        assert!(bad == 0, "{bad} points outside the band, e.g. {:?}", phis.iter().find(|&&f| !(-0.02..=1.02).contains(&f)));
+        let bad = phis
+            .iter()
+            .filter(|&&f| !(-0.02..=1.02).contains(&f))
+            .count();
+        assert!(
+            bad == 0,
+            "{bad} points outside the band, e.g. {:?}",
+            phis.iter().find(|&&f| !(-0.02..=1.02).contains(&f))
+        );
     }
 }

@@ -74,7 +74,11 @@ fn covered(dir: &Vec3, caps: &[Cap]) -> bool {
 }
 
 /// Initial samples (positions, outward normals), deterministic order.
-pub fn sample_surface(field: &CoarseField, p: &Resolved, obstacles: &Obstacles) -> Vec<(Vec3, Vec3)> {
+pub fn sample_surface(
+    field: &CoarseField,
+    p: &Resolved,
+    obstacles: &Obstacles,
+) -> Vec<(Vec3, Vec3)> {
     let radius = p.outer;
     let n = samples_for(radius, p.lambda_f);
     let probe = fibonacci_sphere(64, 0.0);

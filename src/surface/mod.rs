@@ -186,40 +186,15 @@ pub fn tangent_frame(n: &Vec3) -> (Vec3, Vec3) {
     (t1, t2)
 }
 
-/// Indices of one representative surface point per cell of size `spacing` (the one with the
-/// smallest id, so the choice is stable over time); every point when `spacing` is 0 or not
-/// larger than `lambda_f`.
+/// The representative subset for λc-scale neighbourhoods (the paper's Section 5 proposal):
+/// a Poisson-disk subset with spacing `spacing`, chosen greedily in id order (older points
+/// first, so the choice is stable over time), or every point (`None`) when `spacing` is not
+/// larger than `lambda_f`. A blue-noise subset keeps the quadrature of the λc sums unbiased;
+/// picking one point per grid cell biases them along the cell planes.
 pub fn representatives(x: &[Vec3], id: &[u64], spacing: f32, lambda_f: f32) -> Option<Vec<u32>> {
-    if spacing <= lambda_f {
+    if spacing <= lambda_f || x.is_empty() {
         return None;
     }
-    let inv = 1.0 / spacing;
-    let mut keyed: Vec<([i32; 3], u64, u32)> = x
-        .iter()
-        .zip(id)
-        .enumerate()
-        .map(|(i, (p, &d))| {
-            (
-                [
-                    (p.x * inv).floor() as i32,
-                    (p.y * inv).floor() as i32,
-                    (p.z * inv).floor() as i32,
-                ],
-                d,
-                i as u32,
-            )
-        })
-        .collect();
-    use rayon::slice::ParallelSliceMut;
-    keyed.par_sort_unstable();
-    let mut reps = Vec::new();
-    let mut last: Option<[i32; 3]> = None;
-    for (k, _, i) in keyed {
-        if last != Some(k) {
-            reps.push(i);
-            last = Some(k);
-        }
-    }
-    reps.sort_unstable();
-    Some(reps)
+    let keep = resample::thin(x, id, spacing);
+    Some((0..x.len() as u32).filter(|&i| keep[i as usize]).collect())
 }

@@ -65,7 +65,9 @@ pub fn compute_normals(
     let fitted: Vec<Vec3> = x
         .par_iter()
         .zip(g.par_iter())
-        .map_init(WeightSet::default, |ws, (p, n0)| fit_plane_normal(&cloud, p, n0, ws))
+        .map_init(WeightSet::default, |ws, (p, n0)| {
+            fit_plane_normal(&cloud, p, n0, ws)
+        })
         .collect();
     cloud.set_normals(&fitted, obstacles);
     x.par_iter()

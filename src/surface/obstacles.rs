@@ -183,7 +183,12 @@ pub struct GridSdf {
 
 impl GridSdf {
     /// `values[x + dims[0]*(y + dims[1]*z)]` sampled at `origin + voxel*(x,y,z)`.
-    pub fn new(origin: Vec3, voxel: f32, dims: [usize; 3], values: Vec<f32>) -> Result<GridSdf, String> {
+    pub fn new(
+        origin: Vec3,
+        voxel: f32,
+        dims: [usize; 3],
+        values: Vec<f32>,
+    ) -> Result<GridSdf, String> {
         if !(voxel.is_finite() && voxel > 0.0) {
             return Err(format!("SDF voxel size must be > 0, got {voxel}"));
         }
@@ -198,7 +203,10 @@ impl GridSdf {
             .and_then(|v| v.checked_mul(dims[2]))
             .ok_or("SDF grid dimensions overflow")?;
         if values.len() != n {
-            return Err(format!("SDF grid has {} values, dims need {n}", values.len()));
+            return Err(format!(
+                "SDF grid has {} values, dims need {n}",
+                values.len()
+            ));
         }
         if let Some(i) = values.iter().position(|v| !v.is_finite()) {
             return Err(format!("SDF value {i} is not finite"));
@@ -343,7 +351,11 @@ mod tests {
         }]);
         assert_eq!(o.sdfs.len(), 6);
         assert!((o.min_distance(&Vec3::new(0.1, 0.5, 0.5)) - 0.1).abs() < 1e-6);
-        let g = o.ghosts(&[Vec3::new(0.1, 0.5, 0.5)], &[Vec3::new(-1.0, 0.0, 0.0)], 0.2);
+        let g = o.ghosts(
+            &[Vec3::new(0.1, 0.5, 0.5)],
+            &[Vec3::new(-1.0, 0.0, 0.0)],
+            0.2,
+        );
         assert_eq!(g.len(), 1);
         assert!((g[0].1 - Vec3::new(-0.1, 0.5, 0.5)).norm() < 1e-6);
         assert!((g[0].2 - Vec3::new(1.0, 0.0, 0.0)).norm() < 1e-6);

@@ -67,7 +67,11 @@ pub fn normal_offset(cloud: &Cloud, p: &Vec3, n: &Vec3, ws: &mut WeightSet) -> V
             return;
         }
         let before = ws.len();
-        ws.push(j, crate::kernel::tri(d2.sqrt(), delta), cloud.rho[j as usize]);
+        ws.push(
+            j,
+            crate::kernel::tri(d2.sqrt(), delta),
+            cloud.rho[j as usize],
+        );
         if ws.len() > before {
             // proj_ij = −n_i ((n_i + n*_j)·(x_i − x_j)) / (n_i·(n_i + n*_j)), as a scalar along n_i.
             offs.push((n + nstar).dot(&dir) / denom);

@@ -22,7 +22,10 @@ use rustc_hash::FxHashMap;
 
 /// Flags which points survive the thinning (`keep[i]`).
 pub fn thin(x: &[Vec3], id: &[u64], delete_distance: f32) -> Vec<bool> {
-    debug_assert!(id.windows(2).all(|w| w[0] < w[1]), "points must be stored by id");
+    debug_assert!(
+        id.windows(2).all(|w| w[0] < w[1]),
+        "points must be stored by id"
+    );
     let grid = Grid::build(x, delete_distance);
     let older: Vec<Vec<u32>> = x
         .par_iter()
@@ -186,21 +189,36 @@ mod tests {
         let mut id = 0;
         for i in -6..=6 {
             for j in -6..=6 {
-                if (i as i32).abs() <= 1 && (j as i32).abs() <= 1 && !(i == -1 && j == 0) {
+                if i32::abs(i) <= 1 && i32::abs(j) <= 1 && !(i == -1 && j == 0) {
                     continue; // a hole, one point of its rim kept
                 }
-                pts.push(Vec3::new(i as f32 * 0.1, 0.0, j as f32 * 0.1), Vec3::y(), 0.01, 0.0, 0.02, 1.0, id);
+                pts.push(
+                    Vec3::new(i as f32 * 0.1, 0.0, j as f32 * 0.1),
+                    Vec3::y(),
+                    0.01,
+                    0.0,
+                    0.02,
+                    1.0,
+                    id,
+                );
                 id += 1;
             }
         }
         let cloud = Cloud::build(&pts.x, &pts.n, None, &Obstacles::default(), 0.1);
         let b = births(&pts, &cloud, 0.1, 0.2, &Obstacles::default());
         // Births happen in the hole and outside the patch's open rim, nowhere else.
-        let in_hole: Vec<&Birth> = b.iter().filter(|nb| nb.x.x.abs() <= 0.2 && nb.x.z.abs() <= 0.2).collect();
+        let in_hole: Vec<&Birth> = b
+            .iter()
+            .filter(|nb| nb.x.x.abs() <= 0.2 && nb.x.z.abs() <= 0.2)
+            .collect();
         assert!(!in_hole.is_empty());
         for nb in &b {
             let inside_patch = nb.x.x.abs() < 0.55 && nb.x.z.abs() < 0.55;
-            assert!(!inside_patch || in_hole.iter().any(|h| h.x == nb.x), "{:?}", nb.x);
+            assert!(
+                !inside_patch || in_hole.iter().any(|h| h.x == nb.x),
+                "{:?}",
+                nb.x
+            );
         }
         for nb in &in_hole {
             assert!((nb.d - 0.01).abs() < 1e-6 && (nb.a - 0.02).abs() < 1e-6);

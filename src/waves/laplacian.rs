@@ -7,6 +7,14 @@
 //! is `Δh_i = Σ_j L_ij (h_j − h_i)`: the coefficients are computed once per frame (points do
 //! not move during the wave substeps) and each substep is one sparse product.
 //! Ghost neighbours map to their source point (they carry its wave value).
+//!
+//! Bias correction (on by default, `laplacian_correction`): on a wave of number k the
+//! operator returns `−k²(1 − γ k²)` with `γ = Σ_j L_ij |u_j|⁴ / 64` (its fourth moment; about
+//! 4.6% low at a wavelength of 8λf with the paper's 2λf radius, which slows short waves).
+//! Since `L² ≈ k⁴`, `L − γ L²` cancels that term while keeping every eigenvalue real and
+//! negative where `L`'s are, so the scheme stays stable up to the Nyquist limit (a quadratic
+//! moment correction was tried and is not: it brings back the instability of quadratic fits
+//! the paper shows in Figure 7).
 
 use super::super::surface::{tangent_frame, Cloud};
 use crate::kernel::WeightSet;
@@ -20,9 +28,17 @@ pub struct Laplacian {
     offsets: Vec<u32>,
     idx: Vec<u32>,
     coef: Vec<f32>,
+    /// Per-row bias coefficient γ_i (world units²), zero without the correction.
+    gamma: Vec<f32>,
 }
 
-fn row(cloud: &Cloud, i: usize, xi: &Vec3, ni: &Vec3, ws: &mut WeightSet) -> Vec<(u32, f32)> {
+fn row(
+    cloud: &Cloud,
+    i: usize,
+    xi: &Vec3,
+    ni: &Vec3,
+    ws: &mut WeightSet,
+) -> (Vec<(u32, f32)>, f32) {
     let r = cloud.radius;
     let min2 = (1e-4 * r) * (1e-4 * r);
     let (t1, t2) = tangent_frame(ni);
@@ -35,7 +51,7 @@ fn row(cloud: &Cloud, i: usize, xi: &Vec3, ni: &Vec3, ws: &mut WeightSet) -> Vec
         }
     });
     if ws.len() < 3 {
-        return Vec::new();
+        return (Vec::new(), 0.0);
     }
     let inv_r = 1.0 / r;
     let mut us: Vec<Vector2<f64>> = Vec::with_capacity(ws.len());
@@ -60,36 +76,51 @@ fn row(cloud: &Cloud, i: usize, xi: &Vec3, ni: &Vec3, ws: &mut WeightSet) -> Vec
     } else {
         None
     };
-    let scale = inv_r as f64 * inv_r as f64;
-    ws.idx
-        .iter()
-        .enumerate()
-        .map(|(k, &j)| {
-            let mut l = betas[k];
-            if let Some(c) = &corr {
-                l -= wts[k] * us[k].dot(c);
-            }
-            (cloud.src[j as usize], (l * scale) as f32)
+    let coef: Vec<f64> = (0..us.len())
+        .map(|k| match &corr {
+            Some(c) => betas[k] - wts[k] * us[k].dot(c),
+            None => betas[k],
         })
-        .collect()
+        .collect();
+    let scale = inv_r as f64 * inv_r as f64;
+    // Fourth-moment of the stencil, Σ c |u|⁴ / 64 (in world units²): the leading bias of the
+    // operator on a wave of number k is +k⁴ times this (see `Laplacian`).
+    let m4: f64 = coef
+        .iter()
+        .zip(&us)
+        .map(|(c, u)| c * u.norm_squared().powi(2))
+        .sum::<f64>()
+        / 64.0;
+    let row = ws
+        .idx
+        .iter()
+        .zip(coef)
+        .map(|(&j, l)| (cloud.src[j as usize], (l * scale) as f32))
+        .collect();
+    (row, (m4 * (r as f64) * (r as f64)) as f32)
 }
 
 impl Laplacian {
-    /// Builds the operator for points `x` with normals `n` over the 2λf cloud.
-    pub fn build(x: &[Vec3], n: &[Vec3], cloud: &Cloud) -> Laplacian {
-        let rows: Vec<Vec<(u32, f32)>> = x
+    /// Builds the operator for points `x` with normals `n` over the 2λf cloud. With
+    /// `correct`, the fourth-order bias correction is on.
+    pub fn build(x: &[Vec3], n: &[Vec3], cloud: &Cloud, correct: bool) -> Laplacian {
+        let rows: Vec<(Vec<(u32, f32)>, f32)> = x
             .par_iter()
             .zip(n.par_iter())
             .enumerate()
-            .map_init(WeightSet::default, |ws, (i, (xi, ni))| row(cloud, i, xi, ni, ws))
+            .map_init(WeightSet::default, |ws, (i, (xi, ni))| {
+                row(cloud, i, xi, ni, ws)
+            })
             .collect();
         let mut lap = Laplacian {
             offsets: Vec::with_capacity(x.len() + 1),
             idx: Vec::new(),
             coef: Vec::new(),
+            gamma: Vec::with_capacity(x.len()),
         };
         lap.offsets.push(0);
-        for r in rows {
+        for (r, g) in rows {
+            lap.gamma.push(if correct { g.max(0.0) } else { 0.0 });
             for (j, c) in r {
                 lap.idx.push(j);
                 lap.coef.push(c);
@@ -114,8 +145,8 @@ impl Laplacian {
         self.idx.len()
     }
 
-    /// `out_i = Σ_j L_ij (h_j − h_i)`.
-    pub fn apply(&self, h: &[f32], out: &mut [f32]) {
+    /// The raw operator of eq 15: `out_i = Σ_j L_ij (h_j − h_i)`.
+    pub fn apply_raw(&self, h: &[f32], out: &mut [f32]) {
         out.par_iter_mut().enumerate().for_each(|(i, o)| {
             let (s, e) = (self.offsets[i] as usize, self.offsets[i + 1] as usize);
             let hi = h[i];
@@ -127,14 +158,37 @@ impl Laplacian {
         });
     }
 
-    /// An upper bound of the spectral radius (Gershgorin: 2 max_i Σ_j |L_ij|).
+    /// The Laplacian with the bias correction: `L h − γ ⊙ L(L h)`; `tmp` is scratch space.
+    pub fn apply_with(&self, h: &[f32], out: &mut [f32], tmp: &mut [f32]) {
+        self.apply_raw(h, tmp);
+        if self.gamma.iter().all(|&g| g == 0.0) {
+            out.copy_from_slice(tmp);
+            return;
+        }
+        self.apply_raw(tmp, out);
+        out.par_iter_mut()
+            .zip(tmp.par_iter())
+            .zip(self.gamma.par_iter())
+            .for_each(|((o, t), g)| *o = t - g * *o);
+    }
+
+    /// [`Laplacian::apply_with`] with its own scratch buffer.
+    pub fn apply(&self, h: &[f32], out: &mut [f32]) {
+        let mut tmp = vec![0.0f32; h.len()];
+        self.apply_with(h, out, &mut tmp);
+    }
+
+    /// An upper bound of the spectral radius of the corrected operator (Gershgorin on the raw
+    /// operator: ρ ≤ 2 max_i Σ_j |L_ij|, then ρ + γ_max ρ²).
     pub fn spectral_bound(&self) -> f32 {
-        (0..self.len())
+        let rho = (0..self.len())
             .into_par_iter()
             .map(|i| {
                 let (s, e) = (self.offsets[i] as usize, self.offsets[i + 1] as usize);
                 2.0 * self.coef[s..e].iter().map(|c| c.abs()).sum::<f32>()
             })
-            .reduce(|| 0.0, f32::max)
+            .reduce(|| 0.0, f32::max);
+        let g = self.gamma.iter().copied().fold(0.0, f32::max);
+        rho + g * rho * rho
     }
 }

@@ -44,7 +44,14 @@ pub fn seed(a: f32, t: f64, omega: f64, octaves: u32) -> f32 {
 /// Damping acts on the displayed height `d` and on `v` (not on `h = d + s`): damping `h`
 /// would leak a fraction of the seed into `d` and make isolated droplets pulse, the very
 /// artefact the seeding scheme exists to avoid.
-pub fn evolve(pts: &mut SurfacePoints, lap: &Laplacian, curv: &[f32], p: &Resolved, t0: f64, frame_time: f32) -> u32 {
+pub fn evolve(
+    pts: &mut SurfacePoints,
+    lap: &Laplacian,
+    curv: &[f32],
+    p: &Resolved,
+    t0: f64,
+    frame_time: f32,
+) -> u32 {
     let n = pts.len();
     if n == 0 {
         return 0;
@@ -60,6 +67,7 @@ pub fn evolve(pts: &mut SurfacePoints, lap: &Laplacian, curv: &[f32], p: &Resolv
     let mut s = vec![0.0f32; n];
     let mut h = vec![0.0f32; n];
     let mut lh = vec![0.0f32; n];
+    let mut tmp = vec![0.0f32; n];
     for step in 0..steps {
         let t = t0 + (step as f64 + 1.0) * dt as f64;
         // Lines 1–7: amplitudes, seeds, internal heights.
@@ -76,7 +84,7 @@ pub fn evolve(pts: &mut SurfacePoints, lap: &Laplacian, curv: &[f32], p: &Resolv
                 *h = d + *s;
             });
         // Lines 8–10 with the flat Laplacian.
-        lap.apply(&h, &mut lh);
+        lap.apply_with(&h, &mut lh, &mut tmp);
         pts.v
             .par_iter_mut()
             .zip(pts.d.par_iter_mut())

@@ -1,32 +1,55 @@
 //! Spatial hash grid for fixed-radius neighbour queries (no brute force anywhere).
 //!
-//! Points are sorted by cell (ties by index), so every query visits neighbours in an order
-//! that depends only on the positions: results are identical whatever the thread count.
+//! Points are sorted by cell in row-major order (x fastest), ties by index, so every query
+//! visits neighbours in an order that depends only on the positions: results are identical
+//! whatever the thread count. Compact point sets (the usual case) index their cells with a
+//! dense table over the bounding box, which makes each row of cells along x one contiguous
+//! slice of the sorted points; sparse sets (a few particles spread over a huge box) fall back
+//! to a hash map of cells.
 
+use crate::kernel::floor_i32;
 use crate::Vec3;
 use rayon::prelude::*;
 use rustc_hash::FxHashMap;
 
-/// A uniform hash grid over a point set. Queries may use any radius.
+/// Dense cell tables are used while they have at most this many cells per point (plus a
+/// constant), bounding their memory to a few bytes per point.
+const DENSE_CELLS_PER_POINT: usize = 4;
+const DENSE_CELLS_MIN: usize = 1 << 20;
+
+#[derive(Clone, Debug)]
+enum Index {
+    /// `start[c]..start[c+1]` are the points of linear cell `c`.
+    Dense { start: Vec<u32> },
+    /// Cell → range in the sorted arrays.
+    Sparse(FxHashMap<[i32; 3], (u32, u32)>),
+}
+
+/// A uniform grid over a point set. Queries may use any radius.
 #[derive(Clone, Debug)]
 pub struct Grid {
     cell: f32,
     inv_cell: f32,
+    /// Lowest cell of the bounding box.
+    lo: [i32; 3],
+    /// Number of cells along each axis of the bounding box.
+    dims: [i32; 3],
     /// Point indices sorted by cell.
     order: Vec<u32>,
-    /// Positions in `order` (for locality).
-    sorted: Vec<Vec3>,
-    /// Cell → range in `order`.
-    cells: FxHashMap<[i32; 3], (u32, u32)>,
+    /// Coordinates in `order` (structure of arrays, for locality and vectorization).
+    sx: Vec<f32>,
+    sy: Vec<f32>,
+    sz: Vec<f32>,
+    index: Index,
 }
 
 #[inline]
 fn cell_of(p: &Vec3, inv: f32) -> [i32; 3] {
-    // Saturating casts keep far-away (but finite) points from overflowing.
+    // Saturating float→int casts keep far-away (but finite) points from overflowing.
     [
-        (p.x * inv).floor() as i32,
-        (p.y * inv).floor() as i32,
-        (p.z * inv).floor() as i32,
+        floor_i32(p.x * inv),
+        floor_i32(p.y * inv),
+        floor_i32(p.z * inv),
     ]
 }
 
@@ -38,32 +61,97 @@ impl Grid {
             "grid cell size must be positive"
         );
         let inv = 1.0 / cell;
-        let mut keyed: Vec<([i32; 3], u32)> = points
-            .par_iter()
-            .enumerate()
-            .map(|(i, p)| (cell_of(p, inv), i as u32))
-            .collect();
-        keyed.par_sort_unstable();
-        let mut cells = FxHashMap::default();
-        cells.reserve(keyed.len() / 4 + 1);
-        let mut start = 0usize;
-        while start < keyed.len() {
-            let key = keyed[start].0;
-            let mut end = start + 1;
-            while end < keyed.len() && keyed[end].0 == key {
-                end += 1;
+        let cells: Vec<[i32; 3]> = points.par_iter().map(|p| cell_of(p, inv)).collect();
+        let mut lo = [i32::MAX; 3];
+        let mut hi = [i32::MIN; 3];
+        for c in &cells {
+            for k in 0..3 {
+                lo[k] = lo[k].min(c[k]);
+                hi[k] = hi[k].max(c[k]);
             }
-            cells.insert(key, (start as u32, end as u32));
-            start = end;
         }
-        let order: Vec<u32> = keyed.iter().map(|k| k.1).collect();
-        let sorted = order.iter().map(|&i| points[i as usize]).collect();
-        Grid {
-            cell,
-            inv_cell: inv,
-            order,
-            sorted,
-            cells,
+        if cells.is_empty() {
+            lo = [0; 3];
+            hi = [0; 3];
+        }
+        let dims = [
+            (hi[0] as i64 - lo[0] as i64 + 1),
+            (hi[1] as i64 - lo[1] as i64 + 1),
+            (hi[2] as i64 - lo[2] as i64 + 1),
+        ];
+        let total = dims[0].saturating_mul(dims[1]).saturating_mul(dims[2]);
+        let dense_ok =
+            total as u128 <= (DENSE_CELLS_PER_POINT * points.len() + DENSE_CELLS_MIN) as u128;
+        let dims32 = [dims[0] as i32, dims[1] as i32, dims[2] as i32];
+        if dense_ok {
+            let n_cells = total as usize;
+            let lin: Vec<u32> = cells
+                .par_iter()
+                .map(|c| {
+                    (((c[2] - lo[2]) as usize * dims[1] as usize + (c[1] - lo[1]) as usize)
+                        * dims[0] as usize
+                        + (c[0] - lo[0]) as usize) as u32
+                })
+                .collect();
+            // Counting sort by linear cell (stable: ties keep index order).
+            let mut start = vec![0u32; n_cells + 1];
+            for &l in &lin {
+                start[l as usize + 1] += 1;
+            }
+            for c in 0..n_cells {
+                start[c + 1] += start[c];
+            }
+            let mut fill = start.clone();
+            let mut order = vec![0u32; points.len()];
+            for (i, &l) in lin.iter().enumerate() {
+                let s = &mut fill[l as usize];
+                order[*s as usize] = i as u32;
+                *s += 1;
+            }
+            let (sx, sy, sz) = soa(points, &order);
+            Grid {
+                cell,
+                inv_cell: inv,
+                lo,
+                dims: dims32,
+                order,
+                sx,
+                sy,
+                sz,
+                index: Index::Dense { start },
+            }
+        } else {
+            let mut keyed: Vec<([i32; 3], u32)> = cells
+                .iter()
+                .enumerate()
+                .map(|(i, c)| ([c[2], c[1], c[0]], i as u32))
+                .collect();
+            keyed.par_sort_unstable();
+            let mut map = FxHashMap::default();
+            map.reserve(keyed.len() / 4 + 1);
+            let mut s = 0usize;
+            while s < keyed.len() {
+                let key = keyed[s].0;
+                let mut e = s + 1;
+                while e < keyed.len() && keyed[e].0 == key {
+                    e += 1;
+                }
+                map.insert([key[2], key[1], key[0]], (s as u32, e as u32));
+                s = e;
+            }
+            let order: Vec<u32> = keyed.iter().map(|k| k.1).collect();
+            let (sx, sy, sz) = soa(points, &order);
+            Grid {
+                cell,
+                inv_cell: inv,
+                lo,
+                dims: dims32,
+                order,
+                sx,
+                sy,
+                sz,
+                index: Index::Sparse(map),
+            }
         }
     }
 
@@ -86,40 +174,121 @@ impl Grid {
     /// deterministic order.
     #[inline]
     pub fn for_each_within<F: FnMut(u32, f32)>(&self, p: &Vec3, radius: f32, mut f: F) {
+        self.scan(p, radius, |j, d2| {
+            f(j, d2);
+            false
+        });
+    }
+
+    /// Like [`Grid::for_each_within`], stopping as soon as `f` returns true; returns whether
+    /// it did.
+    #[inline]
+    pub fn scan<F: FnMut(u32, f32) -> bool>(&self, p: &Vec3, radius: f32, mut f: F) -> bool {
         let r2 = radius * radius;
-        let lo = cell_of(&(p - Vec3::repeat(radius)), self.inv_cell);
-        let hi = cell_of(&(p + Vec3::repeat(radius)), self.inv_cell);
-        for cz in lo[2]..=hi[2] {
+        self.ranges(p, radius, |s, e| {
+            for k in s..e {
+                let dx = self.sx[k] - p.x;
+                let dy = self.sy[k] - p.y;
+                let dz = self.sz[k] - p.z;
+                let d2 = dx * dx + dy * dy + dz * dz;
+                if d2 < r2 && f(self.order[k], d2) {
+                    return true;
+                }
+            }
+            false
+        })
+    }
+
+    /// Calls `f(s, e)` for contiguous ranges of sorted slots that together contain every point
+    /// within `radius` of `p` (and some farther ones), in a deterministic order; stops when `f`
+    /// returns true. Slots index [`Grid::sorted_x`] etc. and [`Grid::order`].
+    #[inline]
+    pub fn ranges<F: FnMut(usize, usize) -> bool>(&self, p: &Vec3, radius: f32, mut f: F) -> bool {
+        if self.order.is_empty() {
+            return false;
+        }
+        let r2 = radius * radius;
+        let a = cell_of(&(p - Vec3::repeat(radius)), self.inv_cell);
+        let b = cell_of(&(p + Vec3::repeat(radius)), self.inv_cell);
+        let clo = [
+            a[0].max(self.lo[0]),
+            a[1].max(self.lo[1]),
+            a[2].max(self.lo[2]),
+        ];
+        let chi = [
+            b[0].min(self.lo[0].saturating_add(self.dims[0] - 1)),
+            b[1].min(self.lo[1].saturating_add(self.dims[1] - 1)),
+            b[2].min(self.lo[2].saturating_add(self.dims[2] - 1)),
+        ];
+        if clo[0] > chi[0] || clo[1] > chi[1] || clo[2] > chi[2] {
+            return false;
+        }
+        for cz in clo[2]..=chi[2] {
             let bz = box_gap(p.z, cz, self.cell);
-            for cy in lo[1]..=hi[1] {
+            if bz >= r2 {
+                continue;
+            }
+            for cy in clo[1]..=chi[1] {
                 let by = bz + box_gap(p.y, cy, self.cell);
                 if by >= r2 {
                     continue;
                 }
-                for cx in lo[0]..=hi[0] {
-                    let bx = by + box_gap(p.x, cx, self.cell);
-                    if bx >= r2 {
-                        continue;
+                // The x extent of this row that can hold points within the radius.
+                let half = (r2 - by).sqrt();
+                let x0 = floor_i32((p.x - half) * self.inv_cell).max(clo[0]);
+                let x1 = floor_i32((p.x + half) * self.inv_cell).min(chi[0]);
+                if x0 > x1 {
+                    continue;
+                }
+                match &self.index {
+                    Index::Dense { start } => {
+                        let row = ((cz - self.lo[2]) as usize * self.dims[1] as usize
+                            + (cy - self.lo[1]) as usize)
+                            * self.dims[0] as usize;
+                        let s = start[row + (x0 - self.lo[0]) as usize] as usize;
+                        let e = start[row + (x1 - self.lo[0]) as usize + 1] as usize;
+                        if s < e && f(s, e) {
+                            return true;
+                        }
                     }
-                    if let Some(&(s, e)) = self.cells.get(&[cx, cy, cz]) {
-                        for k in s as usize..e as usize {
-                            let d2 = (self.sorted[k] - p).norm_squared();
-                            if d2 < r2 {
-                                f(self.order[k], d2);
+                    Index::Sparse(map) => {
+                        for cx in x0..=x1 {
+                            if let Some(&(s, e)) = map.get(&[cx, cy, cz]) {
+                                if f(s as usize, e as usize) {
+                                    return true;
+                                }
                             }
                         }
                     }
                 }
             }
         }
+        false
+    }
+
+    /// Sorted x coordinates (slot order).
+    pub fn sorted_x(&self) -> &[f32] {
+        &self.sx
+    }
+
+    /// Sorted y coordinates (slot order).
+    pub fn sorted_y(&self) -> &[f32] {
+        &self.sy
+    }
+
+    /// Sorted z coordinates (slot order).
+    pub fn sorted_z(&self) -> &[f32] {
+        &self.sz
+    }
+
+    /// Point index of each slot.
+    pub fn order(&self) -> &[u32] {
+        &self.order
     }
 
     /// True when some point lies strictly within `radius` of `p`.
     pub fn any_within(&self, p: &Vec3, radius: f32) -> bool {
-        let mut found = false;
-        // A plain scan; early exit is not worth a second code path at these sizes.
-        self.for_each_within(p, radius, |_, _| found = true);
-        found
+        self.scan(p, radius, |_, _| true)
     }
 
     /// Indices of the points within `radius` of `p`, in query order.
@@ -128,6 +297,13 @@ impl Grid {
         self.for_each_within(p, radius, |j, _| v.push(j));
         v
     }
+}
+
+fn soa(points: &[Vec3], order: &[u32]) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let sx = order.iter().map(|&i| points[i as usize].x).collect();
+    let sy = order.iter().map(|&i| points[i as usize].y).collect();
+    let sz = order.iter().map(|&i| points[i as usize].z).collect();
+    (sx, sy, sz)
 }
 
 /// Squared distance along one axis from coordinate `x` to cell `c` of size `h`.
@@ -205,6 +381,28 @@ mod tests {
                 assert_eq!(got, want, "query {qi} cell {cell} radius {radius}");
             }
         }
+    }
+
+    #[test]
+    fn sparse_fallback_matches_dense() {
+        // Two far-apart clusters force the hash-map index.
+        let mut pts = cloud(500, 5);
+        pts.extend(
+            cloud(500, 6)
+                .into_iter()
+                .map(|p| p + Vec3::new(1.0e4, -3.0e3, 7.0e3)),
+        );
+        let g = Grid::build(&pts, 0.1);
+        assert!(matches!(g.index, Index::Sparse(_)));
+        for q in pts.iter().step_by(29) {
+            let mut got = g.within(q, 0.17);
+            got.sort_unstable();
+            let want: Vec<u32> = (0..pts.len() as u32)
+                .filter(|&j| (pts[j as usize] - q).norm_squared() < 0.17 * 0.17)
+                .collect();
+            assert_eq!(got, want);
+        }
+        assert!(g.any_within(&pts[3], 0.05) && !g.any_within(&Vec3::new(50.0, 50.0, 50.0), 1.0));
     }
 
     #[test]

@@ -84,10 +84,44 @@ impl WeightSet {
     }
 }
 
+/// `floor(x) as i32` without a libm call (x86-64 without SSE4.1 has no floor instruction);
+/// saturates like `as` for out-of-range values.
+#[inline(always)]
+pub fn floor_i32(x: f32) -> i32 {
+    let i = x as i32;
+    if (i as f32) > x {
+        i - 1
+    } else {
+        i
+    }
+}
+
+/// `exp(x)` for `x ≤ 0` to about 3e-7 relative error, without a libm call and without
+/// branches (the band sums evaluate hundreds of these per point, in vectorized loops).
+/// Arguments below −87 give `exp(−87)` (≈ 1.6e-38) instead of underflowing.
+#[inline(always)]
+pub fn exp_neg(x: f32) -> f32 {
+    let x = x.max(-87.0);
+    let n = floor_i32(x * std::f32::consts::LOG2_E + 0.5);
+    // y = x − n ln 2 in two steps (Cody–Waite) keeps the reduction exact to f32 precision.
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    let nf = n as f32;
+    let y = (x - nf * LN2_HI) - nf * LN2_LO; // |y| ≤ 0.35
+                                             // e^y: the degree-6 Taylor polynomial is within 1.2e-7 on |y| ≤ 0.35.
+    let p = 1.0
+        + y * (1.0
+            + y * (0.5
+                + y * (1.0 / 6.0 + y * (1.0 / 24.0 + y * (1.0 / 120.0 + y * (1.0 / 720.0))))));
+    // Scale by 2^n through the exponent bits (n ∈ [−126, 0]).
+    let bits = ((n + 127) as u32) << 23;
+    p * f32::from_bits(bits)
+}
+
 /// Metaball falloff between coarse particles, `D(z) = exp(−2 (z/λc)²)` (eq 6).
 #[inline]
 pub fn metaball_density_kernel(dist2: f32, lambda_c: f32) -> f32 {
-    (-2.0 * dist2 / (lambda_c * lambda_c)).exp()
+    exp_neg(-2.0 * dist2 / (lambda_c * lambda_c))
 }
 
 /// The falloff `a` of the band metaballs (eq 8): two particles `µ` apart merge their inner
@@ -159,6 +193,19 @@ mod tests {
         let a = band_falloff(r, mu, lc);
         let expect = (2.0f32 / (1.0 + (-4.5f32).exp())).ln() / (0.75 * 0.75 - 0.25);
         assert!((a - expect).abs() < 1e-6);
+    }
+
+    #[test]
+    fn fast_exp_and_floor() {
+        for i in 0..20000 {
+            let x = -(i as f32) * 0.0043;
+            let (a, b) = (exp_neg(x), x.exp());
+            assert!((a - b).abs() <= 4e-7 * b + 1e-37, "exp({x}) = {a} vs {b}");
+        }
+        assert!(exp_neg(-100.0) < 1e-37);
+        for x in [-2.5f32, -2.0, -0.1, 0.0, 0.3, 7.0, -1e-9] {
+            assert_eq!(floor_i32(x), x.floor() as i32);
+        }
     }
 
     #[test]

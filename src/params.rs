@@ -145,7 +145,7 @@ impl Default for Params {
             tangent_strength: 0.25,
             iterations_first: 30,
             iterations: 5,
-            representative_spacing: 0.2,
+            representative_spacing: 0.34,
             curvature_min: 0.0771,
             curvature_max: 0.15,
             curvature_smoothing: true,

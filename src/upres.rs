@@ -9,7 +9,7 @@ use crate::frame::{CoarseFrame, SurfaceFrame};
 use crate::params::{Params, Resolved};
 use crate::surface::advect::{self, Correspondence};
 use crate::surface::band::{project_all, CoarseField};
-use crate::surface::normals::compute_normals;
+use crate::surface::normals::{compute_normals, normals_and_cloud};
 use crate::surface::obstacles::{Obstacles, Sdf};
 use crate::surface::regularize::regularize;
 use crate::surface::resample::{births, thin};
@@ -337,18 +337,30 @@ fn maintain(
     next_id: &mut u64,
 ) -> Option<Vec<u32>> {
     let (low, high) = (p.band_delete_low, p.band_delete_high);
+    let mut tm = [0.0f64; 6];
+    let mut lap = Instant::now();
+    let mut tick = |slot: usize, tm: &mut [f64; 6]| {
+        tm[slot] += lap.elapsed().as_secs_f64();
+        lap = Instant::now();
+    };
     let mut g = constrain(pts, field, obst, p);
+    tick(0, &mut tm);
     for _ in 0..iterations {
         if pts.is_empty() {
             break;
         }
         let reps = representatives(&pts.x, &pts.id, p.representative_spacing, p.lambda_f);
-        pts.n = compute_normals(&pts.x, &g, reps.as_deref(), obst, p.normal_radius);
-        let normal_cloud = Cloud::build(&pts.x, &pts.n, reps.as_deref(), obst, p.normal_radius);
+        let (n, normal_cloud) =
+            normals_and_cloud(&pts.x, &g, reps.as_deref(), obst, p.normal_radius);
+        pts.n = n;
+        tick(1, &mut tm);
         let tangent_cloud = Cloud::build(&pts.x, &pts.n, None, obst, p.tangent_radius);
+        tick(2, &mut tm);
         pts.x = regularize(&pts.x, &pts.n, &normal_cloud, &tangent_cloud, p);
         drop((normal_cloud, tangent_cloud));
+        tick(3, &mut tm);
         g = constrain(pts, field, obst, p);
+        tick(0, &mut tm);
 
         // Deletion where too dense, insertion where too sparse.
         let keep = thin(&pts.x, &pts.id, p.delete_distance);
@@ -357,7 +369,7 @@ fn maintain(
         let cloud = Cloud::build(&pts.x, &pts.n, None, obst, p.insert_distance);
         let born = births(pts, &cloud, p.insert_distance, p.laplacian_radius, obst);
         drop(cloud);
-        log::debug!(
+        log::trace!(
             "maintenance: {thinned} thinned, {} births proposed, {} points",
             born.len(),
             pts.len()
@@ -381,12 +393,22 @@ fn maintain(
                 s.grad
             });
         }
+        tick(4, &mut tm);
     }
     // Final normals for the output and the wave passes.
     let reps = representatives(&pts.x, &pts.id, p.representative_spacing, p.lambda_f);
     if !pts.is_empty() {
         pts.n = compute_normals(&pts.x, &g, reps.as_deref(), obst, p.normal_radius);
     }
+    tick(1, &mut tm);
+    log::debug!(
+        "maintenance seconds: band {:.3} normals {:.3} clouds {:.3} regularize {:.3} resample {:.3}",
+        tm[0],
+        tm[1],
+        tm[2],
+        tm[3],
+        tm[4]
+    );
     reps
 }
 

@@ -207,17 +207,17 @@ fn advect_one(
             cross += dd * dx.transpose() * (w / sw);
             spread = spread.max(dd.norm());
         }
-        // Pseudo-inverse of the (symmetric) covariance, ignoring degenerate directions.
-        let eig = cov.symmetric_eigen();
-        let tr = eig.eigenvalues.iter().sum::<f64>().max(1e-300);
-        let mut inv = Matrix3::<f64>::zeros();
-        for i in 0..3 {
-            let l = eig.eigenvalues[i];
-            if l > 1e-3 * tr {
-                let e = eig.eigenvectors.column(i);
-                inv += e * e.transpose() / l;
-            }
-        }
+        // Regularized inverse of the (symmetric) covariance: directions with almost no spread
+        // (a single particle, a one-layer sheet) get almost no correction.
+        let tr = cov.trace().max(1e-300);
+        let reg = cov + Matrix3::identity() * (1e-6 * tr);
+        let Some(inv) = reg.cholesky().map(|c| c.inverse()) else {
+            return Some(Vec3::new(
+                (yd.x + disp.x) as f32,
+                (yd.y + disp.y) as f32,
+                (yd.z + disp.z) as f32,
+            ));
+        };
         let g = cross * inv;
         let mut corr = g * (yd - xbar);
         let cn = corr.norm();

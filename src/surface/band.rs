@@ -6,7 +6,7 @@
 //! iterations, so the grid and the densities ψ are built once per frame and reused.
 
 use crate::grid::Grid;
-use crate::kernel::metaball_density_kernel;
+use crate::kernel::{exp_neg, metaball_density_kernel};
 use crate::params::Resolved;
 use crate::Vec3;
 use rayon::prelude::*;
@@ -18,7 +18,7 @@ pub struct CoarseField {
     pub pos: Vec<Vec3>,
     /// Grid over `pos` (cell = R).
     pub grid: Grid,
-    /// `1/ψ_k`, NaN where not computed yet.
+    /// `1/ψ_k` in grid slot order, NaN where not computed yet.
     inv_psi: Vec<f32>,
     a: f32,
     inner: f32,
@@ -55,25 +55,45 @@ impl CoarseField {
         }
     }
 
-    fn compute_psi(&self, k: usize) -> f32 {
+    /// `1/ψ` of the particle in grid slot `slot`.
+    fn compute_psi(&self, slot: usize) -> f32 {
         let lc = self.lambda_c;
+        let (gx, gy, gz) = (
+            self.grid.sorted_x(),
+            self.grid.sorted_y(),
+            self.grid.sorted_z(),
+        );
+        let p = Vec3::new(gx[slot], gy[slot], gz[slot]);
+        let r2 = 4.0 * lc * lc;
         let mut psi = 0.0f32;
-        self.grid.for_each_within(&self.pos[k], 2.0 * lc, |_, d2| {
-            psi += metaball_density_kernel(d2, lc)
+        self.grid.ranges(&p, 2.0 * lc, |s, e| {
+            for k in s..e {
+                let (dx, dy, dz) = (gx[k] - p.x, gy[k] - p.y, gz[k] - p.z);
+                let d2 = dx * dx + dy * dy + dz * dz;
+                if d2 < r2 {
+                    psi += metaball_density_kernel(d2, lc);
+                }
+            }
+            false
         });
         1.0 / psi
     }
 
-    /// Computes ψ for every particle within the band cutoff of any of `points` (the others are
-    /// computed on demand, with the same result).
+    /// Computes ψ for every particle within the band cutoff (plus λc/2) of any of `points` (the
+    /// others are computed on demand, with the same result).
     pub fn prepare(&mut self, points: &[Vec3]) {
         let flags: Vec<AtomicBool> = (0..self.pos.len())
             .map(|_| AtomicBool::new(false))
             .collect();
-        let cutoff = self.cutoff;
+        // A margin of λc/2 covers the motion of the points during the frame's iterations, so
+        // the on-demand path of `eval` stays rare. Flags are per grid slot.
+        let cutoff = self.cutoff + 0.5 * self.lambda_c;
         points.par_iter().for_each(|y| {
-            self.grid.for_each_within(y, cutoff, |k, _| {
-                flags[k as usize].store(true, Ordering::Relaxed);
+            self.grid.ranges(y, cutoff, |s, e| {
+                for f in &flags[s..e] {
+                    f.store(true, Ordering::Relaxed);
+                }
+                false
             });
         });
         let todo: Vec<usize> = (0..self.pos.len())
@@ -95,21 +115,52 @@ impl CoarseField {
         }
     }
 
-    /// `1/ψ_k` of particle `k`.
-    pub fn inverse_density(&self, k: usize) -> f32 {
-        self.inv_psi(k)
+    /// `1/ψ` of the particle in grid slot `slot`.
+    pub fn inverse_density(&self, slot: usize) -> f32 {
+        self.inv_psi(slot)
     }
 
     /// Evaluates φ and its outward direction at `y`.
     pub fn eval(&self, y: &Vec3) -> BandSample {
         let a = self.a;
-        let mut f = 0.0f32;
-        let mut g = Vec3::zeros();
-        self.grid.for_each_within(y, self.cutoff, |k, d2| {
-            let e = (-a * d2).exp() * self.inv_psi(k as usize);
-            f += e;
-            g += (y - self.pos[k as usize]) * e;
+        let r2 = self.cutoff * self.cutoff;
+        let (gx, gy, gz) = (
+            self.grid.sorted_x(),
+            self.grid.sorted_y(),
+            self.grid.sorted_z(),
+        );
+        let (mut f, mut sx, mut sy, mut sz) = (0.0f32, 0.0f32, 0.0f32, 0.0f32);
+        let ip = &self.inv_psi;
+        self.grid.ranges(y, self.cutoff, |s, e| {
+            if ip[s..e].iter().any(|v| v.is_nan()) {
+                // Densities not prepared for this row (rare): compute them on the way.
+                for k in s..e {
+                    let (dx, dy, dz) = (y.x - gx[k], y.y - gy[k], y.z - gz[k]);
+                    let d2 = dx * dx + dy * dy + dz * dz;
+                    if d2 < r2 {
+                        let w = exp_neg(-a * d2) * self.inv_psi(k);
+                        f += w;
+                        sx += dx * w;
+                        sy += dy * w;
+                        sz += dz * w;
+                    }
+                }
+                return false;
+            }
+            for k in s..e {
+                let (dx, dy, dz) = (y.x - gx[k], y.y - gy[k], y.z - gz[k]);
+                let d2 = dx * dx + dy * dy + dz * dz;
+                if d2 < r2 {
+                    let w = exp_neg(-a * d2) * ip[k];
+                    f += w;
+                    sx += dx * w;
+                    sy += dy * w;
+                    sz += dz * w;
+                }
+            }
+            false
         });
+        let g = Vec3::new(sx, sy, sz);
         let gn = g.norm();
         let grad = if gn > 0.0 && gn.is_finite() {
             g / gn

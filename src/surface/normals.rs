@@ -61,6 +61,18 @@ pub fn compute_normals(
     obstacles: &Obstacles,
     radius: f32,
 ) -> Vec<Vec3> {
+    normals_and_cloud(x, g, subset, obstacles, radius).0
+}
+
+/// [`compute_normals`], also returning the λc cloud with the final normals set (so the
+/// normal regularization can reuse its grid and densities).
+pub fn normals_and_cloud(
+    x: &[Vec3],
+    g: &[Vec3],
+    subset: Option<&[u32]>,
+    obstacles: &Obstacles,
+    radius: f32,
+) -> (Vec<Vec3>, Cloud) {
     let mut cloud = Cloud::build(x, g, subset, obstacles, radius);
     let fitted: Vec<Vec3> = x
         .par_iter()
@@ -70,7 +82,8 @@ pub fn compute_normals(
         })
         .collect();
     cloud.set_normals(&fitted, obstacles);
-    x.par_iter()
+    let normals: Vec<Vec3> = x
+        .par_iter()
         .zip(fitted.par_iter())
         .map_init(WeightSet::default, |ws, (p, nf)| {
             if nf.norm_squared() < 0.5 {
@@ -88,7 +101,9 @@ pub fn compute_normals(
                 *nf
             }
         })
-        .collect()
+        .collect();
+    cloud.set_normals(&normals, obstacles);
+    (normals, cloud)
 }
 
 #[cfg(test)]

@@ -128,6 +128,9 @@ pub fn births(
             chosen.push((c, parent));
         }
     }
+    if chosen.is_empty() {
+        return Vec::new();
+    }
     // Wave state by interpolation over the old points within `interp_radius`.
     let grid = Grid::build(&pts.x, interp_radius);
     chosen

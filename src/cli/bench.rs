@@ -1,0 +1,403 @@
+//! `upres bench`: the engine on synthetic scenes, timed per stage in the layout of the paper's
+//! Table 1 (advection, regularization (iterations), curvature, Laplacian, waves, I/O).
+
+use super::error::{set_doing, CliError, Exit};
+use super::params::apply_sets;
+use super::run::peak_memory_bytes;
+use super::{init_threads, BenchArgs, Scene, Size};
+use crate::io::ply::write_surface_ply;
+use crate::scene;
+use crate::surface::obstacles::ObstacleSpec;
+use crate::{CoarseFrame, Engine, Params, Vec3};
+use serde_json::{json, Value};
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Frames per second of the synthetic scenes.
+const FPS: f32 = 24.0;
+/// Gravity in λc/s² for λc = 1 (λc ↔ 2.5 cm, as `scene::pool_and_drop`).
+const GRAVITY: f32 = 9.81 / 0.025;
+
+/// A synthetic scene: frames generated on demand, plus its obstacles. λc = 1.
+pub struct BenchScene {
+    /// Name for the report.
+    pub name: &'static str,
+    kind: Kind,
+    /// Obstacles (walls) of the scene.
+    pub obstacles: Vec<ObstacleSpec>,
+}
+
+enum Kind {
+    /// A tank plus balls falling from `(center, radius)` (ballistic, stopping half-immersed).
+    Drops {
+        tank: CoarseFrame,
+        level: f32,
+        balls: Vec<(CoarseFrame, Vec3)>,
+    },
+    Static(CoarseFrame),
+    Frames(Vec<CoarseFrame>),
+}
+
+impl BenchScene {
+    /// Builds `scene` at `size` for `frames` frames.
+    pub fn new(scene: Scene, size: Size, frames: usize) -> BenchScene {
+        match scene {
+            Scene::DoubleDrop => {
+                // Tank L × H × L and two balls of radius r (8 particles per λc³).
+                let (l, h, r) = match size {
+                    Size::Small => (23.0, 12.0, 3.0),
+                    Size::Medium => (46.0, 23.0, 5.0),
+                    Size::Large => (70.0, 35.0, 7.0),
+                };
+                let tank = scene::slab(Vec3::zeros(), Vec3::new(l, h, l), 1.0);
+                let ball = scene::ball(Vec3::zeros(), r, 1.0);
+                let balls = vec![
+                    (ball.clone(), Vec3::new(l / 3.0, h + r + 3.0, l / 3.0)),
+                    (ball, Vec3::new(2.0 * l / 3.0, h + r + 9.0, 0.6 * l)),
+                ];
+                BenchScene {
+                    name: "double-drop",
+                    kind: Kind::Drops {
+                        tank,
+                        level: h,
+                        balls,
+                    },
+                    obstacles: vec![ObstacleSpec::Domain {
+                        min: [0.0, 0.0, 0.0],
+                        max: [l, 2.0 * l, l],
+                    }],
+                }
+            }
+            Scene::Ball => {
+                let r = match size {
+                    Size::Small => 11.4,
+                    Size::Medium => 22.9,
+                    Size::Large => 34.7,
+                };
+                BenchScene {
+                    name: "ball",
+                    kind: Kind::Static(scene::ball(Vec3::zeros(), r, 1.0)),
+                    obstacles: Vec::new(),
+                }
+            }
+            Scene::PoolAndDrop => {
+                let size = 24.0;
+                BenchScene {
+                    name: "pool-and-drop",
+                    kind: Kind::Frames(scene::pool_and_drop(1.0, frames.max(2), FPS)),
+                    obstacles: vec![ObstacleSpec::Domain {
+                        min: [0.0, 0.0, 0.0],
+                        max: [size, size, size],
+                    }],
+                }
+            }
+        }
+    }
+
+    /// Coarse frame `k` (0-based).
+    pub fn frame(&self, k: usize) -> CoarseFrame {
+        match &self.kind {
+            Kind::Static(f) => f.clone(),
+            Kind::Frames(v) => v[k.min(v.len() - 1)].clone(),
+            Kind::Drops { tank, level, balls } => {
+                let t = k as f32 / FPS;
+                let mut out = tank.clone();
+                let mut vel = vec![Vec3::zeros(); tank.len()];
+                let mut ids: Vec<i64> = out.ids.take().unwrap_or_default();
+                for (ball, c0) in balls {
+                    let fall = 0.5 * GRAVITY * t * t;
+                    let stop = c0.y - level; // the center stops at the surface level
+                    let (dy, vy) = if fall < stop {
+                        (fall, -GRAVITY * t)
+                    } else {
+                        (stop, 0.0)
+                    };
+                    let c = c0 - Vec3::new(0.0, dy, 0.0);
+                    for p in &ball.positions {
+                        out.positions.push(p + c);
+                        vel.push(Vec3::new(0.0, vy, 0.0));
+                        ids.push(ids.len() as i64);
+                    }
+                }
+                out.ids = Some(ids);
+                out.velocities = Some(vel);
+                out
+            }
+        }
+    }
+}
+
+/// Timings of one frame.
+#[derive(Clone, Debug, Default)]
+struct Row {
+    frame: usize,
+    coarse: usize,
+    surface: usize,
+    iterations: u32,
+    advection: f64,
+    regularization: f64,
+    curvature: f64,
+    laplacian: f64,
+    waves: f64,
+    io: f64,
+    total: f64,
+    peak_mb: f64,
+}
+
+impl Row {
+    fn json(&self) -> Value {
+        json!({
+            "frame": self.frame, "coarse_particles": self.coarse, "surface_points": self.surface,
+            "iterations": self.iterations, "advection": self.advection,
+            "regularization": self.regularization, "curvature": self.curvature,
+            "laplacian": self.laplacian, "waves": self.waves, "io": self.io,
+            "total": self.total, "peak_memory_mb": self.peak_mb,
+        })
+    }
+
+    fn mean(rows: &[Row]) -> Row {
+        let n = rows.len().max(1) as f64;
+        let s = |f: fn(&Row) -> f64| rows.iter().map(f).sum::<f64>() / n;
+        Row {
+            frame: 0,
+            coarse: (s(|r| r.coarse as f64)).round() as usize,
+            surface: (s(|r| r.surface as f64)).round() as usize,
+            iterations: (s(|r| r.iterations as f64)).round() as u32,
+            advection: s(|r| r.advection),
+            regularization: s(|r| r.regularization),
+            curvature: s(|r| r.curvature),
+            laplacian: s(|r| r.laplacian),
+            waves: s(|r| r.waves),
+            io: s(|r| r.io),
+            total: s(|r| r.total),
+            peak_mb: rows.iter().map(|r| r.peak_mb).fold(0.0, f64::max),
+        }
+    }
+
+    fn line(&self, label: &str) -> String {
+        format!(
+            "{label:<10} {:>9} {:>9} {:>9.3} {:>9.3} ({:>2}) {:>9.3} {:>9.3} {:>9.3} {:>7.3} {:>8.3} {:>8.0}",
+            self.coarse,
+            self.surface,
+            self.advection,
+            self.regularization,
+            self.iterations,
+            self.curvature,
+            self.laplacian,
+            self.waves,
+            self.io,
+            self.total,
+            self.peak_mb
+        )
+    }
+}
+
+const HEADER: &str = "frame         coarse   surface advection regularization curvature laplacian     waves     I/O    total  peak MB";
+
+fn peak_mb() -> f64 {
+    peak_memory_bytes().map_or(0.0, |b| b as f64 / 1e6)
+}
+
+/// A temporary directory removed on drop (the bench's I/O timing writes there).
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new() -> Result<TempDir, CliError> {
+        let p = std::env::temp_dir().join(format!(
+            "upres-bench-{}-{}",
+            std::process::id(),
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_nanos())
+        ));
+        std::fs::create_dir_all(&p).map_err(|e| {
+            CliError::new(
+                Exit::CantCreat,
+                format!("{}: cannot create: {e}", p.display()),
+            )
+        })?;
+        Ok(TempDir(p))
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// Runs one engine step on `frame` and collects its row (I/O: writing the output PLY).
+fn step(
+    engine: &mut Engine,
+    frame: &CoarseFrame,
+    k: usize,
+    tmp: &TempDir,
+) -> Result<Row, CliError> {
+    set_doing(format!("bench frame {}", k + 1));
+    let t = Instant::now();
+    let s = engine
+        .step(frame)
+        .map_err(|e| CliError::engine(e).context(format!("bench frame {}", k + 1)))?;
+    let t_io = Instant::now();
+    let path = tmp.0.join(format!("surface.{:04}.ply", k + 1));
+    write_surface_ply(&path, &s).map_err(CliError::write)?;
+    let io = t_io.elapsed().as_secs_f64();
+    let _ = std::fs::remove_file(&path);
+    let total = t.elapsed().as_secs_f64();
+    let st = engine.stats();
+    Ok(Row {
+        frame: k + 1,
+        coarse: st.coarse_particles,
+        surface: st.surface_points,
+        iterations: st.iterations,
+        advection: st.advection,
+        regularization: st.regularization,
+        curvature: st.curvature,
+        laplacian: st.laplacian,
+        waves: st.waves,
+        io,
+        total,
+        peak_mb: peak_mb(),
+    })
+}
+
+fn default_factor(size: Size) -> f32 {
+    match size {
+        Size::Small | Size::Medium => 4.0,
+        Size::Large => 6.0,
+    }
+}
+
+/// `upres bench`.
+pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
+    init_threads(a.threads)?;
+    let factor = a.upres_factor.unwrap_or(default_factor(a.size));
+    let scene = BenchScene::new(a.scene, a.size, a.frames as usize);
+    let mut params = Params::with_lambda_c(1.0);
+    params.upres_factor = Some(factor);
+    params.fps = FPS;
+    params.obstacles = scene.obstacles.clone();
+    apply_sets(&mut params, &a.set)?;
+    let res = params
+        .resolve()
+        .map_err(|e| CliError::usage(format!("{e} (set it with --set {}=VALUE)", e.name)))?;
+    let tmp = TempDir::new()?;
+    let size = format!("{:?}", a.size).to_lowercase();
+    let first = scene.frame(0);
+    println!(
+        "upres bench: scene {}, size {size}: {} coarse particles, λc {}, up-res factor {} (λf {}), \
+         {} threads, {} frames",
+        scene.name,
+        first.len(),
+        res.lambda_c,
+        res.lambda_c / res.lambda_f,
+        res.lambda_f,
+        rayon::current_num_threads(),
+        a.frames
+    );
+    println!("{HEADER}");
+    let mut engine = Engine::new(params.clone()).map_err(CliError::engine)?;
+    let mut rows = Vec::new();
+    for k in 0..a.frames as usize {
+        let f = if k == 0 {
+            first.clone()
+        } else {
+            scene.frame(k)
+        };
+        let row = step(&mut engine, &f, k, &tmp)?;
+        let label = if k == 0 {
+            "1 (init)".to_string()
+        } else {
+            (k + 1).to_string()
+        };
+        println!("{}", row.line(&label));
+        rows.push(row);
+    }
+    let init = rows[0].clone();
+    let steady = &rows[1..];
+    let mean = (!steady.is_empty()).then(|| Row::mean(steady));
+    if let Some(m) = &mean {
+        println!("{}", m.line(&format!("mean 2-{}", rows.len())));
+        println!(
+            "(seconds per frame; regularization with its iteration count; I/O = writing the \
+             surface PLY; the first frame initializes the surface and is not in the mean)"
+        );
+    }
+    let mut compare = Value::Null;
+    if a.compare_lambda {
+        compare = compare_lambda(&params, &scene, factor, &tmp)?;
+    }
+    let peak = peak_mb();
+    println!("peak memory (VmHWM): {peak:.0} MB");
+    if let Some(path) = &a.json {
+        let doc = json!({
+            "scene": scene.name,
+            "size": size,
+            "lambda_c": res.lambda_c,
+            "lambda_f": res.lambda_f,
+            "upres_factor": res.lambda_c / res.lambda_f,
+            "threads": rayon::current_num_threads(),
+            "frames": rows.iter().map(Row::json).collect::<Vec<_>>(),
+            "init": init.json(),
+            "mean": mean.as_ref().map(Row::json),
+            "peak_memory_mb": peak,
+            "compare_lambda": compare,
+            "parameters": serde_json::to_value(&params).unwrap_or(Value::Null),
+        });
+        let text =
+            serde_json::to_string_pretty(&doc).map_err(|e| CliError::new(Exit::Software, e))?;
+        crate::io::atomic::write_atomic(path, |w| {
+            use std::io::Write;
+            w.write_all(text.as_bytes())
+                .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", path.display()))
+        })
+        .map_err(|e: anyhow::Error| CliError::new(Exit::CantCreat, format!("{e:#}")))?;
+        println!("results written to {}", path.display());
+    }
+    set_doing("");
+    Ok(())
+}
+
+/// The first two frames at λf and at λf/√2: the second (maintenance) frame's cost ratio.
+fn compare_lambda(
+    params: &Params,
+    scene: &BenchScene,
+    factor: f32,
+    tmp: &TempDir,
+) -> Result<Value, CliError> {
+    let f0 = scene.frame(0);
+    let f1 = scene.frame(1);
+    let mut out = Vec::new();
+    for k in [factor, factor * std::f32::consts::SQRT_2] {
+        let mut p = params.clone();
+        p.upres_factor = Some(k);
+        p.lambda_f = None;
+        let mut e = Engine::new(p).map_err(CliError::engine)?;
+        let init = step(&mut e, &f0, 0, tmp)?;
+        let row = step(&mut e, &f1, 1, tmp)?;
+        out.push((k, init, row));
+    }
+    let (k0, i0, r0) = &out[0];
+    let (k1, i1, r1) = &out[1];
+    println!(
+        "compare λf = λc/{k0} and λf/√2 = λc/{k1:.3} (frame 2, after initialization on frame 1):"
+    );
+    println!("{HEADER}");
+    println!("{}", r0.line(&format!("λc/{k0}")));
+    println!("{}", r1.line(&format!("λc/{k1:.2}")));
+    let ratio = r1.total / r0.total.max(1e-12);
+    let pts = r1.surface as f64 / r0.surface.max(1) as f64;
+    println!(
+        "cost ratio λf/√2 : λf = {ratio:.2} for {pts:.2}× the surface points ({:.2}× per point; \
+         initialization frame {:.2}×)",
+        ratio / pts,
+        i1.total / i0.total.max(1e-12)
+    );
+    Ok(json!({
+        "factors": [k0, k1],
+        "rows": [r0.json(), r1.json()],
+        "init_rows": [i0.json(), i1.json()],
+        "cost_ratio": ratio,
+        "surface_ratio": pts,
+    }))
+}

@@ -1,0 +1,356 @@
+//! The `upres` command-line program: argument parsing, logging, exit codes and the
+//! subcommands `run`, `run-default` and `bench`.
+//!
+//! The binary (`src/main.rs`) only calls [`main`]; everything else lives here so it can be
+//! tested and reused.
+
+pub mod bench;
+pub mod error;
+pub mod estimate;
+pub mod logging;
+pub mod params;
+pub mod run;
+
+use clap::{ArgAction, Args, Parser, Subcommand, ValueEnum};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+pub use error::{CliError, Exit};
+
+/// Exit codes, shown in `--help` and the README.
+pub const EXIT_CODES_HELP: &str = "\
+Exit codes:
+  0   success
+  2   usage error (unknown flag, missing argument: reported by the argument parser)
+  64  bad parameter or argument value (out of range, unknown --set key, bad frame pattern
+      or range, output pattern that designates an input, checkpoint made with other
+      parameters)
+  65  bad input data (unreadable or truncated PLY, missing x/y/z, NaN positions, empty frame,
+      duplicate ids, damaged checkpoint)
+  66  missing input (no file matches the pattern, a frame missing inside the range, missing
+      parameter file)
+  70  internal error (a bug: please report it with the log)
+  73  cannot create an output file or directory
+  74  other I/O error (read or write failure)";
+
+const IO: &str = "Input/output";
+const PARAMS: &str = "Parameters (file < --set < dedicated flags)";
+const EXEC: &str = "Execution";
+
+/// Surface turbulence up-res for particle liquid simulations (Mercier et al. 2015).
+#[derive(Parser, Debug)]
+#[command(
+    name = "upres",
+    version,
+    about = "Surface turbulence up-res for particle-based liquid simulations (Mercier et al. 2015)",
+    long_about = "Surface turbulence up-res for particle-based liquid simulations (Mercier et al. \
+                  2015): reads a sequence of coarse particle frames (FLIP, SPH, ...), tracks a \
+                  high-resolution layer of surface points on them and simulates surface waves \
+                  on those points; writes one point cloud per frame.",
+    after_help = EXIT_CODES_HELP,
+    propagate_version = true
+)]
+pub struct Cli {
+    /// More log output: -v info (one line per frame), -vv debug, -vvv trace. Without -v/-q,
+    /// RUST_LOG is honoured (default: warnings and errors).
+    #[arg(short, long, action = ArgAction::Count, global = true)]
+    pub verbose: u8,
+    /// Only print errors (no progress bar, no summary).
+    #[arg(short, long, global = true, conflicts_with = "verbose")]
+    pub quiet: bool,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Up-res a sequence of coarse particle frames (PLY) into surface point frames (PLY).
+    #[command(after_help = RUN_HELP)]
+    Run(RunArgs),
+    /// Generate the built-in synthetic scene (a pool with a falling drop) and up-res it.
+    RunDefault(RunDefaultArgs),
+    /// Time the engine on synthetic scenes (per-stage seconds in the layout of the paper's
+    /// Table 1, surface points, peak memory).
+    Bench(BenchArgs),
+}
+
+const RUN_HELP: &str = "\
+Frame patterns: $F (unpadded), $F4 / ${F4} (4 digits), #### (one # per digit), %04d.
+Frame ranges (inclusive): 42, 1-100, 1001-1100x2 (every 2nd frame), 1-10,20-30.
+The frames of the range must all exist: the surface is simulated frame to frame, a gap
+would break its temporal coherence.
+
+Examples:
+  upres run 'flip/part.$F4.ply' --points-out 'surf/surf.$F4.ply' --lambda-c 0.05
+  upres run 'flip/part.####.ply' -o 'surf/surf.####.ply' --frames 1001-1100 \\
+      --params shot.toml --set wave_speed=8 --state ckpt/ --resume
+
+Exit codes: 0 ok, 2 usage, 64 bad parameter, 65 bad input data, 66 missing input,
+70 internal error, 73 cannot create output, 74 I/O error (see `upres --help`).";
+
+/// Engine parameters: a file, generic `--set key=value` patches and dedicated flags.
+#[derive(Args, Debug, Clone, Default)]
+pub struct ParamArgs {
+    /// Parameter file (.json or .toml; keys as in the README's parameter table).
+    #[arg(long = "params", value_name = "FILE", help_heading = PARAMS)]
+    pub params_file: Option<PathBuf>,
+    /// Set any parameter, e.g. --set wave_speed=4 --set octaves=3 (values are JSON;
+    /// repeatable; applied after the file, before the dedicated flags).
+    #[arg(long = "set", value_name = "KEY=VALUE", action = ArgAction::Append, help_heading = PARAMS)]
+    pub set: Vec<String>,
+    /// Coarse length λc in world units (the FLIP cell size). Estimated from the first frame
+    /// when neither given here nor in the parameter file.
+    #[arg(long, value_name = "LEN", help_heading = PARAMS)]
+    pub lambda_c: Option<f32>,
+    /// Fine spacing λf in world units (exclusive with --upres-factor).
+    #[arg(long, value_name = "LEN", conflicts_with = "upres_factor", help_heading = PARAMS)]
+    pub lambda_f: Option<f32>,
+    /// Up-res factor λc/λf (default 4).
+    #[arg(long, value_name = "K", help_heading = PARAMS)]
+    pub upres_factor: Option<f32>,
+    /// Frames per second of the input sequence (default 24).
+    #[arg(long, value_name = "F", help_heading = PARAMS)]
+    pub fps: Option<f32>,
+    /// Maintenance iterations per frame after the first (default 5).
+    #[arg(long, value_name = "N", help_heading = PARAMS)]
+    pub iterations: Option<u32>,
+    /// Maintenance iterations on the first frame (default 30).
+    #[arg(long, value_name = "N", help_heading = PARAMS)]
+    pub iterations_first: Option<u32>,
+    /// Wave speed (× λc per second; default 16).
+    #[arg(long, value_name = "C", help_heading = PARAMS)]
+    pub wave_speed: Option<f32>,
+    /// Maximum oscillator amplitude, `seed_amplitude` (× λc; default 0.05).
+    #[arg(long, value_name = "A", help_heading = PARAMS)]
+    pub amplitude: Option<f32>,
+    /// Number of seeding octaves (default 2).
+    #[arg(long, value_name = "N", help_heading = PARAMS)]
+    pub octaves: Option<u32>,
+}
+
+/// Arguments of `upres run`.
+#[derive(Args, Debug, Clone)]
+pub struct RunArgs {
+    /// Coarse particle frames (PLY with x y z, optional vx vy vz, id), e.g. 'flip/p.$F4.ply'.
+    #[arg(value_name = "INPUT_PATTERN", help_heading = IO)]
+    pub input: String,
+    /// Output pattern for the surface points, formatted with the input's frame numbers.
+    #[arg(long, short = 'o', value_name = "PATTERN", help_heading = IO)]
+    pub points_out: String,
+    /// Frames to process (default: every frame found, which must be consecutive).
+    #[arg(long, short = 'f', value_name = "RANGE", help_heading = IO)]
+    pub frames: Option<String>,
+    /// Per-particle vertex property scaling the wave seeding (0 = no waves).
+    #[arg(long, value_name = "NAME", help_heading = IO)]
+    pub mask_attr: Option<String>,
+    /// Save a checkpoint DIR/state.<frame>.upst after every frame (the 2 newest are kept).
+    #[arg(long, value_name = "DIR", help_heading = EXEC)]
+    pub state: Option<PathBuf>,
+    /// Continue after the newest checkpoint in --state DIR whose frame's output exists;
+    /// frames already done are skipped (starts from the first frame when there is none).
+    #[arg(long, requires = "state", help_heading = EXEC)]
+    pub resume: bool,
+    /// Worker threads (default: RAYON_NUM_THREADS, else one per core).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..), help_heading = EXEC)]
+    pub threads: Option<u16>,
+    #[command(flatten)]
+    pub params: ParamArgs,
+}
+
+/// Arguments of `upres run-default`.
+#[derive(Args, Debug, Clone)]
+pub struct RunDefaultArgs {
+    /// Output directory (coarse/ and surface/ frames, params.json, state/).
+    #[arg(long, value_name = "DIR", default_value = "out")]
+    pub out: PathBuf,
+    /// Number of frames to generate and up-res.
+    #[arg(long, value_name = "N", default_value_t = 24, value_parser = clap::value_parser!(u32).range(1..=10000))]
+    pub frames: u32,
+    /// Up-res factor λc/λf (default 4).
+    #[arg(long, value_name = "K")]
+    pub upres_factor: Option<f32>,
+    /// Worker threads (default: RAYON_NUM_THREADS, else one per core).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
+    pub threads: Option<u16>,
+}
+
+/// Benchmark scene sizes.
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Size {
+    /// ~50k coarse particles
+    Small,
+    /// ~400k coarse particles, ~66k surface points
+    Medium,
+    /// ~1.4M coarse particles, ~350k surface points
+    Large,
+}
+
+/// Benchmark scenes.
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Scene {
+    /// A tank (walls as obstacles) with two balls falling into it; sized by --size.
+    DoubleDrop,
+    /// The built-in default scene of `run-default` (fixed size, ~19k particles).
+    PoolAndDrop,
+    /// A resting ball of liquid sized by --size (no obstacles).
+    Ball,
+}
+
+/// Arguments of `upres bench`.
+#[derive(Args, Debug, Clone)]
+pub struct BenchArgs {
+    /// Synthetic scene.
+    #[arg(long, value_enum, default_value = "double-drop")]
+    pub scene: Scene,
+    /// Scene size.
+    #[arg(long, value_enum, default_value = "small")]
+    pub size: Size,
+    /// Frames to run (the first one initializes and is reported separately).
+    #[arg(long, value_name = "N", default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    pub frames: u32,
+    /// Up-res factor λc/λf (default: 4 for small and medium, 6 for large).
+    #[arg(long, value_name = "K")]
+    pub upres_factor: Option<f32>,
+    /// Also write the results as JSON to FILE.
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<PathBuf>,
+    /// Also run the first frame at λf and λf/√2 (twice the surface points) and print the
+    /// cost ratio.
+    #[arg(long)]
+    pub compare_lambda: bool,
+    /// Set any engine parameter (as for `run`), e.g. --set iterations=3.
+    #[arg(long = "set", value_name = "KEY=VALUE", action = ArgAction::Append)]
+    pub set: Vec<String>,
+    /// Worker threads (default: RAYON_NUM_THREADS, else one per core).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
+    pub threads: Option<u16>,
+}
+
+/// Builds the global rayon pool with `threads` workers (rayon itself honours
+/// RAYON_NUM_THREADS when `None`).
+pub fn init_threads(threads: Option<u16>) -> Result<(), CliError> {
+    if let Some(n) = threads {
+        if let Err(e) = rayon::ThreadPoolBuilder::new()
+            .num_threads(n as usize)
+            .build_global()
+        {
+            // Only fails when the pool already exists (e.g. run-default calling run).
+            log::debug!("thread pool already initialized: {e}");
+        }
+    }
+    log::info!("using {} worker threads", rayon::current_num_threads());
+    Ok(())
+}
+
+/// Entry point of the binary: parses `std::env::args`, runs, returns the exit code.
+pub fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            // Help and version go to stdout with code 0, usage errors to stderr with code 2.
+            let _ = e.print();
+            return ExitCode::from(e.exit_code().clamp(0, 255) as u8);
+        }
+    };
+    logging::init(cli.verbose, cli.quiet);
+    log::info!(
+        "upres {} ({})",
+        env!("CARGO_PKG_VERSION"),
+        std::env::args().collect::<Vec<_>>().join(" ")
+    );
+    let result = error::catch_internal(|| match &cli.command {
+        Command::Run(a) => run::run(a, cli.quiet).map(|_| ()),
+        Command::RunDefault(a) => run::run_default(a, cli.quiet),
+        Command::Bench(a) => bench::bench(a),
+    });
+    logging::clear_progress();
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {:#}", e.error);
+            if e.exit == Exit::Software {
+                eprintln!("(exit code 70: internal error; please report this with the command line and the log)");
+            }
+            ExitCode::from(e.exit as u8)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn clap_definition_is_consistent() {
+        Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn parses_a_full_run_command_line() {
+        let c = Cli::try_parse_from([
+            "upres",
+            "-vv",
+            "run",
+            "in.$F4.ply",
+            "--points-out",
+            "out.$F4.ply",
+            "--frames",
+            "1-10",
+            "--lambda-c",
+            "0.1",
+            "--upres-factor",
+            "3",
+            "--set",
+            "wave_speed=4",
+            "--set",
+            "octaves=3",
+            "--state",
+            "ck",
+            "--resume",
+            "--threads",
+            "2",
+        ])
+        .unwrap();
+        assert_eq!(c.verbose, 2);
+        let Command::Run(r) = c.command else {
+            panic!("not run")
+        };
+        assert_eq!(r.params.set.len(), 2);
+        assert_eq!(r.params.upres_factor, Some(3.0));
+        assert_eq!(r.threads, Some(2));
+        assert!(r.resume);
+    }
+
+    #[test]
+    fn usage_errors() {
+        use clap::error::ErrorKind;
+        let bad: &[&[&str]] = &[
+            &["upres", "run", "in.$F.ply"],                      // no output
+            &["upres", "run", "a.$F", "-o", "b.$F", "--resume"], // resume without state
+            &["upres", "run", "a.$F", "-o", "b.$F", "--threads", "0"],
+            &[
+                "upres",
+                "run",
+                "a.$F",
+                "-o",
+                "b.$F",
+                "--lambda-f",
+                "1",
+                "--upres-factor",
+                "2",
+            ],
+            &["upres", "-q", "-v", "bench"],
+            &["upres", "bench", "--size", "huge"],
+        ];
+        for args in bad {
+            let e = Cli::try_parse_from(*args).unwrap_err();
+            assert_ne!(e.kind(), ErrorKind::DisplayHelp, "{args:?}");
+            assert_eq!(e.exit_code(), 2, "{args:?}");
+        }
+        let e = Cli::try_parse_from(["upres", "--help"]).unwrap_err();
+        assert_eq!(e.exit_code(), 0);
+        assert!(e.to_string().contains("Exit codes"));
+    }
+}

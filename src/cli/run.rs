@@ -1,0 +1,626 @@
+//! `upres run` (and `upres run-default`): the frame loop with discovery, validation, λc
+//! estimation, checkpoints, resume, progress and per-frame summary lines.
+
+use super::error::{set_doing, CliError, Exit};
+use super::estimate::estimate_lambda_c;
+use super::params::{build, diff, prevalidate, CliParams};
+use super::{init_threads, logging, ParamArgs, RunArgs, RunDefaultArgs};
+use crate::io::atomic::ensure_not_input;
+use crate::io::pattern::{FramePattern, FrameRange};
+use crate::io::ply::{read_coarse_ply, write_coarse_ply, write_surface_ply};
+use crate::{state, CoarseFrame, Engine, Params, State};
+use std::collections::{BTreeMap, HashSet};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Checkpoints kept in the state directory (the newest ones; older ones are removed).
+pub const KEEP_CHECKPOINTS: usize = 2;
+
+/// What a run did.
+#[derive(Clone, Debug, Default)]
+pub struct RunSummary {
+    /// Frames processed by this invocation.
+    pub frames_done: usize,
+    /// Frames skipped because a checkpoint covered them.
+    pub frames_skipped: usize,
+    /// Surface points of the last frame.
+    pub last_surface_points: usize,
+    /// Wall-clock seconds.
+    pub seconds: f64,
+}
+
+/// The checkpoint file of `frame` in `dir`: `state.<frame, 6 digits>.upst`.
+pub fn checkpoint_path(dir: &Path, frame: i64) -> PathBuf {
+    let sign = if frame < 0 { "-" } else { "" };
+    dir.join(format!("state.{sign}{:06}.upst", frame.unsigned_abs()))
+}
+
+/// The checkpoints in `dir`, sorted by frame.
+pub fn list_checkpoints(dir: &Path) -> Vec<(i64, PathBuf)> {
+    let Ok(rd) = std::fs::read_dir(dir) else {
+        return Vec::new();
+    };
+    let mut v: Vec<(i64, PathBuf)> = rd
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let name = e.file_name();
+            let name = name.to_str()?;
+            let mid = name.strip_prefix("state.")?.strip_suffix(".upst")?;
+            let f: i64 = mid.parse().ok()?;
+            (checkpoint_path(dir, f).file_name()? == name).then(|| (f, e.path()))
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+/// After the checkpoint of `frame` was written: removes checkpoints of later frames (left by an
+/// earlier run with another history) and all but the newest [`KEEP_CHECKPOINTS`] up to `frame`.
+fn prune_checkpoints(dir: &Path, frame: i64) {
+    let all = list_checkpoints(dir);
+    let upto = all.iter().filter(|(f, _)| *f <= frame).count();
+    for (k, (f, p)) in all.iter().enumerate() {
+        if *f > frame || k + KEEP_CHECKPOINTS < upto {
+            match std::fs::remove_file(p) {
+                Ok(()) => log::debug!("removed old checkpoint {}", p.display()),
+                Err(e) => log::warn!("cannot remove old checkpoint {}: {e}", p.display()),
+            }
+        }
+    }
+}
+
+fn frame_ctx(frame: i64, path: &Path) -> String {
+    format!("frame {frame} ({})", path.display())
+}
+
+/// Reads one coarse frame; errors name the frame and the file.
+fn read_frame(frame: i64, path: &Path, mask: Option<&str>) -> Result<CoarseFrame, CliError> {
+    set_doing(frame_ctx(frame, path));
+    read_coarse_ply(path, mask).map_err(|e| CliError::read(e).context(format!("frame {frame}")))
+}
+
+/// Compact list of frames, e.g. "3, 7-9, 12".
+fn compact(frames: &[i64]) -> String {
+    let mut parts = Vec::new();
+    let mut i = 0;
+    while i < frames.len() {
+        let mut j = i;
+        while j + 1 < frames.len() && frames[j + 1] == frames[j] + 1 {
+            j += 1;
+        }
+        parts.push(if i == j {
+            frames[i].to_string()
+        } else {
+            format!("{}-{}", frames[i], frames[j])
+        });
+        i = j + 1;
+        if parts.len() >= 8 && i < frames.len() {
+            parts.push("…".into());
+            break;
+        }
+    }
+    parts.join(", ")
+}
+
+/// The frames to process with their input paths.
+fn select_frames(
+    pattern: &FramePattern,
+    range: Option<&str>,
+) -> Result<Vec<(i64, PathBuf)>, CliError> {
+    let range = range
+        .map(FrameRange::parse)
+        .transpose()
+        .map_err(CliError::read)?;
+    let found = pattern.discover().map_err(|e| {
+        let c = CliError::read(e);
+        if c.exit == Exit::IoErr || c.exit == Exit::NoInput {
+            CliError {
+                exit: Exit::NoInput,
+                error: c.error,
+            }
+        } else {
+            c
+        }
+    })?;
+    if found.is_empty() {
+        return Err(CliError::new(
+            Exit::NoInput,
+            format!(
+                "no input file matches '{pattern}' (e.g. {} for frame 1)",
+                pattern.format(1).display()
+            ),
+        ));
+    }
+    let found: BTreeMap<i64, PathBuf> = found.into_iter().collect();
+    let wanted: Vec<i64> = match &range {
+        Some(r) => r.frames(),
+        None => {
+            let (a, b) = (
+                *found.keys().next().unwrap_or(&0),
+                *found.keys().next_back().unwrap_or(&0),
+            );
+            (a..=b).collect()
+        }
+    };
+    let missing: Vec<i64> = wanted
+        .iter()
+        .copied()
+        .filter(|f| !found.contains_key(f))
+        .collect();
+    if !missing.is_empty() {
+        let first = missing[0];
+        let what = match &range {
+            Some(_) => "in the requested range",
+            None => "between the first and the last frame found",
+        };
+        let found_list: Vec<i64> = found.keys().copied().collect();
+        return Err(CliError::new(
+            Exit::NoInput,
+            format!(
+                "frame {first} is missing: {} does not exist ({} of {} frames {what} are \
+                 missing: {}; found: {}). The surface is simulated frame after frame, so a \
+                 missing frame would break its temporal coherence: provide the frame or choose \
+                 a --frames range without gaps",
+                pattern.format(first).display(),
+                missing.len(),
+                wanted.len(),
+                compact(&missing),
+                compact(&found_list),
+            ),
+        ));
+    }
+    Ok(wanted.into_iter().map(|f| (f, found[&f].clone())).collect())
+}
+
+/// Fails when an output path of the run designates one of its inputs.
+fn check_outputs(frames: &[(i64, PathBuf)], out: &FramePattern) -> Result<(), CliError> {
+    let canon: HashSet<PathBuf> = frames
+        .iter()
+        .filter_map(|(_, p)| std::fs::canonicalize(p).ok())
+        .collect();
+    #[cfg(unix)]
+    let inodes: HashSet<(u64, u64)> = {
+        use std::os::unix::fs::MetadataExt;
+        frames
+            .iter()
+            .filter_map(|(_, p)| std::fs::metadata(p).ok())
+            .map(|m| (m.dev(), m.ino()))
+            .collect()
+    };
+    for (f, input) in frames {
+        let o = out.format(*f);
+        let Ok(c) = std::fs::canonicalize(&o) else {
+            continue;
+        };
+        #[cfg(unix)]
+        let same_inode = {
+            use std::os::unix::fs::MetadataExt;
+            std::fs::metadata(&c)
+                .map(|m| inodes.contains(&(m.dev(), m.ino())))
+                .unwrap_or(false)
+        };
+        #[cfg(not(unix))]
+        let same_inode = false;
+        if canon.contains(&c) || same_inode {
+            return Err(CliError::usage(format!(
+                "frame {f}: refusing to write {}: it is an input file of this run ({} is read \
+                 for frame {f}); choose another --points-out pattern",
+                o.display(),
+                input.display()
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// A usable checkpoint: the frame it ends at, its state and parameters.
+struct Resume {
+    frame: i64,
+    path: PathBuf,
+    state: State,
+    params: Params,
+}
+
+fn find_resume(
+    dir: &Path,
+    frames: &[(i64, PathBuf)],
+    out: &FramePattern,
+) -> Result<Option<Resume>, CliError> {
+    let in_run: HashSet<i64> = frames.iter().map(|(f, _)| *f).collect();
+    let mut cands: Vec<(i64, PathBuf)> = list_checkpoints(dir)
+        .into_iter()
+        .filter(|(f, _)| in_run.contains(f) && out.format(*f).is_file())
+        .collect();
+    cands.reverse();
+    let mut damaged = Vec::new();
+    for (f, p) in cands {
+        match state::load(&p) {
+            Ok((state, params)) => {
+                return Ok(Some(Resume {
+                    frame: f,
+                    path: p,
+                    state,
+                    params,
+                }))
+            }
+            Err(e) => {
+                log::warn!("checkpoint {} cannot be used: {e}", p.display());
+                damaged.push(e.to_string());
+            }
+        }
+    }
+    if !damaged.is_empty() {
+        return Err(CliError::new(
+            Exit::DataErr,
+            format!(
+                "no checkpoint in {} can be loaded ({}); remove them to start over",
+                dir.display(),
+                damaged.join("; ")
+            ),
+        ));
+    }
+    Ok(None)
+}
+
+/// Peak resident memory of the process in bytes (VmHWM), when the OS tells.
+pub fn peak_memory_bytes() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// `upres run`.
+pub fn run(a: &RunArgs, quiet: bool) -> Result<RunSummary, CliError> {
+    let t_run = Instant::now();
+    init_threads(a.threads)?;
+    let mut cp: CliParams = build(&a.params)?;
+    prevalidate(&cp)?;
+
+    let in_pat = FramePattern::parse(&a.input).map_err(CliError::read)?;
+    let out_pat = FramePattern::parse(&a.points_out).map_err(CliError::read)?;
+    if !in_pat.has_token() {
+        return Err(CliError::usage(format!(
+            "the input pattern '{in_pat}' has no frame token ($F, $F4, ####, %04d)"
+        )));
+    }
+    if !out_pat.has_token() {
+        return Err(CliError::usage(format!(
+            "the output pattern '{out_pat}' has no frame token ($F, $F4, ####, %04d): every \
+             frame would overwrite the same file"
+        )));
+    }
+    let frames = select_frames(&in_pat, a.frames.as_deref())?;
+    check_outputs(&frames, &out_pat)?;
+    let all_inputs: Vec<&Path> = frames.iter().map(|(_, p)| p.as_path()).collect();
+
+    // Resume from a checkpoint?
+    let mut start = 0usize;
+    let mut resume_state = None;
+    let mut prev_frame: Option<i64> = None;
+    if a.resume {
+        let dir = a.state.as_deref().unwrap_or(Path::new("."));
+        match find_resume(dir, &frames, &out_pat)? {
+            Some(r) => {
+                if !cp.lambda_c_given {
+                    cp.params.lambda_c = r.params.lambda_c;
+                    cp.lambda_c_given = true;
+                    log::info!(
+                        "using lambda_c = {} from the checkpoint {}",
+                        r.params.lambda_c,
+                        r.path.display()
+                    );
+                }
+                let d = diff(&r.params, &cp.params);
+                if !d.is_empty() {
+                    let list: Vec<String> = d
+                        .iter()
+                        .map(|(k, was, now)| format!("{k}: {was} in the checkpoint, {now} now"))
+                        .collect();
+                    return Err(CliError::usage(format!(
+                        "cannot resume from {}: it was made with other parameters ({}). Use \
+                         the same parameters, or run without --resume to start over",
+                        r.path.display(),
+                        list.join("; ")
+                    )));
+                }
+                start = frames.iter().position(|(f, _)| *f == r.frame).unwrap_or(0) + 1;
+                prev_frame = Some(r.frame);
+                log::info!(
+                    "resuming after frame {} from {} ({} frames done, {} surface points)",
+                    r.frame,
+                    r.path.display(),
+                    r.state.frames_done,
+                    r.state.points.len()
+                );
+                resume_state = Some(r.state);
+            }
+            None => log::info!(
+                "no usable checkpoint in {}: starting at frame {}",
+                dir.display(),
+                frames[0].0
+            ),
+        }
+    }
+    let todo = &frames[start..];
+    if todo.is_empty() {
+        if !quiet {
+            eprintln!(
+                "upres: nothing to do: all {} frames ({}) are done according to the checkpoints",
+                frames.len(),
+                compact(&frames.iter().map(|f| f.0).collect::<Vec<_>>())
+            );
+        }
+        return Ok(RunSummary {
+            frames_skipped: frames.len(),
+            ..Default::default()
+        });
+    }
+
+    // λc: given, from the checkpoint, or estimated from the first frame to process.
+    let mut first: Option<(CoarseFrame, f64)> = None;
+    if !cp.lambda_c_given {
+        let (f, path) = &todo[0];
+        let t = Instant::now();
+        let c = read_frame(*f, path, a.mask_attr.as_deref())?;
+        let secs = t.elapsed().as_secs_f64();
+        let e = estimate_lambda_c(&c.positions).map_err(|m| {
+            let m = if c.is_empty() {
+                "invalid input: the frame has no particles".to_string()
+            } else {
+                format!("{m}; pass --lambda-c")
+            };
+            CliError::new(Exit::DataErr, format!("{}: {m}", frame_ctx(*f, path)))
+        })?;
+        log::warn!(
+            "estimated lambda_c = {} from the median particle spacing {} of frame {f} ({} \
+             particles sampled; 2 particles per cell and axis assumed): pass --lambda-c to set it",
+            e.lambda_c,
+            e.median_spacing,
+            e.samples
+        );
+        cp.params.lambda_c = e.lambda_c;
+        first = Some((c, secs));
+    }
+    let params = cp.params.clone();
+    let resolved = params.resolve().map_err(|e| {
+        CliError::usage(format!(
+            "{e} (set it with --set {}=VALUE or in the --params file)",
+            e.name
+        ))
+    })?;
+    log::info!(
+        "lambda_c = {}, lambda_f = {} (up-res factor {:.3}), {} fps",
+        resolved.lambda_c,
+        resolved.lambda_f,
+        resolved.lambda_c / resolved.lambda_f,
+        params.fps
+    );
+    if let Ok(j) = serde_json::to_string(&params) {
+        log::debug!("parameters: {j}");
+    }
+    let mut engine = match resume_state {
+        Some(s) => Engine::with_state(params.clone(), s),
+        None => Engine::new(params.clone()),
+    }
+    .map_err(CliError::engine)?;
+
+    let bar = logging::progress(todo.len() as u64, quiet);
+    let mut summary = RunSummary {
+        frames_skipped: start,
+        ..Default::default()
+    };
+    let mut slowest = (0.0f64, 0i64);
+    let default_gap = if frames.len() > 1 {
+        frames[1].0 - frames[0].0
+    } else {
+        1
+    };
+    for (k, (f, path)) in todo.iter().enumerate() {
+        let f = *f;
+        let t_frame = Instant::now();
+        // The first frame may have been read already (for the λc estimate).
+        let (coarse, read_secs, pre_read) = match first.take() {
+            Some((c, secs)) if k == 0 => (c, secs, secs),
+            _ => {
+                let t = Instant::now();
+                let c = read_frame(f, path, a.mask_attr.as_deref())?;
+                (c, t.elapsed().as_secs_f64(), 0.0)
+            }
+        };
+        set_doing(frame_ctx(f, path));
+        let gap = prev_frame.map_or(default_gap, |p| f - p);
+        let dt = gap as f32 / params.fps;
+        let surface = engine
+            .step_dt(&coarse, dt)
+            .map_err(|e| CliError::engine(e).context(frame_ctx(f, path)))?;
+        drop(coarse);
+        let out = out_pat.format(f);
+        let t_io = Instant::now();
+        ensure_not_input(&out, all_inputs.iter().copied())
+            .map_err(|e| CliError::write(e).context(format!("frame {f}")))?;
+        write_surface_ply(&out, &surface)
+            .map_err(|e| CliError::write(e).context(format!("frame {f}")))?;
+        if let Some(dir) = &a.state {
+            let ck = checkpoint_path(dir, f);
+            state::save(&ck, engine.state(), engine.params()).map_err(|e| {
+                CliError::new(Exit::CantCreat, format!("frame {f}: checkpoint: {e}"))
+            })?;
+            prune_checkpoints(dir, f);
+        }
+        let io = read_secs + t_io.elapsed().as_secs_f64();
+        let st = engine.stats();
+        let secs = pre_read + t_frame.elapsed().as_secs_f64();
+        log::info!(
+            "frame {f}: {} coarse -> {} surface points in {secs:.2} s (adv {:.2} reg {:.2} curv \
+             {:.2} lap {:.2} waves {:.2} io {io:.2})",
+            st.coarse_particles,
+            st.surface_points,
+            st.advection,
+            st.regularization,
+            st.curvature,
+            st.laplacian,
+            st.waves
+        );
+        log::debug!(
+            "frame {f}: {} iterations, {} wave substeps, correspondence {:?}, initialized {}",
+            st.iterations,
+            st.substeps,
+            st.correspondence,
+            st.initialized
+        );
+        if secs > slowest.0 {
+            slowest = (secs, f);
+        }
+        summary.frames_done += 1;
+        summary.last_surface_points = st.surface_points;
+        prev_frame = Some(f);
+        bar.set_message(format!(
+            "frame {f}: {secs:.2} s, {} points",
+            st.surface_points
+        ));
+        bar.inc(1);
+    }
+    set_doing("");
+    logging::clear_progress();
+    summary.seconds = t_run.elapsed().as_secs_f64();
+    if !quiet {
+        let done: Vec<i64> = todo.iter().map(|f| f.0).collect();
+        let mem = peak_memory_bytes()
+            .map(|b| format!(", peak memory {:.0} MB", b as f64 / 1e6))
+            .unwrap_or_default();
+        let skipped = if start > 0 {
+            format!(" ({start} done before, resumed)")
+        } else {
+            String::new()
+        };
+        eprintln!(
+            "upres: {} frames ({}){skipped} in {:.2} s ({:.2} s/frame, slowest frame {} {:.2} s), \
+             {} surface points in the last frame{mem}, output {}",
+            summary.frames_done,
+            compact(&done),
+            summary.seconds,
+            summary.seconds / summary.frames_done as f64,
+            slowest.1,
+            slowest.0,
+            summary.last_surface_points,
+            out_pat
+        );
+    }
+    Ok(summary)
+}
+
+/// λc of the built-in default scene.
+pub const DEFAULT_SCENE_LAMBDA_C: f32 = 0.05;
+
+/// `upres run-default`: generates the built-in scene and runs `run` on it.
+pub fn run_default(a: &RunDefaultArgs, quiet: bool) -> Result<(), CliError> {
+    let t = Instant::now();
+    let lc = DEFAULT_SCENE_LAMBDA_C;
+    let fps = 24.0;
+    let out = &a.out;
+    let coarse_dir = out.join("coarse");
+    let surface_dir = out.join("surface");
+    let state_dir = out.join("state");
+    let coarse_pat = coarse_dir.join("coarse.$F4.ply");
+    let surface_pat = surface_dir.join("surface.$F4.ply");
+    let frames = crate::scene::pool_and_drop(lc, a.frames as usize, fps);
+    if !quiet {
+        eprintln!(
+            "upres: generating the built-in scene (a pool with a falling drop, λc = {lc}, {} \
+             particles, {} frames at {fps} fps) into {}",
+            frames.first().map_or(0, |f| f.len()),
+            frames.len(),
+            coarse_dir.display()
+        );
+    }
+    for (k, f) in frames.iter().enumerate() {
+        let path = coarse_dir.join(format!("coarse.{:04}.ply", k + 1));
+        set_doing(format!("generating {}", path.display()));
+        write_coarse_ply(&path, f).map_err(CliError::write)?;
+    }
+    // The pool's floor and walls are a domain box (its top far above the drop).
+    let size = 24.0 * lc;
+    let mut params = Params::with_lambda_c(lc);
+    params.fps = fps;
+    params.upres_factor = a.upres_factor;
+    params.obstacles = vec![crate::surface::obstacles::ObstacleSpec::Domain {
+        min: [0.0, 0.0, 0.0],
+        max: [size, size, size],
+    }];
+    let params_file = out.join("params.json");
+    let json =
+        serde_json::to_string_pretty(&params).map_err(|e| CliError::new(Exit::Software, e))?;
+    crate::io::atomic::write_atomic(&params_file, |w| {
+        use std::io::Write;
+        w.write_all(json.as_bytes())
+            .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", params_file.display()))
+    })
+    .map_err(|e: anyhow::Error| CliError::new(Exit::CantCreat, format!("{e:#}")))?;
+
+    let run_args = RunArgs {
+        input: coarse_pat.to_string_lossy().into_owned(),
+        points_out: surface_pat.to_string_lossy().into_owned(),
+        frames: None,
+        mask_attr: None,
+        state: Some(state_dir.clone()),
+        resume: false,
+        threads: a.threads,
+        params: ParamArgs {
+            params_file: Some(params_file.clone()),
+            ..Default::default()
+        },
+    };
+    let s = run(&run_args, quiet)?;
+    if !quiet {
+        eprintln!(
+            "upres: done in {:.1} s: coarse frames {}, surface points {} ({} points in the last \
+             frame), parameters {}, checkpoints {}",
+            t.elapsed().as_secs_f64(),
+            coarse_pat.display(),
+            surface_pat.display(),
+            s.last_surface_points,
+            params_file.display(),
+            state_dir.display()
+        );
+        eprintln!(
+            "upres: the same run by hand: upres run '{}' --points-out '{}' --params '{}'",
+            coarse_pat.display(),
+            surface_pat.display(),
+            params_file.display()
+        );
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn checkpoint_names_and_pruning() {
+        let d = tempfile::tempdir().unwrap();
+        assert_eq!(
+            checkpoint_path(d.path(), 12).file_name().unwrap(),
+            "state.000012.upst"
+        );
+        assert_eq!(
+            checkpoint_path(d.path(), -3).file_name().unwrap(),
+            "state.-000003.upst"
+        );
+        for f in [1, 2, 3, 9, 10] {
+            std::fs::write(checkpoint_path(d.path(), f), b"x").unwrap();
+        }
+        std::fs::write(d.path().join("state.7.upst"), b"x").unwrap(); // not ours
+        prune_checkpoints(d.path(), 3);
+        let left: Vec<i64> = list_checkpoints(d.path()).iter().map(|c| c.0).collect();
+        assert_eq!(left, vec![2, 3]);
+        assert!(d.path().join("state.7.upst").exists());
+    }
+
+    #[test]
+    fn compact_lists() {
+        assert_eq!(compact(&[1, 2, 3, 5, 7, 8]), "1-3, 5, 7-8");
+        assert_eq!(compact(&[]), "");
+    }
+}

@@ -1,0 +1,566 @@
+//! The `upres` binary end to end, on tiny generated PLY sequences in temporary directories.
+
+use std::collections::HashSet;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use upres::io::ply::{read_surface_ply, write_coarse_ply};
+use upres::{scene, CoarseFrame, Vec3};
+
+/// Fast settings for tiny scenes: λc = 1, up-res factor 3, few iterations.
+const FAST: &[&str] = &[
+    "--lambda-c",
+    "1",
+    "--upres-factor",
+    "3",
+    "--set",
+    "iterations_first=10",
+    "--set",
+    "iterations=3",
+];
+
+/// Coarse frame `f` of a small ball (~500 particles) moving along +x, with ids and velocities.
+fn ball_frame(f: i64) -> CoarseFrame {
+    let v = Vec3::new(2.4, 0.0, 0.0); // λc per second: 0.1 λc per frame at 24 fps
+    let mut c = scene::ball(Vec3::zeros(), 2.5, 1.0);
+    let t = f as f32 / 24.0;
+    for p in &mut c.positions {
+        *p += v * t;
+    }
+    c.velocities = Some(vec![v; c.len()]);
+    c
+}
+
+/// Writes frames `frames` of the ball to `dir/in.NNNN.ply`.
+fn write_frames(dir: &Path, frames: &[i64]) {
+    for &f in frames {
+        write_coarse_ply(&dir.join(format!("in.{f:04}.ply")), &ball_frame(f)).unwrap();
+    }
+}
+
+fn upres(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_upres"))
+        .args(args)
+        .env_remove("RUST_LOG")
+        .env_remove("RAYON_NUM_THREADS")
+        .stdin(Stdio::null())
+        .output()
+        .unwrap()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn code(o: &Output) -> i32 {
+    o.status.code().unwrap_or(-1)
+}
+
+fn s(p: &Path) -> String {
+    p.to_str().unwrap().to_string()
+}
+
+/// `upres run IN OUT FAST... extra...`
+fn run(input: &Path, out: &Path, extra: &[&str]) -> Output {
+    let (i, o) = (s(input), s(out));
+    let mut args = vec!["run", &i, "--points-out", &o];
+    args.extend_from_slice(FAST);
+    args.extend_from_slice(extra);
+    upres(&args)
+}
+
+fn out_file(dir: &Path, f: i64) -> PathBuf {
+    dir.join(format!("out.{f:04}.ply"))
+}
+
+#[test]
+fn normal_run_writes_readable_frames_with_stable_ids() {
+    let d = tempfile::tempdir().unwrap();
+    write_frames(d.path(), &[1, 2, 3]);
+    let o = run(
+        &d.path().join("in.$F4.ply"),
+        &d.path().join("out.$F4.ply"),
+        &["-v"],
+    );
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let err = stderr(&o);
+    // One greppable summary line per frame, and the final summary.
+    for f in 1..=3 {
+        assert!(
+            err.contains(&format!("frame {f}: ")) && err.contains(" surface points in "),
+            "{err}"
+        );
+    }
+    assert!(err.contains("upres: 3 frames (1-3)"), "{err}");
+    let frames: Vec<_> = (1..=3)
+        .map(|f| read_surface_ply(&out_file(d.path(), f)).unwrap())
+        .collect();
+    for s in &frames {
+        assert!(s.len() > 100, "{} points", s.len());
+        assert!(s.positions.iter().all(|p| p.iter().all(|v| v.is_finite())));
+    }
+    for w in frames.windows(2) {
+        let a: HashSet<u64> = w[0].ids.iter().copied().collect();
+        let kept = w[1].ids.iter().filter(|i| a.contains(i)).count();
+        assert!(
+            kept as f64 > 0.8 * w[1].len() as f64,
+            "{kept} of {} ids kept",
+            w[1].len()
+        );
+    }
+    // Nothing but the outputs and inputs (no temporary files left).
+    let names: Vec<String> = fs::read_dir(d.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(names.iter().all(|n| !n.starts_with('.')), "{names:?}");
+    assert_eq!(names.len(), 6, "{names:?}");
+}
+
+#[test]
+fn frame_patterns_and_subranges() {
+    let d = tempfile::tempdir().unwrap();
+    write_frames(d.path(), &[1, 2, 3, 4, 5]);
+    for (k, (inp, out, expect)) in [
+        ("in.$F4.ply", "a.####.ply", "a.0002.ply"),
+        ("in.####.ply", "b.%04d.ply", "b.0002.ply"),
+        ("in.%04d.ply", "c.$F.ply", "c.2.ply"),
+        ("in.${F4}.ply", "d.${F}x.ply", "d.2x.ply"),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let o = run(
+            &d.path().join(inp),
+            &d.path().join(out),
+            &["--frames", "2-3"],
+        );
+        assert_eq!(code(&o), 0, "{inp} -> {out}: {}", stderr(&o));
+        assert!(d.path().join(expect).is_file(), "{inp} -> {out}");
+        let third = expect.replace('2', "3");
+        assert!(d.path().join(&third).is_file(), "{third}");
+        for other in ["1", "4", "5"] {
+            let p = d.path().join(expect.replace('2', other));
+            assert!(!p.exists(), "case {k}: {} must not exist", p.display());
+        }
+    }
+    // A stepped range: every second frame (the engine steps 2 frame times).
+    let o = run(
+        &d.path().join("in.$F4.ply"),
+        &d.path().join("e.$F4.ply"),
+        &["--frames", "1-5x2"],
+    );
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    for f in [1, 3, 5] {
+        assert!(d.path().join(format!("e.{f:04}.ply")).is_file());
+    }
+    assert!(!d.path().join("e.0002.ply").exists());
+}
+
+#[test]
+fn missing_inputs_exit_66() {
+    let d = tempfile::tempdir().unwrap();
+    write_frames(d.path(), &[1, 2, 4]);
+    let inp = d.path().join("in.$F4.ply");
+    let out = d.path().join("out.$F4.ply");
+    for extra in [&[][..], &["--frames", "1-4"][..]] {
+        let o = run(&inp, &out, extra);
+        assert_eq!(code(&o), 66, "{}", stderr(&o));
+        let e = stderr(&o);
+        assert!(
+            e.contains("frame 3") && e.contains("in.0003.ply") && e.contains("temporal"),
+            "{e}"
+        );
+        assert!(!out_file(d.path(), 1).exists(), "nothing is processed");
+    }
+    // Frames outside what exists.
+    let o = run(&inp, &out, &["--frames", "4-6"]);
+    assert_eq!(code(&o), 66);
+    assert!(stderr(&o).contains("frame 5"), "{}", stderr(&o));
+    // No file matches at all.
+    let o = run(&d.path().join("nothing.$F4.ply"), &out, &[]);
+    assert_eq!(code(&o), 66);
+    assert!(stderr(&o).contains("nothing.$F4.ply"), "{}", stderr(&o));
+    // Missing parameter file.
+    let o = run(&inp, &out, &["--params", "/nonexistent/p.toml"]);
+    assert_eq!(code(&o), 66);
+    assert!(stderr(&o).contains("p.toml"));
+}
+
+/// A binary little-endian PLY header for `n` vertices with float properties `props`.
+fn header(n: usize, props: &[&str]) -> Vec<u8> {
+    let mut h = format!("ply\nformat binary_little_endian 1.0\nelement vertex {n}\n");
+    for p in props {
+        h.push_str(&format!("property float {p}\n"));
+    }
+    h.push_str("end_header\n");
+    h.into_bytes()
+}
+
+#[test]
+fn bad_input_frames_exit_65_naming_file_and_frame() {
+    type Maker = Box<dyn Fn(&Path)>;
+    let cases: Vec<(&str, Maker, &str)> = vec![
+        (
+            "no x/y/z",
+            Box::new(|p| {
+                let mut b = header(3, &["a", "b", "c"]);
+                b.extend(std::iter::repeat_n(0u8, 3 * 12));
+                fs::write(p, b).unwrap();
+            }),
+            "property 'x'",
+        ),
+        (
+            "truncated",
+            Box::new(|p| {
+                write_coarse_ply(p, &ball_frame(2)).unwrap();
+                let b = fs::read(p).unwrap();
+                fs::write(p, &b[..b.len() / 2]).unwrap();
+            }),
+            "invalid PLY",
+        ),
+        (
+            "NaN position",
+            Box::new(|p| {
+                let mut c = ball_frame(2);
+                c.positions[7].y = f32::NAN;
+                write_coarse_ply(p, &c).unwrap();
+            }),
+            "non-finite position",
+        ),
+        (
+            "empty frame",
+            Box::new(|p| {
+                fs::write(p, header(0, &["x", "y", "z"])).unwrap();
+            }),
+            "no particles",
+        ),
+        (
+            "duplicate ids",
+            Box::new(|p| {
+                let mut c = ball_frame(2);
+                let ids = c.ids.as_mut().unwrap();
+                ids[5] = ids[9];
+                write_coarse_ply(p, &c).unwrap();
+            }),
+            "duplicate particle id",
+        ),
+    ];
+    for (what, make, needle) in cases {
+        let d = tempfile::tempdir().unwrap();
+        write_frames(d.path(), &[1, 3]);
+        make(&d.path().join("in.0002.ply"));
+        let o = run(
+            &d.path().join("in.$F4.ply"),
+            &d.path().join("out.$F4.ply"),
+            &[],
+        );
+        let e = stderr(&o);
+        assert_eq!(code(&o), 65, "{what}: {e}");
+        assert!(
+            e.contains("in.0002.ply") && e.contains("frame 2") && e.contains(needle),
+            "{what}: {e}"
+        );
+        assert!(!e.contains("panick"), "{what}: {e}");
+        assert!(out_file(d.path(), 1).is_file(), "{what}: frame 1 was fine");
+        assert!(
+            !out_file(d.path(), 2).exists(),
+            "{what}: no output for frame 2"
+        );
+        assert!(!out_file(d.path(), 3).exists(), "{what}");
+        let stray: Vec<_> = fs::read_dir(d.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with('.'))
+            .collect();
+        assert!(stray.is_empty(), "{what}: {stray:?}");
+    }
+}
+
+#[test]
+fn empty_first_frame_without_lambda_c_is_bad_input() {
+    let d = tempfile::tempdir().unwrap();
+    fs::write(d.path().join("in.0001.ply"), header(0, &["x", "y", "z"])).unwrap();
+    let o = upres(&[
+        "run",
+        &s(&d.path().join("in.$F4.ply")),
+        "-o",
+        &s(&d.path().join("out.$F4.ply")),
+    ]);
+    assert_eq!(code(&o), 65, "{}", stderr(&o));
+    assert!(stderr(&o).contains("frame 1") && stderr(&o).contains("in.0001.ply"));
+}
+
+#[test]
+fn bad_parameters_exit_64_naming_the_parameter() {
+    let d = tempfile::tempdir().unwrap();
+    write_frames(d.path(), &[1, 2]);
+    let inp = s(&d.path().join("in.$F4.ply"));
+    let out = s(&d.path().join("out.$F4.ply"));
+    let cases: &[(&[&str], &str)] = &[
+        (
+            &["--lambda-c", "1", "--upres-factor", "0.5"],
+            "upres_factor",
+        ),
+        (&["--lambda-c", "1", "--set", "iterations=0"], "iterations"),
+        (&["--lambda-c", "1", "--set", "no_such=1"], "no_such"),
+        (&["--lambda-c", "0"], "lambda_c"),
+        (&["--lambda-c", "1", "--set", "octaves=many"], "octaves"),
+        (&["--lambda-c", "1", "--frames", "5-1"], "5-1"),
+        (&["--lambda-c", "1", "--fps=-24"], "fps"),
+    ];
+    for (extra, name) in cases {
+        let mut args = vec!["run", &inp, "-o", &out];
+        args.extend_from_slice(extra);
+        let o = upres(&args);
+        let e = stderr(&o);
+        assert_eq!(code(&o), 64, "{extra:?}: {e}");
+        assert!(e.contains(name), "{extra:?}: {e}");
+        assert!(!out_file(d.path(), 1).exists(), "{extra:?}");
+    }
+    // The unknown-key message lists the valid keys.
+    let o = upres(&["run", &inp, "-o", &out, "--set", "no_such=1"]);
+    assert!(stderr(&o).contains("wave_speed"), "{}", stderr(&o));
+    // Clap's own usage errors are 2.
+    let o = upres(&["run", &inp]);
+    assert_eq!(code(&o), 2);
+    let o = upres(&["run", &inp, "-o", &out, "--threads", "0"]);
+    assert_eq!(code(&o), 2);
+}
+
+#[test]
+fn parameter_file_and_flag_overrides() {
+    let d = tempfile::tempdir().unwrap();
+    write_frames(d.path(), &[1, 2]);
+    let pf = d.path().join("p.toml");
+    fs::write(
+        &pf,
+        "lambda_c = 1.0\nlambda_f = 0.5\niterations_first = 10\niterations = 40\n",
+    )
+    .unwrap();
+    let o = upres(&[
+        "run",
+        &s(&d.path().join("in.$F4.ply")),
+        "-o",
+        &s(&d.path().join("out.$F4.ply")),
+        "--params",
+        &s(&pf),
+        "--upres-factor",
+        "3",
+        "--set",
+        "iterations=2",
+        "-vv",
+    ]);
+    let e = stderr(&o);
+    assert_eq!(code(&o), 0, "{e}");
+    assert!(e.contains("up-res factor 3.000"), "{e}");
+    assert!(e.contains("\"iterations\":2"), "{e}");
+    assert!(e.contains("frame 2: 2 iterations"), "{e}");
+    // A broken parameter file is a parameter error naming the key.
+    fs::write(&pf, "lambda_c = 1.0\nno_such_knob = 1\n").unwrap();
+    let o = upres(&[
+        "run",
+        &s(&d.path().join("in.$F4.ply")),
+        "-o",
+        &s(&d.path().join("x.$F4.ply")),
+        "--params",
+        &s(&pf),
+    ]);
+    assert_eq!(code(&o), 64);
+    assert!(stderr(&o).contains("no_such_knob"), "{}", stderr(&o));
+}
+
+#[test]
+fn output_equal_to_input_is_refused() {
+    let d = tempfile::tempdir().unwrap();
+    write_frames(d.path(), &[1, 2]);
+    let before = fs::read(d.path().join("in.0001.ply")).unwrap();
+    let inp = d.path().join("in.$F4.ply");
+    for out in [
+        d.path().join("in.$F4.ply"),
+        d.path().join(".").join("in.####.ply"),
+    ] {
+        let o = run(&inp, &out, &[]);
+        let e = stderr(&o);
+        assert_eq!(code(&o), 64, "{e}");
+        assert!(e.contains("refusing") && e.contains("in.0001.ply"), "{e}");
+        assert_eq!(fs::read(d.path().join("in.0001.ply")).unwrap(), before);
+    }
+    let names: Vec<_> = fs::read_dir(d.path()).unwrap().collect();
+    assert_eq!(names.len(), 2);
+}
+
+#[test]
+fn resume_continues_bit_identically() {
+    let d = tempfile::tempdir().unwrap();
+    write_frames(d.path(), &[1, 2, 3, 4]);
+    let inp = d.path().join("in.$F4.ply");
+    let full = d.path().join("full");
+    let part = d.path().join("part");
+    let ck = d.path().join("ck");
+    let o = run(&inp, &full.join("out.$F4.ply"), &["--frames", "1-4"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    // A run stopped after frame 2 ...
+    let o = run(
+        &inp,
+        &part.join("out.$F4.ply"),
+        &["--frames", "1-2", "--state", &s(&ck)],
+    );
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(ck.join("state.000002.upst").is_file());
+    let t2 = fs::metadata(out_file(&part, 2))
+        .unwrap()
+        .modified()
+        .unwrap();
+    // ... resumed over 1-4.
+    let o = run(
+        &inp,
+        &part.join("out.$F4.ply"),
+        &["--frames", "1-4", "--state", &s(&ck), "--resume", "-v"],
+    );
+    let e = stderr(&o);
+    assert_eq!(code(&o), 0, "{e}");
+    assert!(e.contains("resuming after frame 2"), "{e}");
+    assert!(!e.contains("frame 1: "), "frame 1 must be skipped: {e}");
+    assert_eq!(
+        fs::metadata(out_file(&part, 2))
+            .unwrap()
+            .modified()
+            .unwrap(),
+        t2,
+        "frame 2 is not redone"
+    );
+    for f in 1..=4 {
+        assert_eq!(
+            fs::read(out_file(&full, f)).unwrap(),
+            fs::read(out_file(&part, f)).unwrap(),
+            "frame {f} differs after resume"
+        );
+    }
+    // Only the newest checkpoints are kept.
+    let mut cks: Vec<_> = fs::read_dir(&ck)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    cks.sort();
+    assert_eq!(cks, vec!["state.000003.upst", "state.000004.upst"]);
+    // Everything done: a second resume does nothing.
+    let o = run(
+        &inp,
+        &part.join("out.$F4.ply"),
+        &["--frames", "1-4", "--state", &s(&ck), "--resume"],
+    );
+    assert_eq!(code(&o), 0);
+    assert!(stderr(&o).contains("nothing to do"), "{}", stderr(&o));
+    // Resuming with other parameters is refused, naming the parameter.
+    let o = run(
+        &inp,
+        &part.join("out.$F4.ply"),
+        &[
+            "--frames",
+            "1-5",
+            "--state",
+            &s(&ck),
+            "--resume",
+            "--wave-speed",
+            "3",
+        ],
+    );
+    assert_eq!(code(&o), 66, "frame 5 is missing: {}", stderr(&o));
+    let o = run(
+        &inp,
+        &part.join("out.$F4.ply"),
+        &[
+            "--frames",
+            "1-4",
+            "--state",
+            &s(&ck),
+            "--resume",
+            "--wave-speed",
+            "3",
+        ],
+    );
+    assert_eq!(code(&o), 64, "{}", stderr(&o));
+    assert!(stderr(&o).contains("wave_speed"), "{}", stderr(&o));
+}
+
+#[test]
+fn thread_count_does_not_change_the_output() {
+    let d = tempfile::tempdir().unwrap();
+    write_frames(d.path(), &[1, 2, 3]);
+    let inp = d.path().join("in.$F4.ply");
+    for t in ["1", "2"] {
+        let o = run(
+            &inp,
+            &d.path().join(format!("t{t}")).join("out.$F4.ply"),
+            &["--threads", t],
+        );
+        assert_eq!(code(&o), 0, "{}", stderr(&o));
+    }
+    for f in 1..=3 {
+        assert_eq!(
+            fs::read(out_file(&d.path().join("t1"), f)).unwrap(),
+            fs::read(out_file(&d.path().join("t2"), f)).unwrap(),
+            "frame {f}"
+        );
+    }
+}
+
+#[test]
+fn lambda_c_is_estimated_when_omitted() {
+    let d = tempfile::tempdir().unwrap();
+    write_frames(d.path(), &[1, 2]);
+    let o = upres(&[
+        "run",
+        &s(&d.path().join("in.$F4.ply")),
+        "-o",
+        &s(&d.path().join("out.$F4.ply")),
+        "--upres-factor",
+        "3",
+        "--set",
+        "iterations_first=10",
+    ]);
+    let e = stderr(&o);
+    assert_eq!(code(&o), 0, "{e}");
+    assert!(e.contains("estimated lambda_c = "), "{e}");
+    assert!(e.contains("median particle spacing"), "{e}");
+    let v: f32 = e
+        .split("estimated lambda_c = ")
+        .nth(1)
+        .unwrap()
+        .split_whitespace()
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!((0.8..1.1).contains(&v), "estimate {v} for λc = 1");
+    assert!(out_file(d.path(), 2).is_file());
+}
+
+#[test]
+fn help_documents_exit_codes() {
+    let o = upres(&["--help"]);
+    assert_eq!(code(&o), 0);
+    let h = String::from_utf8_lossy(&o.stdout);
+    for c in ["64", "65", "66", "70", "73", "74"] {
+        assert!(h.contains(c), "{h}");
+    }
+    let o = upres(&["run", "--help"]);
+    assert_eq!(code(&o), 0);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("--set"));
+}
+
+#[test]
+fn unwritable_output_exits_73() {
+    let d = tempfile::tempdir().unwrap();
+    write_frames(d.path(), &[1]);
+    // A regular file where the output directory should be.
+    fs::write(d.path().join("blocker"), b"x").unwrap();
+    let o = run(
+        &d.path().join("in.$F4.ply"),
+        &d.path().join("blocker").join("out.$F4.ply"),
+        &[],
+    );
+    assert_eq!(code(&o), 73, "{}", stderr(&o));
+    assert!(stderr(&o).contains("frame 1"), "{}", stderr(&o));
+}

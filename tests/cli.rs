@@ -564,3 +564,102 @@ fn unwritable_output_exits_73() {
     assert_eq!(code(&o), 73, "{}", stderr(&o));
     assert!(stderr(&o).contains("frame 1"), "{}", stderr(&o));
 }
+
+// ------------------------------------------------------------------ README parameter table
+
+/// The unit column of the README table, from a field's type and doc comment.
+fn unit_of(ty: &str, doc: &str) -> &'static str {
+    if ty == "bool" {
+        "true/false"
+    } else if doc.contains("Frames per second") {
+        "frames/s"
+    } else if doc.contains("× λc per second") {
+        "× λc / s"
+    } else if doc.contains("(× λc") {
+        "× λc"
+    } else if doc.contains("(× λf") {
+        "× λf"
+    } else if doc.contains("(× R") {
+        "× outer_radius"
+    } else if doc.contains("world units") {
+        "world units"
+    } else if doc.contains("(1/s)") || doc.contains("per second") {
+        "1/s"
+    } else if ty == "u32" {
+        "count"
+    } else if ty.starts_with("Vec<") {
+        "list"
+    } else {
+        "absolute"
+    }
+}
+
+/// The parameter table generated from `src/params.rs` (doc comments and `Default`).
+fn parameter_table() -> String {
+    let src = include_str!("../src/params.rs");
+    let start = src.find("pub struct Params {").unwrap();
+    let end = src[start..].find("\n}\n").unwrap() + start;
+    let dstart = src.find("impl Default for Params").unwrap();
+    let dend = src[dstart..].find("\n}\n").unwrap() + dstart;
+    let defaults = &src[dstart..dend];
+    let mut out =
+        String::from("| parameter | meaning | default | unit |\n| --- | --- | --- | --- |\n");
+    let mut doc: Vec<&str> = Vec::new();
+    for line in src[start..end].lines().skip(1) {
+        let l = line.trim();
+        if let Some(d) = l.strip_prefix("///") {
+            doc.push(d.trim());
+        } else if let Some(f) = l.strip_prefix("pub ") {
+            let (name, ty) = f.trim_end_matches(',').split_once(": ").unwrap();
+            let text = doc.join(" ");
+            let default = defaults
+                .lines()
+                .find_map(|d| d.trim().strip_prefix(&format!("{name}: ")))
+                .map(|d| d.trim_end_matches(','))
+                .unwrap_or("?");
+            let default = match default {
+                "None" => "unset".to_string(),
+                "Vec::new()" => "none".to_string(),
+                "0.0" if name == "lambda_c" => "required (estimated when absent)".to_string(),
+                d => format!("`{d}`"),
+            };
+            out.push_str(&format!(
+                "| `{name}` | {} | {default} | {} |\n",
+                text.replace('|', "\\|"),
+                unit_of(ty, &text)
+            ));
+            doc.clear();
+        } else if l.is_empty() {
+            doc.clear();
+        }
+    }
+    out
+}
+
+/// README.md's parameter table must match src/params.rs. To regenerate it:
+/// `UPRES_UPDATE_README=1 cargo test --test cli readme_parameter_table`.
+#[test]
+fn readme_parameter_table_is_current() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md");
+    let readme = fs::read_to_string(&path).unwrap();
+    let (begin, end) = ("<!-- params:begin -->\n", "<!-- params:end -->");
+    let a = readme
+        .find(begin)
+        .expect("README.md lacks the params:begin marker")
+        + begin.len();
+    let b = readme
+        .find(end)
+        .expect("README.md lacks the params:end marker");
+    let want = parameter_table();
+    if readme[a..b] != want {
+        if std::env::var_os("UPRES_UPDATE_README").is_some() {
+            let new = format!("{}{want}{}", &readme[..a], &readme[b..]);
+            fs::write(&path, new).unwrap();
+        } else {
+            panic!(
+                "README.md's parameter table is out of date with src/params.rs; regenerate it \
+                 with: UPRES_UPDATE_README=1 cargo test --test cli readme_parameter_table"
+            );
+        }
+    }
+}

@@ -261,10 +261,14 @@ fn step(
     })
 }
 
-fn default_factor(size: Size) -> f32 {
+/// Default up-res factor per size, calibrated on the double-drop scene so that medium gives
+/// ~66k and large ~350k surface points (measured: 59.8k points at factor 4.5 for medium; the
+/// count grows with the square of the factor).
+pub fn default_factor(size: Size) -> f32 {
     match size {
-        Size::Small | Size::Medium => 4.0,
-        Size::Large => 6.0,
+        Size::Small => 4.0,
+        Size::Medium => 4.75,
+        Size::Large => 7.25,
     }
 }
 

@@ -209,7 +209,8 @@ pub struct BenchArgs {
     /// Frames to run (the first one initializes and is reported separately).
     #[arg(long, value_name = "N", default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..=1000))]
     pub frames: u32,
-    /// Up-res factor λc/λf (default: 4 for small and medium, 6 for large).
+    /// Up-res factor λc/λf (default: 4 for small, 4.75 for medium, 7.25 for large, which
+    /// give ~66k and ~350k surface points on double-drop).
     #[arg(long, value_name = "K")]
     pub upres_factor: Option<f32>,
     /// Also write the results as JSON to FILE.

@@ -1,0 +1,67 @@
+#!/usr/bin/env bash
+# Installs what building and testing upres needs on Debian/Ubuntu (run as root, or with sudo
+# available). Idempotent and quiet when everything is already there, so it is cheap to call
+# before every build; never prompts (safe with CI=true and no stdin).
+#
+# Needed today: a C toolchain (build-essential) and pkg-config for crates that build C code,
+# and a Rust toolchain >= the rust-version in Cargo.toml. Later versions add OpenVDB here.
+set -euo pipefail
+
+MIN_RUST="1.85"
+APT_PACKAGES=(build-essential pkg-config)
+
+log() { echo "setup-debian: $*" >&2; }
+
+as_root() {
+    if [ "$(id -u)" -eq 0 ]; then
+        "$@"
+    elif command -v sudo >/dev/null 2>&1; then
+        sudo -n "$@"
+    else
+        log "need root (or sudo) to run: $*"
+        exit 1
+    fi
+}
+
+missing=()
+for pkg in "${APT_PACKAGES[@]}"; do
+    if ! dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed"; then
+        missing+=("$pkg")
+    fi
+done
+# A machine with the tools but without the Debian packages (e.g. a custom image) is fine too.
+if [ ${#missing[@]} -gt 0 ] && command -v cc >/dev/null 2>&1 && command -v make >/dev/null 2>&1 \
+    && command -v pkg-config >/dev/null 2>&1; then
+    missing=()
+fi
+if [ ${#missing[@]} -gt 0 ]; then
+    if ! command -v apt-get >/dev/null 2>&1; then
+        log "missing ${missing[*]} and no apt-get: install them with your package manager"
+        exit 1
+    fi
+    log "installing ${missing[*]}"
+    export DEBIAN_FRONTEND=noninteractive
+    as_root apt-get update -qq
+    as_root apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+fi
+
+# Rust: the rustup toolchain if there is one, else Debian's (if recent enough).
+export PATH="$HOME/.cargo/bin:$PATH"
+if ! command -v cargo >/dev/null 2>&1; then
+    if command -v apt-get >/dev/null 2>&1; then
+        log "no cargo found: trying Debian's rustc and cargo"
+        export DEBIAN_FRONTEND=noninteractive
+        as_root apt-get update -qq
+        as_root apt-get install -y -qq --no-install-recommends rustc cargo >/dev/null || true
+    fi
+fi
+if ! command -v cargo >/dev/null 2>&1; then
+    log "no Rust toolchain: install Rust >= $MIN_RUST (https://rustup.rs) and run this again"
+    exit 1
+fi
+have="$(rustc --version | awk '{print $2}')"
+if [ "$(printf '%s\n%s\n' "$MIN_RUST" "$have" | sort -V | head -n1)" != "$MIN_RUST" ]; then
+    log "rustc $have is older than the required $MIN_RUST: install a newer Rust (https://rustup.rs)"
+    exit 1
+fi
+log "ok (rustc $have, $(cargo --version | awk '{print $2}'))"

@@ -21,8 +21,14 @@ const DENSE_CELLS_MIN: usize = 1 << 20;
 enum Index {
     /// `start[c]..start[c+1]` are the points of linear cell `c`.
     Dense { start: Vec<u32> },
-    /// Cell → range in the sorted arrays.
-    Sparse(FxHashMap<[i32; 3], (u32, u32)>),
+    /// Occupied cells in (z, y, x) order: `cell_x[c]`, first slot `cell_start[c]` (with a
+    /// sentinel), and per row (y, z) the range of its cells; a row's cells are contiguous, and
+    /// so are their slots.
+    Sparse {
+        rows: FxHashMap<[i32; 2], (u32, u32)>,
+        cell_x: Vec<i32>,
+        cell_start: Vec<u32>,
+    },
 }
 
 /// A uniform grid over a point set. Queries may use any radius.
@@ -127,8 +133,9 @@ impl Grid {
                 .map(|(i, c)| ([c[2], c[1], c[0]], i as u32))
                 .collect();
             keyed.par_sort_unstable();
-            let mut map = FxHashMap::default();
-            map.reserve(keyed.len() / 4 + 1);
+            let mut rows: FxHashMap<[i32; 2], (u32, u32)> = FxHashMap::default();
+            let mut cell_x = Vec::new();
+            let mut cell_start = Vec::new();
             let mut s = 0usize;
             while s < keyed.len() {
                 let key = keyed[s].0;
@@ -136,9 +143,15 @@ impl Grid {
                 while e < keyed.len() && keyed[e].0 == key {
                     e += 1;
                 }
-                map.insert([key[2], key[1], key[0]], (s as u32, e as u32));
+                let c = cell_x.len() as u32;
+                cell_x.push(key[2]);
+                cell_start.push(s as u32);
+                rows.entry([key[1], key[0]])
+                    .and_modify(|r| r.1 = c + 1)
+                    .or_insert((c, c + 1));
                 s = e;
             }
+            cell_start.push(keyed.len() as u32);
             let order: Vec<u32> = keyed.iter().map(|k| k.1).collect();
             let (sx, sy, sz) = soa(points, &order);
             Grid {
@@ -150,7 +163,11 @@ impl Grid {
                 sx,
                 sy,
                 sz,
-                index: Index::Sparse(map),
+                index: Index::Sparse {
+                    rows,
+                    cell_x,
+                    cell_start,
+                },
             }
         }
     }
@@ -251,10 +268,19 @@ impl Grid {
                             return true;
                         }
                     }
-                    Index::Sparse(map) => {
-                        for cx in x0..=x1 {
-                            if let Some(&(s, e)) = map.get(&[cx, cy, cz]) {
-                                if f(s as usize, e as usize) {
+                    Index::Sparse {
+                        rows,
+                        cell_x,
+                        cell_start,
+                    } => {
+                        if let Some(&(cb, ce)) = rows.get(&[cy, cz]) {
+                            let cells = &cell_x[cb as usize..ce as usize];
+                            let first = cells.partition_point(|&x| x < x0);
+                            let last = cells.partition_point(|&x| x <= x1);
+                            if first < last {
+                                let s = cell_start[cb as usize + first] as usize;
+                                let e = cell_start[cb as usize + last] as usize;
+                                if f(s, e) {
                                     return true;
                                 }
                             }
@@ -393,7 +419,7 @@ mod tests {
                 .map(|p| p + Vec3::new(1.0e4, -3.0e3, 7.0e3)),
         );
         let g = Grid::build(&pts, 0.1);
-        assert!(matches!(g.index, Index::Sparse(_)));
+        assert!(matches!(g.index, Index::Sparse { .. }));
         for q in pts.iter().step_by(29) {
             let mut got = g.within(q, 0.17);
             got.sort_unstable();

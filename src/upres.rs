@@ -327,7 +327,55 @@ pub fn validate_frame(frame: &CoarseFrame, p: &Resolved) -> Result<()> {
     Ok(())
 }
 
+/// Per-point scratch of the maintenance loop, kept aligned with the surface points.
+struct Aux {
+    /// Band directions at the points.
+    g: Vec<Vec3>,
+    /// Membership of the representative subset.
+    rep: Vec<bool>,
+}
+
+impl Aux {
+    fn retain(&mut self, pts: &mut SurfacePoints, keep: &[bool]) -> usize {
+        let gone = keep.iter().filter(|&&k| !k).count();
+        if gone == 0 {
+            return 0;
+        }
+        pts.retain(keep);
+        retain_vec(&mut self.g, keep);
+        retain_vec(&mut self.rep, keep);
+        gone
+    }
+
+    fn reps(&self) -> Option<Vec<u32>> {
+        if self.rep.iter().all(|&r| r) {
+            return None;
+        }
+        Some(
+            (0..self.rep.len() as u32)
+                .filter(|&i| self.rep[i as usize])
+                .collect(),
+        )
+    }
+}
+
+fn retain_vec<T: Copy>(v: &mut Vec<T>, keep: &[bool]) {
+    let mut k = 0;
+    for i in 0..v.len() {
+        if keep[i] {
+            v[k] = v[i];
+            k += 1;
+        }
+    }
+    v.truncate(k);
+}
+
 /// The maintenance loop (§3.3–3.4), `iterations` times. Returns the final representatives.
+///
+/// The representative subset for the λc neighbourhoods is chosen at the start of the frame
+/// and only chosen again when more than 2% of the points were born or deleted since: the
+/// points move by a fraction of λf per iteration, so the subset stays a good Poisson-disk
+/// sample, and the choice costs a full pass.
 fn maintain(
     pts: &mut SurfacePoints,
     field: &CoarseField,
@@ -343,15 +391,36 @@ fn maintain(
         tm[slot] += lap.elapsed().as_secs_f64();
         lap = Instant::now();
     };
-    let mut g = constrain(pts, field, obst, p);
+    let mut aux = Aux {
+        g: Vec::new(),
+        rep: vec![true; pts.len()],
+    };
+    constrain(pts, &mut aux, field, obst, p);
+    let mut churn = usize::MAX;
+    let choose_reps = |pts: &SurfacePoints, aux: &mut Aux| {
+        aux.rep = match representatives(&pts.x, &pts.id, p.representative_spacing, p.lambda_f) {
+            None => vec![true; pts.len()],
+            Some(r) => {
+                let mut m = vec![false; pts.len()];
+                for i in r {
+                    m[i as usize] = true;
+                }
+                m
+            }
+        };
+    };
     tick(0, &mut tm);
     for _ in 0..iterations {
         if pts.is_empty() {
             break;
         }
-        let reps = representatives(&pts.x, &pts.id, p.representative_spacing, p.lambda_f);
+        if churn == usize::MAX || churn * 50 > pts.len() {
+            choose_reps(pts, &mut aux);
+            churn = 0;
+        }
+        let reps = aux.reps();
         let (n, normal_cloud) =
-            normals_and_cloud(&pts.x, &g, reps.as_deref(), obst, p.normal_radius);
+            normals_and_cloud(&pts.x, &aux.g, reps.as_deref(), obst, p.normal_radius);
         pts.n = n;
         tick(1, &mut tm);
         let tangent_cloud = Cloud::build(&pts.x, &pts.n, None, obst, p.tangent_radius);
@@ -359,21 +428,15 @@ fn maintain(
         pts.x = regularize(&pts.x, &pts.n, &normal_cloud, &tangent_cloud, p);
         drop((normal_cloud, tangent_cloud));
         tick(3, &mut tm);
-        g = constrain(pts, field, obst, p);
+        churn = churn.saturating_add(constrain(pts, &mut aux, field, obst, p));
         tick(0, &mut tm);
 
         // Deletion where too dense, insertion where too sparse.
         let keep = thin(&pts.x, &pts.id, p.delete_distance);
-        let thinned = keep.iter().filter(|&&k| !k).count();
-        retain_with(pts, &mut g, &keep);
-        let cloud = Cloud::build(&pts.x, &pts.n, None, obst, p.insert_distance);
+        churn = churn.saturating_add(aux.retain(pts, &keep));
+        let cloud = Cloud::grid_only(&pts.x, &pts.n, obst, p.insert_distance);
         let born = births(pts, &cloud, p.insert_distance, p.laplacian_radius, obst);
         drop(cloud);
-        log::trace!(
-            "maintenance: {thinned} thinned, {} births proposed, {} points",
-            born.len(),
-            pts.len()
-        );
         for b in born {
             let s = field.eval(&b.x);
             if !s.phi.is_finite() || s.grad == Vec3::zeros() {
@@ -387,18 +450,23 @@ fn maintain(
             let id = *next_id;
             *next_id += 1;
             pts.push(x, b.n, b.d, b.v, b.a, b.mask, id);
-            g.push(if s2.grad != Vec3::zeros() {
+            aux.g.push(if s2.grad != Vec3::zeros() {
                 s2.grad
             } else {
                 s.grad
             });
+            aux.rep.push(false);
+            churn = churn.saturating_add(1);
         }
         tick(4, &mut tm);
     }
     // Final normals for the output and the wave passes.
-    let reps = representatives(&pts.x, &pts.id, p.representative_spacing, p.lambda_f);
+    if churn == usize::MAX || churn * 50 > pts.len() {
+        choose_reps(pts, &mut aux);
+    }
+    let reps = aux.reps();
     if !pts.is_empty() {
-        pts.n = compute_normals(&pts.x, &g, reps.as_deref(), obst, p.normal_radius);
+        pts.n = compute_normals(&pts.x, &aux.g, reps.as_deref(), obst, p.normal_radius);
     }
     tick(1, &mut tm);
     log::debug!(
@@ -413,13 +481,14 @@ fn maintain(
 }
 
 /// Band projection of all points, deleting those that stay outside the band or sit inside an
-/// obstacle; returns the band directions of the survivors.
+/// obstacle; refreshes the band directions. Returns the number of deleted points.
 fn constrain(
     pts: &mut SurfacePoints,
+    aux: &mut Aux,
     field: &CoarseField,
     obst: &Obstacles,
     p: &Resolved,
-) -> Vec<Vec3> {
+) -> usize {
     let mut pr = project_all(&mut pts.x, field, p.band_delete_low, p.band_delete_high);
     if !obst.is_empty() {
         for (k, x) in pr.keep.iter_mut().zip(&pts.x) {
@@ -428,22 +497,6 @@ fn constrain(
             }
         }
     }
-    let mut g = pr.grad;
-    retain_with(pts, &mut g, &pr.keep);
-    g
-}
-
-fn retain_with(pts: &mut SurfacePoints, g: &mut Vec<Vec3>, keep: &[bool]) {
-    if keep.iter().all(|&k| k) {
-        return;
-    }
-    pts.retain(keep);
-    let mut k = 0;
-    for i in 0..g.len() {
-        if keep[i] {
-            g[k] = g[i];
-            k += 1;
-        }
-    }
-    g.truncate(k);
+    aux.g = pr.grad;
+    aux.retain(pts, &pr.keep)
 }

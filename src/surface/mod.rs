@@ -141,6 +141,32 @@ impl Cloud {
         }
     }
 
+    /// A cloud of all points (with ghosts) for plain-kernel queries: no densities.
+    pub fn grid_only(x: &[Vec3], n: &[Vec3], obstacles: &Obstacles, radius: f32) -> Cloud {
+        let mut pos = x.to_vec();
+        let mut nrm = n.to_vec();
+        let mut src: Vec<u32> = (0..x.len() as u32).collect();
+        let n_real = pos.len();
+        if !obstacles.is_empty() {
+            for (k, gp, gn) in obstacles.ghosts(x, n, radius) {
+                pos.push(gp);
+                nrm.push(gn);
+                src.push(k);
+            }
+        }
+        let grid = Grid::build(&pos, radius.max(1e-12));
+        let rho = vec![1.0; pos.len()];
+        Cloud {
+            pos,
+            nrm,
+            src,
+            n_real,
+            grid,
+            rho,
+            radius,
+        }
+    }
+
     /// Replaces the normals from per-surface-point normals (mirroring ghosts).
     pub fn set_normals(&mut self, n: &[Vec3], obstacles: &Obstacles) {
         for k in 0..self.n_real {

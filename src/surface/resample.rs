@@ -27,23 +27,20 @@ pub fn thin(x: &[Vec3], id: &[u64], delete_distance: f32) -> Vec<bool> {
         "points must be stored by id"
     );
     let grid = Grid::build(x, delete_distance);
-    let older: Vec<Vec<u32>> = x
+    // Parallel: which points have any older point that close (most have none)?
+    let crowded: Vec<bool> = x
         .par_iter()
         .enumerate()
-        .map(|(i, p)| {
-            let mut v = Vec::new();
-            grid.for_each_within(p, delete_distance, |j, _| {
-                if (j as usize) < i {
-                    v.push(j);
-                }
-            });
-            v
-        })
+        .map(|(i, p)| grid.scan(p, delete_distance, |j, _| (j as usize) < i))
         .collect();
+    // Sequential in id order, only over the crowded points: a point goes when an older
+    // point that stays is too close.
     let mut keep = vec![true; x.len()];
     for i in 0..x.len() {
-        if older[i].iter().any(|&j| keep[j as usize]) {
-            keep[i] = false;
+        if crowded[i] {
+            keep[i] = !grid.scan(&x[i], delete_distance, |j, _| {
+                (j as usize) < i && keep[j as usize]
+            });
         }
     }
     keep

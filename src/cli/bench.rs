@@ -134,6 +134,7 @@ struct Row {
     coarse: usize,
     surface: usize,
     iterations: u32,
+    substeps: u32,
     advection: f64,
     regularization: f64,
     curvature: f64,
@@ -148,7 +149,8 @@ impl Row {
     fn json(&self) -> Value {
         json!({
             "frame": self.frame, "coarse_particles": self.coarse, "surface_points": self.surface,
-            "iterations": self.iterations, "advection": self.advection,
+            "iterations": self.iterations, "substeps": self.substeps,
+            "advection": self.advection,
             "regularization": self.regularization, "curvature": self.curvature,
             "laplacian": self.laplacian, "waves": self.waves, "io": self.io,
             "total": self.total, "peak_memory_mb": self.peak_mb,
@@ -163,6 +165,7 @@ impl Row {
             coarse: (s(|r| r.coarse as f64)).round() as usize,
             surface: (s(|r| r.surface as f64)).round() as usize,
             iterations: (s(|r| r.iterations as f64)).round() as u32,
+            substeps: (s(|r| r.substeps as f64)).round() as u32,
             advection: s(|r| r.advection),
             regularization: s(|r| r.regularization),
             curvature: s(|r| r.curvature),
@@ -245,11 +248,19 @@ fn step(
     let _ = std::fs::remove_file(&path);
     let total = t.elapsed().as_secs_f64();
     let st = engine.stats();
+    log::debug!(
+        "bench frame {}: {} wave substeps, {} Laplacian entries, correspondence {:?}",
+        k + 1,
+        st.substeps,
+        st.laplacian_nnz,
+        st.correspondence
+    );
     Ok(Row {
         frame: k + 1,
         coarse: st.coarse_particles,
         surface: st.surface_points,
         iterations: st.iterations,
+        substeps: st.substeps,
         advection: st.advection,
         regularization: st.regularization,
         curvature: st.curvature,

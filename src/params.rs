@@ -95,7 +95,8 @@ pub struct Params {
     /// Smooth |c| once over the curvature neighbourhood before seeding (as the reference).
     pub curvature_smoothing: bool,
 
-    /// Wave speed c (× λc per second).
+    /// Wave speed c (× λc per second). 8 λc/s is the phase speed of gravity–capillary
+    /// waves of a few cells' wavelength at λc ≈ 2.5 cm (about 0.2–0.3 m/s).
     pub wave_speed: f32,
     /// Wave damping (1/s): h and v are divided by (1 + Δt·damping) per step.
     pub wave_damping: f32,
@@ -103,9 +104,10 @@ pub struct Params {
     pub max_wave: f32,
     /// Maximum wave frequency F (1/s); v is clamped to [−W·F, W·F].
     pub max_frequency: f32,
-    /// Maximum oscillator amplitude A (× λc).
+    /// Maximum oscillator amplitude A (× λc); the reference uses half the display clamp.
     pub seed_amplitude: f32,
-    /// Oscillator amplitude growth rate (fractions of A per second); Δa = rate·A·Δt.
+    /// Oscillator amplitude growth rate (fractions of A per second); Δa = rate·A·Δt. The
+    /// reference grows by 5% of A per step; 1.2/s is that at 24 steps per second.
     pub seed_rate: f32,
     /// Wavelength of the base seeding octave (× λf); f_b = 2π / wavelength.
     pub seed_wavelength: f32,
@@ -149,12 +151,12 @@ impl Default for Params {
             curvature_min: 0.0771,
             curvature_max: 0.15,
             curvature_smoothing: true,
-            wave_speed: 16.0,
-            wave_damping: 1.0,
+            wave_speed: 8.0,
+            wave_damping: 0.5,
             max_wave: 0.25,
-            max_frequency: 100.0,
-            seed_amplitude: 0.05,
-            seed_rate: 4.0,
+            max_frequency: 64.0,
+            seed_amplitude: 0.125,
+            seed_rate: 1.2,
             seed_wavelength: 8.0,
             octaves: 2,
             cfl: 0.5,

@@ -175,62 +175,61 @@ fn advect_one(
     affine: bool,
 ) -> Option<Vec3> {
     use nalgebra::{Matrix3, Vector3};
-    let mut ks: Vec<(u32, f64)> = Vec::new();
-    let mut sw = 0.0f64;
+    // One pass of weighted moments, positions relative to the point (so f64 sums stay exact
+    // enough and nothing is allocated per point).
+    let mut s0 = 0.0f64;
+    let mut s1 = Vector3::<f64>::zeros();
+    let mut d1 = Vector3::<f64>::zeros();
+    let mut s2 = Matrix3::<f64>::zeros();
+    let mut c2 = Matrix3::<f64>::zeros();
+    let mut dlo = Vector3::repeat(f64::MAX);
+    let mut dhi = Vector3::repeat(f64::MIN);
+    let mut count = 0usize;
     grid.for_each_within(y, radius, |k, d2| {
         let w = (tri(d2.sqrt(), radius) / rho[k as usize]) as f64;
-        if w > 0.0 {
-            ks.push((k, w));
-            sw += w;
+        if w <= 0.0 {
+            return;
         }
+        let r = m.from[k as usize] - y;
+        let r = Vector3::new(r.x as f64, r.y as f64, r.z as f64);
+        let d = m.disp[k as usize];
+        let d = Vector3::new(d.x as f64, d.y as f64, d.z as f64);
+        s0 += w;
+        s1 += r * w;
+        d1 += d * w;
+        if affine {
+            s2 += r * r.transpose() * w;
+            c2 += d * r.transpose() * w;
+            dlo = dlo.inf(&d);
+            dhi = dhi.sup(&d);
+        }
+        count += 1;
     });
-    if sw <= 0.0 {
+    if s0 <= 0.0 {
         return None;
     }
-    let yd = Vector3::new(y.x as f64, y.y as f64, y.z as f64);
-    let v64 = |v: &Vec3| Vector3::new(v.x as f64, v.y as f64, v.z as f64);
-    let mut xbar = Vector3::<f64>::zeros();
-    let mut dbar = Vector3::<f64>::zeros();
-    for &(k, w) in &ks {
-        xbar += v64(&m.from[k as usize]) * (w / sw);
-        dbar += v64(&m.disp[k as usize]) * (w / sw);
-    }
+    let rbar = s1 / s0;
+    let dbar = d1 / s0;
     let mut disp = dbar;
-    if affine && ks.len() >= 4 {
-        let mut cov = Matrix3::<f64>::zeros();
-        let mut cross = Matrix3::<f64>::zeros();
-        let mut spread = 0.0f64;
-        for &(k, w) in &ks {
-            let dx = v64(&m.from[k as usize]) - xbar;
-            let dd = v64(&m.disp[k as usize]) - dbar;
-            cov += dx * dx.transpose() * (w / sw);
-            cross += dd * dx.transpose() * (w / sw);
-            spread = spread.max(dd.norm());
-        }
+    if affine && count >= 4 {
+        let cov = s2 / s0 - rbar * rbar.transpose();
+        let cross = c2 / s0 - dbar * rbar.transpose();
+        let spread = (dhi - dlo).norm();
         // Regularized inverse of the (symmetric) covariance: directions with almost no spread
         // (a single particle, a one-layer sheet) get almost no correction.
         let tr = cov.trace().max(1e-300);
         let reg = cov + Matrix3::identity() * (1e-6 * tr);
-        let Some(inv) = reg.cholesky().map(|c| c.inverse()) else {
-            return Some(Vec3::new(
-                (yd.x + disp.x) as f32,
-                (yd.y + disp.y) as f32,
-                (yd.z + disp.z) as f32,
-            ));
-        };
-        let g = cross * inv;
-        let mut corr = g * (yd - xbar);
-        let cn = corr.norm();
-        if cn > spread && cn > 0.0 {
-            corr *= spread / cn;
+        if let Some(inv) = reg.cholesky().map(|c| c.inverse()) {
+            // Evaluated at the point itself: x − X̄ = −r̄.
+            let mut corr = cross * inv * (-rbar);
+            let cn = corr.norm();
+            if cn > spread && cn > 0.0 {
+                corr *= spread / cn;
+            }
+            disp += corr;
         }
-        disp += corr;
     }
-    Some(Vec3::new(
-        (yd.x + disp.x) as f32,
-        (yd.y + disp.y) as f32,
-        (yd.z + disp.z) as f32,
-    ))
+    Some(y + Vec3::new(disp.x as f32, disp.y as f32, disp.z as f32))
 }
 
 /// A per-particle scalar carried to the points with the advection weights (1 where no

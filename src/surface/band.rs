@@ -10,7 +10,7 @@ use crate::kernel::{exp_neg, metaball_density_kernel};
 use crate::params::Resolved;
 use crate::Vec3;
 use rayon::prelude::*;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 
 /// The coarse particles of one frame with everything the band constraint needs.
 pub struct CoarseField {
@@ -19,7 +19,7 @@ pub struct CoarseField {
     /// Grid over `pos` (cell = R).
     pub grid: Grid,
     /// `1/ψ_k` in grid slot order, NaN where not computed yet.
-    inv_psi: Vec<f32>,
+    inv_psi: Vec<AtomicU32>,
     a: f32,
     inner: f32,
     outer: f32,
@@ -46,7 +46,7 @@ impl CoarseField {
         CoarseField {
             pos,
             grid,
-            inv_psi: vec![f32::NAN; n],
+            inv_psi: (0..n).map(|_| AtomicU32::new(f32::NAN.to_bits())).collect(),
             a: p.falloff,
             inner: p.inner,
             outer: p.outer,
@@ -79,15 +79,14 @@ impl CoarseField {
         1.0 / psi
     }
 
-    /// Computes ψ for every particle within the band cutoff (plus λc/2) of any of `points` (the
-    /// others are computed on demand, with the same result).
+    /// Computes ψ in parallel for the particles near `points` (the others are computed on
+    /// demand during `eval`, with the same result).
     pub fn prepare(&mut self, points: &[Vec3]) {
         let flags: Vec<AtomicBool> = (0..self.pos.len())
             .map(|_| AtomicBool::new(false))
             .collect();
-        // A margin of λc/2 covers the motion of the points during the frame's iterations, so
-        // the on-demand path of `eval` stays rare. Flags are per grid slot.
-        let cutoff = self.cutoff + 0.5 * self.lambda_c;
+        // Flags are per grid slot (a superset: whole rows of cells).
+        let cutoff = self.cutoff;
         points.par_iter().for_each(|y| {
             self.grid.ranges(y, cutoff, |s, e| {
                 for f in &flags[s..e] {
@@ -97,27 +96,31 @@ impl CoarseField {
             });
         });
         let todo: Vec<usize> = (0..self.pos.len())
-            .filter(|&k| flags[k].load(Ordering::Relaxed) && self.inv_psi[k].is_nan())
+            .filter(|&k| flags[k].load(Ordering::Relaxed) && self.inv_psi(k).is_nan())
             .collect();
         let vals: Vec<f32> = todo.par_iter().map(|&k| self.compute_psi(k)).collect();
         for (k, v) in todo.into_iter().zip(vals) {
-            self.inv_psi[k] = v;
+            self.inv_psi[k].store(v.to_bits(), Ordering::Relaxed);
         }
     }
 
+    /// The cached `1/ψ` of slot `k` (NaN when not computed yet).
     #[inline]
     fn inv_psi(&self, k: usize) -> f32 {
-        let v = self.inv_psi[k];
-        if v.is_nan() {
-            self.compute_psi(k)
-        } else {
-            v
-        }
+        f32::from_bits(self.inv_psi[k].load(Ordering::Relaxed))
     }
 
-    /// `1/ψ` of the particle in grid slot `slot`.
+    /// `1/ψ` of the particle in grid slot `slot`, computed and cached on first use. The value
+    /// depends only on the particles, so which thread computes it first does not matter.
+    #[inline]
     pub fn inverse_density(&self, slot: usize) -> f32 {
-        self.inv_psi(slot)
+        let v = self.inv_psi(slot);
+        if !v.is_nan() {
+            return v;
+        }
+        let v = self.compute_psi(slot);
+        self.inv_psi[slot].store(v.to_bits(), Ordering::Relaxed);
+        v
     }
 
     /// Evaluates φ and its outward direction at `y`.
@@ -130,28 +133,12 @@ impl CoarseField {
             self.grid.sorted_z(),
         );
         let (mut f, mut sx, mut sy, mut sz) = (0.0f32, 0.0f32, 0.0f32, 0.0f32);
-        let ip = &self.inv_psi;
         self.grid.ranges(y, self.cutoff, |s, e| {
-            if ip[s..e].iter().any(|v| v.is_nan()) {
-                // Densities not prepared for this row (rare): compute them on the way.
-                for k in s..e {
-                    let (dx, dy, dz) = (y.x - gx[k], y.y - gy[k], y.z - gz[k]);
-                    let d2 = dx * dx + dy * dy + dz * dz;
-                    if d2 < r2 {
-                        let w = exp_neg(-a * d2) * self.inv_psi(k);
-                        f += w;
-                        sx += dx * w;
-                        sy += dy * w;
-                        sz += dz * w;
-                    }
-                }
-                return false;
-            }
             for k in s..e {
                 let (dx, dy, dz) = (y.x - gx[k], y.y - gy[k], y.z - gz[k]);
                 let d2 = dx * dx + dy * dy + dz * dz;
                 if d2 < r2 {
-                    let w = exp_neg(-a * d2) * ip[k];
+                    let w = exp_neg(-a * d2) * self.inverse_density(k);
                     f += w;
                     sx += dx * w;
                     sy += dy * w;

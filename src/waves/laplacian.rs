@@ -127,7 +127,40 @@ impl Laplacian {
             }
             lap.offsets.push(lap.idx.len() as u32);
         }
+        lap.limit_outliers();
         lap
+    }
+
+    /// Rows whose total weight exceeds `OUTLIER_FACTOR` × the median are scaled down to it.
+    /// Such rows come from momentarily crowded points (an impact, before thinning); left
+    /// alone, their few huge coefficients set the stability bound of the whole surface and
+    /// multiply the substep count (seen: 101 substeps instead of ~10 on an impact frame).
+    /// Scaling a row down only slows waves at that point for that frame and keeps the scheme
+    /// stable.
+    fn limit_outliers(&mut self) {
+        const OUTLIER_FACTOR: f32 = 4.0;
+        let sums: Vec<f32> = (0..self.len())
+            .map(|i| {
+                let (s, e) = (self.offsets[i] as usize, self.offsets[i + 1] as usize);
+                self.coef[s..e].iter().map(|c| c.abs()).sum::<f32>()
+            })
+            .collect();
+        let mut sorted: Vec<f32> = sums.iter().copied().filter(|&v| v > 0.0).collect();
+        if sorted.is_empty() {
+            return;
+        }
+        sorted.sort_unstable_by(f32::total_cmp);
+        let cap = OUTLIER_FACTOR * sorted[sorted.len() / 2];
+        for (i, &sum) in sums.iter().enumerate() {
+            if sum > cap {
+                let k = cap / sum;
+                let (s, e) = (self.offsets[i] as usize, self.offsets[i + 1] as usize);
+                for c in &mut self.coef[s..e] {
+                    *c *= k;
+                }
+                self.gamma[i] *= k;
+            }
+        }
     }
 
     /// Number of rows.

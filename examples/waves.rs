@@ -7,8 +7,20 @@ fn main() {
     for (i, f) in frames.iter().enumerate() {
         let s = e.step(f).unwrap();
         let r = e.resolved();
-        let hi: Vec<f32> = s.curvature.iter().zip(&s.wave).filter(|(c, _)| c.abs() > r.curvature_min).map(|(_, d)| d.abs()).collect();
-        let lo: Vec<f32> = s.curvature.iter().zip(&s.wave).filter(|(c, _)| c.abs() <= r.curvature_min).map(|(_, d)| d.abs()).collect();
+        let hi: Vec<f32> = s
+            .curvature
+            .iter()
+            .zip(&s.wave)
+            .filter(|(c, _)| c.abs() > r.curvature_min)
+            .map(|(_, d)| d.abs())
+            .collect();
+        let lo: Vec<f32> = s
+            .curvature
+            .iter()
+            .zip(&s.wave)
+            .filter(|(c, _)| c.abs() <= r.curvature_min)
+            .map(|(_, d)| d.abs())
+            .collect();
         let m = |v: &[f32]| v.iter().sum::<f32>() / v.len().max(1) as f32;
         if i % 4 == 3 {
             println!("frame {i}: {} pts, max|d| {:.4}, mean|d| curved {:.5} ({}), flat {:.5} ({}), amp max {:.4}, {:.2}s",

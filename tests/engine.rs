@@ -717,3 +717,49 @@ fn bad_frames_are_clear_errors() {
     ws.push(0, 0.0, 1.0);
     assert!(ws.is_empty());
 }
+
+// ---------------------------------------------------------------- art direction mask
+
+#[test]
+fn a_zero_mask_switches_seeding_off_in_its_region() {
+    let lc = 1.0;
+    let mut e = Engine::new(params(lc, 4.0)).unwrap();
+    // Two lone drops (curvature above c_max, so their oscillators ramp up): the left one
+    // masked out, the right one at half strength.
+    let frame = CoarseFrame {
+        positions: vec![Vec3::new(-5.0, 0.0, 0.0), Vec3::new(5.0, 0.0, 0.0)],
+        ids: Some(vec![1, 2]),
+        mask: Some(vec![0.0, 0.5]),
+        ..Default::default()
+    };
+    let mut s = e.step(&frame).unwrap();
+    for _ in 0..12 {
+        s = e.step(&frame).unwrap();
+    }
+    let left: Vec<f32> = s
+        .rest
+        .iter()
+        .zip(&s.amp)
+        .filter(|(x, _)| x.x < 0.0)
+        .map(|(_, a)| *a)
+        .collect();
+    let right: Vec<f32> = s
+        .rest
+        .iter()
+        .zip(&s.amp)
+        .filter(|(x, _)| x.x > 0.0)
+        .map(|(_, a)| *a)
+        .collect();
+    assert!(!left.is_empty() && !right.is_empty());
+    assert!(
+        left.iter().all(|&a| a == 0.0),
+        "masked drop has amplitude {:?}",
+        left.iter().cloned().fold(0.0, f32::max)
+    );
+    let a_max = e.resolved().seed_amplitude;
+    assert!(
+        right.iter().all(|&a| a > 0.0 && a <= 0.5 * a_max + 1e-6),
+        "half-masked amplitudes {:?}",
+        &right[..3]
+    );
+}

@@ -83,9 +83,9 @@ pub struct Params {
     /// Maintenance iterations on every later frame. Paper: 3–10 (Table 1 mostly 5).
     pub iterations: u32,
     /// Spacing of the representative subset used for λc-scale neighbourhoods (× λc), the
-    /// paper's Section 5 proposal: one surface point per cell of this size stands for the
-    /// others in normal, normal-regularization and curvature sums, so their cost stays
-    /// constant as λf shrinks. 0 uses every point.
+    /// paper's Section 5 proposal: a Poisson-disk subset of the surface points with this
+    /// spacing stands for all of them in the normal, normal-regularization and curvature
+    /// sums, so their cost stays constant as λf shrinks. Not larger than λf: every point.
     pub representative_spacing: f32,
 
     /// Lower curvature threshold c_min (× λc). Appendix A: 0.0771.

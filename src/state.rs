@@ -212,9 +212,12 @@ pub fn from_bytes(b: &[u8]) -> Result<(State, Params)> {
         mask: r.f32s(n, "mask")?,
         id: r.u64s(n, "ids")?,
     };
-    if points.id.windows(2).any(|w| w[0] >= w[1]) || points.id.last().is_some_and(|&m| m >= next_id)
+    let mut sorted_ids = points.id.clone();
+    sorted_ids.sort_unstable();
+    if sorted_ids.windows(2).any(|w| w[0] == w[1])
+        || sorted_ids.last().is_some_and(|&m| m >= next_id)
     {
-        return Err(corrupt("ids out of order"));
+        return Err(corrupt("duplicate or out-of-range point ids"));
     }
     points.c.truncate(n);
     let prev = match r.u8("previous frame")? {

@@ -184,6 +184,8 @@ impl Engine {
         stats.advection = t0.elapsed().as_secs_f64();
 
         let t1 = Instant::now();
+        // Neighbours in space become neighbours in memory (cache locality of every pass).
+        pts.sort_spatially(p.lambda_c);
         field.prepare(&pts.x);
         let next_id = &mut self.state.next_id;
         let reps = maintain(pts, &field, &obst, &p, iterations, next_id);

@@ -12,6 +12,7 @@ use crate::grid::Grid;
 use crate::kernel::{densities, tri, WeightSet};
 use crate::Vec3;
 use obstacles::Obstacles;
+use rayon::prelude::*;
 
 /// The surface points and their per-point state, structure of arrays.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -56,6 +57,53 @@ impl SurfacePoints {
         self.c.push(0.0);
         self.mask.push(mask);
         self.id.push(id);
+    }
+
+    /// Reorders the points along a Morton (Z-order) curve of cells of size `cell`, ties by
+    /// id, so that neighbours in space are neighbours in memory. Deterministic; ids and all
+    /// results are unaffected (every pass that depends on an order uses the ids).
+    pub fn sort_spatially(&mut self, cell: f32) {
+        if self.len() < 2 || !(cell > 0.0) {
+            return;
+        }
+        let lo = self.x.iter().fold(Vec3::repeat(f32::MAX), |a, p| a.inf(p));
+        let inv = 1.0 / cell;
+        let spread = |v: u32| -> u64 {
+            // 21 bits → every third bit of a u64.
+            let mut x = (v as u64) & 0x1f_ffff;
+            x = (x | x << 32) & 0x1f00000000ffff;
+            x = (x | x << 16) & 0x1f0000ff0000ff;
+            x = (x | x << 8) & 0x100f00f00f00f00f;
+            x = (x | x << 4) & 0x10c30c30c30c30c3;
+            (x | x << 2) & 0x1249249249249249
+        };
+        let mut keyed: Vec<(u64, u64, u32)> = self
+            .x
+            .par_iter()
+            .zip(self.id.par_iter())
+            .enumerate()
+            .map(|(i, (p, &id))| {
+                let c = (p - lo) * inv;
+                let q = |v: f32| (v.max(0.0) as u64).min(0x1f_ffff) as u32;
+                let k = spread(q(c.x)) | spread(q(c.y)) << 1 | spread(q(c.z)) << 2;
+                (k, id, i as u32)
+            })
+            .collect();
+        keyed.par_sort_unstable();
+        if keyed.iter().enumerate().all(|(k, e)| e.2 as usize == k) {
+            return;
+        }
+        fn permute<T: Copy>(v: &mut Vec<T>, keyed: &[(u64, u64, u32)]) {
+            *v = keyed.iter().map(|e| v[e.2 as usize]).collect();
+        }
+        permute(&mut self.x, &keyed);
+        permute(&mut self.n, &keyed);
+        permute(&mut self.d, &keyed);
+        permute(&mut self.v, &keyed);
+        permute(&mut self.a, &keyed);
+        permute(&mut self.c, &keyed);
+        permute(&mut self.mask, &keyed);
+        permute(&mut self.id, &keyed);
     }
 
     /// Keeps the points whose flag is true (order preserved).
@@ -214,7 +262,7 @@ pub fn tangent_frame(n: &Vec3) -> (Vec3, Vec3) {
 
 /// The representative subset for λc-scale neighbourhoods (the paper's Section 5 proposal):
 /// a Poisson-disk subset with spacing `spacing`, chosen greedily in id order (older points
-/// first, so the choice is stable over time), or every point (`None`) when `spacing` is not
+/// first, so the choice is stable over time and independent of the storage order), or every point (`None`) when `spacing` is not
 /// larger than `lambda_f`. A blue-noise subset keeps the quadrature of the λc sums unbiased;
 /// picking one point per grid cell biases them along the cell planes.
 pub fn representatives(x: &[Vec3], id: &[u64], spacing: f32, lambda_f: f32) -> Option<Vec<u32>> {

@@ -1,8 +1,8 @@
 //! Insertion and deletion (§3.4, Figure 4), deterministic.
 //!
 //! Deletion: of any pair closer than `delete_distance` (¾λf) the newer point (larger id) goes.
-//! The points are always stored in increasing id order, so one sequential pass in storage
-//! order, over neighbour lists computed in parallel, resolves chains deterministically.
+//! A parallel pass finds the points that have an older point that close; one sequential pass
+//! over those, in id order, resolves chains deterministically (whatever the storage order).
 //!
 //! Insertion: each point probes `insert_distance` (λf) along its tangential repulsion
 //! direction; if nothing lies within λf of the probe, a point is born there. Candidates are
@@ -22,26 +22,25 @@ use rustc_hash::FxHashMap;
 
 /// Flags which points survive the thinning (`keep[i]`).
 pub fn thin(x: &[Vec3], id: &[u64], delete_distance: f32) -> Vec<bool> {
-    debug_assert!(
-        id.windows(2).all(|w| w[0] < w[1]),
-        "points must be stored by id"
-    );
     let grid = Grid::build(x, delete_distance);
     // Parallel: which points have any older point that close (most have none)?
-    let crowded: Vec<bool> = x
-        .par_iter()
-        .enumerate()
-        .map(|(i, p)| grid.scan(p, delete_distance, |j, _| (j as usize) < i))
+    let crowded: Vec<u32> = (0..x.len() as u32)
+        .into_par_iter()
+        .filter(|&i| {
+            let i = i as usize;
+            grid.scan(&x[i], delete_distance, |j, _| id[j as usize] < id[i])
+        })
         .collect();
     // Sequential in id order, only over the crowded points: a point goes when an older
-    // point that stays is too close.
+    // point that stays is too close (points that are not crowded always stay).
+    let mut order = crowded;
+    order.par_sort_unstable_by_key(|&i| id[i as usize]);
     let mut keep = vec![true; x.len()];
-    for i in 0..x.len() {
-        if crowded[i] {
-            keep[i] = !grid.scan(&x[i], delete_distance, |j, _| {
-                (j as usize) < i && keep[j as usize]
-            });
-        }
+    for &i in &order {
+        let i = i as usize;
+        keep[i] = !grid.scan(&x[i], delete_distance, |j, _| {
+            id[j as usize] < id[i] && keep[j as usize]
+        });
     }
     keep
 }

@@ -63,7 +63,7 @@ impl SurfacePoints {
     /// id, so that neighbours in space are neighbours in memory. Deterministic; ids and all
     /// results are unaffected (every pass that depends on an order uses the ids).
     pub fn sort_spatially(&mut self, cell: f32) {
-        if self.len() < 2 || !(cell > 0.0) {
+        if self.len() < 2 || cell.is_nan() || cell <= 0.0 {
             return;
         }
         let lo = self.x.iter().fold(Vec3::repeat(f32::MAX), |a, p| a.inf(p));

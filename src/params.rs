@@ -107,7 +107,8 @@ pub struct Params {
     /// Maximum oscillator amplitude A (× λc); the reference uses half the display clamp.
     pub seed_amplitude: f32,
     /// Oscillator amplitude growth rate (fractions of A per second); Δa = rate·A·Δt. The
-    /// reference grows by 5% of A per step; 1.2/s is that at 24 steps per second.
+    /// reference grows by 5% of A per solver step; splash features live only a few frames,
+    /// so the default reaches A in a quarter of a second.
     pub seed_rate: f32,
     /// Wavelength of the base seeding octave (× λf); f_b = 2π / wavelength.
     pub seed_wavelength: f32,
@@ -156,7 +157,7 @@ impl Default for Params {
             max_wave: 0.25,
             max_frequency: 64.0,
             seed_amplitude: 0.125,
-            seed_rate: 1.2,
+            seed_rate: 4.0,
             seed_wavelength: 8.0,
             octaves: 2,
             cfl: 0.5,

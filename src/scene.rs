@@ -93,38 +93,65 @@ pub fn translated(f: &CoarseFrame, t: Vec3) -> CoarseFrame {
 }
 
 /// The built-in default scene: a pool with a ball of liquid falling into it, as `frames`
-/// coarse frames at `fps` (ballistic ball, resting pool; a stand-in until the demo solver).
+/// coarse frames at `fps`. Kinematic, not simulated (a stand-in until the demo's solver): the
+/// ball falls ballistically and is absorbed as it sinks below the pool's surface, and at the
+/// impact a crown of droplets is thrown out that falls back into the pool, so the surface
+/// gets the small, strongly curved features that seed waves. Particles carry ids and
+/// velocities. λc = 1 corresponds to 2.5 cm cells for gravity.
 pub fn pool_and_drop(lambda_c: f32, frames: usize, fps: f32) -> Vec<CoarseFrame> {
     let size = 24.0 * lambda_c;
-    let pool = slab(
-        Vec3::zeros(),
-        Vec3::new(size, 4.0 * lambda_c, size),
-        lambda_c,
-    );
+    let top = 4.0 * lambda_c;
+    let pool = slab(Vec3::zeros(), Vec3::new(size, top, size), lambda_c);
     let r = 3.0 * lambda_c;
     let c0 = Vec3::new(size * 0.5, 12.0 * lambda_c, size * 0.5);
     let drop = ball(Vec3::zeros(), r, lambda_c);
-    let g = 9.81f32;
+    let g = 9.81f32 * (lambda_c / 0.025);
     let npool = pool.len() as i64;
+    let ndrop = drop.len() as i64;
+    // Impact: the ball's bottom reaches the pool's surface.
+    let t_impact = (2.0 * (c0.y - r - top) / g).sqrt();
+    let v_impact = g * t_impact;
+    let crown = 64usize;
     (0..frames)
         .map(|f| {
             let t = f as f32 / fps;
-            // Scale gravity to the scene: λc = 1 ↔ 2.5 cm cells.
-            let fall = 0.5 * g * t * t * (lambda_c / 0.025);
-            let c = c0 - Vec3::new(0.0, fall.min(6.0 * lambda_c), 0.0);
-            let vy = -(g * t * (lambda_c / 0.025));
-            let mut out = pool.clone();
-            out.velocities = Some(vec![Vec3::zeros(); pool.len()]);
+            let c = c0 - Vec3::new(0.0, 0.5 * g * t * t, 0.0);
+            let mut out = CoarseFrame {
+                positions: pool.positions.clone(),
+                velocities: Some(vec![Vec3::zeros(); pool.len()]),
+                ids: pool.ids.clone(),
+                mask: None,
+            };
+            let (pos, vel) = (&mut out.positions, out.velocities.as_mut());
+            let vel = vel.unwrap_or_else(|| unreachable!());
             let ids = out.ids.as_mut().unwrap_or_else(|| unreachable!());
             for (k, p) in drop.positions.iter().enumerate() {
-                out.positions.push(p + c);
-                ids.push(npool + k as i64);
-                if let Some(v) = out.velocities.as_mut() {
-                    v.push(Vec3::new(
-                        0.0,
-                        if fall < 6.0 * lambda_c { vy } else { 0.0 },
-                        0.0,
-                    ));
+                let q = p + c;
+                if q.y > top - 0.25 * lambda_c {
+                    pos.push(q);
+                    vel.push(Vec3::new(0.0, -g * t, 0.0));
+                    ids.push(npool + k as i64);
+                }
+            }
+            if t > t_impact {
+                let dt = t - t_impact;
+                for k in 0..crown {
+                    let th = k as f32 / crown as f32 * std::f32::consts::TAU;
+                    let jitter = hash01(k as u64 * 7 + 3);
+                    let dir = Vec3::new(th.cos(), 0.0, th.sin());
+                    let v0 = dir * (0.35 + 0.2 * jitter) * v_impact
+                        + Vec3::new(
+                            0.0,
+                            (0.45 + 0.25 * hash01(k as u64 * 11 + 5)) * v_impact,
+                            0.0,
+                        );
+                    let p0 = Vec3::new(c0.x, top + 0.5 * lambda_c, c0.z) + dir * (1.1 * r);
+                    let q = p0 + v0 * dt - Vec3::new(0.0, 0.5 * g * dt * dt, 0.0);
+                    if q.y > top - 0.25 * lambda_c {
+                        pos.push(q);
+                        vel.push(v0 - Vec3::new(0.0, g * dt, 0.0));
+                        ids.push(npool + ndrop + k as i64);
+                    }
                 }
             }
             out

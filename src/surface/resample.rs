@@ -5,7 +5,8 @@
 //! over those, in id order, resolves chains deterministically (whatever the storage order).
 //!
 //! Insertion: each point probes `insert_distance` (λf) along its tangential repulsion
-//! direction; if nothing lies within λf of the probe, a point is born there. Candidates are
+//! direction (then, if that is blocked, five more tangent directions 60° apart); if nothing
+//! lies within λf of a probe, a point is born there. Candidates are
 //! accepted sequentially in parent order (so two parents never insert on top of each other).
 //! New points inherit `d`, `v`, `a` and the mask by triangular-weighted interpolation over
 //! 2λf — the reference implementation interpolates over λf, where by construction no old
@@ -85,19 +86,23 @@ pub fn births(
             }
             let push = tangent_push(cloud, xi, ni, ws);
             let len = push.norm();
-            let dir = if len > 1e-4 {
-                push / len
-            } else if ws.len() <= 1 {
-                // Alone within λf: grow in any tangent direction.
-                tangent_frame(ni).0
-            } else {
-                return None;
-            };
-            let c = xi + dir * insert_distance;
-            if cloud.grid.any_within(&c, probe_r) || obstacles.min_distance(&c) <= 0.0 {
-                return None;
+            // The paper probes along the repulsion direction only; a point inside a regular
+            // chain has no net repulsion and never sees the hole beside it, so when that
+            // probe is blocked, six evenly spaced tangent directions are tried in turn.
+            let t1 = tangent_frame(ni).0;
+            let first = if len > 1e-4 { push / len } else { t1 };
+            let side = ni.cross(&first);
+            let probes = std::iter::once(first).chain((1..6).map(|k| {
+                let a = k as f32 * std::f32::consts::FRAC_PI_3;
+                first * a.cos() + side * a.sin()
+            }));
+            for dir in probes {
+                let c = xi + dir * insert_distance;
+                if !cloud.grid.any_within(&c, probe_r) && obstacles.min_distance(&c) > 0.0 {
+                    return Some((c, i as u32));
+                }
             }
-            Some((c, i as u32))
+            None
         })
         .collect();
     // Sequential acceptance against the already accepted births.

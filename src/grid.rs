@@ -68,14 +68,27 @@ impl Grid {
         );
         let inv = 1.0 / cell;
         let cells: Vec<[i32; 3]> = points.par_iter().map(|p| cell_of(p, inv)).collect();
-        let mut lo = [i32::MAX; 3];
-        let mut hi = [i32::MIN; 3];
-        for c in &cells {
-            for k in 0..3 {
-                lo[k] = lo[k].min(c[k]);
-                hi[k] = hi[k].max(c[k]);
-            }
-        }
+        let (mut lo, mut hi) = cells
+            .par_iter()
+            .fold(
+                || ([i32::MAX; 3], [i32::MIN; 3]),
+                |(mut lo, mut hi), c| {
+                    for k in 0..3 {
+                        lo[k] = lo[k].min(c[k]);
+                        hi[k] = hi[k].max(c[k]);
+                    }
+                    (lo, hi)
+                },
+            )
+            .reduce(
+                || ([i32::MAX; 3], [i32::MIN; 3]),
+                |a, b| {
+                    (
+                        [a.0[0].min(b.0[0]), a.0[1].min(b.0[1]), a.0[2].min(b.0[2])],
+                        [a.1[0].max(b.1[0]), a.1[1].max(b.1[1]), a.1[2].max(b.1[2])],
+                    )
+                },
+            );
         if cells.is_empty() {
             lo = [0; 3];
             hi = [0; 3];
@@ -326,9 +339,9 @@ impl Grid {
 }
 
 fn soa(points: &[Vec3], order: &[u32]) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-    let sx = order.iter().map(|&i| points[i as usize].x).collect();
-    let sy = order.iter().map(|&i| points[i as usize].y).collect();
-    let sz = order.iter().map(|&i| points[i as usize].z).collect();
+    let sx = order.par_iter().map(|&i| points[i as usize].x).collect();
+    let sy = order.par_iter().map(|&i| points[i as usize].y).collect();
+    let sz = order.par_iter().map(|&i| points[i as usize].z).collect();
     (sx, sy, sz)
 }
 

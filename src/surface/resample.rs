@@ -57,6 +57,15 @@ pub struct Birth {
     pub mask: f32,
 }
 
+/// cos/sin of 60°, 120°, …, 300°.
+const SIXTHS: [(f32, f32); 5] = [
+    (0.5, 0.866_025_4),
+    (-0.5, 0.866_025_4),
+    (-1.0, 0.0),
+    (-0.5, -0.866_025_4),
+    (0.5, -0.866_025_4),
+];
+
 fn cell(p: &Vec3, inv: f32) -> [i32; 3] {
     [
         (p.x * inv).floor() as i32,
@@ -88,16 +97,23 @@ pub fn births(
             let len = push.norm();
             // The paper probes along the repulsion direction only; a point inside a regular
             // chain has no net repulsion and never sees the hole beside it, so when that
-            // probe is blocked, six evenly spaced tangent directions are tried in turn.
-            let t1 = tangent_frame(ni).0;
-            let first = if len > 1e-4 { push / len } else { t1 };
+            // probe is blocked and the point has few neighbours (a full hexagonal
+            // neighbourhood has six), five more tangent directions 60° apart are tried.
+            let first = if len > 1e-4 {
+                push / len
+            } else {
+                tangent_frame(ni).0
+            };
+            let c = xi + first * insert_distance;
+            if !cloud.grid.any_within(&c, probe_r) && obstacles.min_distance(&c) > 0.0 {
+                return Some((c, i as u32));
+            }
+            if ws.len() > 4 {
+                return None;
+            }
             let side = ni.cross(&first);
-            let probes = std::iter::once(first).chain((1..6).map(|k| {
-                let a = k as f32 * std::f32::consts::FRAC_PI_3;
-                first * a.cos() + side * a.sin()
-            }));
-            for dir in probes {
-                let c = xi + dir * insert_distance;
+            for (cos, sin) in SIXTHS {
+                let c = xi + (first * cos + side * sin) * insert_distance;
                 if !cloud.grid.any_within(&c, probe_r) && obstacles.min_distance(&c) > 0.0 {
                     return Some((c, i as u32));
                 }

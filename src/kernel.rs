@@ -101,12 +101,17 @@ pub fn floor_i32(x: f32) -> i32 {
 /// Arguments below −87 give `exp(−87)` (≈ 1.6e-38) instead of underflowing.
 #[inline(always)]
 pub fn exp_neg(x: f32) -> f32 {
+    // Round x·log2(e) to the nearest integer n with the 1.5·2²³ trick: adding it leaves n in
+    // the low mantissa bits, so every step is a plain float or integer operation (the loops
+    // calling this vectorize).
+    const MAGIC: f32 = 12_582_912.0;
     let x = x.max(-87.0);
-    let n = floor_i32(x * std::f32::consts::LOG2_E + 0.5);
+    let r = x * std::f32::consts::LOG2_E + MAGIC;
+    let n = (r.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
+    let nf = r - MAGIC;
     // y = x − n ln 2 in two steps (Cody–Waite) keeps the reduction exact to f32 precision.
     const LN2_HI: f32 = 0.693_145_75;
     const LN2_LO: f32 = 1.428_606_8e-6;
-    let nf = n as f32;
     let y = (x - nf * LN2_HI) - nf * LN2_LO; // |y| ≤ 0.35
                                              // e^y: the degree-6 Taylor polynomial is within 1.2e-7 on |y| ≤ 0.35.
     let p = 1.0

@@ -13,7 +13,7 @@ use crate::surface::normals::{compute_normals, normals_and_cloud};
 use crate::surface::obstacles::{Obstacles, Sdf};
 use crate::surface::regularize::regularize;
 use crate::surface::resample::{births, thin};
-use crate::surface::{init, representatives, Cloud, SurfacePoints};
+use crate::surface::{init, representatives, retain_flagged, Cloud, SurfacePoints};
 use crate::waves::curvature::{curvature, smooth_abs};
 use crate::waves::laplacian::Laplacian;
 use crate::waves::{evolve, substeps};
@@ -344,8 +344,8 @@ impl Aux {
             return 0;
         }
         pts.retain(keep);
-        retain_vec(&mut self.g, keep);
-        retain_vec(&mut self.rep, keep);
+        retain_flagged(&mut self.g, keep);
+        retain_flagged(&mut self.rep, keep);
         gone
     }
 
@@ -359,17 +359,6 @@ impl Aux {
                 .collect(),
         )
     }
-}
-
-fn retain_vec<T: Copy>(v: &mut Vec<T>, keep: &[bool]) {
-    let mut k = 0;
-    for i in 0..v.len() {
-        if keep[i] {
-            v[k] = v[i];
-            k += 1;
-        }
-    }
-    v.truncate(k);
 }
 
 /// The maintenance loop (§3.3–3.4), `iterations` times. Returns the final representatives.

@@ -108,25 +108,15 @@ impl SurfacePoints {
 
     /// Keeps the points whose flag is true (order preserved).
     pub fn retain(&mut self, keep: &[bool]) {
-        fn r<T: Copy>(v: &mut Vec<T>, keep: &[bool]) {
-            let mut k = 0;
-            for i in 0..v.len() {
-                if keep[i] {
-                    v[k] = v[i];
-                    k += 1;
-                }
-            }
-            v.truncate(k);
-        }
         debug_assert_eq!(keep.len(), self.len());
-        r(&mut self.x, keep);
-        r(&mut self.n, keep);
-        r(&mut self.d, keep);
-        r(&mut self.v, keep);
-        r(&mut self.a, keep);
-        r(&mut self.c, keep);
-        r(&mut self.mask, keep);
-        r(&mut self.id, keep);
+        retain_flagged(&mut self.x, keep);
+        retain_flagged(&mut self.n, keep);
+        retain_flagged(&mut self.d, keep);
+        retain_flagged(&mut self.v, keep);
+        retain_flagged(&mut self.a, keep);
+        retain_flagged(&mut self.c, keep);
+        retain_flagged(&mut self.mask, keep);
+        retain_flagged(&mut self.id, keep);
     }
 }
 
@@ -158,6 +148,22 @@ impl Cloud {
         obstacles: &Obstacles,
         radius: f32,
     ) -> Cloud {
+        Cloud::assemble(x, n, subset, obstacles, radius, true)
+    }
+
+    /// A cloud of all points (with ghosts) for plain-kernel queries: no densities (all 1).
+    pub fn grid_only(x: &[Vec3], n: &[Vec3], obstacles: &Obstacles, radius: f32) -> Cloud {
+        Cloud::assemble(x, n, None, obstacles, radius, false)
+    }
+
+    fn assemble(
+        x: &[Vec3],
+        n: &[Vec3],
+        subset: Option<&[u32]>,
+        obstacles: &Obstacles,
+        radius: f32,
+        with_densities: bool,
+    ) -> Cloud {
         let (mut pos, mut nrm, mut src): (Vec<Vec3>, Vec<Vec3>, Vec<u32>) = match subset {
             Some(s) => (
                 s.iter().map(|&i| x[i as usize]).collect(),
@@ -177,33 +183,11 @@ impl Cloud {
             }
         }
         let grid = Grid::build(&pos, radius.max(1e-12));
-        let rho = densities(&pos, &grid, radius);
-        Cloud {
-            pos,
-            nrm,
-            src,
-            n_real,
-            grid,
-            rho,
-            radius,
-        }
-    }
-
-    /// A cloud of all points (with ghosts) for plain-kernel queries: no densities.
-    pub fn grid_only(x: &[Vec3], n: &[Vec3], obstacles: &Obstacles, radius: f32) -> Cloud {
-        let mut pos = x.to_vec();
-        let mut nrm = n.to_vec();
-        let mut src: Vec<u32> = (0..x.len() as u32).collect();
-        let n_real = pos.len();
-        if !obstacles.is_empty() {
-            for (k, gp, gn) in obstacles.ghosts(x, n, radius) {
-                pos.push(gp);
-                nrm.push(gn);
-                src.push(k);
-            }
-        }
-        let grid = Grid::build(&pos, radius.max(1e-12));
-        let rho = vec![1.0; pos.len()];
+        let rho = if with_densities {
+            densities(&pos, &grid, radius)
+        } else {
+            vec![1.0; pos.len()]
+        };
         Cloud {
             pos,
             nrm,
@@ -243,6 +227,18 @@ impl Cloud {
             }
         });
     }
+}
+
+/// Keeps the elements whose flag is true (order preserved).
+pub fn retain_flagged<T: Copy>(v: &mut Vec<T>, keep: &[bool]) {
+    let mut k = 0;
+    for i in 0..v.len() {
+        if keep[i] {
+            v[k] = v[i];
+            k += 1;
+        }
+    }
+    v.truncate(k);
 }
 
 /// An orthonormal tangent basis (t1, t2) of a unit normal.

@@ -95,6 +95,11 @@ pub fn births(
             }
             let push = tangent_push(cloud, xi, ni, ws);
             let len = push.norm();
+            // A full, balanced neighbourhood (six neighbours within λf, little net push) has
+            // no hole next to it: skip the probes.
+            if ws.len() >= 7 && len < 0.25 {
+                return None;
+            }
             // The paper probes along the repulsion direction only; a point inside a regular
             // chain has no net repulsion and never sees the hole beside it, so when that
             // probe is blocked and the point has few neighbours (a full hexagonal

@@ -123,6 +123,26 @@ impl Engine {
 
     /// Processes one coarse frame that lies `dt` seconds after the previous one.
     pub fn step_dt(&mut self, frame: &CoarseFrame, dt: f32) -> Result<SurfaceFrame> {
+        let out = self.process(frame, dt)?;
+        self.state.prev = Some(CoarseFrame {
+            positions: frame.positions.clone(),
+            velocities: frame.velocities.clone(),
+            ids: frame.ids.clone(),
+            mask: None,
+        });
+        Ok(out)
+    }
+
+    /// [`Engine::step_dt`] taking the frame by value: it becomes the previous frame without a
+    /// copy (saves a frame's worth of memory on large caches).
+    pub fn step_owned(&mut self, mut frame: CoarseFrame, dt: f32) -> Result<SurfaceFrame> {
+        let out = self.process(&frame, dt)?;
+        frame.mask = None;
+        self.state.prev = Some(frame);
+        Ok(out)
+    }
+
+    fn process(&mut self, frame: &CoarseFrame, dt: f32) -> Result<SurfaceFrame> {
         if !(dt.is_finite() && dt > 0.0) {
             return Err(UpresError::InvalidInput(format!(
                 "frame time must be a positive number of seconds, got {dt}"
@@ -144,7 +164,7 @@ impl Engine {
             ..Default::default()
         };
 
-        let mut field = CoarseField::new(frame.positions.clone(), &p);
+        let mut field = CoarseField::new(&frame.positions, &p);
         let t0 = Instant::now();
         let pts = &mut self.state.points;
         let iterations;
@@ -157,12 +177,8 @@ impl Engine {
                 self.state.next_id += 1;
                 pts.push(x, n, 0.0, 0.0, 0.0, 1.0, id);
             }
-            iterations = if self.state.frames_done == 0 {
-                p.iterations_first
-            } else {
-                // Re-seeding after the surface vanished: converge like a first frame.
-                p.iterations_first
-            };
+            // A first frame, or re-seeding after the surface vanished: converge fully.
+            iterations = p.iterations_first;
             stats.initialized = true;
         } else {
             let prev = self.state.prev.as_ref().ok_or_else(|| {
@@ -180,6 +196,8 @@ impl Engine {
             let keep = advect::advect(&mut pts.x, &motion, p.advection_radius, p.advection_affine);
             pts.retain(&keep);
             iterations = p.iterations;
+            // The previous frame is not needed any more (and is replaced on success).
+            self.state.prev = None;
         }
         stats.advection = t0.elapsed().as_secs_f64();
 
@@ -225,12 +243,6 @@ impl Engine {
 
         self.state.time += dt as f64;
         self.state.frames_done += 1;
-        self.state.prev = Some(CoarseFrame {
-            positions: frame.positions.clone(),
-            velocities: frame.velocities.clone(),
-            ids: frame.ids.clone(),
-            mask: None,
-        });
         stats.surface_points = pts.len();
         stats.total = t_start.elapsed().as_secs_f64();
         self.stats = stats;

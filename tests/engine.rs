@@ -358,7 +358,7 @@ fn first_frame_regularizes_a_blob() {
     let nn = nn_distances(&s.rest, 2.0 * p.lambda_f);
     let (m, sd) = mean_sd(&nn);
     assert!(sd / m < 0.15, "nearest-neighbour CV {}", sd / m);
-    let mut field = CoarseField::new(f.positions.clone(), &p);
+    let mut field = CoarseField::new(&f.positions, &p);
     field.prepare(&s.rest);
     let inside = s
         .rest

@@ -230,16 +230,12 @@ impl Drop for TempDir {
 }
 
 /// Runs one engine step on `frame` and collects its row (I/O: writing the output PLY).
-fn step(
-    engine: &mut Engine,
-    frame: &CoarseFrame,
-    k: usize,
-    tmp: &TempDir,
-) -> Result<Row, CliError> {
+fn step(engine: &mut Engine, frame: CoarseFrame, k: usize, tmp: &TempDir) -> Result<Row, CliError> {
     set_doing(format!("bench frame {}", k + 1));
     let t = Instant::now();
+    let dt = 1.0 / engine.params().fps;
     let s = engine
-        .step(frame)
+        .step_owned(frame, dt)
         .map_err(|e| CliError::engine(e).context(format!("bench frame {}", k + 1)))?;
     let t_io = Instant::now();
     let path = tmp.0.join(format!("surface.{:04}.ply", k + 1));
@@ -298,12 +294,12 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
         .map_err(|e| CliError::usage(format!("{e} (set it with --set {}=VALUE)", e.name)))?;
     let tmp = TempDir::new()?;
     let size = format!("{:?}", a.size).to_lowercase();
-    let first = scene.frame(0);
+    let mut first = Some(scene.frame(0));
     println!(
         "upres bench: scene {}, size {size}: {} coarse particles, λc {}, up-res factor {} (λf {}), \
          {} threads, {} frames",
         scene.name,
-        first.len(),
+        first.as_ref().map_or(0, |f| f.len()),
         res.lambda_c,
         res.lambda_c / res.lambda_f,
         res.lambda_f,
@@ -314,12 +310,11 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
     let mut engine = Engine::new(params.clone()).map_err(CliError::engine)?;
     let mut rows = Vec::new();
     for k in 0..a.frames as usize {
-        let f = if k == 0 {
-            first.clone()
-        } else {
-            scene.frame(k)
+        let f = match first.take() {
+            Some(f) => f,
+            None => scene.frame(k),
         };
-        let row = step(&mut engine, &f, k, &tmp)?;
+        let row = step(&mut engine, f, k, &tmp)?;
         let label = if k == 0 {
             "1 (init)".to_string()
         } else {
@@ -388,8 +383,8 @@ fn compare_lambda(
         p.upres_factor = Some(k);
         p.lambda_f = None;
         let mut e = Engine::new(p).map_err(CliError::engine)?;
-        let init = step(&mut e, &f0, 0, tmp)?;
-        let row = step(&mut e, &f1, 1, tmp)?;
+        let init = step(&mut e, f0.clone(), 0, tmp)?;
+        let row = step(&mut e, f1.clone(), 1, tmp)?;
         out.push((k, init, row));
     }
     let (k0, i0, r0) = &out[0];

@@ -432,9 +432,8 @@ pub fn run(a: &RunArgs, quiet: bool) -> Result<RunSummary, CliError> {
         let gap = prev_frame.map_or(default_gap, |p| f - p);
         let dt = gap as f32 / params.fps;
         let surface = engine
-            .step_dt(&coarse, dt)
+            .step_owned(coarse, dt)
             .map_err(|e| CliError::engine(e).context(frame_ctx(f, path)))?;
-        drop(coarse);
         let out = out_pat.format(f);
         let t_io = Instant::now();
         ensure_not_input(&out, all_inputs.iter().copied())

@@ -14,8 +14,8 @@ use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 
 /// The coarse particles of one frame with everything the band constraint needs.
 pub struct CoarseField {
-    /// Particle positions.
-    pub pos: Vec<Vec3>,
+    /// Grid slot of each particle (the positions live in the grid's sorted arrays only).
+    slot_of: Vec<u32>,
     /// Grid over `pos` (cell = R).
     pub grid: Grid,
     /// `1/ψ_k` in grid slot order, NaN where not computed yet.
@@ -40,11 +40,15 @@ pub struct BandSample {
 
 impl CoarseField {
     /// Builds the field over the given particle positions.
-    pub fn new(pos: Vec<Vec3>, p: &Resolved) -> CoarseField {
-        let grid = Grid::build(&pos, p.outer);
+    pub fn new(pos: &[Vec3], p: &Resolved) -> CoarseField {
+        let grid = Grid::build(pos, p.outer);
         let n = pos.len();
+        let mut slot_of = vec![0u32; n];
+        for (s, &i) in grid.order().iter().enumerate() {
+            slot_of[i as usize] = s as u32;
+        }
         CoarseField {
-            pos,
+            slot_of,
             grid,
             inv_psi: (0..n).map(|_| AtomicU32::new(f32::NAN.to_bits())).collect(),
             a: p.falloff,
@@ -53,6 +57,27 @@ impl CoarseField {
             cutoff: p.band_cutoff,
             lambda_c: p.lambda_c,
         }
+    }
+
+    /// Number of particles.
+    pub fn len(&self) -> usize {
+        self.grid.len()
+    }
+
+    /// True without particles.
+    pub fn is_empty(&self) -> bool {
+        self.grid.is_empty()
+    }
+
+    /// Position of particle `k`.
+    #[inline]
+    pub fn position(&self, k: usize) -> Vec3 {
+        let s = self.slot_of[k] as usize;
+        Vec3::new(
+            self.grid.sorted_x()[s],
+            self.grid.sorted_y()[s],
+            self.grid.sorted_z()[s],
+        )
     }
 
     /// `1/ψ` of the particle in grid slot `slot`.
@@ -82,7 +107,7 @@ impl CoarseField {
     /// Computes ψ in parallel for the particles near `points` (the others are computed on
     /// demand during `eval`, with the same result).
     pub fn prepare(&mut self, points: &[Vec3]) {
-        let flags: Vec<AtomicBool> = (0..self.pos.len())
+        let flags: Vec<AtomicBool> = (0..self.grid.len())
             .map(|_| AtomicBool::new(false))
             .collect();
         // Flags are per grid slot (a superset: whole rows of cells).
@@ -95,7 +120,7 @@ impl CoarseField {
                 false
             });
         });
-        let todo: Vec<usize> = (0..self.pos.len())
+        let todo: Vec<usize> = (0..self.grid.len())
             .filter(|&k| flags[k].load(Ordering::Relaxed) && self.inv_psi(k).is_nan())
             .collect();
         let vals: Vec<f32> = todo.par_iter().map(|&k| self.compute_psi(k)).collect();
@@ -242,7 +267,7 @@ mod tests {
     #[test]
     fn single_particle_is_exact() {
         let p = res();
-        let f = CoarseField::new(vec![Vec3::new(0.3, -0.2, 0.1)], &p);
+        let f = CoarseField::new(&[Vec3::new(0.3, -0.2, 0.1)], &p);
         let c = Vec3::new(0.3, -0.2, 0.1);
         let dir = Vec3::new(1.0, 2.0, -0.5).normalize();
         let at_r = f.eval(&(c + dir * p.inner));
@@ -259,12 +284,12 @@ mod tests {
     fn two_particles_mu_apart_merge_at_midpoint() {
         let p = res();
         let mu = 1.5 * p.outer;
-        let f = CoarseField::new(vec![Vec3::zeros(), Vec3::new(mu, 0.0, 0.0)], &p);
+        let f = CoarseField::new(&[Vec3::zeros(), Vec3::new(mu, 0.0, 0.0)], &p);
         let mid = f.eval(&Vec3::new(mu * 0.5, 0.0, 0.0));
         // eq 8: the two inner unions touch exactly at the midpoint.
         assert!(mid.phi.abs() < 1e-5, "φ(mid) = {}", mid.phi);
         // A bit further apart they no longer merge.
-        let f2 = CoarseField::new(vec![Vec3::zeros(), Vec3::new(mu * 1.1, 0.0, 0.0)], &p);
+        let f2 = CoarseField::new(&[Vec3::zeros(), Vec3::new(mu * 1.1, 0.0, 0.0)], &p);
         assert!(f2.eval(&Vec3::new(mu * 0.55, 0.0, 0.0)).phi > 0.02);
     }
 
@@ -281,7 +306,7 @@ mod tests {
                 }
             }
         }
-        let mut field = CoarseField::new(pts, &p);
+        let mut field = CoarseField::new(&pts, &p);
         let mut ys: Vec<Vec3> = (0..500)
             .map(|i| {
                 let t = i as f32 * 0.7;

@@ -40,7 +40,7 @@ struct Cap {
 }
 
 fn caps(field: &CoarseField, k: usize, radius: f32, search: f32) -> Vec<Cap> {
-    let c = field.pos[k];
+    let c = field.position(k);
     let mut v = Vec::new();
     field.grid.for_each_within(&c, search, |j, d2| {
         if j as usize == k {
@@ -58,7 +58,7 @@ fn caps(field: &CoarseField, k: usize, radius: f32, search: f32) -> Vec<Cap> {
             return;
         }
         v.push(Cap {
-            dir: (field.pos[j as usize] - c) / d,
+            dir: (field.position(j as usize) - c) / d,
             cos: d / (2.0 * radius),
         });
     });
@@ -82,7 +82,7 @@ pub fn sample_surface(
     let radius = p.outer;
     let n = samples_for(radius, p.lambda_f);
     let probe = fibonacci_sphere(64, 0.0);
-    let per_particle: Vec<Vec<(Vec3, Vec3)>> = (0..field.pos.len())
+    let per_particle: Vec<Vec<(Vec3, Vec3)>> = (0..field.len())
         .into_par_iter()
         .map(|k| {
             let near = caps(field, k, radius, radius);
@@ -92,7 +92,7 @@ pub fn sample_surface(
             let all = caps(field, k, radius, 2.0 * radius);
             // A per-particle twist keeps neighbouring lattices from aligning.
             let twist = (k as f32 * 0.618_034).fract() * std::f32::consts::TAU;
-            let c = field.pos[k];
+            let c = field.position(k);
             fibonacci_sphere(n, twist)
                 .into_iter()
                 .filter(|d| !covered(d, &all))
@@ -121,10 +121,10 @@ mod tests {
     #[test]
     fn single_particle_keeps_all_samples_two_particles_share() {
         let p = Params::with_lambda_c(1.0).resolve().unwrap();
-        let f = CoarseField::new(vec![Vec3::zeros()], &p);
+        let f = CoarseField::new(&[Vec3::zeros()], &p);
         let s = sample_surface(&f, &p, &Obstacles::default());
         assert_eq!(s.len(), samples_for(1.0, p.lambda_f));
-        let f2 = CoarseField::new(vec![Vec3::zeros(), Vec3::new(1.0, 0.0, 0.0)], &p);
+        let f2 = CoarseField::new(&[Vec3::zeros(), Vec3::new(1.0, 0.0, 0.0)], &p);
         let s2 = sample_surface(&f2, &p, &Obstacles::default());
         // No kept sample lies inside the other sphere.
         for (y, _) in &s2 {

@@ -69,6 +69,7 @@ fn curvature_of_a_drop_is_c_max() {
         .sum::<f32>()
         / 8.0;
     let want = 0.150 * lc;
+    eprintln!("sphere curvature {c} (want {want})");
     assert!(
         (c - want).abs() < 0.03 * want,
         "sphere curvature {c}, want {want}"
@@ -111,6 +112,7 @@ fn curvature_of_a_sheet_rim_is_c_min() {
         .sum::<f32>()
         / top.len() as f32;
     let want = 0.0771 * lc;
+    eprintln!("rim curvature {c} (want {want})");
     assert!(
         (c - want).abs() < 0.03 * want,
         "rim curvature {c}, want {want}"
@@ -181,6 +183,7 @@ fn laplacian_of_sines_on_a_regularized_sheet() {
             den += (want as f64).powi(2);
         }
         let scatter = (num / den).sqrt();
+        eprintln!("wavelength {wl} λf: ratio {ratio}, scatter {scatter}");
         assert!(
             (ratio - 1.0).abs() < 0.05,
             "wavelength {wl} λf: Δh / (−k²h) = {ratio}"
@@ -340,6 +343,7 @@ fn a_pulse_travels_at_the_wave_speed() {
     let num: f32 = samples.iter().map(|s| (s.0 - mt) * (s.1 - mr)).sum();
     let den: f32 = samples.iter().map(|s| (s.0 - mt) * (s.0 - mt)).sum();
     let speed = num / den;
+    eprintln!("pulse speed {speed}, c {c}");
     assert!(
         (speed - c).abs() < 0.05 * c,
         "pulse speed {speed}, wave speed {c}; samples {samples:?}"
@@ -375,6 +379,11 @@ fn first_frame_regularizes_a_blob() {
     let area = 4.0 * std::f32::consts::PI * r_mean * r_mean;
     let expect = area * 2.0 / (3f32.sqrt() * p.lambda_f * p.lambda_f);
     let ratio = s.len() as f32 / expect;
+    eprintln!(
+        "blob: nn CV {}, {inside}/{} in band, density ratio {ratio}",
+        sd / m,
+        s.len()
+    );
     assert!(
         (ratio - 1.0).abs() < 0.15,
         "{} points, expected {expect} (ratio {ratio})",
@@ -468,6 +477,7 @@ fn a_static_input_keeps_the_surface_still() {
             .filter_map(|(id, x)| a.get(id).map(|y| (x - y).norm()))
             .collect();
         let (m, _) = mean_sd(&moved);
+        eprintln!("static drift {} λf", m / p.lambda_f);
         assert!(
             m < 0.02 * p.lambda_f,
             "frame {frame}: mean drift {} λf",

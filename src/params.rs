@@ -119,6 +119,10 @@ pub struct Params {
 
     /// Frames per second of the input sequence (frame time 1/fps).
     pub fps: f32,
+    /// Upper bound on the number of surface points: a frame that would exceed it (a λf far
+    /// too small for the scene, a runaway insertion) stops with a clear error instead of
+    /// exhausting memory. About 250 bytes per point are needed.
+    pub max_surface_points: u64,
     /// Static obstacles (domain box, planes, spheres, boxes).
     pub obstacles: Vec<ObstacleSpec>,
 }
@@ -162,6 +166,7 @@ impl Default for Params {
             octaves: 2,
             cfl: 0.5,
             fps: 24.0,
+            max_surface_points: 50_000_000,
             obstacles: Vec::new(),
         }
     }
@@ -213,6 +218,7 @@ pub struct Resolved {
     pub octaves: u32,
     pub cfl: f32,
     pub frame_time: f32,
+    pub max_surface_points: usize,
 }
 
 fn positive(name: &str, v: f32) -> Result<f32, ParamError> {
@@ -413,6 +419,11 @@ impl Params {
             octaves,
             cfl: positive("cfl", self.cfl)?,
             frame_time: 1.0 / fps,
+            max_surface_points: if self.max_surface_points == 0 {
+                return Err(perr("max_surface_points", "must be ≥ 1"));
+            } else {
+                usize::try_from(self.max_surface_points).unwrap_or(usize::MAX)
+            },
         })
     }
 }

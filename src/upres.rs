@@ -171,6 +171,7 @@ impl Engine {
         let reinit = pts.is_empty();
         if reinit {
             let samples = init::sample_surface(&field, &p, &obst);
+            check_count(samples.len(), &p)?;
             *pts = SurfacePoints::default();
             for (x, n) in samples {
                 let id = self.state.next_id;
@@ -207,6 +208,11 @@ impl Engine {
         field.prepare(&pts.x);
         let next_id = &mut self.state.next_id;
         let reps = maintain(pts, &field, &obst, &p, iterations, next_id);
+        if let Err(e) = check_count(pts.len(), &p) {
+            // Leave a consistent engine behind: the next frame starts a new surface.
+            *pts = SurfacePoints::default();
+            return Err(e);
+        }
         stats.iterations = iterations;
         stats.regularization = t1.elapsed().as_secs_f64();
 
@@ -271,6 +277,19 @@ fn output(pts: &SurfacePoints) -> SurfaceFrame {
         amp: pts.a.iter().zip(&pts.mask).map(|(a, m)| a * m).collect(),
         ids: pts.id.clone(),
     }
+}
+
+/// Refuses surfaces beyond `max_surface_points` with an explanation.
+fn check_count(n: usize, p: &Resolved) -> Result<()> {
+    if n > p.max_surface_points {
+        return Err(UpresError::InvalidInput(format!(
+            "the surface would have {n} points, more than max_surface_points = {} (λf = {} is \
+             very small for this scene: raise lambda_f / lower upres_factor, or raise \
+             max_surface_points if the memory is there, about 250 bytes per point)",
+            p.max_surface_points, p.lambda_f
+        )));
+    }
+    Ok(())
 }
 
 /// Checks a coarse frame: non-empty, finite, consistent lengths, unique ids.
@@ -441,6 +460,9 @@ fn maintain(
         let born = births(pts, &cloud, p.insert_distance, p.laplacian_radius, obst);
         drop(cloud);
         for b in born {
+            if pts.len() > p.max_surface_points {
+                break;
+            }
             let s = field.eval(&b.x);
             if !s.phi.is_finite() || s.grad == Vec3::zeros() {
                 continue;

@@ -721,6 +721,15 @@ fn bad_frames_are_clear_errors() {
         let err = e.step(&f).unwrap_err().to_string();
         assert!(err.contains(msg), "{err}");
     }
+    // A λf far too small for the scene is refused before memory runs out.
+    let mut tiny = params(1.0, 4.0);
+    tiny.max_surface_points = 500;
+    let err = Engine::new(tiny)
+        .unwrap()
+        .step(&good)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("max_surface_points"), "{err}");
     // The engine is still usable after refusing bad frames.
     assert!(!e.step(&good).unwrap().is_empty());
     let mut ws = WeightSet::default();

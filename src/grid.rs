@@ -102,7 +102,7 @@ impl Grid {
         let dense_ok =
             total as u128 <= (DENSE_CELLS_PER_POINT * points.len() + DENSE_CELLS_MIN) as u128;
         let dims32 = [dims[0] as i32, dims[1] as i32, dims[2] as i32];
-        if dense_ok {
+        let (order, index) = if dense_ok {
             let n_cells = total as usize;
             let lin: Vec<u32> = cells
                 .par_iter()
@@ -127,18 +127,7 @@ impl Grid {
                 order[*s as usize] = i as u32;
                 *s += 1;
             }
-            let (sx, sy, sz) = soa(points, &order);
-            Grid {
-                cell,
-                inv_cell: inv,
-                lo,
-                dims: dims32,
-                order,
-                sx,
-                sy,
-                sz,
-                index: Index::Dense { start },
-            }
+            (order, Index::Dense { start })
         } else {
             let mut keyed: Vec<([i32; 3], u32)> = cells
                 .iter()
@@ -166,22 +155,24 @@ impl Grid {
             }
             cell_start.push(keyed.len() as u32);
             let order: Vec<u32> = keyed.iter().map(|k| k.1).collect();
-            let (sx, sy, sz) = soa(points, &order);
-            Grid {
-                cell,
-                inv_cell: inv,
-                lo,
-                dims: dims32,
-                order,
-                sx,
-                sy,
-                sz,
-                index: Index::Sparse {
-                    rows,
-                    cell_x,
-                    cell_start,
-                },
-            }
+            let index = Index::Sparse {
+                rows,
+                cell_x,
+                cell_start,
+            };
+            (order, index)
+        };
+        let (sx, sy, sz) = soa(points, &order);
+        Grid {
+            cell,
+            inv_cell: inv,
+            lo,
+            dims: dims32,
+            order,
+            sx,
+            sy,
+            sz,
+            index,
         }
     }
 

@@ -351,37 +351,6 @@ fn box_gap(x: f32, c: i32, h: f32) -> f32 {
     d * d
 }
 
-/// Flat neighbour lists (offsets + indices) built once per pass and reused.
-#[derive(Clone, Debug, Default)]
-pub struct NeighbourLists {
-    /// `offsets[i]..offsets[i+1]` indexes `indices` for point `i`.
-    pub offsets: Vec<u32>,
-    /// Neighbour indices.
-    pub indices: Vec<u32>,
-}
-
-impl NeighbourLists {
-    /// Lists of the points of `grid` within `radius` of each query point.
-    pub fn build(queries: &[Vec3], grid: &Grid, radius: f32) -> NeighbourLists {
-        let lists: Vec<Vec<u32>> = queries.par_iter().map(|p| grid.within(p, radius)).collect();
-        let mut offsets = Vec::with_capacity(lists.len() + 1);
-        offsets.push(0u32);
-        let total: usize = lists.iter().map(|l| l.len()).sum();
-        let mut indices = Vec::with_capacity(total);
-        for l in &lists {
-            indices.extend_from_slice(l);
-            offsets.push(indices.len() as u32);
-        }
-        NeighbourLists { offsets, indices }
-    }
-
-    /// Neighbours of query `i`.
-    #[inline]
-    pub fn of(&self, i: usize) -> &[u32] {
-        &self.indices[self.offsets[i] as usize..self.offsets[i + 1] as usize]
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -442,16 +411,6 @@ mod tests {
         let b = Grid::build(&pts, 0.1);
         for q in pts.iter().step_by(101) {
             assert_eq!(a.within(q, 0.2), b.within(q, 0.2));
-        }
-    }
-
-    #[test]
-    fn neighbour_lists_match_queries() {
-        let pts = cloud(1000, 11);
-        let g = Grid::build(&pts, 0.2);
-        let nl = NeighbourLists::build(&pts, &g, 0.2);
-        for i in (0..pts.len()).step_by(17) {
-            assert_eq!(nl.of(i), g.within(&pts[i], 0.2).as_slice());
         }
     }
 }

@@ -202,7 +202,7 @@ pub fn from_bytes(b: &[u8]) -> Result<(State, Params)> {
         return Err(corrupt("time"));
     }
     let n = r.count(4 * 11 + 8, "surface points")?;
-    let mut points = SurfacePoints {
+    let points = SurfacePoints {
         x: r.v3s(n, "positions")?,
         n: r.v3s(n, "normals")?,
         d: r.f32s(n, "waves")?,
@@ -219,7 +219,6 @@ pub fn from_bytes(b: &[u8]) -> Result<(State, Params)> {
     {
         return Err(corrupt("duplicate or out-of-range point ids"));
     }
-    points.c.truncate(n);
     let prev = match r.u8("previous frame")? {
         0 => None,
         1 => {

@@ -200,11 +200,6 @@ impl CoarseField {
             *y
         }
     }
-
-    /// Whether a point is near enough to any particle to be constrained at all.
-    pub fn has_particle_within(&self, y: &Vec3, radius: f32) -> bool {
-        self.grid.any_within(y, radius)
-    }
 }
 
 /// Result of projecting all points once.

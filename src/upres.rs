@@ -15,8 +15,8 @@ use crate::surface::regularize::regularize;
 use crate::surface::resample::{births, thin};
 use crate::surface::{init, representatives, retain_flagged, Cloud, SurfacePoints};
 use crate::waves::curvature::{curvature, smooth_abs};
+use crate::waves::evolve;
 use crate::waves::laplacian::Laplacian;
-use crate::waves::{evolve, substeps};
 use crate::Vec3;
 use std::sync::Arc;
 use std::time::Instant;
@@ -239,12 +239,7 @@ impl Engine {
         stats.laplacian_nnz = lap.nnz();
 
         let t4 = Instant::now();
-        stats.substeps = if pts.is_empty() {
-            0
-        } else {
-            substeps(&p, dt, &lap)
-        };
-        evolve(pts, &lap, &seeding_curv, &p, self.state.time, dt);
+        stats.substeps = evolve(pts, &lap, &seeding_curv, &p, self.state.time, dt);
         stats.waves = t4.elapsed().as_secs_f64();
 
         self.state.time += dt as f64;

@@ -23,19 +23,19 @@ pub fn substeps(p: &Resolved, frame_time: f32, lap: &Laplacian) -> u32 {
     by_cfl.max(by_spectrum).clamp(1.0, 4096.0) as u32
 }
 
-/// Seed value of Algorithm 2 line 6 with `octaves` octaves: amplitude halves and frequency
-/// doubles per octave.
-#[inline]
-pub fn seed(a: f32, t: f64, omega: f64, octaves: u32) -> f32 {
+/// The oscillator of Algorithm 2 line 6 with `octaves` octaves for a unit amplitude:
+/// `Σ_o cos(t ω 2^o) / 2^o` (amplitude halves and frequency doubles per octave). It depends
+/// only on the time, so one value per step serves every point (`s_i = a_i · oscillator`).
+pub fn oscillator(t: f64, omega: f64, octaves: u32) -> f64 {
     let mut s = 0.0f64;
-    let mut amp = a as f64;
+    let mut amp = 1.0f64;
     let mut w = omega;
     for _ in 0..octaves {
         s += amp * (t * w).cos();
         amp *= 0.5;
         w *= 2.0;
     }
-    s as f32
+    s
 }
 
 /// Advances the waves by `frame_time` starting at time `t0` (Algorithm 2 with eq 14/15).
@@ -70,6 +70,7 @@ pub fn evolve(
     let mut tmp = vec![0.0f32; n];
     for step in 0..steps {
         let t = t0 + (step as f64 + 1.0) * dt as f64;
+        let osc = oscillator(t, omega, p.octaves);
         // Lines 1–7: amplitudes, seeds, internal heights.
         pts.a
             .par_iter_mut()
@@ -80,7 +81,7 @@ pub fn evolve(
             .for_each(|((((a, s), h), c), (d, m))| {
                 let ramp = 2.0 * smoothstep(c.abs(), p.curvature_min, p.curvature_max) - 1.0;
                 *a = (*a + ramp * da).clamp(0.0, p.seed_amplitude);
-                *s = seed(*a * m, t, omega, p.octaves);
+                *s = ((*a * m) as f64 * osc) as f32;
                 *h = d + *s;
             });
         // Lines 8–10 with the flat Laplacian.

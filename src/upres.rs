@@ -431,7 +431,7 @@ fn maintain(
         if pts.is_empty() {
             break;
         }
-        if churn == usize::MAX || churn * 50 > pts.len() {
+        if reps_stale(churn, pts.len()) {
             choose_reps(pts, &mut aux);
             churn = 0;
         }
@@ -481,7 +481,7 @@ fn maintain(
         tick(4, &mut tm);
     }
     // Final normals for the output and the wave passes.
-    if churn == usize::MAX || churn * 50 > pts.len() {
+    if reps_stale(churn, pts.len()) {
         choose_reps(pts, &mut aux);
     }
     let reps = aux.reps();
@@ -498,6 +498,12 @@ fn maintain(
         tm[4]
     );
     reps
+}
+
+/// Whether the representative subset must be chosen again: never chosen (`usize::MAX`) or
+/// more than 2% of the points born or deleted since.
+fn reps_stale(churn: usize, points: usize) -> bool {
+    churn == usize::MAX || churn.saturating_mul(50) > points
 }
 
 /// Band projection of all points, deleting those that stay outside the band or sit inside an

@@ -83,9 +83,13 @@ pub(crate) fn samples(
     // about (1 − φ0) band widths. Samples closer than the guard minus that to a surface point
     // are dropped before the projection.
     let pre = guard - ((1.0 - level) + 0.1) * width;
-    let raw = sphere_union_samples(field, band.outer, s.coarse_spacing, |y| {
-        pre > 0.0 && near_real(y, pre)
-    });
+    let raw = sphere_union_samples(
+        field,
+        band.outer,
+        s.coarse_spacing,
+        |y| pre > 0.0 && near_real(y, pre),
+        |c, r| pre > 0.0 && near_real(c, r + pre),
+    );
     let projected: Vec<(Vec3, Vec3)> = raw
         .par_iter()
         .filter_map(|y0| {
@@ -130,14 +134,20 @@ pub(crate) fn samples(
 /// deterministic order. Particles are skipped early when a probe of 64 directions finds their
 /// sphere covered by their neighbours (deep inside) or every uncovered probe dropped (next to
 /// the up-resed surface, the usual case: only its holes need coarse samples).
-fn sphere_union_samples<D: Fn(&Vec3) -> bool + Sync>(
+fn sphere_union_samples<D: Fn(&Vec3) -> bool + Sync, F: Fn(&Vec3, f32) -> bool + Sync>(
     field: &CoarseField,
     radius: f32,
     spacing: f32,
     drop: D,
+    droppable: F,
 ) -> Vec<Vec3> {
     let n = samples_for(radius, spacing);
     let probe = fibonacci_sphere(64, 0.0);
+    // A few rotated lattices, used in turn, keep neighbouring particles' samples from
+    // aligning (cheaper than one rotation per particle).
+    let lattices: Vec<Vec<Vec3>> = (0..TWISTS)
+        .map(|t| fibonacci_sphere(n, t as f32 / TWISTS as f32 * std::f32::consts::TAU))
+        .collect();
     // Sphere j contains the point c + radius·u (u a unit direction) iff
     // |c + radius·u − X_j| < radius  ⇔  u·(X_j − c)/|X_j − c| > |X_j − c|/(2 radius).
     let caps = |k: usize, search: f32| {
@@ -165,21 +175,27 @@ fn sphere_union_samples<D: Fn(&Vec3) -> bool + Sync>(
         .map(|k| {
             let c = field.position(k);
             let near = caps(k, radius);
+            // Far from every surface point, no sample of this sphere is dropped.
+            let may_drop = droppable(&c, radius);
             let open = probe
                 .iter()
-                .any(|u| !covered(u, &near) && !drop(&(c + u * radius)));
+                .any(|u| !covered(u, &near) && !(may_drop && drop(&(c + u * radius))));
             if !open {
                 return Vec::new();
             }
-            let all = caps(k, 2.0 * radius);
-            let twist = (k as f32 * 0.618_034).fract() * std::f32::consts::TAU;
-            fibonacci_sphere(n, twist)
-                .into_iter()
+            let mut all = caps(k, 2.0 * radius);
+            // Largest caps first: most covered directions are rejected by the first few.
+            all.sort_unstable_by(|a, b| a.1.total_cmp(&b.1));
+            lattices[k % TWISTS]
+                .iter()
                 .filter(|u| !covered(u, &all))
                 .map(|u| c + u * radius)
-                .filter(|y| !drop(y))
+                .filter(|y| !(may_drop && drop(y)))
                 .collect()
         })
         .collect();
     per_particle.into_iter().flatten().collect()
 }
+
+/// Rotated copies of the sample lattice.
+const TWISTS: usize = 16;

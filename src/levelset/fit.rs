@@ -14,8 +14,8 @@ const VOXELS: usize = (BRICK * BRICK * BRICK) as usize;
 /// (measured with 4³ blocks: twice the error on a wave crest, and on two droplets one voxel
 /// apart).
 const FIT: i32 = 2;
-/// Distance from a block centre to its farthest voxel centre, in voxels.
-const BLOCK_HALF_DIAGONAL: f32 = (FIT - 1) as f32 * 0.5 * SQRT_3;
+/// The same where only coarse samples are near: the coarse surface is smooth at the scale λc.
+const FIT_COARSE: i32 = 4;
 /// Fits whose gradient misses the normals by more than this (mean squared; 0.25 ≈ a 30°
 /// RMS angle) are not trusted.
 const MAX_RESIDUAL: f32 = 0.25;
@@ -113,14 +113,20 @@ pub(crate) struct Local {
     nz: Vec<f32>,
     /// Squared evaluation reach of each point.
     reach2: Vec<f32>,
+    /// Whether each point is a coarse sample.
+    coarse: Vec<bool>,
     /// Both kinds of points (different reaches) are in the list.
     mixed: bool,
+    /// Some surface point (not only coarse samples) is in the list.
+    any_real: bool,
 }
 
 impl Local {
     fn clear(&mut self) {
         self.reach2.clear();
+        self.coarse.clear();
         self.mixed = false;
+        self.any_real = false;
         self.px.clear();
         self.py.clear();
         self.pz.clear();
@@ -129,10 +135,12 @@ impl Local {
         self.nz.clear();
     }
 
-    fn push(&mut self, p: [f32; 3], n: [f32; 3], reach2: f32) {
+    fn push(&mut self, p: [f32; 3], n: [f32; 3], reach2: f32, coarse: bool) {
         if self.reach2.first().is_some_and(|&r| r != reach2) {
             self.mixed = true;
         }
+        self.any_real |= !coarse;
+        self.coarse.push(coarse);
         self.reach2.push(reach2);
         self.px.push(p[0]);
         self.py.push(p[1]);
@@ -148,11 +156,13 @@ impl Local {
 
     /// Pads to a whole number of lanes with far-away points without normal.
     fn pad(&mut self) {
-        let (mixed, r) = (self.mixed, self.reach2.first().copied().unwrap_or(0.0));
+        let (mixed, real) = (self.mixed, self.any_real);
+        let r = self.reach2.first().copied().unwrap_or(0.0);
         while self.len() % LANES != 0 {
-            self.push([FAR; 3], [0.0; 3], r);
+            self.push([FAR; 3], [0.0; 3], r, true);
         }
         self.mixed = mixed;
+        self.any_real = real;
     }
 }
 
@@ -217,8 +227,13 @@ impl Context<'_> {
         for &j in &s.idx {
             let p = self.pos[j as usize] - origin;
             let n = self.nrm[j as usize];
-            let r2 = reach2[(j as usize >= self.coarse_from) as usize];
-            s.brick.push([p.x, p.y, p.z], [n.x, n.y, n.z], r2);
+            let coarse = j as usize >= self.coarse_from;
+            s.brick.push(
+                [p.x, p.y, p.z],
+                [n.x, n.y, n.z],
+                reach2[coarse as usize],
+                coarse,
+            );
         }
         let mut vals = [f32::NAN; VOXELS];
         let half = BRICK / 2;
@@ -243,6 +258,7 @@ impl Context<'_> {
                         [b.px[i], b.py[i], b.pz[i]],
                         [b.nx[i], b.ny[i], b.nz[i]],
                         b.reach2[i],
+                        b.coarse[i],
                     );
                 }
             }
@@ -255,28 +271,30 @@ impl Context<'_> {
             s.buf.d2.resize(n, 0.0);
             s.buf.wa.resize(n, 0.0);
             s.buf.wb.resize(n, 0.0);
-            // Blocks of FIT³ voxels: one fit at the block centre serves the block's voxels.
-            let per = half / FIT;
+            // Blocks of fit³ voxels: one fit at the block centre serves the block's voxels;
+            // larger blocks where only the (smooth) coarse surface is near.
+            let fit = if s.sub.any_real { FIT } else { FIT_COARSE };
+            let per = half / fit;
             for bl in 0..per * per * per {
                 let b = [
-                    o[0] + bl / (per * per) * FIT,
-                    o[1] + bl / per % per * FIT,
-                    o[2] + bl % per * FIT,
+                    o[0] + bl / (per * per) * fit,
+                    o[1] + bl / per % per * fit,
+                    o[2] + bl % per * fit,
                 ];
-                let mid = (FIT - 1) as f32 * 0.5;
+                let mid = (fit - 1) as f32 * 0.5;
                 let c = [
                     (b[0] as f32 + mid) * h,
                     (b[1] as f32 + mid) * h,
                     (b[2] as f32 + mid) * h,
                 ];
-                let Some(fit) = self.block_fit(&s.sub, &mut s.buf, c) else {
+                let Some(block) = self.block_fit(&s.sub, &mut s.buf, c, fit) else {
                     continue;
                 };
-                for v in 0..FIT * FIT * FIT {
+                for v in 0..fit * fit * fit {
                     let (li, lj, lk) =
-                        (b[0] + v / (FIT * FIT), b[1] + v / FIT % FIT, b[2] + v % FIT);
+                        (b[0] + v / (fit * fit), b[1] + v / fit % fit, b[2] + v % fit);
                     let x = [li as f32 * h, lj as f32 * h, lk as f32 * h];
-                    if let Some(val) = self.voxel::<false>(&s.sub, &s.buf, &fit, c, x) {
+                    if let Some(val) = self.voxel::<false>(&s.sub, &s.buf, &block, c, x) {
                         vals[((li * BRICK + lj) * BRICK + lk) as usize] = val;
                     }
                 }
@@ -310,8 +328,13 @@ impl Context<'_> {
     #[cfg(test)]
     pub fn debug_voxel(&self, ijk: [i32; 3]) -> Option<f32> {
         let h = self.h;
-        let base = ijk.map(|v| v.div_euclid(FIT) * FIT);
-        let mid = (FIT - 1) as f32 * 0.5;
+        let x = Vec3::new(ijk[0] as f32, ijk[1] as f32, ijk[2] as f32) * h;
+        let real = self.grid.scan(&x, self.geo.r_gather + 4.0 * h, |j, _| {
+            (j as usize) < self.coarse_from
+        });
+        let edge = if real { FIT } else { FIT_COARSE };
+        let base = ijk.map(|v| v.div_euclid(edge) * edge);
+        let mid = (edge - 1) as f32 * 0.5;
         let c = Vec3::new(
             (base[0] as f32 + mid) * h,
             (base[1] as f32 + mid) * h,
@@ -319,26 +342,28 @@ impl Context<'_> {
         );
         let mut l = Local::default();
         self.grid
-            .for_each_within(&c, self.geo.r_gather + h, |j, _| {
+            .for_each_within(&c, self.geo.r_gather + 3.0 * h, |j, _| {
                 let p = self.pos[j as usize] - c;
                 let n = self.nrm[j as usize];
-                let r = self.geo.r_eval[(j as usize >= self.coarse_from) as usize];
-                l.push([p.x, p.y, p.z], [n.x, n.y, n.z], r * r);
+                let coarse = j as usize >= self.coarse_from;
+                let r = self.geo.r_eval[coarse as usize];
+                l.push([p.x, p.y, p.z], [n.x, n.y, n.z], r * r, coarse);
             });
         l.pad();
         let mut buf = Buffers::default();
         buf.d2.resize(l.len(), 0.0);
         buf.wa.resize(l.len(), 0.0);
         buf.wb.resize(l.len(), 0.0);
-        let fit = self.block_fit(&l, &mut buf, [0.0; 3])?;
-        let x = Vec3::new(ijk[0] as f32, ijk[1] as f32, ijk[2] as f32) * h - c;
-        self.voxel::<true>(&l, &buf, &fit, [0.0; 3], [x.x, x.y, x.z])
+        let fit = self.block_fit(&l, &mut buf, [0.0; 3], edge)?;
+        let o = x - c;
+        self.voxel::<true>(&l, &buf, &fit, [0.0; 3], [o.x, o.y, o.z])
     }
 
     /// The fits at a block centre `c` (local coordinates) from the points of `l` (padded to
     /// whole lanes); leaves the side weights in `buf`. `None` when no voxel of the block can
     /// be in the band.
-    fn block_fit(&self, l: &Local, buf: &mut Buffers, c: [f32; 3]) -> Option<BlockFit> {
+    fn block_fit(&self, l: &Local, buf: &mut Buffers, c: [f32; 3], edge: i32) -> Option<BlockFit> {
+        let half_diagonal = (edge - 1) as f32 * 0.5 * SQRT_3 * self.h;
         let geo = self.geo;
         let chunks = l.len() / LANES;
         let n = chunks * LANES;
@@ -359,7 +384,7 @@ impl Context<'_> {
         }
         let dmin = min_of(&lanes);
         // The voxels are within half a block diagonal (√3/2 voxel) of the centre.
-        let reach = geo.r_eval_max + BLOCK_HALF_DIAGONAL * self.h;
+        let reach = geo.r_eval_max + half_diagonal;
         if dmin >= reach * reach {
             return None;
         }
@@ -370,7 +395,7 @@ impl Context<'_> {
         // within √dmin plus twice that of the centre; a point reaching it from farther has a
         // larger reach, by at most the difference of the reaches.
         let bound = dmin.sqrt()
-            + 2.0 * BLOCK_HALF_DIAGONAL * self.h
+            + 2.0 * half_diagonal
             + if l.mixed {
                 geo.r_eval_max - geo.r_eval[0].min(geo.r_eval[1])
             } else {
@@ -380,7 +405,12 @@ impl Context<'_> {
         near.clear();
         for i in 0..n {
             if d2[i] <= bound * bound {
-                near.push([px[i], py[i], pz[i]], [nx[i], ny[i], nz[i]], l.reach2[i]);
+                near.push(
+                    [px[i], py[i], pz[i]],
+                    [nx[i], ny[i], nz[i]],
+                    l.reach2[i],
+                    l.coarse[i],
+                );
             }
         }
         near.pad();

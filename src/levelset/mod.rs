@@ -278,6 +278,17 @@ pub fn build_level_set_with_stats(
         stats.seconds_total = t0.elapsed().as_secs_f64();
         return Ok((empty, stats));
     }
+    // The band holds about (area per point) × (band thickness) / voxel volume voxels per
+    // point (24 at the defaults; 23.8 measured on an engine surface): refuse early what would
+    // far exceed the cap, before enumerating bricks.
+    let thickness = 2.0 * bg as f64;
+    let estimate = (coarse_from as f64 * (settings.point_spacing as f64).powi(2)
+        + (pos.len() - coarse_from) as f64 * (settings.coarse_spacing as f64).powi(2))
+        * thickness
+        / (h as f64).powi(3);
+    if estimate > 2.0 * settings.max_voxels as f64 {
+        return Err(too_many(settings, Some(estimate)));
+    }
     let t = Instant::now();
     let geo = fit::Geometry::new(settings, guard);
     let grid = Grid::build(&pos, geo.r_gather);
@@ -306,12 +317,7 @@ pub fn build_level_set_with_stats(
             bricks.push(b);
         }
         if count > settings.max_voxels {
-            return Err(UpresError::InvalidInput(format!(
-                "the level set would have more than max_voxels = {} voxels (voxel size {h} \
-                 is very small for this surface: raise the voxel size, or raise max_voxels if \
-                 the memory is there, 16 bytes per voxel)",
-                settings.max_voxels
-            )));
+            return Err(too_many(settings, None));
         }
     }
     drop(grid);
@@ -326,6 +332,17 @@ pub fn build_level_set_with_stats(
             ..empty
         },
         stats,
+    ))
+}
+
+/// The error for a band beyond `max_voxels` (with the estimate when refused early).
+fn too_many(settings: &LevelSetSettings, estimate: Option<f64>) -> UpresError {
+    let about = estimate.map_or(String::new(), |e| format!(" (about {e:.3e})"));
+    UpresError::InvalidInput(format!(
+        "the level set would have more than max_voxels = {} voxels{about}: voxel size {} is \
+         very small for this surface; raise the voxel size, or raise max_voxels if the memory \
+         is there (16 bytes per voxel)",
+        settings.max_voxels, settings.voxel_size
     ))
 }
 

@@ -429,9 +429,24 @@ fn bad_inputs_are_errors() {
         let m = msg(&good, None, &st);
         assert!(m.contains(name), "{name}: {m}");
     }
+    // Over the cap: refused during the build (a few voxels too many) or early (far too many,
+    // before any allocation proportional to the band).
     let mut st = s.clone();
     st.max_voxels = 1000;
     assert!(msg(&good, None, &st).contains("max_voxels"));
+    let n_band = build_level_set(&good, None, &s).unwrap().len();
+    st.max_voxels = n_band - 1;
+    let m = msg(&good, None, &st);
+    assert!(m.contains("max_voxels") && !m.contains("about"), "{m}");
+    st.max_voxels = n_band;
+    assert!(build_level_set(&good, None, &st).is_ok());
+    // A voxel 20 times smaller: about 8·10⁵ voxels, refused by the estimate under a cap
+    // of 10⁵.
+    let mut tiny = s.clone();
+    tiny.voxel_size = s.voxel_size / 20.0;
+    tiny.max_voxels = 100_000;
+    let m = msg(&good, None, &tiny);
+    assert!(m.contains("about"), "refused by the estimate: {m}");
     // Fine: the same with a big enough cap.
     st.max_voxels = 1_000_000;
     assert!(build_level_set(&good, None, &st).is_ok());

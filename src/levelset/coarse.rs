@@ -179,7 +179,7 @@ fn sphere_union_samples<D: Fn(&Vec3) -> bool + Sync, F: Fn(&Vec3, f32) -> bool +
             let may_drop = droppable(&c, radius);
             let open = probe
                 .iter()
-                .any(|u| !covered(u, &near) && !(may_drop && drop(&(c + u * radius))));
+                .any(|u| !(covered(u, &near) || (may_drop && drop(&(c + u * radius)))));
             if !open {
                 return Vec::new();
             }

@@ -74,6 +74,19 @@ fn synthetic(n: usize) {
     let t = Instant::now();
     let cpu0 = cpu_seconds();
     let (band, st) = build_level_set_with_stats(&s, None, &settings).unwrap();
+    // CPU seconds per thread (are the worker threads sharing the work?).
+    let mut per_thread = Vec::new();
+    if let Ok(dir) = std::fs::read_dir("/proc/self/task") {
+        for e in dir.flatten() {
+            let s = std::fs::read_to_string(e.path().join("stat")).unwrap_or_default();
+            let rest = s.rsplit_once(')').map(|r| r.1).unwrap_or("");
+            let f: Vec<&str> = rest.split_whitespace().collect();
+            let t = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+            per_thread.push((t(11) + t(12)) / 100.0);
+        }
+    }
+    per_thread.sort_by(|a, b| b.total_cmp(a));
+    println!("CPU seconds per thread: {per_thread:?}");
     println!(
         "sphere of {n} points (radius {rho:.2}): {} voxels, {} bricks, {:.3} s wall, {:.2} s CPU",
         band.len(),

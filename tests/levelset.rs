@@ -167,6 +167,24 @@ fn coarse_particles_close_a_pool_against_walls() {
 
     let (b, st) = build_level_set_with_stats(&surf, Some(&coarse), &settings).unwrap();
     eprintln!("pool: {} points, {st:?}", surf.len());
+    // Bit for bit the same with one and two threads.
+    for threads in [1, 2] {
+        let again = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| {
+                build_level_set_with_stats(&surf, Some(&coarse), &settings)
+                    .unwrap()
+                    .0
+            });
+        assert_eq!(again.coords, b.coords, "{threads} threads");
+        assert!(again
+            .values
+            .iter()
+            .zip(&b.values)
+            .all(|(x, y)| x.to_bits() == y.to_bits()));
+    }
     b.check().unwrap();
     assert!(
         st.coarse_samples > surf.len() / 2,

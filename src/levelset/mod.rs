@@ -7,32 +7,47 @@
 //! outside their background values without leaks.
 //!
 //! ## Construction
-//! - **Signed distance to the oriented points** (point set surface by moving least squares):
-//!   at each voxel centre `x`, the neighbours `p_i` whose normal agrees with the nearest
-//!   point's normal (`n_i · n_nearest > 0`; this keeps the two sides of a thin sheet or of
-//!   two nearby droplets apart) are weighted by a Gaussian `exp(−|x − p_i|²/σ²)` (relative to
-//!   the nearest point, truncated at `2.5σ` beyond it), and an algebraic sphere
-//!   `s(y) = u0 + u·y + u4|y|²` is fitted to them: gradient `∇s(p_i) ≈ n_i` and `s(p_i) ≈ 0`
-//!   in the weighted least-squares sense (algebraic point set surfaces, Guennebaud & Gross
-//!   2007; with `u4 = 0` this is the implicit moving least squares plane of Kolluri 2005).
-//!   The value is the Euclidean distance from `x` to that sphere (or plane), signed by the
-//!   side, and clamped to the distance to the nearest point (the surface passes through the
-//!   points, so it is never farther). The fit is exact for planes and spheres, so no
-//!   curvature bias shrinks droplets.
+//! - **Signed distance to the oriented points** (point set surface by moving least squares).
+//!   Around a voxel, the neighbours `p_i` are weighted by a Gaussian `exp(−|x − p_i|²/σ²)`
+//!   (relative to the nearest point, truncated at `2.5σ` beyond it) and split in two sides:
+//!   normals agreeing with the nearest point's normal (`n_i · n_nearest > 0`) or not. Per
+//!   side an algebraic sphere `s(y) = u0 + u·y + u4|y|²` is fitted in closed form: gradient
+//!   `∇s(p_i) ≈ n_i` and `s(p_i) ≈ 0` in the weighted least-squares sense (algebraic point set
+//!   surfaces, Guennebaud & Gross 2007; with `u4 = 0` the implicit moving least squares plane
+//!   of Kolluri 2005). The value is the Euclidean distance to the sphere, clamped to the
+//!   distance of the nearest point (the surface passes through the points). The fit is exact
+//!   on planes and spheres: no curvature bias shrinks droplets (measured error on a sampled
+//!   sphere: 2·10⁻⁶ voxel). One fit, at the centre of a 2³ block of voxels, serves the
+//!   block's eight voxels (4³ where only the smooth coarse surface is near).
+//! - **Thin features.** The other side counts where its fit is trusted and its foot point
+//!   lies among its points: back to back with the nearest side (a sheet thinner than the
+//!   kernel) the liquid is the intersection (`max`), face to face (two droplets, a gap) the
+//!   union (`min`). Where no sphere explains a side's normals (mean squared misfit above 0.25:
+//!   a rim sharper than a voxel) a sharp-kernel implicit moving least squares value is used.
+//! - **Waves.** The engine's normals are those of the rest surface; they are tilted by the
+//!   fitted gradient of the displacement (`displaced_normals`), so the slopes of waves shape
+//!   the fit and the zero crossing follows the displaced points.
 //! - **Coarse particles close the surface where it has no points** (at obstacles the engine
-//!   deletes its points, so a pool's walls and floor are open): the coarse field φ of the
-//!   band constraint ([`CoarseField`]) is sampled with the engine's own initializer, the
-//!   samples are projected onto its level `φ0` (the median φ of the surface's rest points,
-//!   so both surfaces agree where both exist) with the outward band direction as normal, and
-//!   only the samples farther than a guard distance from every surface point are kept (the
-//!   guard exceeds the measured offset between the two surfaces, so the coarse surface never
-//!   adds a second sheet next to real points). The point set surface then runs over both
-//!   sets, bridging hole edges smoothly. Without coarse particles the surface points must be
-//!   closed (what `upres surface` gets: points and normals only).
+//!   deletes its points, so a pool's walls and floor are open): the union of the coarse
+//!   particles' spheres is sampled like the engine's initialization (§3.2), the samples are
+//!   projected onto the level `φ0` of the band function φ ([`CoarseField`]) — the median φ of
+//!   the surface's rest points (0.94 measured on an engine blob), so both surfaces agree where
+//!   both exist — with the outward band direction as normal, and only samples farther than a
+//!   guard distance from every surface point are kept (the guard exceeds the measured offset
+//!   between the two surfaces plus a point gap, so no second sheet appears next to real
+//!   points). Particles whose sphere is covered by their neighbours or lies next to the
+//!   surface are skipped early. The point set surface then runs over both sets, bridging hole
+//!   edges. Without coarse particles the surface points must be closed (what `upres surface`
+//!   gets: points and normals only).
+//! - **Band.** A voxel is evaluated when a point lies within `√(bg² + g²)` of it (`bg` the
+//!   background, `g` the largest gap between points expected: 1.5 spacings, or half the guard
+//!   gap at a hole's edge), kept when its value is within `±bg`.
 //! - **Sparse and deterministic**: voxels are evaluated in 8³ bricks (the bricks touched by
-//!   the points' evaluation balls, sorted), each brick independently in parallel, and the
-//!   result is assembled in lexicographic `(i, j, k)` order; nothing depends on the thread
-//!   count. Memory: 16 bytes per output voxel plus per-brick masks (64 bytes) and the points.
+//!   the points' evaluation balls, sorted), each brick independently in parallel with fixed
+//!   summation orders, and the result is assembled in lexicographic `(i, j, k)` order;
+//!   nothing depends on the thread count. Memory: 16 bytes per output voxel, 4 per voxel and
+//!   about 130 per brick while building, plus the points. Bands estimated or found beyond
+//!   `max_voxels` are refused with an error.
 //!
 //! Voxel `(i, j, k)` has its centre at `(i, j, k) · voxel_size` (OpenVDB's cell-centred
 //! linear transform with voxel size `voxel_size`).
@@ -322,6 +337,7 @@ pub fn build_level_set_with_stats(
     }
     drop(grid);
     let (coords, values) = assemble(&bricks);
+    drop(bricks);
     stats.voxels = coords.len();
     stats.seconds_voxels = t.elapsed().as_secs_f64();
     stats.seconds_total = t0.elapsed().as_secs_f64();
@@ -475,13 +491,29 @@ fn assemble(bricks: &[fit::Brick]) -> (Vec<[i32; 3]>, Vec<f32>) {
         groups.push((s, e));
         s = e;
     }
-    let parts: Vec<(Vec<[i32; 3]>, Vec<f32>)> = groups
+    // Each group writes its own slice of the final arrays (no intermediate copies).
+    let sizes: Vec<usize> = groups
+        .iter()
+        .map(|&(s, e)| bricks[s..e].iter().map(|b| b.vals.len()).sum())
+        .collect();
+    let total: usize = sizes.iter().sum();
+    let mut coords = vec![[0i32; 3]; total];
+    let mut values = vec![0.0f32; total];
+    let mut slices = Vec::with_capacity(groups.len());
+    let (mut cs, mut vs) = (coords.as_mut_slice(), values.as_mut_slice());
+    for &n in &sizes {
+        let (c, rest_c) = cs.split_at_mut(n);
+        let (v, rest_v) = vs.split_at_mut(n);
+        slices.push((c, v));
+        cs = rest_c;
+        vs = rest_v;
+    }
+    groups
         .par_iter()
-        .map(|&(s, e)| {
+        .zip(slices.into_par_iter())
+        .for_each(|(&(s, e), (coords, values))| {
             let g = &bricks[s..e];
-            let total: usize = g.iter().map(|b| b.vals.len()).sum();
-            let mut coords = Vec::with_capacity(total);
-            let mut values = Vec::with_capacity(total);
+            let mut at_out = 0usize;
             // Runs of the same brick-j inside the group.
             let mut runs: Vec<(usize, usize)> = Vec::new();
             let mut a = 0;
@@ -511,8 +543,9 @@ fn assemble(bricks: &[fit::Brick]) -> (Vec<[i32; 3]>, Vec<f32>) {
                                 (br.key[0] * BRICK + li as i32, br.key[1] * BRICK + lj as i32);
                             for lk in 0..BRICK as usize {
                                 if row & (1 << lk) != 0 {
-                                    coords.push([i, j, br.key[2] * BRICK + lk as i32]);
-                                    values.push(br.vals[at]);
+                                    coords[at_out] = [i, j, br.key[2] * BRICK + lk as i32];
+                                    values[at_out] = br.vals[at];
+                                    at_out += 1;
                                     at += 1;
                                 }
                             }
@@ -520,16 +553,8 @@ fn assemble(bricks: &[fit::Brick]) -> (Vec<[i32; 3]>, Vec<f32>) {
                     }
                 }
             }
-            (coords, values)
-        })
-        .collect();
-    let total: usize = parts.iter().map(|p| p.0.len()).sum();
-    let mut coords = Vec::with_capacity(total);
-    let mut values = Vec::with_capacity(total);
-    for (c, v) in parts {
-        coords.extend(c);
-        values.extend(v);
-    }
+            debug_assert_eq!(at_out, coords.len());
+        });
     (coords, values)
 }
 

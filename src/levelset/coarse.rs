@@ -57,7 +57,7 @@ pub(crate) fn samples(
     let level = if phis.is_empty() {
         0.5
     } else {
-        quantile(&mut phis, 0.5).clamp(0.05, 0.95)
+        quantile(&mut phis, 0.5).clamp(0.05, 1.2)
     };
     let mut dev: Vec<f32> = phis.iter().map(|p| (p - level).abs()).collect();
     let spread = quantile(&mut dev, 0.99) * width;
@@ -80,9 +80,9 @@ pub(crate) fn samples(
     let real = (!surface.is_empty()).then(|| Grid::build(&surface.positions, guard));
     let near_real = |y: &Vec3, r: f32| real.as_ref().is_some_and(|g| g.any_within(y, r));
     // Samples on the outer sphere union lie near φ = 1; projecting them onto φ0 moves them by
-    // about (1 − φ0) band widths. Samples closer than the guard minus that to a surface point
+    // about |1 − φ0| band widths. Samples closer than the guard minus that to a surface point
     // are dropped before the projection.
-    let pre = guard - ((1.0 - level) + 0.1) * width;
+    let pre = guard - ((1.0 - level).abs() + 0.1) * width;
     let raw = sphere_union_samples(
         field,
         band.outer,

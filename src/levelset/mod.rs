@@ -29,16 +29,17 @@
 //!   the fit and the zero crossing follows the displaced points.
 //! - **Coarse particles close the surface where it has no points** (at obstacles the engine
 //!   deletes its points, so a pool's walls and floor are open): the union of the coarse
-//!   particles' spheres is sampled like the engine's initialization (§3.2), the samples are
-//!   projected onto the level `φ0` of the band function φ ([`CoarseField`]) — the median φ of
-//!   the surface's rest points (0.94 measured on an engine blob), so both surfaces agree where
-//!   both exist — with the outward band direction as normal, and only samples farther than a
-//!   guard distance from every surface point are kept (the guard exceeds the measured offset
-//!   between the two surfaces plus a point gap, so no second sheet appears next to real
-//!   points). Particles whose sphere is covered by their neighbours or lies next to the
-//!   surface are skipped early. The point set surface then runs over both sets, bridging hole
-//!   edges. Without coarse particles the surface points must be closed (what `upres surface`
-//!   gets: points and normals only).
+//!   particles' spheres is sampled like the engine's initialization (§3.2) at 1.5 λf, the
+//!   samples are projected onto the level `φ0` of the band function φ ([`CoarseField`], sums
+//!   truncated at 1.5 R) with the outward band direction as normal. `φ0` is the median φ of
+//!   the surface's rest points (the engine keeps them near the band's outer edge: 0.96 on a
+//!   blob, 1.0 on a pool), so both surfaces agree where both exist. Only samples farther than
+//!   a guard distance from every surface point are kept: the guard exceeds the measured
+//!   offset between the two surfaces plus a point gap, so no second sheet appears next to
+//!   real points. Particles whose sphere is covered by their neighbours or lies next to the
+//!   surface are skipped early. The point set surface then runs over both sets, bridging
+//!   hole edges. Without coarse particles the surface points must be closed (what
+//!   `upres surface` gets: points and normals only).
 //! - **Band.** A voxel is evaluated when a point lies within `√(bg² + g²)` of it (`bg` the
 //!   background, `g` the largest gap between points expected: 1.5 spacings, or half the guard
 //!   gap at a hole's edge), kept when its value is within `±bg`.
@@ -272,7 +273,12 @@ pub fn build_level_set_with_stats(
     let mut guard = 0.0f32;
     if let Some(c) = coarse {
         let t = Instant::now();
-        let field = CoarseField::new(&c.positions, &settings.band);
+        // The band sums truncated at 1.5 R instead of the engine's 2 R (the terms beyond
+        // weigh below exp(−2.25 a R²) ≈ 0.7%): 2.4 times fewer terms per evaluation, and φ0
+        // is calibrated on this same field.
+        let mut band = settings.band.clone();
+        band.band_cutoff = band.band_cutoff.min(1.5 * band.outer);
+        let field = CoarseField::new(&c.positions, &band);
         let cs = coarse::samples(surface, &field, settings);
         stats.coarse_samples = cs.pos.len();
         stats.coarse_level = cs.level;

@@ -224,7 +224,7 @@ impl Grid {
     /// Calls `f(s, e)` for contiguous ranges of sorted slots that together contain every point
     /// within `radius` of `p` (and some farther ones), in a deterministic order; stops when `f`
     /// returns true. Slots index [`Grid::sorted_x`] etc. and [`Grid::order`].
-    #[inline]
+    #[inline(always)]
     pub fn ranges<F: FnMut(usize, usize) -> bool>(&self, p: &Vec3, radius: f32, mut f: F) -> bool {
         if self.order.is_empty() {
             return false;

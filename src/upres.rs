@@ -510,7 +510,7 @@ fn maintain(
             normals_and_cloud(&pts.x, &aux.g, reps.as_deref(), obst, p.normal_radius);
         pts.n = n;
         tick(1, &mut tm);
-        let tangent_cloud = Cloud::build(&pts.x, &pts.n, None, obst, p.tangent_radius);
+        let tangent_cloud = Cloud::build_listed(&pts.x, &pts.n, None, obst, p.tangent_radius);
         tick(2, &mut tm);
         pts.x = regularize(&pts.x, &pts.n, &normal_cloud, &tangent_cloud, p);
         drop((normal_cloud, tangent_cloud));

@@ -12,14 +12,57 @@ use crate::Vec3;
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 
+/// The body of the band sums (see `CoarseField::sums`), expanded once per instruction set.
+macro_rules! band_sums {
+    ($field:expr, $y:expr, $prepared:expr) => {{
+        let (this, y, prepared): (&CoarseField, &Vec3, bool) = ($field, $y, $prepared);
+
+        let r2 = this.cutoff * this.cutoff;
+        let (gx, gy, gz) = (
+            this.grid.sorted_x(),
+            this.grid.sorted_y(),
+            this.grid.sorted_z(),
+        );
+        let mut acc = [[0.0f32; LANES]; 4];
+        let mut buf: Vec<f32> = Vec::new();
+        this.grid.ranges(y, this.cutoff, |s, e| {
+            let (xs, ys, zs) = (&gx[s..e], &gy[s..e], &gz[s..e]);
+            let ps: &[f32] = if prepared {
+                &this.psi_plain[s..e]
+            } else {
+                buf.clear();
+                buf.extend((s..e).map(|k| {
+                    let (dx, dy, dz) = (y.x - gx[k], y.y - gy[k], y.z - gz[k]);
+                    if dx * dx + dy * dy + dz * dz < r2 {
+                        this.inverse_density(k)
+                    } else {
+                        0.0
+                    }
+                }));
+                &buf
+            };
+            band_row(y, [xs, ys, zs], ps, this.a, r2, &mut acc);
+            false
+        });
+        acc.map(|l| {
+            // Pairwise, in a fixed order.
+            ((l[0] + l[4]) + (l[2] + l[6])) + ((l[1] + l[5]) + (l[3] + l[7]))
+        })
+    }};
+}
+
 /// The coarse particles of one frame with everything the band constraint needs.
 pub struct CoarseField {
     /// Grid slot of each particle (the positions live in the grid's sorted arrays only).
     slot_of: Vec<u32>,
     /// Grid over `pos` (cell = R).
     pub grid: Grid,
-    /// `1/ψ_k` in grid slot order, NaN where not computed yet.
+    /// `1/ψ_k` in grid slot order, NaN where not computed yet (filled on demand).
     inv_psi: Vec<AtomicU32>,
+    /// A plain copy of `inv_psi` taken by [`CoarseField::prepare`] (empty before): the
+    /// vectorized sums read it; a NaN met within the cutoff sends the evaluation to the
+    /// on-demand path, which does the same arithmetic in the same order (same bits).
+    psi_plain: Vec<f32>,
     a: f32,
     inner: f32,
     outer: f32,
@@ -51,6 +94,7 @@ impl CoarseField {
             slot_of,
             grid,
             inv_psi: (0..n).map(|_| AtomicU32::new(f32::NAN.to_bits())).collect(),
+            psi_plain: Vec::new(),
             a: p.falloff,
             inner: p.inner,
             outer: p.outer,
@@ -110,8 +154,10 @@ impl CoarseField {
         let flags: Vec<AtomicBool> = (0..self.grid.len())
             .map(|_| AtomicBool::new(false))
             .collect();
-        // Flags are per grid slot (a superset: whole rows of cells).
-        let cutoff = self.cutoff;
+        // Flags are per grid slot (a superset: whole rows of cells). The points move during
+        // the frame (regularization, projection, births λf away): a margin of λc keeps their
+        // evaluations on the fast path.
+        let cutoff = self.cutoff + self.lambda_c;
         points.par_iter().for_each(|y| {
             self.grid.ranges(y, cutoff, |s, e| {
                 for f in &flags[s..e] {
@@ -127,6 +173,7 @@ impl CoarseField {
         for (k, v) in todo.into_iter().zip(vals) {
             self.inv_psi[k].store(v.to_bits(), Ordering::Relaxed);
         }
+        self.psi_plain = (0..self.grid.len()).map(|k| self.inv_psi(k)).collect();
     }
 
     /// The cached `1/ψ` of slot `k` (NaN when not computed yet).
@@ -150,28 +197,18 @@ impl CoarseField {
 
     /// Evaluates φ and its outward direction at `y`.
     pub fn eval(&self, y: &Vec3) -> BandSample {
-        let a = self.a;
-        let r2 = self.cutoff * self.cutoff;
-        let (gx, gy, gz) = (
-            self.grid.sorted_x(),
-            self.grid.sorted_y(),
-            self.grid.sorted_z(),
-        );
-        let (mut f, mut sx, mut sy, mut sz) = (0.0f32, 0.0f32, 0.0f32, 0.0f32);
-        self.grid.ranges(y, self.cutoff, |s, e| {
-            for k in s..e {
-                let (dx, dy, dz) = (y.x - gx[k], y.y - gy[k], y.z - gz[k]);
-                let d2 = dx * dx + dy * dy + dz * dz;
-                if d2 < r2 {
-                    let w = exp_neg(-a * d2) * self.inverse_density(k);
-                    f += w;
-                    sx += dx * w;
-                    sy += dy * w;
-                    sz += dz * w;
-                }
-            }
-            false
-        });
+        let sums = if self.psi_plain.is_empty() {
+            None
+        } else {
+            Some(self.sums(y, true))
+        };
+        let sums = match sums {
+            Some(v) if !v[0].is_nan() => v,
+            // A particle within reach without a prepared density: the same sums with the
+            // densities computed (and cached) on demand.
+            _ => self.sums(y, false),
+        };
+        let [f, sx, sy, sz] = sums;
         let g = Vec3::new(sx, sy, sz);
         let gn = g.norm();
         let grad = if gn > 0.0 && gn.is_finite() {
@@ -179,6 +216,7 @@ impl CoarseField {
         } else {
             Vec3::zeros()
         };
+        let a = self.a;
         let phi = if f > 0.0 && f.is_finite() {
             let fc = f.min(1.0);
             ((-fc.ln() / a).max(0.0).sqrt() - self.inner) / (self.outer - self.inner)
@@ -186,6 +224,35 @@ impl CoarseField {
             f32::INFINITY
         };
         BandSample { phi, grad, f }
+    }
+
+    /// `[f, Σ dx w, Σ dy w, Σ dz w]` over the particles within the cutoff of `y`, the inverse
+    /// densities taken from the prepared copy (`prepared`, NaN sums when one is missing) or
+    /// computed on demand. Both give the same bits: the arithmetic is the same.
+    ///
+    /// On x86-64 CPUs with AVX2 the same code runs compiled for it (twice the vector width;
+    /// the same operations in the same order, so the same bits: Rust never fuses a multiply
+    /// and an add on its own).
+    fn sums(&self, y: &Vec3, prepared: bool) -> [f32; 4] {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2, checked just above.
+                return unsafe { self.sums_avx2(y, prepared) };
+            }
+        }
+        self.sums_portable(y, prepared)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn sums_avx2(&self, y: &Vec3, prepared: bool) -> [f32; 4] {
+        // Expanded here (not called) so that its closures are compiled for AVX2 too.
+        band_sums!(self, y, prepared)
+    }
+
+    fn sums_portable(&self, y: &Vec3, prepared: bool) -> [f32; 4] {
+        band_sums!(self, y, prepared)
     }
 
     /// Projects `y` into the band (eq 9) given its sample.
@@ -199,6 +266,50 @@ impl CoarseField {
         } else {
             *y
         }
+    }
+}
+
+/// Accumulator lanes of the band sums.
+const LANES: usize = 8;
+
+/// Adds one grid row's terms `w = exp(−a d²)/ψ` (d² < r2) to the lane accumulators
+/// `[f, Σ dx w, Σ dy w, Σ dz w]`: the slots are taken `LANES` at a time, slot `i` into lane
+/// `i mod LANES`, so the loop vectorizes (a sequential float sum cannot) and the result
+/// depends only on the positions.
+#[inline(always)]
+fn band_row(y: &Vec3, c: [&[f32]; 3], ps: &[f32], a: f32, r2: f32, acc: &mut [[f32; LANES]; 4]) {
+    let n = ps.len();
+    let lane = |x: &[f32; LANES],
+                yy: &[f32; LANES],
+                z: &[f32; LANES],
+                p: &[f32; LANES],
+                valid: usize,
+                acc: &mut [[f32; LANES]; 4]| {
+        for l in 0..LANES {
+            let (dx, dy, dz) = (y.x - x[l], y.y - yy[l], y.z - z[l]);
+            let d2 = dx * dx + dy * dy + dz * dz;
+            let v = exp_neg(-a * d2) * p[l];
+            let w = if d2 < r2 && l < valid { v } else { 0.0 };
+            acc[0][l] += w;
+            acc[1][l] += dx * w;
+            acc[2][l] += dy * w;
+            acc[3][l] += dz * w;
+        }
+    };
+    let full = n - n % LANES;
+    let mut i = 0;
+    while i < full {
+        let arr = |v: &[f32]| -> [f32; LANES] { v[i..i + LANES].try_into().unwrap() };
+        lane(&arr(c[0]), &arr(c[1]), &arr(c[2]), &arr(ps), LANES, acc);
+        i += LANES;
+    }
+    if full < n {
+        let pad = |v: &[f32]| {
+            let mut t = [0.0f32; LANES];
+            t[..n - full].copy_from_slice(&v[full..n]);
+            t
+        };
+        lane(&pad(c[0]), &pad(c[1]), &pad(c[2]), &pad(ps), n - full, acc);
     }
 }
 

@@ -138,6 +138,54 @@ pub struct Cloud {
     pub rho: Vec<f32>,
     /// The radius δ of the densities and of the queries.
     pub radius: f32,
+    /// Per surface point, the entries within `radius` of it (see [`Cloud::build_listed`]).
+    pub lists: Option<Lists>,
+}
+
+/// Neighbour lists in compressed rows: for each query point, the indices of the points of a
+/// grid within a radius, in the grid's (deterministic) query order.
+pub struct Lists {
+    start: Vec<u32>,
+    idx: Vec<u32>,
+}
+
+impl Lists {
+    /// The lists of every point of `queries` over `grid` at `radius`.
+    pub fn build(grid: &Grid, queries: &[Vec3], radius: f32) -> Lists {
+        // Blocks in parallel, concatenated in order: the same lists whatever the threads.
+        let blocks: Vec<(Vec<u32>, Vec<u32>)> = queries
+            .par_chunks(4096)
+            .map(|qs| {
+                let mut counts = Vec::with_capacity(qs.len());
+                let mut idx = Vec::new();
+                for q in qs {
+                    let before = idx.len();
+                    grid.for_each_within(q, radius, |j, _| idx.push(j));
+                    counts.push((idx.len() - before) as u32);
+                }
+                (counts, idx)
+            })
+            .collect();
+        let total: usize = blocks.iter().map(|b| b.1.len()).sum();
+        let mut start = Vec::with_capacity(queries.len() + 1);
+        let mut idx = Vec::with_capacity(total);
+        start.push(0u32);
+        for (counts, list) in blocks {
+            let mut s = *start.last().unwrap_or(&0);
+            for c in counts {
+                s += c;
+                start.push(s);
+            }
+            idx.extend_from_slice(&list);
+        }
+        Lists { start, idx }
+    }
+
+    /// The list of query point `i`.
+    #[inline]
+    pub fn of(&self, i: usize) -> &[u32] {
+        &self.idx[self.start[i] as usize..self.start[i + 1] as usize]
+    }
 }
 
 impl Cloud {
@@ -155,6 +203,40 @@ impl Cloud {
     /// A cloud of all points (with ghosts) for plain-kernel queries: no densities (all 1).
     pub fn grid_only(x: &[Vec3], n: &[Vec3], obstacles: &Obstacles, radius: f32) -> Cloud {
         Cloud::assemble(x, n, None, obstacles, radius, false)
+    }
+
+    /// [`Cloud::build`] plus the neighbour lists of every surface point `x[i]` over the cloud:
+    /// the passes that query the cloud at the points themselves (while `x` is unchanged) walk
+    /// a list instead of the grid, and the densities come from the same lists. Every result is
+    /// the same as through the grid, bit for bit.
+    pub fn build_listed(
+        x: &[Vec3],
+        n: &[Vec3],
+        subset: Option<&[u32]>,
+        obstacles: &Obstacles,
+        radius: f32,
+    ) -> Cloud {
+        let mut c = Cloud::assemble(x, n, subset, obstacles, radius, false);
+        let lists = Lists::build(&c.grid, x, radius);
+        // Entry e sits at x[src[e]] (real) or is a ghost (queried through the grid).
+        let (pos, grid, src) = (&c.pos, &c.grid, &c.src);
+        c.rho = (0..pos.len())
+            .into_par_iter()
+            .map(|e| {
+                let p = &pos[e];
+                let mut rho = 0.0f32;
+                if e < c.n_real {
+                    for &j in lists.of(src[e] as usize) {
+                        rho += tri(dist2(&pos[j as usize], p).sqrt(), radius);
+                    }
+                } else {
+                    grid.for_each_within(p, radius, |_, d2| rho += tri(d2.sqrt(), radius));
+                }
+                rho
+            })
+            .collect();
+        c.lists = Some(lists);
+        c
     }
 
     fn assemble(
@@ -197,6 +279,7 @@ impl Cloud {
             grid,
             rho,
             radius,
+            lists: None,
         }
     }
 
@@ -220,14 +303,50 @@ impl Cloud {
     /// (eq 3), keeping only those for which `keep(entry)` holds.
     #[inline]
     pub fn weights<F: Fn(u32) -> bool>(&self, p: &Vec3, ws: &mut WeightSet, keep: F) {
+        self.weights_at(None, p, ws, keep)
+    }
+
+    /// [`Cloud::weights`] at surface point `at` (its position `p`), through its list when the
+    /// cloud has lists.
+    #[inline]
+    pub fn weights_at<F: Fn(u32) -> bool>(
+        &self,
+        at: Option<usize>,
+        p: &Vec3,
+        ws: &mut WeightSet,
+        keep: F,
+    ) {
         ws.clear();
         let delta = self.radius;
-        self.grid.for_each_within(p, delta, |j, d2| {
+        self.near(at, p, |j, d2| {
             if keep(j) {
                 ws.push(j, tri(d2.sqrt(), delta), self.rho[j as usize]);
             }
         });
     }
+
+    /// Calls `f(entry, d²)` for the entries within the radius of `p`, in grid order: from the
+    /// list of surface point `at` (whose position must be `p`) when there are lists, else
+    /// through the grid.
+    #[inline]
+    pub fn near<F: FnMut(u32, f32)>(&self, at: Option<usize>, p: &Vec3, mut f: F) {
+        match (at, &self.lists) {
+            (Some(i), Some(l)) => {
+                for &j in l.of(i) {
+                    f(j, dist2(&self.pos[j as usize], p));
+                }
+            }
+            _ => self.grid.for_each_within(p, self.radius, f),
+        }
+    }
+}
+
+/// `|a − b|²` with the arithmetic of the grid queries (so listed and queried neighbours get
+/// the same bits).
+#[inline(always)]
+fn dist2(a: &Vec3, b: &Vec3) -> f32 {
+    let (dx, dy, dz) = (a.x - b.x, a.y - b.y, a.z - b.z);
+    dx * dx + dy * dy + dz * dz
 }
 
 /// Keeps the elements whose flag is true (order preserved).

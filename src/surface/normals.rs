@@ -13,11 +13,18 @@ use rayon::prelude::*;
 
 /// Plane-fit normal at `p` with initial normal `n0` over the cloud (whose normals are the
 /// initial normals of its entries).
-pub fn fit_plane_normal(cloud: &Cloud, p: &Vec3, n0: &Vec3, ws: &mut WeightSet) -> Vec3 {
+/// `at`: the index of the surface point at `p` when the cloud has lists.
+pub fn fit_plane_normal(
+    cloud: &Cloud,
+    at: Option<usize>,
+    p: &Vec3,
+    n0: &Vec3,
+    ws: &mut WeightSet,
+) -> Vec3 {
     if n0.norm_squared() < 0.5 {
         return *n0;
     }
-    cloud.weights(p, ws, |j| cloud.nrm[j as usize].dot(n0) > 0.0);
+    cloud.weights_at(at, p, ws, |j| cloud.nrm[j as usize].dot(n0) > 0.0);
     if ws.len() < 3 {
         return *n0;
     }
@@ -73,23 +80,25 @@ pub fn normals_and_cloud(
     obstacles: &Obstacles,
     radius: f32,
 ) -> (Vec<Vec3>, Cloud) {
-    let mut cloud = Cloud::build(x, g, subset, obstacles, radius);
+    let mut cloud = Cloud::build_listed(x, g, subset, obstacles, radius);
     let fitted: Vec<Vec3> = x
         .par_iter()
         .zip(g.par_iter())
-        .map_init(WeightSet::default, |ws, (p, n0)| {
-            fit_plane_normal(&cloud, p, n0, ws)
+        .enumerate()
+        .map_init(WeightSet::default, |ws, (i, (p, n0))| {
+            fit_plane_normal(&cloud, Some(i), p, n0, ws)
         })
         .collect();
     cloud.set_normals(&fitted, obstacles);
     let normals: Vec<Vec3> = x
         .par_iter()
         .zip(fitted.par_iter())
-        .map_init(WeightSet::default, |ws, (p, nf)| {
+        .enumerate()
+        .map_init(WeightSet::default, |ws, (i, (p, nf))| {
             if nf.norm_squared() < 0.5 {
                 return *nf;
             }
-            cloud.weights(p, ws, |j| cloud.nrm[j as usize].dot(nf) > 0.0);
+            cloud.weights_at(Some(i), p, ws, |j| cloud.nrm[j as usize].dot(nf) > 0.0);
             let mut acc = Vec3::zeros();
             for (j, w) in ws.normalized() {
                 acc += cloud.nrm[j as usize] * w;

@@ -31,7 +31,25 @@ pub fn tangential_unit(v: &Vec3, n: &Vec3) -> Vec3 {
 
 /// `Σ_j W_i(x_j) T_i(x_i − x_j)` over the tangent cloud (front-facing neighbours).
 pub fn tangent_push(cloud: &Cloud, p: &Vec3, n: &Vec3, ws: &mut WeightSet) -> Vec3 {
-    cloud.weights(p, ws, |j| cloud.nrm[j as usize].dot(n) > 0.0);
+    tangent_push_at(cloud, None, p, n, ws)
+}
+
+/// [`tangent_push`] at surface point `at` (through the cloud's lists when it has them).
+#[inline]
+pub fn tangent_push_at(
+    cloud: &Cloud,
+    at: Option<usize>,
+    p: &Vec3,
+    n: &Vec3,
+    ws: &mut WeightSet,
+) -> Vec3 {
+    cloud.weights_at(at, p, ws, |j| cloud.nrm[j as usize].dot(n) > 0.0);
+    tangent_sum(cloud, p, n, ws)
+}
+
+/// The sum of [`tangent_push`] over neighbours already weighed into `ws`.
+#[inline]
+pub fn tangent_sum(cloud: &Cloud, p: &Vec3, n: &Vec3, ws: &WeightSet) -> Vec3 {
     let mut acc = Vec3::zeros();
     for (j, w) in ws.normalized() {
         acc += tangential_unit(&(p - cloud.pos[j as usize]), n) * w;
@@ -41,11 +59,22 @@ pub fn tangent_push(cloud: &Cloud, p: &Vec3, n: &Vec3, ws: &mut WeightSet) -> Ve
 
 /// Normal-regularization offset of point `p` (normal `n`) over the λc cloud.
 pub fn normal_offset(cloud: &Cloud, p: &Vec3, n: &Vec3, ws: &mut WeightSet) -> Vec3 {
+    normal_offset_at(cloud, None, p, n, ws)
+}
+
+/// [`normal_offset`] at surface point `at` (through the cloud's lists when it has them).
+pub fn normal_offset_at(
+    cloud: &Cloud,
+    at: Option<usize>,
+    p: &Vec3,
+    n: &Vec3,
+    ws: &mut WeightSet,
+) -> Vec3 {
     ws.clear();
     let delta = cloud.radius;
     // Offsets are computed while gathering, kept in step with the weight entries.
     let mut offs: Vec<f32> = Vec::new();
-    cloud.grid.for_each_within(p, delta, |j, d2| {
+    cloud.near(at, p, |j, d2| {
         let xj = cloud.pos[j as usize];
         let nj = cloud.nrm[j as usize];
         let dir = xj - p;
@@ -96,12 +125,13 @@ pub fn regularize(
     let ts = p.tangent_strength * p.lambda_f;
     x.par_iter()
         .zip(n.par_iter())
-        .map_init(WeightSet::default, |ws, (xi, ni)| {
+        .enumerate()
+        .map_init(WeightSet::default, |ws, (i, (xi, ni))| {
             if ni.norm_squared() < 0.5 {
                 return *xi;
             }
-            let dn = normal_offset(normal_cloud, xi, ni, ws) * ns;
-            let dt = tangent_push(tangent_cloud, xi, ni, ws) * ts;
+            let dn = normal_offset_at(normal_cloud, Some(i), xi, ni, ws) * ns;
+            let dt = tangent_push_at(tangent_cloud, Some(i), xi, ni, ws) * ts;
             xi + dn + dt
         })
         .collect()

@@ -12,7 +12,7 @@
 //! 2λf — the reference implementation interpolates over λf, where by construction no old
 //! point exists, so its new points always start with zero wave state.
 
-use super::regularize::tangent_push;
+use super::regularize::tangent_sum;
 use super::{tangent_frame, Cloud, SurfacePoints};
 use crate::grid::Grid;
 use crate::kernel::{tri, WeightSet};
@@ -84,47 +84,72 @@ pub fn births(
     obstacles: &Obstacles,
 ) -> Vec<Birth> {
     let probe_r = insert_distance * (1.0 - 1e-3);
+    let (probe_r2, delta2) = (probe_r * probe_r, cloud.radius * cloud.radius);
+    // The neighbours within λf (the tangent push's query) block most probes; only a probe
+    // they leave free is checked against the whole cloud.
+    let reach = cloud.radius;
     let cands: Vec<Option<(Vec3, u32)>> = pts
         .x
         .par_iter()
         .zip(pts.n.par_iter())
         .enumerate()
-        .map_init(WeightSet::default, |ws, (i, (xi, ni))| {
-            if ni.norm_squared() < 0.5 {
-                return None;
-            }
-            let push = tangent_push(cloud, xi, ni, ws);
-            let len = push.norm();
-            // A full, balanced neighbourhood (six neighbours within λf, little net push) has
-            // no hole next to it: skip the probes.
-            if ws.len() >= 7 && len < 0.25 {
-                return None;
-            }
-            // The paper probes along the repulsion direction only; a point inside a regular
-            // chain has no net repulsion and never sees the hole beside it, so when that
-            // probe is blocked and the point has few neighbours (a full hexagonal
-            // neighbourhood has six), five more tangent directions 60° apart are tried.
-            let first = if len > 1e-4 {
-                push / len
-            } else {
-                tangent_frame(ni).0
-            };
-            let c = xi + first * insert_distance;
-            if !cloud.grid.any_within(&c, probe_r) && obstacles.min_distance(&c) > 0.0 {
-                return Some((c, i as u32));
-            }
-            if ws.len() > 4 {
-                return None;
-            }
-            let side = ni.cross(&first);
-            for (cos, sin) in SIXTHS {
-                let c = xi + (first * cos + side * sin) * insert_distance;
-                if !cloud.grid.any_within(&c, probe_r) && obstacles.min_distance(&c) > 0.0 {
+        .map_init(
+            || (WeightSet::default(), Vec::<u32>::new()),
+            |(ws, near), (i, (xi, ni))| {
+                if ni.norm_squared() < 0.5 {
+                    return None;
+                }
+                near.clear();
+                ws.clear();
+                // The same neighbours, order and weights as `tangent_push` over the cloud.
+                cloud.grid.for_each_within(xi, reach, |j, d2| {
+                    near.push(j);
+                    if d2 < delta2 && cloud.nrm[j as usize].dot(ni) > 0.0 {
+                        ws.push(j, tri(d2.sqrt(), cloud.radius), cloud.rho[j as usize]);
+                    }
+                });
+                let push = tangent_sum(cloud, xi, ni, ws);
+                let len = push.norm();
+                // A full, balanced neighbourhood (six neighbours within λf, little net push)
+                // has no hole next to it: skip the probes.
+                if ws.len() >= 7 && len < 0.25 {
+                    return None;
+                }
+                let free = |c: &Vec3| {
+                    !near.iter().any(|&j| {
+                        let q = cloud.pos[j as usize];
+                        let (dx, dy, dz) = (q.x - c.x, q.y - c.y, q.z - c.z);
+                        dx * dx + dy * dy + dz * dz < probe_r2
+                    }) && !cloud.grid.any_within(c, probe_r)
+                        && obstacles.min_distance(c) > 0.0
+                };
+                // The paper probes along the repulsion direction only; a point inside a
+                // regular chain has no net repulsion and never sees the hole beside it, so
+                // when that probe is blocked and the point has few neighbours (a full
+                // hexagonal neighbourhood has six), five more tangent directions 60° apart
+                // are tried.
+                let first = if len > 1e-4 {
+                    push / len
+                } else {
+                    tangent_frame(ni).0
+                };
+                let c = xi + first * insert_distance;
+                if free(&c) {
                     return Some((c, i as u32));
                 }
-            }
-            None
-        })
+                if ws.len() > 4 {
+                    return None;
+                }
+                let side = ni.cross(&first);
+                for (cos, sin) in SIXTHS {
+                    let c = xi + (first * cos + side * sin) * insert_distance;
+                    if free(&c) {
+                        return Some((c, i as u32));
+                    }
+                }
+                None
+            },
+        )
         .collect();
     // Sequential acceptance against the already accepted births.
     let inv = 1.0 / insert_distance;

@@ -25,10 +25,20 @@ enum Index {
     /// sentinel), and per row (y, z) the range of its cells; a row's cells are contiguous, and
     /// so are their slots.
     Sparse {
-        rows: FxHashMap<[i32; 2], (u32, u32)>,
+        rows: Rows,
         cell_x: Vec<i32>,
         cell_start: Vec<u32>,
     },
+}
+
+/// The cell ranges of the rows of a sparse index.
+#[derive(Clone, Debug)]
+enum Rows {
+    /// Every row (y, z) of the bounding box: its cells are `first[r]..first[r + 1]`. Surface
+    /// point sets (a sheet through a box of cells) have few rows but many empty cells.
+    Dense { first: Vec<u32> },
+    /// Occupied rows only (point sets spread over a huge box).
+    Hashed(FxHashMap<[i32; 2], (u32, u32)>),
 }
 
 /// A uniform grid over a point set. Queries may use any radius.
@@ -136,7 +146,16 @@ impl Grid {
                 .map(|(i, c)| ([c[2], c[1], c[0]], i as u32))
                 .collect();
             keyed.par_sort_unstable();
-            let mut rows: FxHashMap<[i32; 2], (u32, u32)> = FxHashMap::default();
+            let n_rows = dims[1].saturating_mul(dims[2]);
+            let dense_rows =
+                n_rows as u128 <= (DENSE_CELLS_PER_POINT * points.len() + DENSE_CELLS_MIN) as u128;
+            let mut hashed: FxHashMap<[i32; 2], (u32, u32)> = FxHashMap::default();
+            // Per dense row: the number of its cells, then (prefix sums) its first cell.
+            let mut first: Vec<u32> = if dense_rows {
+                vec![0; n_rows as usize + 1]
+            } else {
+                Vec::new()
+            };
             let mut cell_x = Vec::new();
             let mut cell_start = Vec::new();
             let mut s = 0usize;
@@ -149,12 +168,27 @@ impl Grid {
                 let c = cell_x.len() as u32;
                 cell_x.push(key[2]);
                 cell_start.push(s as u32);
-                rows.entry([key[1], key[0]])
-                    .and_modify(|r| r.1 = c + 1)
-                    .or_insert((c, c + 1));
+                if dense_rows {
+                    let r =
+                        (key[0] - lo[2]) as usize * dims[1] as usize + (key[1] - lo[1]) as usize;
+                    first[r + 1] += 1;
+                } else {
+                    hashed
+                        .entry([key[1], key[0]])
+                        .and_modify(|r| r.1 = c + 1)
+                        .or_insert((c, c + 1));
+                }
                 s = e;
             }
             cell_start.push(keyed.len() as u32);
+            let rows = if dense_rows {
+                for r in 0..n_rows as usize {
+                    first[r + 1] += first[r];
+                }
+                Rows::Dense { first }
+            } else {
+                Rows::Hashed(hashed)
+            };
             let order: Vec<u32> = keyed.iter().map(|k| k.1).collect();
             let index = Index::Sparse {
                 rows,
@@ -278,7 +312,15 @@ impl Grid {
                         cell_x,
                         cell_start,
                     } => {
-                        if let Some(&(cb, ce)) = rows.get(&[cy, cz]) {
+                        let span = match rows {
+                            Rows::Dense { first } => {
+                                let r = (cz - self.lo[2]) as usize * self.dims[1] as usize
+                                    + (cy - self.lo[1]) as usize;
+                                Some((first[r], first[r + 1]))
+                            }
+                            Rows::Hashed(h) => h.get(&[cy, cz]).copied(),
+                        };
+                        if let Some((cb, ce)) = span {
                             let cells = &cell_x[cb as usize..ce as usize];
                             let first = cells.partition_point(|&x| x < x0);
                             let last = cells.partition_point(|&x| x <= x1);
@@ -393,7 +435,13 @@ mod tests {
                 .map(|p| p + Vec3::new(1.0e4, -3.0e3, 7.0e3)),
         );
         let g = Grid::build(&pts, 0.1);
-        assert!(matches!(g.index, Index::Sparse { .. }));
+        assert!(matches!(
+            g.index,
+            Index::Sparse {
+                rows: Rows::Hashed(_),
+                ..
+            }
+        ));
         for q in pts.iter().step_by(29) {
             let mut got = g.within(q, 0.17);
             got.sort_unstable();
@@ -403,6 +451,36 @@ mod tests {
             assert_eq!(got, want);
         }
         assert!(g.any_within(&pts[3], 0.05) && !g.any_within(&Vec3::new(50.0, 50.0, 50.0), 1.0));
+    }
+
+    #[test]
+    fn sheet_uses_dense_rows_and_matches_brute_force() {
+        // A wavy sheet: too many empty cells for the dense table, few rows.
+        let mut pts = Vec::new();
+        for i in 0..300 {
+            for k in 0..300 {
+                let (x, z) = (i as f32 * 0.1, k as f32 * 0.1);
+                pts.push(Vec3::new(x, 2.0 * (x * 0.3).sin() * (z * 0.2).cos(), z));
+            }
+        }
+        let g = Grid::build(&pts, 0.1);
+        assert!(matches!(
+            g.index,
+            Index::Sparse {
+                rows: Rows::Dense { .. },
+                ..
+            }
+        ));
+        for q in pts.iter().step_by(997) {
+            for r in [0.1f32, 0.25] {
+                let mut got = g.within(q, r);
+                got.sort_unstable();
+                let want: Vec<u32> = (0..pts.len() as u32)
+                    .filter(|&j| (pts[j as usize] - q).norm_squared() < r * r)
+                    .collect();
+                assert_eq!(got, want);
+            }
+        }
     }
 
     #[test]

@@ -124,7 +124,7 @@ pub fn exp_neg(x: f32) -> f32 {
 }
 
 /// Metaball falloff between coarse particles, `D(z) = exp(−2 (z/λc)²)` (eq 6).
-#[inline]
+#[inline(always)]
 pub fn metaball_density_kernel(dist2: f32, lambda_c: f32) -> f32 {
     exp_neg(-2.0 * dist2 / (lambda_c * lambda_c))
 }

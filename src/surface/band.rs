@@ -44,10 +44,28 @@ macro_rules! band_sums {
             band_row(y, [xs, ys, zs], ps, this.a, r2, &mut acc);
             false
         });
-        acc.map(|l| {
-            // Pairwise, in a fixed order.
-            ((l[0] + l[4]) + (l[2] + l[6])) + ((l[1] + l[5]) + (l[3] + l[7]))
-        })
+        acc.map(|l| lane_total(&l))
+    }};
+}
+
+/// The body of `1/ψ` of one particle (eq 5), in lanes like the band sums.
+macro_rules! psi_body {
+    ($field:expr, $slot:expr) => {{
+        let (this, slot): (&CoarseField, usize) = ($field, $slot);
+        let lc = this.lambda_c;
+        let (gx, gy, gz) = (
+            this.grid.sorted_x(),
+            this.grid.sorted_y(),
+            this.grid.sorted_z(),
+        );
+        let p = Vec3::new(gx[slot], gy[slot], gz[slot]);
+        let r2 = 4.0 * lc * lc;
+        let mut acc = [0.0f32; LANES];
+        this.grid.ranges(&p, 2.0 * lc, |s, e| {
+            psi_row(&p, [&gx[s..e], &gy[s..e], &gz[s..e]], r2, lc, &mut acc);
+            false
+        });
+        1.0 / lane_total(&acc)
     }};
 }
 
@@ -126,26 +144,24 @@ impl CoarseField {
 
     /// `1/ψ` of the particle in grid slot `slot`.
     fn compute_psi(&self, slot: usize) -> f32 {
-        let lc = self.lambda_c;
-        let (gx, gy, gz) = (
-            self.grid.sorted_x(),
-            self.grid.sorted_y(),
-            self.grid.sorted_z(),
-        );
-        let p = Vec3::new(gx[slot], gy[slot], gz[slot]);
-        let r2 = 4.0 * lc * lc;
-        let mut psi = 0.0f32;
-        self.grid.ranges(&p, 2.0 * lc, |s, e| {
-            for k in s..e {
-                let (dx, dy, dz) = (gx[k] - p.x, gy[k] - p.y, gz[k] - p.z);
-                let d2 = dx * dx + dy * dy + dz * dz;
-                if d2 < r2 {
-                    psi += metaball_density_kernel(d2, lc);
-                }
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2, checked just above.
+                return unsafe { self.compute_psi_avx2(slot) };
             }
-            false
-        });
-        1.0 / psi
+        }
+        self.compute_psi_portable(slot)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn compute_psi_avx2(&self, slot: usize) -> f32 {
+        psi_body!(self, slot)
+    }
+
+    fn compute_psi_portable(&self, slot: usize) -> f32 {
+        psi_body!(self, slot)
     }
 
     /// Computes ψ in parallel for the particles near `points` (the others are computed on
@@ -310,6 +326,45 @@ fn band_row(y: &Vec3, c: [&[f32]; 3], ps: &[f32], a: f32, r2: f32, acc: &mut [[f
             t
         };
         lane(&pad(c[0]), &pad(c[1]), &pad(c[2]), &pad(ps), n - full, acc);
+    }
+}
+
+/// The lanes added pairwise, in a fixed order.
+#[inline(always)]
+fn lane_total(l: &[f32; LANES]) -> f32 {
+    ((l[0] + l[4]) + (l[2] + l[6])) + ((l[1] + l[5]) + (l[3] + l[7]))
+}
+
+/// Adds one grid row's metaball densities `D(|X_k − p|)` (d² < r2) to the lanes.
+#[inline(always)]
+fn psi_row(p: &Vec3, c: [&[f32]; 3], r2: f32, lc: f32, acc: &mut [f32; LANES]) {
+    let n = c[0].len();
+    let lane = |x: &[f32; LANES],
+                y: &[f32; LANES],
+                z: &[f32; LANES],
+                valid: usize,
+                acc: &mut [f32; LANES]| {
+        for l in 0..LANES {
+            let (dx, dy, dz) = (x[l] - p.x, y[l] - p.y, z[l] - p.z);
+            let d2 = dx * dx + dy * dy + dz * dz;
+            let v = metaball_density_kernel(d2, lc);
+            acc[l] += if d2 < r2 && l < valid { v } else { 0.0 };
+        }
+    };
+    let full = n - n % LANES;
+    let mut i = 0;
+    while i < full {
+        let arr = |v: &[f32]| -> [f32; LANES] { v[i..i + LANES].try_into().unwrap() };
+        lane(&arr(c[0]), &arr(c[1]), &arr(c[2]), LANES, acc);
+        i += LANES;
+    }
+    if full < n {
+        let pad = |v: &[f32]| {
+            let mut t = [0.0f32; LANES];
+            t[..n - full].copy_from_slice(&v[full..n]);
+            t
+        };
+        lane(&pad(c[0]), &pad(c[1]), &pad(c[2]), n - full, acc);
     }
 }
 

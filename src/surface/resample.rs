@@ -178,17 +178,19 @@ pub fn births(
     if chosen.is_empty() {
         return Vec::new();
     }
-    // Wave state by interpolation over the old points within `interp_radius`.
-    let grid = Grid::build(&pts.x, interp_radius);
+    // Wave state by interpolation over the old points within `interp_radius` (through the
+    // cloud's grid: its real entries are the points; ghosts are left out).
+    let real = cloud.n_real;
+    debug_assert_eq!(real, pts.len());
     chosen
         .par_iter()
         .map(|(c, parent)| {
             let mut sw = 0.0f32;
             let (mut d, mut v, mut a, mut m) = (0.0f32, 0.0f32, 0.0f32, 0.0f32);
             let np = pts.n[*parent as usize];
-            grid.for_each_within(c, interp_radius, |j, d2| {
+            cloud.grid.for_each_within(c, interp_radius, |j, d2| {
                 let j = j as usize;
-                if pts.n[j].dot(&np) <= 0.0 {
+                if j >= real || pts.n[j].dot(&np) <= 0.0 {
                     return;
                 }
                 let w = tri(d2.sqrt(), interp_radius);

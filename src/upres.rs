@@ -9,7 +9,7 @@ use crate::frame::{CoarseFrame, SurfaceFrame};
 use crate::params::{Params, Resolved};
 use crate::surface::advect::{self, Correspondence, PrevFrame};
 use crate::surface::band::{project_all, CoarseField};
-use crate::surface::normals::{compute_normals, normals_and_cloud};
+use crate::surface::normals::normals_and_cloud;
 use crate::surface::obstacles::{Obstacles, Sdf};
 use crate::surface::regularize::regularize;
 use crate::surface::resample::{births, thin};
@@ -256,7 +256,7 @@ impl Engine {
         pts.sort_spatially(p.lambda_c);
         field.prepare(&pts.x);
         let next_id = &mut self.state.next_id;
-        let reps = maintain(pts, &field, &obst, &p, iterations, next_id);
+        let (reps, normal_cloud) = maintain(pts, &field, &obst, &p, iterations, next_id);
         if let Err(e) = check_count(pts.len(), &p) {
             // Leave a consistent engine behind: the next frame starts a new surface.
             *pts = SurfacePoints::default();
@@ -266,7 +266,11 @@ impl Engine {
         stats.regularization = t1.elapsed().as_secs_f64();
 
         let t2 = Instant::now();
-        let curv_cloud = Cloud::build(&pts.x, &pts.n, reps.as_deref(), &obst, p.curvature_radius);
+        // The final normals' cloud is the curvature's when the radii agree (the default).
+        let curv_cloud = match normal_cloud {
+            Some(c) if p.curvature_radius == p.normal_radius => c,
+            _ => Cloud::build(&pts.x, &pts.n, reps.as_deref(), &obst, p.curvature_radius),
+        };
         pts.c = curvature(&pts.x, &pts.n, &curv_cloud);
         let seeding_curv = if p.curvature_smoothing {
             smooth_abs(&pts.x, &pts.n, &pts.c, &curv_cloud)
@@ -281,7 +285,7 @@ impl Engine {
         stats.curvature = t2.elapsed().as_secs_f64();
 
         let t3 = Instant::now();
-        let lap_cloud = Cloud::build(&pts.x, &pts.n, None, &obst, p.laplacian_radius);
+        let lap_cloud = Cloud::build_listed(&pts.x, &pts.n, None, &obst, p.laplacian_radius);
         let lap = Laplacian::build(&pts.x, &pts.n, &lap_cloud, p.laplacian_correction);
         drop(lap_cloud);
         stats.laplacian = t3.elapsed().as_secs_f64();
@@ -457,7 +461,8 @@ impl Aux {
     }
 }
 
-/// The maintenance loop (§3.3–3.4), `iterations` times. Returns the final representatives.
+/// The maintenance loop (§3.3–3.4), `iterations` times. Returns the final representatives and
+/// the λc cloud of the final normals (over them, with its neighbour lists).
 ///
 /// The representative subset for the λc neighbourhoods is chosen at the start of the frame
 /// and only chosen again when more than 2% of the points were born or deleted since: the
@@ -470,7 +475,7 @@ fn maintain(
     p: &Resolved,
     iterations: u32,
     next_id: &mut u64,
-) -> Option<Vec<u32>> {
+) -> (Option<Vec<u32>>, Option<Cloud>) {
     let (low, high) = (p.band_delete_low, p.band_delete_high);
     let mut tm = [0.0f64; 7];
     let mut lap = Instant::now();
@@ -556,8 +561,11 @@ fn maintain(
         choose_reps(pts, &mut aux);
     }
     let reps = aux.reps();
+    let mut cloud = None;
     if !pts.is_empty() {
-        pts.n = compute_normals(&pts.x, &aux.g, reps.as_deref(), obst, p.normal_radius);
+        let (n, c) = normals_and_cloud(&pts.x, &aux.g, reps.as_deref(), obst, p.normal_radius);
+        pts.n = n;
+        cloud = Some(c);
     }
     tick(1, &mut tm);
     log::debug!(
@@ -569,7 +577,7 @@ fn maintain(
         tm[5],
         tm[4]
     );
-    reps
+    (reps, cloud)
 }
 
 /// Whether the representative subset must be chosen again: never chosen (`usize::MAX`) or

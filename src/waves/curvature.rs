@@ -7,13 +7,15 @@ use crate::surface::Cloud;
 use crate::Vec3;
 use rayon::prelude::*;
 
-/// Eq 13 at every point over the λc cloud (whose normals must be the final normals).
+/// Eq 13 at every point `x[i]` over the λc cloud (whose normals must be the final normals; its
+/// lists, if any, those of `x`).
 pub fn curvature(x: &[Vec3], n: &[Vec3], cloud: &Cloud) -> Vec<f32> {
     let self_r2 = (cloud.radius * 0.01) * (cloud.radius * 0.01);
     x.par_iter()
         .zip(n.par_iter())
-        .map_init(WeightSet::default, |ws, (xi, ni)| {
-            cloud.weights(xi, ws, |j| {
+        .enumerate()
+        .map_init(WeightSet::default, |ws, (i, (xi, ni))| {
+            cloud.weights_at(Some(i), xi, ws, |j| {
                 let j = j as usize;
                 cloud.nrm[j].dot(ni) >= 0.0 && (cloud.pos[j] - xi).norm_squared() > self_r2
             });
@@ -32,7 +34,7 @@ pub fn smooth_abs(x: &[Vec3], n: &[Vec3], c: &[f32], cloud: &Cloud) -> Vec<f32> 
         .zip(n.par_iter())
         .enumerate()
         .map_init(WeightSet::default, |ws, (i, (xi, ni))| {
-            cloud.weights(xi, ws, |j| cloud.nrm[j as usize].dot(ni) >= 0.0);
+            cloud.weights_at(Some(i), xi, ws, |j| cloud.nrm[j as usize].dot(ni) >= 0.0);
             if ws.is_empty() {
                 return c[i].abs();
             }

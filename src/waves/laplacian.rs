@@ -55,7 +55,7 @@ fn row(
     let r = cloud.radius;
     let min2 = (1e-4 * r) * (1e-4 * r);
     let (t1, t2) = tangent_frame(ni);
-    cloud.weights(xi, ws, |j| {
+    cloud.weights_at(Some(i), xi, ws, |j| {
         let j = j as usize;
         cloud.nrm[j].dot(ni) > 0.0 && !(j < cloud.n_real && cloud.src[j] as usize == i) && {
             let d = cloud.pos[j] - xi;

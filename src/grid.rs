@@ -339,6 +339,48 @@ impl Grid {
         false
     }
 
+    /// `Σ kern(|p − x_j|²)` over the points within `radius` of `p`, summed in 8 lanes (slot
+    /// `i` of each row into lane `i mod 8`, lanes added in a fixed order): the loop vectorizes
+    /// where a sequential float sum cannot, and the result depends only on the positions.
+    /// `kern` is evaluated on every lane (also beyond the radius, where it is masked out), so
+    /// it must be cheap and finite there.
+    #[inline(always)]
+    pub fn lane_sum<K: Fn(f32) -> f32>(&self, p: &Vec3, radius: f32, kern: K) -> f32 {
+        const L: usize = 8;
+        let r2 = radius * radius;
+        let mut acc = [0.0f32; L];
+        let (sx, sy, sz) = (&self.sx, &self.sy, &self.sz);
+        let lane = |x: &[f32; L], y: &[f32; L], z: &[f32; L], valid: usize, acc: &mut [f32; L]| {
+            for l in 0..L {
+                let (dx, dy, dz) = (x[l] - p.x, y[l] - p.y, z[l] - p.z);
+                let d2 = dx * dx + dy * dy + dz * dz;
+                let v = kern(d2);
+                acc[l] += if d2 < r2 && l < valid { v } else { 0.0 };
+            }
+        };
+        self.ranges(p, radius, |s, e| {
+            let (xs, ys, zs) = (&sx[s..e], &sy[s..e], &sz[s..e]);
+            let n = e - s;
+            let full = n - n % L;
+            let mut i = 0;
+            while i < full {
+                let arr = |v: &[f32]| -> [f32; L] { v[i..i + L].try_into().unwrap() };
+                lane(&arr(xs), &arr(ys), &arr(zs), L, &mut acc);
+                i += L;
+            }
+            if full < n {
+                let pad = |v: &[f32]| {
+                    let mut t = [0.0f32; L];
+                    t[..n - full].copy_from_slice(&v[full..n]);
+                    t
+                };
+                lane(&pad(xs), &pad(ys), &pad(zs), n - full, &mut acc);
+            }
+            false
+        });
+        ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]))
+    }
+
     /// Sorted x coordinates (slot order).
     pub fn sorted_x(&self) -> &[f32] {
         &self.sx

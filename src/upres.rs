@@ -181,7 +181,9 @@ impl Engine {
             let prev = self.state.prev.as_ref().ok_or_else(|| {
                 UpresError::State("surface points without a previous coarse frame".into())
             })?;
+            let ta = Instant::now();
             let motion = advect::correspond(prev, frame, dt);
+            let t_match = ta.elapsed().as_secs_f64();
             if motion.method == Correspondence::None {
                 log::warn!(
                     "coarse particles cannot be matched to the previous frame (no ids, no velocities, {} vs {} particles): the surface follows the band constraint only",
@@ -190,8 +192,10 @@ impl Engine {
                 );
             }
             stats.correspondence = Some(motion.method);
+            let ta = Instant::now();
             let keep = advect::advect(&mut pts.x, &motion, p.advection_radius, p.advection_affine);
             pts.retain(&keep);
+            let t_advect = ta.elapsed().as_secs_f64();
             iterations = p.iterations;
             // The previous frame is not needed any more (and is replaced on success).
             self.state.prev = None;
@@ -233,6 +237,11 @@ impl Engine {
             }
             drop(near);
             field = CoarseField::new(&sub, &p);
+            log::debug!(
+                "advection seconds: matching {t_match:.3} advection {t_advect:.3} field of {} particles {:.3}",
+                sub.len(),
+                tc.elapsed().as_secs_f64()
+            );
             drop(sub);
             if !field_index.is_empty() {
                 let samples = init::sample_around(&field, &field_index, &p, &obst);
@@ -257,6 +266,8 @@ impl Engine {
         field.prepare(&pts.x);
         let next_id = &mut self.state.next_id;
         let (reps, normal_cloud) = maintain(pts, &field, &obst, &p, iterations, next_id);
+        // The band is not needed after maintenance (the wave passes' memory peak).
+        drop(field);
         if let Err(e) = check_count(pts.len(), &p) {
             // Leave a consistent engine behind: the next frame starts a new surface.
             *pts = SurfacePoints::default();

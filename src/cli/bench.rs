@@ -203,8 +203,24 @@ impl Row {
 
 const HEADER: &str = "frame         coarse   surface advection regularization curvature laplacian     waves     I/O    total  peak MB";
 
+/// Bytes per MB in the report.
+const MB: f64 = 1e6;
+
 fn peak_mb() -> f64 {
-    peak_memory_bytes().map_or(0.0, |b| b as f64 / 1e6)
+    peak_memory_bytes().map_or(0.0, |b| b as f64 / MB)
+}
+
+/// Current resident memory (VmRSS) in MB.
+fn rss_mb() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmRSS:"))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|v| v.parse::<f64>().ok())
+        })
+        .map_or(0.0, |kb| kb * 1024.0 / MB)
 }
 
 /// A temporary directory removed on drop (the bench's I/O timing writes there).
@@ -287,6 +303,9 @@ pub fn default_factor(size: Size) -> f32 {
 
 /// `upres bench`.
 pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
+    // Resident memory before any engine work: the executable and its shared libraries (in the
+    // `upres` binary mostly libopenvdb's symbol tables, read at load time: clean file pages).
+    let startup_mb = rss_mb();
     init_threads(a.threads)?;
     let factor = a.upres_factor.unwrap_or(default_factor(a.size));
     let scene = BenchScene::new(a.scene, a.size, a.frames as usize);
@@ -344,7 +363,19 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
         compare = compare_lambda(&params, &scene, factor, &tmp)?;
     }
     let peak = peak_mb();
-    println!("peak memory (VmHWM): {peak:.0} MB");
+    let engine_mb = peak - startup_mb;
+    // The issue's budget: 400 bytes per surface point plus 64 bytes per coarse particle.
+    let (pts, coarse) = rows
+        .iter()
+        .map(|r| (r.surface, r.coarse))
+        .max()
+        .unwrap_or((0, 0));
+    let budget_mb = (400.0 * pts as f64 + 64.0 * coarse as f64) / MB;
+    println!(
+        "peak memory (VmHWM): {peak:.0} MB; {startup_mb:.0} MB resident at startup (executable \
+         and shared libraries); {engine_mb:.0} MB above it (budget 400 B/point + 64 B/particle \
+         = {budget_mb:.0} MB)"
+    );
     if let Some(path) = &a.json {
         let doc = json!({
             "scene": scene.name,
@@ -357,6 +388,9 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
             "init": init.json(),
             "mean": mean.as_ref().map(Row::json),
             "peak_memory_mb": peak,
+            "startup_memory_mb": startup_mb,
+            "engine_memory_mb": engine_mb,
+            "memory_budget_mb": budget_mb,
             "compare_lambda": compare,
             "parameters": serde_json::to_value(&params).unwrap_or(Value::Null),
         });

@@ -266,11 +266,34 @@ fn coarse_densities(x: &[Vec3], grid: &Grid, from: &[Vec3], radius: f32) -> Vec<
             if !need[k].load(Ordering::Relaxed) {
                 return 0.0;
             }
-            let mut r = 0.0;
-            grid.for_each_within(&from[k], radius, |_, d2| r += tri(d2.sqrt(), radius));
-            r
+            coarse_density(grid, &from[k], radius)
         })
         .collect()
+}
+
+/// ρ of a coarse particle at `p` over `radius` (eq 2), summed in lanes (AVX2 when the CPU
+/// has it: the same operations, the same bits).
+fn coarse_density(grid: &Grid, p: &Vec3, radius: f32) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2, checked just above.
+            return unsafe { coarse_density_avx2(grid, p, radius) };
+        }
+    }
+    coarse_density_portable(grid, p, radius)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn coarse_density_avx2(grid: &Grid, p: &Vec3, radius: f32) -> f32 {
+    let inv = 1.0 / radius;
+    grid.lane_sum(p, radius, |d2| 1.0 - d2.sqrt() * inv)
+}
+
+fn coarse_density_portable(grid: &Grid, p: &Vec3, radius: f32) -> f32 {
+    let inv = 1.0 / radius;
+    grid.lane_sum(p, radius, |d2| 1.0 - d2.sqrt() * inv)
 }
 
 fn advect_one(
@@ -287,8 +310,9 @@ fn advect_one(
     let mut s0 = 0.0f64;
     let mut s1 = Vector3::<f64>::zeros();
     let mut d1 = Vector3::<f64>::zeros();
-    let mut s2 = Matrix3::<f64>::zeros();
-    let mut c2 = Matrix3::<f64>::zeros();
+    // Second moments as plain arrays: Σ w r rᵀ (upper triangle) and Σ w d rᵀ.
+    let mut s2 = [0.0f64; 6];
+    let mut c2 = [0.0f64; 9];
     let mut dlo = Vector3::repeat(f64::MAX);
     let mut dhi = Vector3::repeat(f64::MIN);
     let mut count = 0usize;
@@ -305,8 +329,18 @@ fn advect_one(
         s1 += r * w;
         d1 += d * w;
         if affine {
-            s2 += r * r.transpose() * w;
-            c2 += d * r.transpose() * w;
+            let wr = [r.x * w, r.y * w, r.z * w];
+            s2[0] += wr[0] * r.x;
+            s2[1] += wr[0] * r.y;
+            s2[2] += wr[0] * r.z;
+            s2[3] += wr[1] * r.y;
+            s2[4] += wr[1] * r.z;
+            s2[5] += wr[2] * r.z;
+            for (a, da) in [d.x, d.y, d.z].into_iter().enumerate() {
+                for b in 0..3 {
+                    c2[3 * a + b] += da * wr[b];
+                }
+            }
             dlo = dlo.inf(&d);
             dhi = dhi.sup(&d);
         }
@@ -319,6 +353,10 @@ fn advect_one(
     let dbar = d1 / s0;
     let mut disp = dbar;
     if affine && count >= 4 {
+        let s2 = Matrix3::new(
+            s2[0], s2[1], s2[2], s2[1], s2[3], s2[4], s2[2], s2[4], s2[5],
+        );
+        let c2 = Matrix3::from_row_slice(&c2);
         let cov = s2 / s0 - rbar * rbar.transpose();
         let cross = c2 / s0 - dbar * rbar.transpose();
         let spread = (dhi - dlo).norm();

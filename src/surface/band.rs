@@ -48,24 +48,14 @@ macro_rules! band_sums {
     }};
 }
 
-/// The body of `1/ψ` of one particle (eq 5), in lanes like the band sums.
+/// The body of `1/ψ` of one particle (eq 5), summed in lanes.
 macro_rules! psi_body {
     ($field:expr, $slot:expr) => {{
         let (this, slot): (&CoarseField, usize) = ($field, $slot);
         let lc = this.lambda_c;
-        let (gx, gy, gz) = (
-            this.grid.sorted_x(),
-            this.grid.sorted_y(),
-            this.grid.sorted_z(),
-        );
-        let p = Vec3::new(gx[slot], gy[slot], gz[slot]);
-        let r2 = 4.0 * lc * lc;
-        let mut acc = [0.0f32; LANES];
-        this.grid.ranges(&p, 2.0 * lc, |s, e| {
-            psi_row(&p, [&gx[s..e], &gy[s..e], &gz[s..e]], r2, lc, &mut acc);
-            false
-        });
-        1.0 / lane_total(&acc)
+        let g = &this.grid;
+        let p = Vec3::new(g.sorted_x()[slot], g.sorted_y()[slot], g.sorted_z()[slot]);
+        1.0 / g.lane_sum(&p, 2.0 * lc, |d2| metaball_density_kernel(d2, lc))
     }};
 }
 
@@ -333,39 +323,6 @@ fn band_row(y: &Vec3, c: [&[f32]; 3], ps: &[f32], a: f32, r2: f32, acc: &mut [[f
 #[inline(always)]
 fn lane_total(l: &[f32; LANES]) -> f32 {
     ((l[0] + l[4]) + (l[2] + l[6])) + ((l[1] + l[5]) + (l[3] + l[7]))
-}
-
-/// Adds one grid row's metaball densities `D(|X_k − p|)` (d² < r2) to the lanes.
-#[inline(always)]
-fn psi_row(p: &Vec3, c: [&[f32]; 3], r2: f32, lc: f32, acc: &mut [f32; LANES]) {
-    let n = c[0].len();
-    let lane = |x: &[f32; LANES],
-                y: &[f32; LANES],
-                z: &[f32; LANES],
-                valid: usize,
-                acc: &mut [f32; LANES]| {
-        for l in 0..LANES {
-            let (dx, dy, dz) = (x[l] - p.x, y[l] - p.y, z[l] - p.z);
-            let d2 = dx * dx + dy * dy + dz * dz;
-            let v = metaball_density_kernel(d2, lc);
-            acc[l] += if d2 < r2 && l < valid { v } else { 0.0 };
-        }
-    };
-    let full = n - n % LANES;
-    let mut i = 0;
-    while i < full {
-        let arr = |v: &[f32]| -> [f32; LANES] { v[i..i + LANES].try_into().unwrap() };
-        lane(&arr(c[0]), &arr(c[1]), &arr(c[2]), LANES, acc);
-        i += LANES;
-    }
-    if full < n {
-        let pad = |v: &[f32]| {
-            let mut t = [0.0f32; LANES];
-            t[..n - full].copy_from_slice(&v[full..n]);
-            t
-        };
-        lane(&pad(c[0]), &pad(c[1]), &pad(c[2]), n - full, acc);
-    }
 }
 
 /// Result of projecting all points once.

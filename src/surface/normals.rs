@@ -30,16 +30,27 @@ pub fn fit_plane_normal(
     }
     let (t1, t2) = tangent_frame(n0);
     let inv_r = 1.0 / cloud.radius;
-    let mut m = Matrix3::<f64>::zeros();
-    let mut b = Vector3::<f64>::zeros();
+    // Σ w q qᵀ (symmetric: six sums) and Σ w h q for q = (u, v, 1).
+    let (mut suu, mut suv, mut su, mut svv, mut sv, mut s1) = (0.0f64, 0.0, 0.0, 0.0, 0.0, 0.0);
+    let (mut bu, mut bv, mut b1) = (0.0f64, 0.0, 0.0);
     for (j, w) in ws.normalized() {
         let d = (cloud.pos[j as usize] - p) * inv_r;
         let (u, v, h) = (d.dot(&t1) as f64, d.dot(&t2) as f64, d.dot(n0) as f64);
         let w = w as f64;
-        let q = Vector3::new(u, v, 1.0);
-        m += q * q.transpose() * w;
-        b += q * (h * w);
+        let (wu, wv) = (w * u, w * v);
+        suu += wu * u;
+        suv += wu * v;
+        su += wu;
+        svv += wv * v;
+        sv += wv;
+        s1 += w;
+        let wh = w * h;
+        bu += wh * u;
+        bv += wh * v;
+        b1 += wh;
     }
+    let m = Matrix3::new(suu, suv, su, suv, svv, sv, su, sv, s1);
+    let b = Vector3::new(bu, bv, b1);
     // Ill-conditioned fits (collinear neighbours) keep the initial normal.
     if m.determinant().abs() < 1e-12 {
         return *n0;

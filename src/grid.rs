@@ -15,7 +15,7 @@ use rustc_hash::FxHashMap;
 /// Dense cell tables are used while they have at most this many cells per point (plus a
 /// constant), bounding their memory to a few bytes per point.
 const DENSE_CELLS_PER_POINT: usize = 4;
-const DENSE_CELLS_MIN: usize = 1 << 20;
+const DENSE_CELLS_MIN: usize = 1 << 16;
 
 #[derive(Clone, Debug)]
 enum Index {

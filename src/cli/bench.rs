@@ -358,10 +358,6 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
              surface PLY; the first frame initializes the surface and is not in the mean)"
         );
     }
-    let mut compare = Value::Null;
-    if a.compare_lambda {
-        compare = compare_lambda(&params, &scene, factor, &tmp)?;
-    }
     let peak = peak_mb();
     let engine_mb = peak - startup_mb;
     // The issue's budget: 400 bytes per surface point plus 64 bytes per coarse particle.
@@ -376,6 +372,11 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
          and shared libraries); {engine_mb:.0} MB above it (budget 400 B/point + 64 B/particle \
          = {budget_mb:.0} MB)"
     );
+    // After the memory report: the comparison runs have more points.
+    let mut compare = Value::Null;
+    if a.compare_lambda {
+        compare = compare_lambda(&params, &scene, factor, &tmp)?;
+    }
     if let Some(path) = &a.json {
         let doc = json!({
             "scene": scene.name,

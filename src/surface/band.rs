@@ -161,9 +161,9 @@ impl CoarseField {
             .map(|_| AtomicBool::new(false))
             .collect();
         // Flags are per grid slot (a superset: whole rows of cells). The points move during
-        // the frame (regularization, projection, births λf away): a margin of λc keeps their
-        // evaluations on the fast path.
-        let cutoff = self.cutoff + self.lambda_c;
+        // the frame (regularization, projection, births λf away): a margin keeps their
+        // evaluations on the fast path (most of them: the rest compute what they miss).
+        let cutoff = self.cutoff + PREPARE_MARGIN_LC * self.lambda_c;
         points.par_iter().for_each(|y| {
             self.grid.ranges(y, cutoff, |s, e| {
                 for f in &flags[s..e] {
@@ -274,6 +274,10 @@ impl CoarseField {
         }
     }
 }
+
+/// Densities are prepared for the particles within the cutoff plus this many λc of the points
+/// (evaluations farther out compute the missing ones on demand, with the same result).
+const PREPARE_MARGIN_LC: f32 = 0.25;
 
 /// Accumulator lanes of the band sums.
 const LANES: usize = 8;

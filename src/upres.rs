@@ -263,7 +263,12 @@ impl Engine {
         let t1 = Instant::now();
         // Neighbours in space become neighbours in memory (cache locality of every pass).
         pts.sort_spatially(p.lambda_c);
+        let tp = Instant::now();
         field.prepare(&pts.x);
+        log::debug!(
+            "band densities prepared ({:.3} s)",
+            tp.elapsed().as_secs_f64()
+        );
         let next_id = &mut self.state.next_id;
         let (reps, normal_cloud) = maintain(pts, &field, &obst, &p, iterations, next_id);
         // The band is not needed after maintenance (the wave passes' memory peak).

@@ -403,6 +403,47 @@ mod tests {
     }
 
     #[test]
+    fn fast_on_demand_and_portable_sums_agree_bit_for_bit() {
+        let p = res();
+        let mut pts = Vec::new();
+        for i in 0..10 {
+            for j in 0..6 {
+                for k in 0..10 {
+                    let jit = ((i * 7 + j * 13 + k * 29) % 10) as f32 * 0.03;
+                    pts.push(Vec3::new(i as f32, j as f32, k as f32) * 0.5 + Vec3::repeat(jit));
+                }
+            }
+        }
+        let ys: Vec<Vec3> = (0..300)
+            .map(|i| {
+                let t = i as f32 * 0.37;
+                Vec3::new(
+                    2.4 + 2.0 * t.sin(),
+                    2.9 + 0.4 * (t * 1.7).cos(),
+                    2.4 + 2.0 * t.cos(),
+                )
+            })
+            .collect();
+        let mut prepared = CoarseField::new(&pts, &p);
+        prepared.prepare(&ys);
+        let on_demand = CoarseField::new(&pts, &p);
+        let bits = |s: BandSample| [s.phi.to_bits(), s.f.to_bits(), s.grad.x.to_bits()];
+        let mut fast = 0;
+        for y in &ys {
+            let a = prepared.eval(y);
+            assert_eq!(bits(a), bits(on_demand.eval(y)), "at {y:?}");
+            assert!(a.f > 0.0);
+            fast += !prepared.sums(y, true)[0].is_nan() as usize;
+            // The instruction set chosen at run time gives what the portable code gives.
+            assert_eq!(
+                prepared.sums(y, true).map(f32::to_bits),
+                prepared.sums_portable(y, true).map(f32::to_bits)
+            );
+        }
+        assert_eq!(fast, ys.len(), "prepared points must take the fast path");
+    }
+
+    #[test]
     fn two_particles_mu_apart_merge_at_midpoint() {
         let p = res();
         let mu = 1.5 * p.outer;

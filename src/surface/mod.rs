@@ -388,3 +388,55 @@ pub fn representatives(x: &[Vec3], id: &[u64], spacing: f32, lambda_f: f32) -> O
     let keep = resample::thin(x, id, spacing);
     Some((0..x.len() as u32).filter(|&i| keep[i as usize]).collect())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::obstacles::ObstacleSpec;
+    use super::*;
+
+    /// A wavy sheet next to a wall (so some entries have ghosts), with jittered spacing.
+    fn sheet() -> (Vec<Vec3>, Vec<Vec3>) {
+        let mut x = Vec::new();
+        let mut n = Vec::new();
+        for i in 0..60 {
+            for k in 0..60 {
+                let j = ((i * 31 + k * 17) % 13) as f32 * 0.003;
+                let (px, pz) = (0.02 + i as f32 * 0.05 + j, k as f32 * 0.05 - j);
+                x.push(Vec3::new(
+                    px,
+                    0.3 + 0.1 * (px * 3.0).sin() * (pz * 2.0).cos(),
+                    pz,
+                ));
+                n.push(Vec3::new(-0.3 * (px * 3.0).cos(), 1.0, 0.1).normalize());
+            }
+        }
+        (x, n)
+    }
+
+    #[test]
+    fn listed_clouds_give_the_grid_results_bit_for_bit() {
+        let (x, n) = sheet();
+        let obst = Obstacles::from_specs(&[ObstacleSpec::Domain {
+            min: [0.0, 0.0, -1.0],
+            max: [10.0, 10.0, 10.0],
+        }]);
+        let subset: Vec<u32> = (0..x.len() as u32).filter(|i| i % 3 != 1).collect();
+        for (sub, radius) in [(None, 0.06f32), (Some(&subset[..]), 0.16)] {
+            let plain = Cloud::build(&x, &n, sub, &obst, radius);
+            let listed = Cloud::build_listed(&x, &n, sub, &obst, radius);
+            assert!(plain.pos.len() > plain.n_real, "the wall must make ghosts");
+            assert_eq!(plain.pos, listed.pos);
+            let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&plain.rho), bits(&listed.rho));
+            let (mut a, mut b) = (WeightSet::default(), WeightSet::default());
+            for (i, p) in x.iter().enumerate() {
+                let keep = |j: u32| plain.nrm[j as usize].dot(&n[i]) > 0.0;
+                plain.weights(p, &mut a, keep);
+                listed.weights_at(Some(i), p, &mut b, keep);
+                assert!(!a.is_empty() || sub.is_some());
+                assert_eq!(a.idx, b.idx, "point {i}");
+                assert_eq!(bits(&a.w), bits(&b.w), "point {i}");
+            }
+        }
+    }
+}

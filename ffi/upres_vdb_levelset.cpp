@@ -402,10 +402,22 @@ extern "C" UvStatus uv_levelset_render_box(const UvLevelSet* ls, uint32_t width,
         const Vec3d center = 0.5 * (lo + hi);
         const double radius = std::max(0.5 * (hi - lo).length(), 1e-12);
         const double focal = 50.0, aperture = 41.2136;  // 35 mm film back, 50 mm lens
-        const double hfov = 2.0 * std::atan(0.5 * aperture / focal);
-        const double vfov = 2.0 * std::atan(0.5 * aperture * double(height) / double(width) / focal);
-        const double dist = 1.05 * radius / std::sin(0.5 * std::min(hfov, vfov));
+        const double tan_h = 0.5 * aperture / focal;
+        const double tan_v = tan_h * double(height) / double(width);
         const Vec3d dir = Vec3d(0.9, 0.75, 1.3).unit();  // from the front right, above
+        // The nearest camera on that line that sees all eight corners of the box (with a 6%
+        // margin): a corner at c (relative to the centre) projects inside the frame when the
+        // distance is at least |c·right| / tan_h − c·forward, and likewise vertically.
+        const Vec3d fwd = -dir;
+        const Vec3d right = fwd.cross(Vec3d(0.0, 1.0, 0.0)).unit();
+        const Vec3d up = right.cross(fwd);
+        double dist = 1e-3 * radius;
+        for (int c = 0; c < 8; ++c) {
+            const Vec3d corner((c & 1) ? hi[0] : lo[0], (c & 2) ? hi[1] : lo[1], (c & 4) ? hi[2] : lo[2]);
+            const Vec3d rel = corner - center;
+            const double need = std::max(std::abs(rel.dot(right)) / tan_h, std::abs(rel.dot(up)) / tan_v);
+            dist = std::max(dist, 1.06 * need - rel.dot(fwd));
+        }
         const Vec3d eye = center + dist * dir;
         tools::Film film(width, height, tools::Film::RGBA(0.13f, 0.13f, 0.15f, 1.0f));
         tools::PerspectiveCamera cam(film, Vec3R(0.0), eye, focal, aperture,

@@ -153,7 +153,7 @@ typedef struct upres_params {
     float fps;
     /**
      * A frame whose surface would exceed this many points fails with
-     * `UPRES_INVALID_INPUT` instead of exhausting memory (about 250 bytes per point).
+     * `UPRES_INVALID_INPUT` instead of exhausting memory (about 300–400 bytes per point).
      * Default 50 000 000.
      */
     uint64_t max_surface_points;

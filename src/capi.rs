@@ -119,7 +119,7 @@ pub struct upres_params {
     /// 1/fps. Default 24.
     pub fps: f32,
     /// A frame whose surface would exceed this many points fails with
-    /// `UPRES_INVALID_INPUT` instead of exhausting memory (about 250 bytes per point).
+    /// `UPRES_INVALID_INPUT` instead of exhausting memory (about 300–400 bytes per point).
     /// Default 50 000 000.
     pub max_surface_points: u64,
 }

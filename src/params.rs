@@ -121,7 +121,8 @@ pub struct Params {
     pub fps: f32,
     /// Upper bound on the number of surface points: a frame that would exceed it (a λf far
     /// too small for the scene, a runaway insertion) stops with a clear error instead of
-    /// exhausting memory. About 250 bytes per point are needed.
+    /// exhausting memory. About 300–400 bytes per point are needed (measured on the
+    /// benchmark scenes), plus about 64 per coarse particle.
     pub max_surface_points: u64,
     /// Static obstacles (domain box, planes, spheres, boxes).
     pub obstacles: Vec<ObstacleSpec>,

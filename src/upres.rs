@@ -364,7 +364,7 @@ fn check_count(n: usize, p: &Resolved) -> Result<()> {
         return Err(UpresError::InvalidInput(format!(
             "the surface would have {n} points, more than max_surface_points = {} (λf = {} is \
              very small for this scene: raise lambda_f / lower upres_factor, or raise \
-             max_surface_points if the memory is there, about 250 bytes per point)",
+             max_surface_points if the memory is there, about 300–400 bytes per point)",
             p.max_surface_points, p.lambda_f
         )));
     }

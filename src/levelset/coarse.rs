@@ -4,7 +4,7 @@ use super::LevelSetSettings;
 use crate::frame::SurfaceFrame;
 use crate::grid::Grid;
 use crate::surface::band::CoarseField;
-use crate::surface::init::{fibonacci_sphere, samples_for};
+use crate::surface::init::{caps, covered, fibonacci_sphere, samples_for};
 use crate::surface::resample::thin;
 use crate::Vec3;
 use rayon::prelude::*;
@@ -148,33 +148,11 @@ fn sphere_union_samples<D: Fn(&Vec3) -> bool + Sync, F: Fn(&Vec3, f32) -> bool +
     let lattices: Vec<Vec<Vec3>> = (0..TWISTS)
         .map(|t| fibonacci_sphere(n, t as f32 / TWISTS as f32 * std::f32::consts::TAU))
         .collect();
-    // Sphere j contains the point c + radius·u (u a unit direction) iff
-    // |c + radius·u − X_j| < radius  ⇔  u·(X_j − c)/|X_j − c| > |X_j − c|/(2 radius).
-    let caps = |k: usize, search: f32| {
-        let c = field.position(k);
-        let mut v: Vec<(Vec3, f32)> = Vec::new();
-        field.grid.for_each_within(&c, search, |j, d2| {
-            if j as usize == k {
-                return;
-            }
-            let d = d2.sqrt();
-            if d <= 1e-7 * radius {
-                // Duplicates: the lower index keeps the samples.
-                if (j as usize) < k {
-                    v.push((Vec3::x(), -2.0));
-                }
-                return;
-            }
-            v.push(((field.position(j as usize) - c) / d, d / (2.0 * radius)));
-        });
-        v
-    };
-    let covered = |u: &Vec3, caps: &[(Vec3, f32)]| caps.iter().any(|(dir, cos)| u.dot(dir) > *cos);
     let per_particle: Vec<Vec<Vec3>> = (0..field.len())
         .into_par_iter()
         .map(|k| {
             let c = field.position(k);
-            let near = caps(k, radius);
+            let near = caps(field, k, radius, radius);
             // Far from every surface point, no sample of this sphere is dropped.
             let may_drop = droppable(&c, radius);
             let open = probe
@@ -183,9 +161,7 @@ fn sphere_union_samples<D: Fn(&Vec3) -> bool + Sync, F: Fn(&Vec3, f32) -> bool +
             if !open {
                 return Vec::new();
             }
-            let mut all = caps(k, 2.0 * radius);
-            // Largest caps first: most covered directions are rejected by the first few.
-            all.sort_unstable_by(|a, b| a.1.total_cmp(&b.1));
+            let all = caps(field, k, radius, 2.0 * radius);
             lattices[k % TWISTS]
                 .iter()
                 .filter(|u| !covered(u, &all))

@@ -34,12 +34,16 @@ pub fn samples_for(radius: f32, spacing: f32) -> usize {
     ((4.0 * std::f32::consts::PI * radius * radius / area_per_point).ceil() as usize).max(8)
 }
 
-struct Cap {
-    dir: Vec3,
-    cos: f32,
+/// The directions of a sphere that another sphere of the same radius contains: those within
+/// `acos(cos)` of `dir` (strictly).
+pub(crate) struct Cap {
+    pub dir: Vec3,
+    pub cos: f32,
 }
 
-fn caps(field: &CoarseField, k: usize, radius: f32, search: f32) -> Vec<Cap> {
+/// The caps the neighbours of particle `k` within `search` cut out of its sphere of `radius`,
+/// largest first; of duplicate positions the lower index keeps its samples.
+pub(crate) fn caps(field: &CoarseField, k: usize, radius: f32, search: f32) -> Vec<Cap> {
     let c = field.position(k);
     let mut v = Vec::new();
     field.grid.for_each_within(&c, search, |j, d2| {
@@ -67,8 +71,9 @@ fn caps(field: &CoarseField, k: usize, radius: f32, search: f32) -> Vec<Cap> {
     v
 }
 
+/// Whether direction `dir` of the sphere lies inside one of `caps`.
 #[inline]
-fn covered(dir: &Vec3, caps: &[Cap]) -> bool {
+pub(crate) fn covered(dir: &Vec3, caps: &[Cap]) -> bool {
     // Strictly inside another sphere: |y − X_j| < R  ⇔  dir·u_j > d/(2R).
     caps.iter().any(|c| dir.dot(&c.dir) > c.cos)
 }

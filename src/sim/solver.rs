@@ -392,8 +392,9 @@ impl Solver {
         2 * self.settings.cfl.ceil() as usize + 2
     }
 
-    /// Calls `f` for every in-domain cell of the 3×3×3 block around `c` except `c`.
-    fn for_neighbours(&self, c: usize, mut f: impl FnMut(usize)) {
+    /// Calls `f` for every in-domain cell of the 3×3×3 block around `c` (`c` included) until
+    /// it returns false; returns whether it never did.
+    fn block_all(&self, c: usize, mut f: impl FnMut(usize) -> bool) -> bool {
         let mac = &self.mac;
         let n = mac.n;
         let ijk = mac.cell_ijk(c);
@@ -401,32 +402,28 @@ impl Solver {
         for k in range(2) {
             for j in range(1) {
                 for i in range(0) {
-                    let o = mac.cell(i, j, k);
-                    if o != c {
-                        f(o);
-                    }
-                }
-            }
-        }
-    }
-
-    /// True when every in-domain cell of the 3×3×3 block around `c` is solid or `occupied`.
-    fn interior(&self, c: usize, occupied: impl Fn(usize) -> bool) -> bool {
-        let mac = &self.mac;
-        let n = mac.n;
-        let ijk = mac.cell_ijk(c);
-        let range = |a: usize| ijk[a].saturating_sub(1)..(ijk[a] + 2).min(n[a]);
-        for k in range(2) {
-            for j in range(1) {
-                for i in range(0) {
-                    let o = mac.cell(i, j, k);
-                    if !(self.solid_cell[o] || occupied(o)) {
+                    if !f(mac.cell(i, j, k)) {
                         return false;
                     }
                 }
             }
         }
         true
+    }
+
+    /// Calls `f` for every in-domain cell of the 3×3×3 block around `c` except `c`.
+    fn for_neighbours(&self, c: usize, mut f: impl FnMut(usize)) {
+        self.block_all(c, |o| {
+            if o != c {
+                f(o);
+            }
+            true
+        });
+    }
+
+    /// True when every in-domain cell of the 3×3×3 block around `c` is solid or `occupied`.
+    fn interior(&self, c: usize, occupied: impl Fn(usize) -> bool) -> bool {
+        self.block_all(c, |o| self.solid_cell[o] || occupied(o))
     }
 
     /// Keeps `p` inside the domain and outside the solids; removes the velocity component

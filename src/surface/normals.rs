@@ -71,19 +71,9 @@ pub fn fit_plane_normal(
 }
 
 /// Algorithm 1 for every point. `g` are the band directions; `subset` the representatives of
-/// the λc neighbourhoods (all points when `None`).
-pub fn compute_normals(
-    x: &[Vec3],
-    g: &[Vec3],
-    subset: Option<&[u32]>,
-    obstacles: &Obstacles,
-    radius: f32,
-) -> Vec<Vec3> {
-    normals_and_cloud(x, g, subset, obstacles, radius).0
-}
-
-/// [`compute_normals`], also returning the λc cloud with the final normals set (so the
-/// normal regularization can reuse its grid and densities).
+/// the λc neighbourhoods (all points when `None`). Returns the normals and the λc cloud with
+/// them set, and with its neighbour lists (the normal regularization and the curvature reuse
+/// its grid, densities and lists).
 pub fn normals_and_cloud(
     x: &[Vec3],
     g: &[Vec3],
@@ -141,7 +131,7 @@ mod tests {
             }
         }
         let guess = vec![Vec3::y(); x.len()];
-        let n = compute_normals(&x, &guess, None, &Obstacles::default(), 0.5);
+        let n = normals_and_cloud(&x, &guess, None, &Obstacles::default(), 0.5).0;
         let centre = x.len() / 2;
         assert!((n[centre] - n_true).norm() < 1e-4, "{:?}", n[centre]);
     }

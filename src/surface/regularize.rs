@@ -30,13 +30,10 @@ pub fn tangential_unit(v: &Vec3, n: &Vec3) -> Vec3 {
 }
 
 /// `Σ_j W_i(x_j) T_i(x_i − x_j)` over the tangent cloud (front-facing neighbours).
-pub fn tangent_push(cloud: &Cloud, p: &Vec3, n: &Vec3, ws: &mut WeightSet) -> Vec3 {
-    tangent_push_at(cloud, None, p, n, ws)
-}
-
-/// [`tangent_push`] at surface point `at` (through the cloud's lists when it has them).
+///
+/// `at`: the index of the surface point at `p`, whose list is walked when the cloud has lists.
 #[inline]
-pub fn tangent_push_at(
+pub fn tangent_push(
     cloud: &Cloud,
     at: Option<usize>,
     p: &Vec3,
@@ -58,12 +55,9 @@ pub fn tangent_sum(cloud: &Cloud, p: &Vec3, n: &Vec3, ws: &WeightSet) -> Vec3 {
 }
 
 /// Normal-regularization offset of point `p` (normal `n`) over the λc cloud.
-pub fn normal_offset(cloud: &Cloud, p: &Vec3, n: &Vec3, ws: &mut WeightSet) -> Vec3 {
-    normal_offset_at(cloud, None, p, n, ws)
-}
-
-/// [`normal_offset`] at surface point `at` (through the cloud's lists when it has them).
-pub fn normal_offset_at(
+///
+/// `at`: the index of the surface point at `p`, whose list is walked when the cloud has lists.
+pub fn normal_offset(
     cloud: &Cloud,
     at: Option<usize>,
     p: &Vec3,
@@ -130,8 +124,8 @@ pub fn regularize(
             if ni.norm_squared() < 0.5 {
                 return *xi;
             }
-            let dn = normal_offset_at(normal_cloud, Some(i), xi, ni, ws) * ns;
-            let dt = tangent_push_at(tangent_cloud, Some(i), xi, ni, ws) * ts;
+            let dn = normal_offset(normal_cloud, Some(i), xi, ni, ws) * ns;
+            let dt = tangent_push(tangent_cloud, Some(i), xi, ni, ws) * ts;
             xi + dn + dt
         })
         .collect()
@@ -150,7 +144,7 @@ mod tests {
         let cloud = Cloud::build(&pts, &nrm, None, &Obstacles::default(), 0.3);
         let mut ws = WeightSet::default();
         for i in (0..pts.len()).step_by(97) {
-            let o = normal_offset(&cloud, &pts[i], &nrm[i], &mut ws);
+            let o = normal_offset(&cloud, None, &pts[i], &nrm[i], &mut ws);
             assert!(o.norm() < 1e-4, "offset {o:?}");
         }
     }
@@ -168,7 +162,7 @@ mod tests {
         let n = vec![Vec3::y(); x.len()];
         let cloud = Cloud::build(&x, &n, None, &Obstacles::default(), 0.35);
         let mut ws = WeightSet::default();
-        let o = normal_offset(&cloud, &x[c], &n[c], &mut ws);
+        let o = normal_offset(&cloud, None, &x[c], &n[c], &mut ws);
         assert!(o.y < 0.0 && o.y > -0.05, "{o:?}");
         let (t1, _) = tangent_frame(&Vec3::y());
         assert!(t1.dot(&Vec3::y()).abs() < 1e-6);
@@ -180,7 +174,7 @@ mod tests {
         let n = vec![Vec3::y(); 2];
         let cloud = Cloud::build(&x, &n, None, &Obstacles::default(), 0.1);
         let mut ws = WeightSet::default();
-        let t = tangent_push(&cloud, &x[0], &n[0], &mut ws);
+        let t = tangent_push(&cloud, None, &x[0], &n[0], &mut ws);
         assert!(t.x < 0.0 && t.y.abs() < 1e-7);
     }
 }

@@ -12,7 +12,8 @@ use crate::surface::band::{project_all, CoarseField};
 use crate::surface::normals::normals_and_cloud;
 use crate::surface::obstacles::{Obstacles, Sdf};
 use crate::surface::regularize::regularize;
-use crate::surface::resample::{births, thin};
+use crate::surface::resample::{births, thin_listed};
+use crate::surface::verlet::Verlet;
 use crate::surface::{coverage, init, representatives, retain_flagged, Cloud, SurfacePoints};
 use crate::waves::curvature::{curvature, smooth_abs};
 use crate::waves::evolve;
@@ -75,6 +76,10 @@ const FIELD_MARGIN_LC: f32 = 2.0;
 
 /// Largest coordinate magnitude accepted, in units of λf (keeps grid cell indices in range).
 const MAX_EXTENT_IN_LAMBDA_F: f32 = 1.0e8;
+
+/// Skin of the maintenance loop's candidate lists, in λf: they stay exact while no point moved
+/// more than half of it from where they were built.
+const VERLET_SKIN: f32 = 0.5;
 
 impl Engine {
     /// A fresh engine (validates the parameters).
@@ -503,7 +508,8 @@ fn maintain(
         g: Vec::new(),
         rep: vec![true; pts.len()],
     };
-    constrain(pts, &mut aux, field, obst, p);
+    let alive = constrain(pts, &mut aux, field, obst, p);
+    aux.retain(pts, &alive);
     let mut churn = usize::MAX;
     let choose_reps = |pts: &SurfacePoints, aux: &mut Aux| {
         aux.rep = match representatives(&pts.x, &pts.id, p.representative_spacing, p.lambda_f) {
@@ -517,6 +523,17 @@ fn maintain(
             }
         };
     };
+    // The frame's candidate lists: over every point at the λf radii, over the
+    // representatives at λc (built again when the representatives are chosen again, or when
+    // some point moved more than half the skin).
+    let skin = VERLET_SKIN * p.lambda_f;
+    let reach_f = p
+        .tangent_radius
+        .max(p.insert_distance)
+        .max(p.delete_distance);
+    let mut vf = Verlet::new(&pts.x, None, reach_f, skin);
+    let mut vc: Option<Verlet> = None;
+    let mut vc_builds = 0;
     tick(0, &mut tm);
     for _ in 0..iterations {
         if pts.is_empty() {
@@ -525,27 +542,65 @@ fn maintain(
         if reps_stale(churn, pts.len()) {
             choose_reps(pts, &mut aux);
             churn = 0;
+            vc_builds += vc.take().map_or(0, |v| v.builds);
         }
         let reps = aux.reps();
-        let (n, normal_cloud) =
-            normals_and_cloud(&pts.x, &aux.g, reps.as_deref(), obst, p.normal_radius);
+        vf.refresh(&pts.x, None);
+        let vcr =
+            vc.get_or_insert_with(|| Verlet::new(&pts.x, reps.as_deref(), p.normal_radius, skin));
+        vcr.refresh(&pts.x, Some(&vf));
+        let (n, normal_cloud) = normals_and_cloud(
+            &pts.x,
+            &aux.g,
+            reps.as_deref(),
+            obst,
+            p.normal_radius,
+            Some((vcr, &vf)),
+        );
         pts.n = n;
         tick(1, &mut tm);
-        let tangent_cloud = Cloud::build_listed(&pts.x, &pts.n, None, obst, p.tangent_radius);
+        let tangent_cloud =
+            Cloud::build_verlet(&pts.x, &pts.n, None, obst, p.tangent_radius, &vf, &vf, true);
         tick(2, &mut tm);
         pts.x = regularize(&pts.x, &pts.n, &normal_cloud, &tangent_cloud, p);
         drop((normal_cloud, tangent_cloud));
         tick(3, &mut tm);
-        churn = churn.saturating_add(constrain(pts, &mut aux, field, obst, p));
+        let alive = constrain(pts, &mut aux, field, obst, p);
         tick(0, &mut tm);
 
-        // Deletion where too dense, insertion where too sparse.
-        let keep = thin(&pts.x, &pts.id, p.delete_distance);
-        churn = churn.saturating_add(aux.retain(pts, &keep));
+        // Deletion where too dense (among the points the band kept), insertion where too
+        // sparse.
+        vf.refresh(&pts.x, None);
+        let keep = thin_listed(&pts.x, &pts.id, p.delete_distance, &alive, &vf);
+        let gone = aux.retain(pts, &keep);
+        if gone > 0 {
+            vf.retain(&keep);
+            if let Some(v) = &mut vc {
+                v.retain(&keep);
+            }
+        }
+        churn = churn.saturating_add(gone);
         tick(5, &mut tm);
-        let cloud = Cloud::grid_only(&pts.x, &pts.n, obst, p.insert_distance);
-        let born = births(pts, &cloud, p.insert_distance, p.laplacian_radius, obst);
+        let cloud = Cloud::build_verlet(
+            &pts.x,
+            &pts.n,
+            None,
+            obst,
+            p.insert_distance,
+            &vf,
+            &vf,
+            false,
+        );
+        let born = births(
+            pts,
+            &cloud,
+            p.insert_distance,
+            p.laplacian_radius,
+            obst,
+            Some(&vf),
+        );
         drop(cloud);
+        let before = pts.len();
         for b in born {
             if pts.len() > p.max_surface_points {
                 break;
@@ -570,28 +625,46 @@ fn maintain(
             aux.rep.push(false);
             churn = churn.saturating_add(1);
         }
+        vf.add(&pts.x, before);
+        if let Some(v) = &mut vc {
+            v.add(&pts.x, before);
+        }
         tick(4, &mut tm);
     }
     // Final normals for the output and the wave passes.
     if reps_stale(churn, pts.len()) {
         choose_reps(pts, &mut aux);
+        vc_builds += vc.take().map_or(0, |v| v.builds);
     }
     let reps = aux.reps();
     let mut cloud = None;
     if !pts.is_empty() {
-        let (n, c) = normals_and_cloud(&pts.x, &aux.g, reps.as_deref(), obst, p.normal_radius);
+        vf.refresh(&pts.x, None);
+        let vcr =
+            vc.get_or_insert_with(|| Verlet::new(&pts.x, reps.as_deref(), p.normal_radius, skin));
+        vcr.refresh(&pts.x, Some(&vf));
+        let (n, c) = normals_and_cloud(
+            &pts.x,
+            &aux.g,
+            reps.as_deref(),
+            obst,
+            p.normal_radius,
+            Some((vcr, &vf)),
+        );
         pts.n = n;
         cloud = Some(c);
     }
     tick(1, &mut tm);
     log::debug!(
-        "maintenance seconds: band {:.3} normals {:.3} clouds {:.3} regularize {:.3} thin {:.3} births {:.3}",
+        "maintenance seconds: band {:.3} normals {:.3} clouds {:.3} regularize {:.3} thin {:.3} births {:.3}; candidate lists built {} (λf) and {} (λc) times",
         tm[0],
         tm[1],
         tm[2],
         tm[3],
         tm[5],
-        tm[4]
+        tm[4],
+        vf.builds,
+        vc_builds + vc.as_ref().map_or(0, |v| v.builds),
     );
     (reps, cloud)
 }
@@ -602,15 +675,15 @@ fn reps_stale(churn: usize, points: usize) -> bool {
     churn == usize::MAX || churn.saturating_mul(50) > points
 }
 
-/// Band projection of all points, deleting those that stay outside the band or sit inside an
-/// obstacle; refreshes the band directions. Returns the number of deleted points.
+/// Band projection of all points (in place), refreshing the band directions; returns the
+/// flags of the points that stay (those left outside the band or inside an obstacle go).
 fn constrain(
     pts: &mut SurfacePoints,
     aux: &mut Aux,
     field: &CoarseField,
     obst: &Obstacles,
     p: &Resolved,
-) -> usize {
+) -> Vec<bool> {
     let mut pr = project_all(&mut pts.x, field, p.band_delete_low, p.band_delete_high);
     if !obst.is_empty() {
         for (k, x) in pr.keep.iter_mut().zip(&pts.x) {
@@ -620,5 +693,5 @@ fn constrain(
         }
     }
     aux.g = pr.grad;
-    aux.retain(pts, &pr.keep)
+    pr.keep
 }

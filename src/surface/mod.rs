@@ -8,6 +8,7 @@ pub mod normals;
 pub mod obstacles;
 pub mod regularize;
 pub mod resample;
+pub mod verlet;
 
 use crate::grid::Grid;
 use crate::kernel::{densities, tri, WeightSet};
@@ -132,8 +133,11 @@ pub struct Cloud {
     pub src: Vec<u32>,
     /// Number of real (non-ghost) entries.
     pub n_real: usize,
-    /// Grid over `pos`.
+    /// Grid over `pos` (over the ghosts only, entry `n_real + k` at slot index `k`, when
+    /// `ghost_grid` is set: the real entries are then found through the frame's candidates).
     pub grid: Grid,
+    /// Whether `grid` holds the ghosts only (see [`Cloud::build_verlet`]).
+    pub ghost_grid: bool,
     /// ρ^δ of every entry over the cloud.
     pub rho: Vec<f32>,
     /// The radius δ of the densities and of the queries.
@@ -166,8 +170,14 @@ impl Lists {
                 (counts, idx)
             })
             .collect();
+        Lists::concat(blocks)
+    }
+
+    /// Compressed rows from per-block (row lengths, entries), blocks in row order.
+    fn concat(blocks: Vec<(Vec<u32>, Vec<u32>)>) -> Lists {
         let total: usize = blocks.iter().map(|b| b.1.len()).sum();
-        let mut start = Vec::with_capacity(queries.len() + 1);
+        let rows: usize = blocks.iter().map(|b| b.0.len()).sum();
+        let mut start = Vec::with_capacity(rows + 1);
         let mut idx = Vec::with_capacity(total);
         start.push(0u32);
         for (counts, list) in blocks {
@@ -219,24 +229,134 @@ impl Cloud {
         let mut c = Cloud::assemble(x, n, subset, obstacles, radius, false);
         let lists = Lists::build(&c.grid, x, radius);
         // Entry e sits at x[src[e]] (real) or is a ghost (queried through the grid).
-        let (pos, grid, src) = (&c.pos, &c.grid, &c.src);
-        c.rho = (0..pos.len())
+        c.rho = c.densities_from(&lists, None);
+        c.lists = Some(lists);
+        c
+    }
+
+    /// [`Cloud::build_listed`] with the lists of the real entries filtered from the frame's
+    /// candidates `v` (whose members must be `subset`, or every point when `None`) instead of
+    /// queried from the grid; `all` (every point a member) finds the points next to each
+    /// ghost. Both must fit `x`. The neighbour sets are the grid's; their order is the
+    /// candidates' (real entries first, then ghosts). Densities are all 1 unless `densities`.
+    /// A cloud of every point (`subset` `None`) gets a grid over its ghosts only; queries away
+    /// from the points then go through [`Cloud::for_each_within`] with `all`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn build_verlet(
+        x: &[Vec3],
+        n: &[Vec3],
+        subset: Option<&[u32]>,
+        obstacles: &Obstacles,
+        radius: f32,
+        v: &verlet::Verlet,
+        all: &verlet::Verlet,
+        densities: bool,
+    ) -> Cloud {
+        let mut c = Cloud::assemble_with(x, n, subset, obstacles, radius, false, subset.is_none());
+        let entry_of: Option<Vec<u32>> = subset.map(|s| {
+            let mut m = vec![u32::MAX; x.len()];
+            for (e, &i) in s.iter().enumerate() {
+                m[i as usize] = e as u32;
+            }
+            m
+        });
+        // The ghosts next to each point: (point, ghost entry), by point then entry.
+        let n_real = c.n_real;
+        let pos = &c.pos;
+        let mut near_ghost: Vec<(u32, u32)> = (n_real..pos.len())
+            .into_par_iter()
+            .flat_map_iter(|g| {
+                let mut out = Vec::new();
+                all.for_each_within(x, &pos[g], radius, |i, _| out.push((i, g as u32)));
+                out
+            })
+            .collect();
+        near_ghost.par_sort_unstable();
+        let mut gstart = vec![
+            0u32;
+            if near_ghost.is_empty() {
+                0
+            } else {
+                x.len() + 1
+            }
+        ];
+        if !gstart.is_empty() {
+            for &(i, _) in &near_ghost {
+                gstart[i as usize + 1] += 1;
+            }
+            for i in 0..x.len() {
+                gstart[i + 1] += gstart[i];
+            }
+        }
+        let r2 = radius * radius;
+        let last = (pos.len().max(1) - 1) as u32;
+        let blocks: Vec<(Vec<u32>, Vec<u32>)> = (0..x.len())
+            .collect::<Vec<usize>>()
+            .par_chunks(2048)
+            .map(|rows| {
+                let mut counts = Vec::with_capacity(rows.len());
+                let mut idx = Vec::new();
+                for &i in rows {
+                    let before = idx.len();
+                    let p = &x[i];
+                    let cands = v.candidates(i);
+                    // Branch-free filtering: every candidate is written, the kept ones advance.
+                    idx.resize(before + cands.len(), 0);
+                    let out = &mut idx[before..];
+                    let mut k = 0;
+                    match &entry_of {
+                        Some(m) => {
+                            for &j in cands {
+                                let e = m[j as usize];
+                                let q = pos[e.min(last) as usize];
+                                out[k] = e;
+                                k += (e != u32::MAX && dist2(&q, p) < r2) as usize;
+                            }
+                        }
+                        None => {
+                            for &j in cands {
+                                out[k] = j;
+                                k += (dist2(&pos[j as usize], p) < r2) as usize;
+                            }
+                        }
+                    }
+                    idx.truncate(before + k);
+                    if !gstart.is_empty() {
+                        let gs = &near_ghost[gstart[i] as usize..gstart[i + 1] as usize];
+                        idx.extend(gs.iter().map(|&(_, g)| g));
+                    }
+                    counts.push((idx.len() - before) as u32);
+                }
+                (counts, idx)
+            })
+            .collect();
+        let lists = Lists::concat(blocks);
+        if densities {
+            c.rho = c.densities_from(&lists, Some(all));
+        }
+        c.lists = Some(lists);
+        c
+    }
+
+    /// ρ of every entry: real entries from the lists of their points, ghosts through
+    /// [`Cloud::for_each_within`].
+    fn densities_from(&self, lists: &Lists, all: Option<&verlet::Verlet>) -> Vec<f32> {
+        let (pos, src, radius) = (&self.pos, &self.src, self.radius);
+        (0..pos.len())
             .into_par_iter()
             .map(|e| {
                 let p = &pos[e];
                 let mut rho = 0.0f32;
-                if e < c.n_real {
+                if e < self.n_real {
                     for &j in lists.of(src[e] as usize) {
                         rho += tri(dist2(&pos[j as usize], p).sqrt(), radius);
                     }
                 } else {
-                    grid.for_each_within(p, radius, |_, d2| rho += tri(d2.sqrt(), radius));
+                    self.for_each_within(all, p, radius, |_, d2| rho += tri(d2.sqrt(), radius));
                 }
                 rho
             })
-            .collect();
-        c.lists = Some(lists);
-        c
+            .collect()
     }
 
     fn assemble(
@@ -246,6 +366,18 @@ impl Cloud {
         obstacles: &Obstacles,
         radius: f32,
         with_densities: bool,
+    ) -> Cloud {
+        Cloud::assemble_with(x, n, subset, obstacles, radius, with_densities, false)
+    }
+
+    fn assemble_with(
+        x: &[Vec3],
+        n: &[Vec3],
+        subset: Option<&[u32]>,
+        obstacles: &Obstacles,
+        radius: f32,
+        with_densities: bool,
+        ghost_grid: bool,
     ) -> Cloud {
         let (mut pos, mut nrm, mut src): (Vec<Vec3>, Vec<Vec3>, Vec<u32>) = match subset {
             Some(s) => (
@@ -265,7 +397,12 @@ impl Cloud {
                 src.push(s);
             }
         }
-        let grid = Grid::build(&pos, radius.max(1e-12));
+        let grid = if ghost_grid {
+            Grid::build(&pos[n_real..], radius.max(1e-12))
+        } else {
+            Grid::build(&pos, radius.max(1e-12))
+        };
+        debug_assert!(!(ghost_grid && with_densities));
         let rho = if with_densities {
             densities(&pos, &grid, radius)
         } else {
@@ -280,6 +417,7 @@ impl Cloud {
             rho,
             radius,
             lists: None,
+            ghost_grid,
         }
     }
 
@@ -325,6 +463,47 @@ impl Cloud {
         });
     }
 
+    /// Calls `f(entry, d²)` for the entries within `radius` of any `p`: through the grid, or
+    /// (a cloud with a ghost grid) real entries through `all` (the frame's candidates over
+    /// every point, fitting the positions), then the ghosts.
+    #[inline]
+    pub fn for_each_within<F: FnMut(u32, f32)>(
+        &self,
+        all: Option<&verlet::Verlet>,
+        p: &Vec3,
+        radius: f32,
+        mut f: F,
+    ) {
+        self.scan(all, p, radius, |e, d2| {
+            f(e, d2);
+            false
+        });
+    }
+
+    /// True when some entry lies strictly within `radius` of `p` (see
+    /// [`Cloud::for_each_within`]).
+    pub fn any_within(&self, all: Option<&verlet::Verlet>, p: &Vec3, radius: f32) -> bool {
+        self.scan(all, p, radius, |_, _| true)
+    }
+
+    /// [`Cloud::for_each_within`] until `f` returns true; returns whether it did.
+    #[inline]
+    pub fn scan<F: FnMut(u32, f32) -> bool>(
+        &self,
+        all: Option<&verlet::Verlet>,
+        p: &Vec3,
+        radius: f32,
+        mut f: F,
+    ) -> bool {
+        if !self.ghost_grid {
+            return self.grid.scan(p, radius, f);
+        }
+        let all = all.expect("a cloud with a ghost grid is queried with the frame's candidates");
+        let off = self.n_real as u32;
+        all.scan(&self.pos[..self.n_real], p, radius, &mut f)
+            || self.grid.scan(p, radius, |g, d2| f(off + g, d2))
+    }
+
     /// Calls `f(entry, d²)` for the entries within the radius of `p`, in grid order: from the
     /// list of surface point `at` (whose position must be `p`) when there are lists, else
     /// through the grid.
@@ -336,7 +515,13 @@ impl Cloud {
                     f(j, dist2(&self.pos[j as usize], p));
                 }
             }
-            _ => self.grid.for_each_within(p, self.radius, f),
+            _ => {
+                debug_assert!(
+                    !self.ghost_grid,
+                    "a ghost-grid cloud is queried at its points"
+                );
+                self.grid.for_each_within(p, self.radius, f)
+            }
         }
     }
 }
@@ -436,6 +621,59 @@ mod tests {
                 assert!(!a.is_empty() || sub.is_some());
                 assert_eq!(a.idx, b.idx, "point {i}");
                 assert_eq!(bits(&a.w), bits(&b.w), "point {i}");
+            }
+        }
+    }
+
+    /// Clouds listed from the frame's candidates (after moves within half the skin) hold the
+    /// grid's neighbour sets, densities equal up to summation order, and the ghost-grid cloud
+    /// answers queries anywhere like a full grid.
+    #[test]
+    fn verlet_clouds_hold_the_grid_neighbours() {
+        let (x0, n) = sheet();
+        let obst = Obstacles::from_specs(&[ObstacleSpec::Domain {
+            min: [0.0, 0.0, -1.0],
+            max: [10.0, 10.0, 10.0],
+        }]);
+        let skin = 0.02f32;
+        let subset: Vec<u32> = (0..x0.len() as u32).filter(|i| i % 3 != 1).collect();
+        let vall = verlet::Verlet::new(&x0, None, 0.06, skin);
+        let vsub = verlet::Verlet::new(&x0, Some(&subset), 0.16, skin);
+        // Moves below half the skin.
+        let x: Vec<Vec3> = x0
+            .iter()
+            .enumerate()
+            .map(|(k, p)| p + Vec3::new((k as f32).sin(), (k as f32 * 1.3).cos(), 0.3) * 0.004)
+            .collect();
+        assert!(vall.fits(&x) && vsub.fits(&x));
+        let sorted = |v: &[u32]| {
+            let mut v = v.to_vec();
+            v.sort_unstable();
+            v
+        };
+        for (sub, radius, v) in [(None, 0.06f32, &vall), (Some(&subset[..]), 0.16, &vsub)] {
+            let grid = Cloud::build_listed(&x, &n, sub, &obst, radius);
+            let listed = Cloud::build_verlet(&x, &n, sub, &obst, radius, v, &vall, true);
+            assert!(grid.pos.len() > grid.n_real, "the wall must make ghosts");
+            assert_eq!(grid.pos, listed.pos);
+            assert_eq!(listed.ghost_grid, sub.is_none());
+            let (gl, vl) = (grid.lists.as_ref().unwrap(), listed.lists.as_ref().unwrap());
+            for i in 0..x.len() {
+                assert_eq!(sorted(gl.of(i)), sorted(vl.of(i)), "point {i}");
+            }
+            for (a, b) in grid.rho.iter().zip(&listed.rho) {
+                assert!((a - b).abs() <= 1e-5 * a.abs().max(1.0), "{a} vs {b}");
+            }
+            for q in x.iter().step_by(37) {
+                let q = q + Vec3::new(0.01, -0.02, 0.015);
+                let (mut a, mut b) = (Vec::new(), Vec::new());
+                grid.for_each_within(None, &q, 2.5 * radius, |e, _| a.push(e));
+                listed.for_each_within(Some(&vall), &q, 2.5 * radius, |e, _| b.push(e));
+                assert_eq!(sorted(&a), sorted(&b));
+                assert_eq!(
+                    grid.any_within(None, &q, 0.3 * radius),
+                    listed.any_within(Some(&vall), &q, 0.3 * radius)
+                );
             }
         }
     }

@@ -4,6 +4,7 @@
 //! Neighbours whose normal faces away (dot < 0) are left out of both the fit and the average,
 //! so the two sides of a sheet thinner than λc do not mix.
 
+use super::verlet::Verlet;
 use super::{tangent_frame, Cloud};
 use crate::kernel::WeightSet;
 use crate::surface::obstacles::Obstacles;
@@ -73,15 +74,21 @@ pub fn fit_plane_normal(
 /// Algorithm 1 for every point. `g` are the band directions; `subset` the representatives of
 /// the λc neighbourhoods (all points when `None`). Returns the normals and the λc cloud with
 /// them set, and with its neighbour lists (the normal regularization and the curvature reuse
-/// its grid, densities and lists).
+/// its grid, densities and lists). `verlet`: the frame's candidates over `subset` and over
+/// every point, fitting `x` (see [`Cloud::build_verlet`]); else the lists come from the grid.
 pub fn normals_and_cloud(
     x: &[Vec3],
     g: &[Vec3],
     subset: Option<&[u32]>,
     obstacles: &Obstacles,
     radius: f32,
+    verlet: Option<(&Verlet, &Verlet)>,
 ) -> (Vec<Vec3>, Cloud) {
-    let mut cloud = Cloud::build_listed(x, g, subset, obstacles, radius);
+    let mut cloud = match verlet {
+        Some((v, all)) => Cloud::build_verlet(x, g, subset, obstacles, radius, v, all, true),
+        None => Cloud::build_listed(x, g, subset, obstacles, radius),
+    };
+
     let fitted: Vec<Vec3> = x
         .par_iter()
         .zip(g.par_iter())
@@ -131,7 +138,7 @@ mod tests {
             }
         }
         let guess = vec![Vec3::y(); x.len()];
-        let n = normals_and_cloud(&x, &guess, None, &Obstacles::default(), 0.5).0;
+        let n = normals_and_cloud(&x, &guess, None, &Obstacles::default(), 0.5, None).0;
         let centre = x.len() / 2;
         assert!((n[centre] - n_true).norm() < 1e-4, "{:?}", n[centre]);
     }

@@ -46,6 +46,46 @@ pub fn thin(x: &[Vec3], id: &[u64], delete_distance: f32) -> Vec<bool> {
     keep
 }
 
+/// [`thin`] over the frame's candidate lists (`v`, every point a member, fitting `x`), among
+/// the points flagged `alive` (the others are gone already and block nothing). The same
+/// decisions as `thin` over the alive points.
+pub fn thin_listed(
+    x: &[Vec3],
+    id: &[u64],
+    delete_distance: f32,
+    alive: &[bool],
+    v: &super::verlet::Verlet,
+) -> Vec<bool> {
+    let r2 = delete_distance * delete_distance;
+    let close = |i: usize, j: u32| {
+        let j = j as usize;
+        let (a, b) = (&x[i], &x[j]);
+        let (dx, dy, dz) = (a.x - b.x, a.y - b.y, a.z - b.z);
+        id[j] < id[i] && dx * dx + dy * dy + dz * dz < r2
+    };
+    let crowded: Vec<u32> = (0..x.len() as u32)
+        .into_par_iter()
+        .filter(|&i| {
+            let i = i as usize;
+            alive[i]
+                && v.candidates(i)
+                    .iter()
+                    .any(|&j| alive[j as usize] && close(i, j))
+        })
+        .collect();
+    let mut order = crowded;
+    order.par_sort_unstable_by_key(|&i| id[i as usize]);
+    let mut keep = alive.to_vec();
+    for &i in &order {
+        let i = i as usize;
+        keep[i] = !v
+            .candidates(i)
+            .iter()
+            .any(|&j| keep[j as usize] && close(i, j));
+    }
+    keep
+}
+
 /// A point to be born.
 #[derive(Clone, Debug)]
 pub struct Birth {
@@ -82,12 +122,12 @@ pub fn births(
     insert_distance: f32,
     interp_radius: f32,
     obstacles: &Obstacles,
+    all: Option<&super::verlet::Verlet>,
 ) -> Vec<Birth> {
     let probe_r = insert_distance * (1.0 - 1e-3);
     let (probe_r2, delta2) = (probe_r * probe_r, cloud.radius * cloud.radius);
     // The neighbours within λf (the tangent push's query) block most probes; only a probe
     // they leave free is checked against the whole cloud.
-    let reach = cloud.radius;
     let cands: Vec<Option<(Vec3, u32)>> = pts
         .x
         .par_iter()
@@ -102,7 +142,7 @@ pub fn births(
                 near.clear();
                 ws.clear();
                 // The same neighbours, order and weights as `tangent_push` over the cloud.
-                cloud.grid.for_each_within(xi, reach, |j, d2| {
+                cloud.near(Some(i), xi, |j, d2| {
                     near.push(j);
                     if d2 < delta2 && cloud.nrm[j as usize].dot(ni) > 0.0 {
                         ws.push(j, tri(d2.sqrt(), cloud.radius), cloud.rho[j as usize]);
@@ -120,7 +160,7 @@ pub fn births(
                         let q = cloud.pos[j as usize];
                         let (dx, dy, dz) = (q.x - c.x, q.y - c.y, q.z - c.z);
                         dx * dx + dy * dy + dz * dz < probe_r2
-                    }) && !cloud.grid.any_within(c, probe_r)
+                    }) && !cloud.any_within(all, c, probe_r)
                         && obstacles.min_distance(c) > 0.0
                 };
                 // The paper probes along the repulsion direction only; a point inside a
@@ -188,7 +228,7 @@ pub fn births(
             let mut sw = 0.0f32;
             let (mut d, mut v, mut a, mut m) = (0.0f32, 0.0f32, 0.0f32, 0.0f32);
             let np = pts.n[*parent as usize];
-            cloud.grid.for_each_within(c, interp_radius, |j, d2| {
+            cloud.for_each_within(all, c, interp_radius, |j, d2| {
                 let j = j as usize;
                 if j >= real || pts.n[j].dot(&np) <= 0.0 {
                     return;
@@ -257,7 +297,7 @@ mod tests {
             }
         }
         let cloud = Cloud::build(&pts.x, &pts.n, None, &Obstacles::default(), 0.1);
-        let b = births(&pts, &cloud, 0.1, 0.2, &Obstacles::default());
+        let b = births(&pts, &cloud, 0.1, 0.2, &Obstacles::default(), None);
         // Births happen in the hole and outside the patch's open rim, nowhere else.
         let in_hole: Vec<&Birth> = b
             .iter()

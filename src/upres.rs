@@ -174,11 +174,24 @@ impl Engine {
         let reinit = pts.is_empty();
         let field;
         if reinit {
-            field = CoarseField::new(&frame.positions, &p);
-            let samples = init::sample_surface(&field, &p, &obst);
+            let whole = CoarseField::new(&frame.positions, &p);
+            let samples = init::sample_surface(&whole, &p, &obst);
+            drop(whole);
             check_count(samples.len(), &p)?;
             *pts = SurfacePoints::default();
             push_samples(pts, samples, &mut self.state.next_id);
+            // The maintenance sees only the particles near the samples (as in later frames:
+            // the samples cover the whole surface, so every value the points see is the same).
+            let radius = p.band_cutoff + (FIELD_MARGIN_LC + 2.0) * p.lambda_c;
+            let near = advect::near_mask(&frame.positions, &pts.x, radius);
+            let sub: Vec<Vec3> = frame
+                .positions
+                .iter()
+                .zip(&near)
+                .filter(|(_, &k)| k)
+                .map(|(x, _)| *x)
+                .collect();
+            field = CoarseField::new(&sub, &p);
             // A first frame, or re-seeding after the surface vanished: converge fully.
             iterations = p.iterations_first;
             stats.initialized = true;
@@ -328,7 +341,8 @@ impl Engine {
         self.state.frames_done += 1;
         stats.total = t_start.elapsed().as_secs_f64();
         self.stats = stats;
-        Ok(output(&self.state.points))
+        let o = output(&self.state.points);
+        Ok(o)
     }
 
     /// The current surface as an output frame (what the last `step` returned).
@@ -496,7 +510,7 @@ fn maintain(
     p: &Resolved,
     iterations: u32,
     next_id: &mut u64,
-) -> (Option<Vec<u32>>, Option<Cloud>) {
+) -> (Option<Vec<u32>>, Option<Cloud<'static>>) {
     let (low, high) = (p.band_delete_low, p.band_delete_high);
     let mut tm = [0.0f64; 7];
     let mut lap = Instant::now();
@@ -652,7 +666,7 @@ fn maintain(
             Some((vcr, &vf)),
         );
         pts.n = n;
-        cloud = Some(c);
+        cloud = Some(c.into_owned(&pts.x));
     }
     tick(1, &mut tm);
     log::debug!(

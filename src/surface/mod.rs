@@ -124,7 +124,7 @@ impl SurfacePoints {
 
 /// A neighbour set for one pass: a subset of the surface points plus the ghosts obstacles
 /// reflect from them, with a grid and the local densities of eq 2 at one radius.
-pub struct Cloud {
+pub struct Cloud<'a> {
     /// Positions (real first, then ghosts).
     pub pos: Vec<Vec3>,
     /// Normals (mirrored for ghosts).
@@ -142,8 +142,23 @@ pub struct Cloud {
     pub rho: Vec<f32>,
     /// The radius δ of the densities and of the queries.
     pub radius: f32,
-    /// Per surface point, the entries within `radius` of it (see [`Cloud::build_listed`]).
-    pub lists: Option<Lists>,
+    /// Per surface point, the entries within `radius` of it (see [`Cloud::build_listed`] and
+    /// [`Cloud::build_verlet`]).
+    pub lists: Option<Listing<'a>>,
+}
+
+/// How a cloud lists the entries near each surface point.
+pub enum Listing<'a> {
+    /// Lists of their own.
+    Own(Lists),
+    /// The frame's candidates (entry = member rank), filtered by distance while walked, then
+    /// the ghosts near the point (`ghosts[ghost_start[i]..ghost_start[i + 1]]`; no ghosts
+    /// when `ghost_start` is empty).
+    Frame {
+        v: &'a verlet::Verlet,
+        ghost_start: Vec<u32>,
+        ghosts: Vec<u32>,
+    },
 }
 
 /// Neighbour lists in compressed rows: for each query point, the indices of the points of a
@@ -156,38 +171,48 @@ pub struct Lists {
 impl Lists {
     /// The lists of every point of `queries` over `grid` at `radius`.
     pub fn build(grid: &Grid, queries: &[Vec3], radius: f32) -> Lists {
-        // Blocks in parallel, concatenated in order: the same lists whatever the threads.
-        let blocks: Vec<(Vec<u32>, Vec<u32>)> = queries
-            .par_chunks(4096)
-            .map(|qs| {
-                let mut counts = Vec::with_capacity(qs.len());
-                let mut idx = Vec::new();
-                for q in qs {
-                    let before = idx.len();
-                    grid.for_each_within(q, radius, |j, _| idx.push(j));
-                    counts.push((idx.len() - before) as u32);
-                }
-                (counts, idx)
-            })
-            .collect();
-        Lists::concat(blocks)
+        Lists::from_rows(queries.len(), |i, out| {
+            grid.for_each_within(&queries[i], radius, |j, _| out.push(j))
+        })
     }
 
-    /// Compressed rows from per-block (row lengths, entries), blocks in row order.
-    fn concat(blocks: Vec<(Vec<u32>, Vec<u32>)>) -> Lists {
-        let total: usize = blocks.iter().map(|b| b.1.len()).sum();
-        let rows: usize = blocks.iter().map(|b| b.0.len()).sum();
-        let mut start = Vec::with_capacity(rows + 1);
-        let mut idx = Vec::with_capacity(total);
+    /// Lists of rows `0..n`, row `i` appended to `out` by `row(i, out)`. Rows are made in
+    /// parallel blocks, a few blocks at a time appended in order (the same lists whatever the
+    /// threads; the blocks in flight are the only copy besides the result).
+    pub fn from_rows<F: Fn(usize, &mut Vec<u32>) + Sync>(n: usize, row: F) -> Lists {
+        const BLOCK: usize = 1024;
+        const WAVE: usize = 8 * BLOCK;
+        let mut start = Vec::with_capacity(n + 1);
         start.push(0u32);
-        for (counts, list) in blocks {
-            let mut s = *start.last().unwrap_or(&0);
-            for c in counts {
-                s += c;
-                start.push(s);
+        let mut idx: Vec<u32> = Vec::new();
+        for w0 in (0..n).step_by(WAVE) {
+            let w1 = (w0 + WAVE).min(n);
+            let blocks: Vec<(Vec<u32>, Vec<u32>)> = (w0..w1)
+                .step_by(BLOCK)
+                .collect::<Vec<usize>>()
+                .into_par_iter()
+                .map(|b0| {
+                    let b1 = (b0 + BLOCK).min(w1);
+                    let mut counts = Vec::with_capacity(b1 - b0);
+                    let mut out = Vec::new();
+                    for i in b0..b1 {
+                        let before = out.len();
+                        row(i, &mut out);
+                        counts.push((out.len() - before) as u32);
+                    }
+                    (counts, out)
+                })
+                .collect();
+            for (counts, list) in blocks {
+                let mut s = *start.last().unwrap_or(&0);
+                for c in counts {
+                    s += c;
+                    start.push(s);
+                }
+                idx.extend_from_slice(&list);
             }
-            idx.extend_from_slice(&list);
         }
+        idx.shrink_to_fit();
         Lists { start, idx }
     }
 
@@ -198,7 +223,7 @@ impl Lists {
     }
 }
 
-impl Cloud {
+impl Cloud<'static> {
     /// Builds a cloud from the surface points listed in `subset` (all when `None`).
     pub fn build(
         x: &[Vec3],
@@ -206,12 +231,12 @@ impl Cloud {
         subset: Option<&[u32]>,
         obstacles: &Obstacles,
         radius: f32,
-    ) -> Cloud {
+    ) -> Cloud<'static> {
         Cloud::assemble(x, n, subset, obstacles, radius, true)
     }
 
     /// A cloud of all points (with ghosts) for plain-kernel queries: no densities (all 1).
-    pub fn grid_only(x: &[Vec3], n: &[Vec3], obstacles: &Obstacles, radius: f32) -> Cloud {
+    pub fn grid_only(x: &[Vec3], n: &[Vec3], obstacles: &Obstacles, radius: f32) -> Cloud<'static> {
         Cloud::assemble(x, n, None, obstacles, radius, false)
     }
 
@@ -225,138 +250,13 @@ impl Cloud {
         subset: Option<&[u32]>,
         obstacles: &Obstacles,
         radius: f32,
-    ) -> Cloud {
+    ) -> Cloud<'static> {
         let mut c = Cloud::assemble(x, n, subset, obstacles, radius, false);
         let lists = Lists::build(&c.grid, x, radius);
         // Entry e sits at x[src[e]] (real) or is a ghost (queried through the grid).
-        c.rho = c.densities_from(&lists, None);
-        c.lists = Some(lists);
+        c.lists = Some(Listing::Own(lists));
+        c.rho = c.densities(None);
         c
-    }
-
-    /// [`Cloud::build_listed`] with the lists of the real entries filtered from the frame's
-    /// candidates `v` (whose members must be `subset`, or every point when `None`) instead of
-    /// queried from the grid; `all` (every point a member) finds the points next to each
-    /// ghost. Both must fit `x`. The neighbour sets are the grid's; their order is the
-    /// candidates' (real entries first, then ghosts). Densities are all 1 unless `densities`.
-    /// A cloud of every point (`subset` `None`) gets a grid over its ghosts only; queries away
-    /// from the points then go through [`Cloud::for_each_within`] with `all`.
-    #[allow(clippy::too_many_arguments)]
-    pub fn build_verlet(
-        x: &[Vec3],
-        n: &[Vec3],
-        subset: Option<&[u32]>,
-        obstacles: &Obstacles,
-        radius: f32,
-        v: &verlet::Verlet,
-        all: &verlet::Verlet,
-        densities: bool,
-    ) -> Cloud {
-        let mut c = Cloud::assemble_with(x, n, subset, obstacles, radius, false, subset.is_none());
-        let entry_of: Option<Vec<u32>> = subset.map(|s| {
-            let mut m = vec![u32::MAX; x.len()];
-            for (e, &i) in s.iter().enumerate() {
-                m[i as usize] = e as u32;
-            }
-            m
-        });
-        // The ghosts next to each point: (point, ghost entry), by point then entry.
-        let n_real = c.n_real;
-        let pos = &c.pos;
-        let mut near_ghost: Vec<(u32, u32)> = (n_real..pos.len())
-            .into_par_iter()
-            .flat_map_iter(|g| {
-                let mut out = Vec::new();
-                all.for_each_within(x, &pos[g], radius, |i, _| out.push((i, g as u32)));
-                out
-            })
-            .collect();
-        near_ghost.par_sort_unstable();
-        let mut gstart = vec![
-            0u32;
-            if near_ghost.is_empty() {
-                0
-            } else {
-                x.len() + 1
-            }
-        ];
-        if !gstart.is_empty() {
-            for &(i, _) in &near_ghost {
-                gstart[i as usize + 1] += 1;
-            }
-            for i in 0..x.len() {
-                gstart[i + 1] += gstart[i];
-            }
-        }
-        let r2 = radius * radius;
-        let last = (pos.len().max(1) - 1) as u32;
-        let blocks: Vec<(Vec<u32>, Vec<u32>)> = (0..x.len())
-            .collect::<Vec<usize>>()
-            .par_chunks(2048)
-            .map(|rows| {
-                let mut counts = Vec::with_capacity(rows.len());
-                let mut idx = Vec::new();
-                for &i in rows {
-                    let before = idx.len();
-                    let p = &x[i];
-                    let cands = v.candidates(i);
-                    // Branch-free filtering: every candidate is written, the kept ones advance.
-                    idx.resize(before + cands.len(), 0);
-                    let out = &mut idx[before..];
-                    let mut k = 0;
-                    match &entry_of {
-                        Some(m) => {
-                            for &j in cands {
-                                let e = m[j as usize];
-                                let q = pos[e.min(last) as usize];
-                                out[k] = e;
-                                k += (e != u32::MAX && dist2(&q, p) < r2) as usize;
-                            }
-                        }
-                        None => {
-                            for &j in cands {
-                                out[k] = j;
-                                k += (dist2(&pos[j as usize], p) < r2) as usize;
-                            }
-                        }
-                    }
-                    idx.truncate(before + k);
-                    if !gstart.is_empty() {
-                        let gs = &near_ghost[gstart[i] as usize..gstart[i + 1] as usize];
-                        idx.extend(gs.iter().map(|&(_, g)| g));
-                    }
-                    counts.push((idx.len() - before) as u32);
-                }
-                (counts, idx)
-            })
-            .collect();
-        let lists = Lists::concat(blocks);
-        if densities {
-            c.rho = c.densities_from(&lists, Some(all));
-        }
-        c.lists = Some(lists);
-        c
-    }
-
-    /// ρ of every entry: real entries from the lists of their points, ghosts through
-    /// [`Cloud::for_each_within`].
-    fn densities_from(&self, lists: &Lists, all: Option<&verlet::Verlet>) -> Vec<f32> {
-        let (pos, src, radius) = (&self.pos, &self.src, self.radius);
-        (0..pos.len())
-            .into_par_iter()
-            .map(|e| {
-                let p = &pos[e];
-                let mut rho = 0.0f32;
-                if e < self.n_real {
-                    for &j in lists.of(src[e] as usize) {
-                        rho += tri(dist2(&pos[j as usize], p).sqrt(), radius);
-                    }
-                } else {
-                    self.for_each_within(all, p, radius, |_, d2| rho += tri(d2.sqrt(), radius));
-                }
-                rho
-            })
-            .collect()
     }
 
     fn assemble(
@@ -366,7 +266,7 @@ impl Cloud {
         obstacles: &Obstacles,
         radius: f32,
         with_densities: bool,
-    ) -> Cloud {
+    ) -> Cloud<'static> {
         Cloud::assemble_with(x, n, subset, obstacles, radius, with_densities, false)
     }
 
@@ -378,7 +278,7 @@ impl Cloud {
         radius: f32,
         with_densities: bool,
         ghost_grid: bool,
-    ) -> Cloud {
+    ) -> Cloud<'static> {
         let (mut pos, mut nrm, mut src): (Vec<Vec3>, Vec<Vec3>, Vec<u32>) = match subset {
             Some(s) => (
                 s.iter().map(|&i| x[i as usize]).collect(),
@@ -419,6 +319,110 @@ impl Cloud {
             lists: None,
             ghost_grid,
         }
+    }
+}
+
+impl<'a> Cloud<'a> {
+    /// A cloud like [`Cloud::build_listed`] whose real entries near each point come from the
+    /// frame's candidates `v` (members: `subset`, or every point when `None`), filtered by
+    /// distance while walked instead of listed from a grid; `all` (every point a member) finds
+    /// the points next to each ghost. Both must fit `x`. The neighbour sets are the grid's;
+    /// their order is the candidates' (real entries first, then ghosts). Densities are all 1
+    /// unless `densities`. A cloud of every point (`subset` `None`) gets a grid over its
+    /// ghosts only; queries away from the points then go through [`Cloud::for_each_within`]
+    /// with `all`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn build_verlet(
+        x: &[Vec3],
+        n: &[Vec3],
+        subset: Option<&[u32]>,
+        obstacles: &Obstacles,
+        radius: f32,
+        v: &'a verlet::Verlet,
+        all: &verlet::Verlet,
+        densities: bool,
+    ) -> Cloud<'a> {
+        debug_assert_eq!(subset.map_or(x.len(), |s| s.len()), v.members());
+        let mut c = Cloud::assemble_with(x, n, subset, obstacles, radius, false, subset.is_none());
+        // The ghosts next to each point: (point, ghost entry), by point then entry.
+        let (n_real, pos) = (c.n_real, &c.pos);
+        let mut near_ghost: Vec<(u32, u32)> = (n_real..pos.len())
+            .into_par_iter()
+            .flat_map_iter(|g| {
+                let mut out = Vec::new();
+                all.for_each_within(x, &pos[g], radius, |i, _| out.push((i, g as u32)));
+                out
+            })
+            .collect();
+        near_ghost.par_sort_unstable();
+        let mut ghost_start = Vec::new();
+        if !near_ghost.is_empty() {
+            ghost_start = vec![0u32; x.len() + 1];
+            for &(i, _) in &near_ghost {
+                ghost_start[i as usize + 1] += 1;
+            }
+            for i in 0..x.len() {
+                ghost_start[i + 1] += ghost_start[i];
+            }
+        }
+        c.lists = Some(Listing::Frame {
+            v,
+            ghost_start,
+            ghosts: near_ghost.into_iter().map(|(_, g)| g).collect(),
+        });
+        if densities {
+            c.rho = c.densities(Some(all));
+        }
+        c
+    }
+
+    /// The same cloud with lists of its own (no borrowed candidates).
+    pub fn into_owned(self, x: &[Vec3]) -> Cloud<'static> {
+        let lists = match &self.lists {
+            Some(Listing::Frame { .. }) => {
+                Some(Listing::Own(Lists::from_rows(x.len(), |i, out| {
+                    self.near(Some(i), &x[i], |e, _| out.push(e))
+                })))
+            }
+            Some(Listing::Own(_)) | None => None,
+        };
+        let own = match (lists, self.lists) {
+            (Some(l), _) => Some(l),
+            (None, Some(Listing::Own(l))) => Some(Listing::Own(l)),
+            _ => None,
+        };
+        Cloud {
+            pos: self.pos,
+            nrm: self.nrm,
+            src: self.src,
+            n_real: self.n_real,
+            grid: self.grid,
+            ghost_grid: self.ghost_grid,
+            rho: self.rho,
+            radius: self.radius,
+            lists: own,
+        }
+    }
+
+    /// ρ of every entry: real entries through the lists of their points, ghosts through
+    /// [`Cloud::for_each_within`].
+    fn densities(&self, all: Option<&verlet::Verlet>) -> Vec<f32> {
+        let (pos, src, radius) = (&self.pos, &self.src, self.radius);
+        (0..pos.len())
+            .into_par_iter()
+            .map(|e| {
+                let p = &pos[e];
+                let mut rho = 0.0f32;
+                if e < self.n_real {
+                    self.near(Some(src[e] as usize), p, |_, d2| {
+                        rho += tri(d2.sqrt(), radius)
+                    });
+                } else {
+                    self.for_each_within(all, p, radius, |_, d2| rho += tri(d2.sqrt(), radius));
+                }
+                rho
+            })
+            .collect()
     }
 
     /// Replaces the normals from per-surface-point normals (mirroring ghosts).
@@ -510,9 +514,31 @@ impl Cloud {
     #[inline]
     pub fn near<F: FnMut(u32, f32)>(&self, at: Option<usize>, p: &Vec3, mut f: F) {
         match (at, &self.lists) {
-            (Some(i), Some(l)) => {
+            (Some(i), Some(Listing::Own(l))) => {
                 for &j in l.of(i) {
                     f(j, dist2(&self.pos[j as usize], p));
+                }
+            }
+            (
+                Some(i),
+                Some(Listing::Frame {
+                    v,
+                    ghost_start,
+                    ghosts,
+                }),
+            ) => {
+                let r2 = self.radius * self.radius;
+                for &e in v.candidates(i) {
+                    let d2 = dist2(&self.pos[e as usize], p);
+                    if d2 < r2 {
+                        f(e, d2);
+                    }
+                }
+                if !ghost_start.is_empty() {
+                    let gs = &ghosts[ghost_start[i] as usize..ghost_start[i + 1] as usize];
+                    for &g in gs {
+                        f(g, dist2(&self.pos[g as usize], p));
+                    }
                 }
             }
             _ => {
@@ -657,10 +683,19 @@ mod tests {
             assert!(grid.pos.len() > grid.n_real, "the wall must make ghosts");
             assert_eq!(grid.pos, listed.pos);
             assert_eq!(listed.ghost_grid, sub.is_none());
-            let (gl, vl) = (grid.lists.as_ref().unwrap(), listed.lists.as_ref().unwrap());
+            let owned =
+                Cloud::build_verlet(&x, &n, sub, &obst, radius, v, &vall, true).into_owned(&x);
+            let at = |c: &Cloud, i: usize| {
+                let mut l = Vec::new();
+                c.near(Some(i), &x[i], |e, _| l.push(e));
+                l
+            };
             for i in 0..x.len() {
-                assert_eq!(sorted(gl.of(i)), sorted(vl.of(i)), "point {i}");
+                let want = sorted(&at(&grid, i));
+                assert_eq!(want, sorted(&at(&listed, i)), "point {i}");
+                assert_eq!(at(&listed, i), at(&owned, i), "point {i}");
             }
+            assert_eq!(listed.rho, owned.rho);
             for (a, b) in grid.rho.iter().zip(&listed.rho) {
                 assert!((a - b).abs() <= 1e-5 * a.abs().max(1.0), "{a} vs {b}");
             }

@@ -76,14 +76,14 @@ pub fn fit_plane_normal(
 /// them set, and with its neighbour lists (the normal regularization and the curvature reuse
 /// its grid, densities and lists). `verlet`: the frame's candidates over `subset` and over
 /// every point, fitting `x` (see [`Cloud::build_verlet`]); else the lists come from the grid.
-pub fn normals_and_cloud(
+pub fn normals_and_cloud<'a>(
     x: &[Vec3],
     g: &[Vec3],
     subset: Option<&[u32]>,
     obstacles: &Obstacles,
     radius: f32,
-    verlet: Option<(&Verlet, &Verlet)>,
-) -> (Vec<Vec3>, Cloud) {
+    verlet: Option<(&'a Verlet, &Verlet)>,
+) -> (Vec<Vec3>, Cloud<'a>) {
     let mut cloud = match verlet {
         Some((v, all)) => Cloud::build_verlet(x, g, subset, obstacles, radius, v, all, true),
         None => Cloud::build_listed(x, g, subset, obstacles, radius),

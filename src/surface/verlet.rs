@@ -12,17 +12,18 @@
 //! with their own candidates ([`Verlet::add`]), so the lists follow the surface through the
 //! whole frame. Every list is in a deterministic order (grid order at the references, points
 //! added later after), whatever the thread count.
+//!
+//! Candidates are member *ranks* (the member's place among the members in point order): with
+//! every point a member the rank is the point index, and with a subset it is the index of the
+//! member in a cloud over that subset, so a cloud walks the lists without a translation.
 
 use super::Lists;
 use crate::grid::Grid;
 use crate::Vec3;
 use rayon::prelude::*;
 
-/// Marks a grid slot whose point was deleted.
+/// Marks a grid slot whose point was deleted, or a point that is not a member.
 const DEAD: u32 = u32::MAX;
-
-/// Rows per parallel block when lists are built or rewritten.
-const BLOCK: usize = 2048;
 
 /// More than one moved point in this many builds the lists again instead of moving them one
 /// by one.
@@ -36,33 +37,37 @@ pub struct Verlet {
     half_skin: f32,
     /// Reference position of every point.
     x0: Vec<Vec3>,
-    /// Membership (`None`: every point is a member, also the ones added later).
-    member: Option<Vec<bool>>,
-    /// Grid over the members' references; `slot_point[k]` is the point of slot `k`, and
-    /// `slot_of[i]` the slot of point `i` (`DEAD` when it has none).
+    /// The point of each member rank, and the rank of each point (`DEAD`: not a member);
+    /// `None`: every point is a member (also the ones added later) and ranks are points.
+    rank_point: Option<Vec<u32>>,
+    rank_of: Option<Vec<u32>>,
+    /// Grid over the members' references: `slot_rank[k]` is the rank in slot `k` (`DEAD` once
+    /// moved out or deleted), `rank_slot[r]` the slot of rank `r` (`DEAD`: not in the grid).
     grid: Grid,
-    slot_point: Vec<u32>,
-    slot_of: Vec<u32>,
-    /// Members added after the grid was built (points born during the frame).
+    slot_rank: Vec<u32>,
+    rank_slot: Vec<u32>,
+    /// Members outside the grid (moved or born during the frame), by rank.
     extra: Vec<u32>,
-    /// The candidates of every point.
+    /// The candidates (ranks) of every point.
     lists: Lists,
     /// How many times the set was built (for the logs).
     pub builds: u32,
 }
 
 impl Verlet {
-    /// The candidates within `radius + skin` of every point of `x` among `members` (every
-    /// point when `None`; then points added later are members too).
+    /// The candidates within `radius + skin` of every point of `x` among `members` (in
+    /// increasing point order; every point when `None`, and then points added later are
+    /// members too).
     pub fn new(x: &[Vec3], members: Option<&[u32]>, radius: f32, skin: f32) -> Verlet {
         let mut v = Verlet {
             reach: radius + skin,
             half_skin: 0.5 * skin,
             x0: Vec::new(),
-            member: None,
+            rank_point: None,
+            rank_of: None,
             grid: Grid::build(&[], 1.0),
-            slot_point: Vec::new(),
-            slot_of: Vec::new(),
+            slot_rank: Vec::new(),
+            rank_slot: Vec::new(),
             extra: Vec::new(),
             lists: Lists {
                 start: vec![0],
@@ -76,46 +81,66 @@ impl Verlet {
 
     /// Builds the lists again at the current positions (the members given again).
     pub fn rebuild(&mut self, x: &[Vec3], members: Option<&[u32]>) {
+        debug_assert!(members.is_none_or(|m| m.windows(2).all(|w| w[0] < w[1])));
         self.x0 = x.to_vec();
-        let (mpos, mpts): (Vec<Vec3>, Vec<u32>) = match members {
-            Some(m) => (m.iter().map(|&i| x[i as usize]).collect(), m.to_vec()),
-            None => (x.to_vec(), (0..x.len() as u32).collect()),
+        let mpos: Vec<Vec3> = match members {
+            Some(m) => m.iter().map(|&i| x[i as usize]).collect(),
+            None => x.to_vec(),
         };
-        self.member = members.map(|m| {
-            let mut f = vec![false; x.len()];
-            for &i in m {
-                f[i as usize] = true;
+        self.rank_point = members.map(|m| m.to_vec());
+        self.rank_of = members.map(|m| {
+            let mut r = vec![DEAD; x.len()];
+            for (k, &i) in m.iter().enumerate() {
+                r[i as usize] = k as u32;
             }
-            f
+            r
         });
         self.grid = Grid::build(&mpos, self.reach.max(1e-12));
-        self.slot_point = self
-            .grid
-            .order()
-            .iter()
-            .map(|&k| mpts[k as usize])
-            .collect();
-        self.slot_of = vec![DEAD; x.len()];
-        for (k, &i) in self.slot_point.iter().enumerate() {
-            self.slot_of[i as usize] = k as u32;
+        self.slot_rank = self.grid.order().to_vec();
+        self.rank_slot = vec![DEAD; mpos.len()];
+        for (k, &r) in self.slot_rank.iter().enumerate() {
+            self.rank_slot[r as usize] = k as u32;
         }
         self.extra.clear();
-        let (grid, reach, mpts) = (&self.grid, self.reach, &mpts);
-        let blocks: Vec<(Vec<u32>, Vec<u32>)> = x
-            .par_chunks(BLOCK)
-            .map(|qs| {
-                let mut counts = Vec::with_capacity(qs.len());
-                let mut idx = Vec::new();
-                for q in qs {
-                    let before = idx.len();
-                    grid.for_each_within(q, reach, |k, _| idx.push(mpts[k as usize]));
-                    counts.push((idx.len() - before) as u32);
-                }
-                (counts, idx)
-            })
-            .collect();
-        self.lists = Lists::concat(blocks);
+        let (grid, reach) = (&self.grid, self.reach);
+        self.lists = Lists::from_rows(x.len(), |i, out| {
+            grid.for_each_within(&x[i], reach, |r, _| out.push(r))
+        });
         self.builds += 1;
+    }
+
+    /// The point of member rank `r`.
+    #[inline(always)]
+    fn point(&self, r: u32) -> usize {
+        match &self.rank_point {
+            Some(p) => p[r as usize] as usize,
+            None => r as usize,
+        }
+    }
+
+    /// The rank of point `i` (`DEAD` when it is not a member).
+    #[inline(always)]
+    fn rank(&self, i: usize) -> u32 {
+        match &self.rank_of {
+            Some(r) => r[i],
+            None => i as u32,
+        }
+    }
+
+    /// Approximate heap bytes held.
+    pub fn heap_bytes(&self) -> usize {
+        self.x0.capacity() * 12
+            + self.lists.idx.capacity() * 4
+            + self.lists.start.capacity() * 4
+            + (self.slot_rank.capacity() + self.rank_slot.capacity() + self.extra.capacity()) * 4
+            + self.rank_point.as_ref().map_or(0, |v| v.capacity() * 4)
+            + self.rank_of.as_ref().map_or(0, |v| v.capacity() * 4)
+            + self.grid.len() * 16
+    }
+
+    /// Number of members.
+    pub fn members(&self) -> usize {
+        self.rank_point.as_ref().map_or(self.x0.len(), |r| r.len())
     }
 
     /// True when every point of `x` is within half the skin of its reference (the lists are
@@ -145,24 +170,20 @@ impl Verlet {
         if movers.is_empty() {
             return;
         }
-        let subset_all = self.member.is_some() && all.is_none();
-        if movers.len() * MOVERS_PER_REBUILD > x.len() || subset_all {
-            let members: Option<Vec<u32>> = self
-                .member
-                .as_ref()
-                .map(|m| (0..m.len() as u32).filter(|&i| m[i as usize]).collect());
+        let subset = self.rank_point.is_some();
+        if movers.len() * MOVERS_PER_REBUILD > x.len() || (subset && all.is_none()) {
+            let members = self.rank_point.take();
             self.rebuild(x, members.as_deref());
             return;
         }
-        let is_member = |m: &Option<Vec<bool>>, i: u32| m.as_ref().is_none_or(|f| f[i as usize]);
-        // New references: out of their grid slots, members into the added ones.
+        // New references: members out of their grid slots, into the added ones.
         for &m in &movers {
             self.x0[m as usize] = x[m as usize];
-            let slot = self.slot_of[m as usize];
-            if slot != DEAD {
-                self.slot_point[slot as usize] = DEAD;
-                self.slot_of[m as usize] = DEAD;
-                self.extra.push(m);
+            let r = self.rank(m as usize);
+            if r != DEAD && self.rank_slot[r as usize] != DEAD {
+                self.slot_rank[self.rank_slot[r as usize] as usize] = DEAD;
+                self.rank_slot[r as usize] = DEAD;
+                self.extra.push(r);
             }
         }
         let r2 = self.reach * self.reach;
@@ -170,94 +191,110 @@ impl Verlet {
             .iter()
             .map(|&m| self.gather(&x[m as usize]))
             .collect();
-        // (row, moved member) for the points whose row must now hold the member.
-        let mut pairs: Vec<(u32, u32)> = Vec::new();
         let mut moved = vec![false; x.len()];
         for &m in &movers {
             moved[m as usize] = true;
         }
+        // (point, rank) additions: a moved point's row keeps its old entries (farther ones
+        // are filtered out by distance anyway) and gains the new ones; the rows of the points
+        // near a moved member gain the member.
+        let mut pairs: Vec<(u32, u32)> = Vec::new();
         for (&m, row) in movers.iter().zip(&rows) {
-            if !is_member(&self.member, m) {
+            let old = self.candidates(m as usize);
+            pairs.extend(row.iter().filter(|r| !old.contains(r)).map(|&r| (m, r)));
+            let r = self.rank(m as usize);
+            if r == DEAD {
                 continue;
             }
             let p = self.x0[m as usize];
             let mut consider = |i: u32| {
                 if !moved[i as usize]
                     && dist2(&self.x0[i as usize], &p) < r2
-                    && !self.candidates(i as usize).contains(&m)
+                    && !self.candidates(i as usize).contains(&r)
                 {
-                    pairs.push((i, m));
+                    pairs.push((i, r));
                 }
             };
-            match (&self.member, all) {
-                // Every point a member: the relation is symmetric.
-                (None, _) => row.iter().for_each(|&i| consider(i)),
-                (Some(_), Some(a)) => {
-                    a.for_each_within(x, &x[m as usize], self.reach + self.half_skin, |i, _| {
-                        consider(i)
-                    })
+            match all {
+                // Every point a member: ranks are points and the relation is symmetric.
+                _ if !subset => row.iter().for_each(|&i| consider(i)),
+                Some(a) => {
+                    a.for_each_within(x, &p, self.reach + self.half_skin, |i, _| consider(i))
                 }
-                (Some(_), None) => unreachable!(),
+                None => unreachable!("a subset refreshes with the set over every point"),
             }
         }
         pairs.sort_unstable();
-        let mut new_row: Vec<u32> = vec![DEAD; x.len()];
-        for (k, &m) in movers.iter().enumerate() {
-            new_row[m as usize] = k as u32;
-        }
-        let mut start = Vec::with_capacity(x.len() + 1);
-        let mut idx = Vec::with_capacity(self.lists.idx.len() + pairs.len() + rows.len() * 8);
-        start.push(0u32);
-        let mut q = 0;
-        for i in 0..x.len() {
-            if new_row[i] != DEAD {
-                idx.extend_from_slice(&rows[new_row[i] as usize]);
-            } else {
-                idx.extend_from_slice(self.candidates(i));
+        self.insert(&pairs, Vec::new());
+    }
+
+    /// Inserts `pairs` (row, entry; sorted) at the ends of their rows and appends `tail` as new
+    /// rows, in place: rows only grow, so they are moved back to front within one buffer.
+    fn insert(&mut self, pairs: &[(u32, u32)], tail: Vec<Vec<u32>>) {
+        let Lists { start, idx } = &mut self.lists;
+        let n_old = start.len() - 1;
+        let old_len = idx.len();
+        let grown = old_len + pairs.len();
+        let total = grown + tail.iter().map(|r| r.len()).sum::<usize>();
+        // Exactly (a doubling would keep up to twice the lists for the rest of the frame).
+        idx.reserve_exact(total - old_len);
+        idx.resize(total, 0);
+        start.reserve_exact(tail.len());
+        let (mut w, mut q) = (grown, pairs.len());
+        for i in (0..n_old).rev() {
+            let (s, e) = (start[i] as usize, start[i + 1] as usize);
+            let mut c = 0;
+            while q > c && pairs[q - 1 - c].0 as usize == i {
+                c += 1;
             }
-            while q < pairs.len() && pairs[q].0 as usize == i {
-                idx.push(pairs[q].1);
-                q += 1;
+            start[i + 1] = w as u32;
+            for (k, pr) in pairs[q - c..q].iter().enumerate() {
+                idx[w - c + k] = pr.1;
             }
-            start.push(idx.len() as u32);
+            q -= c;
+            w -= c;
+            idx.copy_within(s..e, w - (e - s));
+            w -= e - s;
         }
-        self.lists = Lists { start, idx };
+        debug_assert!(w == 0 && q == 0);
+        let mut end = grown;
+        for row in tail {
+            idx[end..end + row.len()].copy_from_slice(&row);
+            end += row.len();
+            start.push(end as u32);
+        }
     }
 
     /// The members within the reach of `p` at their references (slots, then added ones).
     fn gather(&self, p: &Vec3) -> Vec<u32> {
         let r2 = self.reach * self.reach;
-        let (sp, x0) = (&self.slot_point, &self.x0);
         let mut row = Vec::new();
-        self.grid.ranges(p, self.reach, |s, e| {
-            for &j in &sp[s..e] {
-                if j != DEAD && dist2(&x0[j as usize], p) < r2 {
-                    row.push(j);
-                }
+        let mut visit = |r: u32| {
+            if r != DEAD && dist2(&self.x0[self.point(r)], p) < r2 {
+                row.push(r);
             }
+        };
+        self.grid.ranges(p, self.reach, |s, e| {
+            self.slot_rank[s..e].iter().for_each(|&r| visit(r));
             false
         });
-        for &j in &self.extra {
-            if dist2(&x0[j as usize], p) < r2 {
-                row.push(j);
-            }
-        }
+        self.extra.iter().for_each(|&r| visit(r));
         row
     }
 
-    /// The candidates of point `i` (members within the reach of its reference; `i` itself
-    /// when it is a member).
+    /// The candidates of point `i`: the ranks of the members within the reach of its
+    /// reference (its own when it is a member).
     #[inline]
     pub fn candidates(&self, i: usize) -> &[u32] {
         self.lists.of(i)
     }
 
-    /// Calls `f(j, |p − x_j|²)` for every member `j` with `|p − x_j| < radius` at the current
+    /// Calls `f(rank, |p − x|²)` for every member with `|p − x| < radius` at the current
     /// positions `x` (which must fit), for any `p`: slots first, then added members.
     #[inline]
     pub fn for_each_within<F: FnMut(u32, f32)>(&self, x: &[Vec3], p: &Vec3, radius: f32, mut f: F) {
-        self.scan(x, p, radius, |j, d2| {
-            f(j, d2);
+        self.scan(x, p, radius, |r, d2| {
+            f(r, d2);
             false
         });
     }
@@ -278,25 +315,24 @@ impl Verlet {
         mut f: F,
     ) -> bool {
         let r2 = radius * radius;
-        let sp = &self.slot_point;
-        let mut visit = |j: u32| {
-            if j == DEAD {
+        let mut visit = |r: u32| {
+            if r == DEAD {
                 return false;
             }
-            let d2 = dist2(&x[j as usize], p);
-            d2 < r2 && f(j, d2)
+            let d2 = dist2(&x[self.point(r)], p);
+            d2 < r2 && f(r, d2)
         };
         self.grid.ranges(p, radius + self.half_skin, |s, e| {
-            sp[s..e].iter().any(|&j| visit(j))
-        }) || self.extra.iter().any(|&j| visit(j))
+            self.slot_rank[s..e].iter().any(|&r| visit(r))
+        }) || self.extra.iter().any(|&r| visit(r))
     }
 
     /// Drops the points whose flag is false (the surface's `retain` with the same flags).
     pub fn retain(&mut self, keep: &[bool]) {
         debug_assert_eq!(keep.len(), self.x0.len());
-        let mut map = vec![DEAD; keep.len()];
+        let mut pmap = vec![DEAD; keep.len()];
         let mut next = 0u32;
-        for (m, &k) in map.iter_mut().zip(keep) {
+        for (m, &k) in pmap.iter_mut().zip(keep) {
             if k {
                 *m = next;
                 next += 1;
@@ -306,39 +342,60 @@ impl Verlet {
             return;
         }
         super::retain_flagged(&mut self.x0, keep);
-        super::retain_flagged(&mut self.slot_of, keep);
-        if let Some(m) = &mut self.member {
-            super::retain_flagged(m, keep);
-        }
-        for s in self.slot_point.iter_mut() {
-            if *s != DEAD {
-                *s = map[*s as usize];
+        // Old rank → new rank (DEAD: the member went).
+        let rmap: Vec<u32> = match &mut self.rank_point {
+            None => pmap.clone(),
+            Some(rp) => {
+                let mut rmap = vec![DEAD; rp.len()];
+                let mut kept = Vec::with_capacity(rp.len());
+                for (r, &i) in rp.iter().enumerate() {
+                    if keep[i as usize] {
+                        rmap[r] = kept.len() as u32;
+                        kept.push(pmap[i as usize]);
+                    }
+                }
+                let mut rank_of = vec![DEAD; next as usize];
+                for (r, &i) in kept.iter().enumerate() {
+                    rank_of[i as usize] = r as u32;
+                }
+                *rp = kept;
+                self.rank_of = Some(rank_of);
+                rmap
             }
+        };
+        let remap = |r: u32| if r == DEAD { DEAD } else { rmap[r as usize] };
+        let kept_ranks: Vec<bool> = rmap.iter().map(|&r| r != DEAD).collect();
+        super::retain_flagged(&mut self.rank_slot, &kept_ranks);
+        for s in self.slot_rank.iter_mut() {
+            *s = remap(*s);
         }
         self.extra = self
             .extra
             .iter()
-            .filter_map(|&j| Some(map[j as usize]).filter(|&m| m != DEAD))
+            .map(|&r| remap(r))
+            .filter(|&r| r != DEAD)
             .collect();
-        let kept: Vec<u32> = (0..keep.len() as u32)
-            .filter(|&i| keep[i as usize])
-            .collect();
-        let (lists, map) = (&self.lists, &map);
-        let blocks: Vec<(Vec<u32>, Vec<u32>)> = kept
-            .par_chunks(BLOCK)
-            .map(|rows| {
-                let mut counts = Vec::with_capacity(rows.len());
-                let mut out = Vec::new();
-                for &i in rows {
-                    let before = out.len();
-                    let row = lists.of(i as usize);
-                    out.extend(row.iter().map(|&j| map[j as usize]).filter(|&j| j != DEAD));
-                    counts.push((out.len() - before) as u32);
+        // Rows only shrink: compacted in place (no second copy of the lists).
+        let Lists { start, idx } = &mut self.lists;
+        let (mut w, mut row, mut s) = (0usize, 0usize, 0usize);
+        for i in 0..keep.len() {
+            // The old end, read before this row's new end overwrites it.
+            let e = start[i + 1] as usize;
+            if keep[i] {
+                for k in s..e {
+                    let r = remap(idx[k]);
+                    idx[w] = r;
+                    w += (r != DEAD) as usize;
                 }
-                (counts, out)
-            })
-            .collect();
-        self.lists = Lists::concat(blocks);
+                row += 1;
+                start[row] = w as u32;
+            }
+            s = e;
+        }
+        start.truncate(row + 1);
+        idx.truncate(w);
+        idx.shrink_to_fit();
+        start.shrink_to_fit();
     }
 
     /// Adds the points `x[from..]` (born since the last call), with references at their
@@ -350,15 +407,14 @@ impl Verlet {
         if x.len() == n_old {
             return;
         }
-        let all = self.member.is_none();
+        let all = self.rank_point.is_none();
         let mut rows: Vec<Vec<u32>> = Vec::with_capacity(x.len() - n_old);
         // Symmetric additions to the old rows: (row, new point).
         let mut pairs: Vec<(u32, u32)> = Vec::new();
         for (b, &p) in x.iter().enumerate().skip(n_old) {
             self.x0.push(p);
-            self.slot_of.push(DEAD);
-            if let Some(m) = &mut self.member {
-                m.push(false);
+            if let Some(r) = &mut self.rank_of {
+                r.push(DEAD);
             }
             let mut row = self.gather(&p);
             if all {
@@ -371,29 +427,14 @@ impl Verlet {
                         rows[j as usize - n_old].push(b as u32);
                     }
                 }
+                self.rank_slot.push(DEAD);
                 self.extra.push(b as u32);
             }
             rows.push(row);
         }
-        // Rewrite the compressed rows: old rows with their additions, then the new rows.
+        // The old rows with their additions, then the new rows.
         pairs.sort_unstable();
-        let mut start = Vec::with_capacity(x.len() + 1);
-        let mut idx = Vec::with_capacity(self.lists.idx.len() + 2 * pairs.len() + rows.len() * 8);
-        start.push(0u32);
-        let mut q = 0;
-        for i in 0..n_old {
-            idx.extend_from_slice(self.candidates(i));
-            while q < pairs.len() && pairs[q].0 as usize == i {
-                idx.push(pairs[q].1);
-                q += 1;
-            }
-            start.push(idx.len() as u32);
-        }
-        for row in rows {
-            idx.extend_from_slice(&row);
-            start.push(idx.len() as u32);
-        }
-        self.lists = Lists { start, idx };
+        self.insert(&pairs, rows);
     }
 }
 
@@ -441,16 +482,25 @@ mod tests {
             let members: Vec<u32> = (0..x.len() as u32).filter(|i| i % 3 == 0).collect();
             let mut member: Vec<bool> = (0..x.len()).map(|i| !subset || i % 3 == 0).collect();
             let mut v = Verlet::new(&x, subset.then_some(&members[..]), r, skin);
+            let mut all = Verlet::new(&x, None, r, skin);
             for step in 0..4 {
-                // Move everything by less than half the skin.
+                // Move everything by less than half the skin, and a few points farther (the
+                // lists are refreshed for those).
                 for (k, p) in x.iter_mut().enumerate() {
                     let a = (k as f32 * 0.7 + step as f32).sin();
                     *p += Vec3::new(a, -a, 0.5 * a) * (0.08 * skin);
+                    if (k + 5 * step) % 311 == 0 {
+                        *p += Vec3::new(1.5, 0.3, -0.6) * skin;
+                    }
                 }
-                assert!(v.fits(&x));
+                assert!(!v.fits(&x));
+                all.refresh(&x, None);
+                v.refresh(&x, Some(&all));
+                assert!(v.fits(&x) && all.fits(&x));
                 // Delete every 7th point, then add a few points in the gaps.
                 let keep: Vec<bool> = (0..x.len()).map(|k| (k + step) % 7 != 0).collect();
                 v.retain(&keep);
+                all.retain(&keep);
                 super::super::retain_flagged(&mut x, &keep);
                 super::super::retain_flagged(&mut member, &keep);
                 let from = x.len();
@@ -463,11 +513,12 @@ mod tests {
                     member.push(!subset);
                 }
                 v.add(&x, from);
+                all.add(&x, from);
                 for (i, p) in x.iter().enumerate() {
                     let got: Vec<u32> = v
                         .candidates(i)
                         .iter()
-                        .copied()
+                        .map(|&r| v.point(r) as u32)
                         .filter(|&j| dist2(&x[j as usize], p) < r * r)
                         .collect();
                     assert_eq!(
@@ -477,7 +528,7 @@ mod tests {
                     );
                     let q = p + Vec3::new(0.3 * h, 0.1 * h, -0.2 * h);
                     let mut any = Vec::new();
-                    v.for_each_within(&x, &q, 2.0 * r, |j, _| any.push(j));
+                    v.for_each_within(&x, &q, 2.0 * r, |k, _| any.push(v.point(k) as u32));
                     assert_eq!(sorted(any), brute(&x, &member, &q, 2.0 * r));
                     assert_eq!(
                         v.any_within(&x, &q, 0.5 * h),

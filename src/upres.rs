@@ -470,6 +470,9 @@ struct Aux {
     g: Vec<Vec3>,
     /// Membership of the representative subset.
     rep: Vec<bool>,
+    /// Every point is a representative (the spacing is not above λf): points born during
+    /// the frame are too.
+    all_reps: bool,
 }
 
 impl Aux {
@@ -521,12 +524,15 @@ fn maintain(
     let mut aux = Aux {
         g: Vec::new(),
         rep: vec![true; pts.len()],
+        all_reps: true,
     };
     let alive = constrain(pts, &mut aux, field, obst, p);
     aux.retain(pts, &alive);
     let mut churn = usize::MAX;
     let choose_reps = |pts: &SurfacePoints, aux: &mut Aux| {
-        aux.rep = match representatives(&pts.x, &pts.id, p.representative_spacing, p.lambda_f) {
+        let chosen = representatives(&pts.x, &pts.id, p.representative_spacing, p.lambda_f);
+        aux.all_reps = chosen.is_none();
+        aux.rep = match chosen {
             None => vec![true; pts.len()],
             Some(r) => {
                 let mut m = vec![false; pts.len()];
@@ -636,7 +642,7 @@ fn maintain(
             } else {
                 s.grad
             });
-            aux.rep.push(false);
+            aux.rep.push(aux.all_reps);
             churn = churn.saturating_add(1);
         }
         vf.add(&pts.x, before);

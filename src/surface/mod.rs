@@ -342,7 +342,12 @@ impl<'a> Cloud<'a> {
         all: &verlet::Verlet,
         densities: bool,
     ) -> Cloud<'a> {
-        debug_assert_eq!(subset.map_or(x.len(), |s| s.len()), v.members());
+        // Entries are member ranks: the cloud's subset must be the candidates' members.
+        assert_eq!(
+            subset.map_or(x.len(), |s| s.len()),
+            v.members(),
+            "the cloud's subset is not the candidate lists' members"
+        );
         let mut c = Cloud::assemble_with(x, n, subset, obstacles, radius, false, subset.is_none());
         // The ghosts next to each point: (point, ghost entry), by point then entry.
         let (n_real, pos) = (c.n_real, &c.pos);

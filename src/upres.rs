@@ -565,19 +565,7 @@ fn maintain(
             vc_builds += vc.take().map_or(0, |v| v.builds);
         }
         let reps = aux.reps();
-        vf.refresh(&pts.x, None);
-        let vcr =
-            vc.get_or_insert_with(|| Verlet::new(&pts.x, reps.as_deref(), p.normal_radius, skin));
-        vcr.refresh(&pts.x, Some(&vf));
-        let (n, normal_cloud) = normals_and_cloud(
-            &pts.x,
-            &aux.g,
-            reps.as_deref(),
-            obst,
-            p.normal_radius,
-            Some((vcr, &vf)),
-        );
-        pts.n = n;
+        let normal_cloud = normals_pass(pts, &aux.g, reps.as_deref(), &mut vf, &mut vc, obst, p);
         tick(1, &mut tm);
         let tangent_cloud =
             Cloud::build_verlet(&pts.x, &pts.n, None, obst, p.tangent_radius, &vf, &vf, true);
@@ -659,19 +647,7 @@ fn maintain(
     let reps = aux.reps();
     let mut cloud = None;
     if !pts.is_empty() {
-        vf.refresh(&pts.x, None);
-        let vcr =
-            vc.get_or_insert_with(|| Verlet::new(&pts.x, reps.as_deref(), p.normal_radius, skin));
-        vcr.refresh(&pts.x, Some(&vf));
-        let (n, c) = normals_and_cloud(
-            &pts.x,
-            &aux.g,
-            reps.as_deref(),
-            obst,
-            p.normal_radius,
-            Some((vcr, &vf)),
-        );
-        pts.n = n;
+        let c = normals_pass(pts, &aux.g, reps.as_deref(), &mut vf, &mut vc, obst, p);
         cloud = Some(c.into_owned(&pts.x));
     }
     tick(1, &mut tm);
@@ -687,6 +663,28 @@ fn maintain(
         vc_builds + vc.as_ref().map_or(0, |v| v.builds),
     );
     (reps, cloud)
+}
+
+/// The normals of every point (Algorithm 1) through the frame's candidate lists, refreshed
+/// first (the representatives' lists built when missing); returns the λc cloud.
+fn normals_pass<'v>(
+    pts: &mut SurfacePoints,
+    g: &[Vec3],
+    reps: Option<&[u32]>,
+    vf: &mut Verlet,
+    vc: &'v mut Option<Verlet>,
+    obst: &Obstacles,
+    p: &Resolved,
+) -> Cloud<'v> {
+    vf.refresh(&pts.x, None);
+    let vc = vc.get_or_insert_with(|| {
+        Verlet::new(&pts.x, reps, p.normal_radius, VERLET_SKIN * p.lambda_f)
+    });
+    vc.refresh(&pts.x, Some(vf));
+    let vc: &'v Verlet = vc;
+    let (n, cloud) = normals_and_cloud(&pts.x, g, reps, obst, p.normal_radius, Some((vc, vf)));
+    pts.n = n;
+    cloud
 }
 
 /// Whether the representative subset must be chosen again: never chosen (`usize::MAX`) or

@@ -232,12 +232,12 @@ impl Cloud<'static> {
         obstacles: &Obstacles,
         radius: f32,
     ) -> Cloud<'static> {
-        Cloud::assemble(x, n, subset, obstacles, radius, true)
+        Cloud::assemble_with(x, n, subset, obstacles, radius, true, false)
     }
 
     /// A cloud of all points (with ghosts) for plain-kernel queries: no densities (all 1).
     pub fn grid_only(x: &[Vec3], n: &[Vec3], obstacles: &Obstacles, radius: f32) -> Cloud<'static> {
-        Cloud::assemble(x, n, None, obstacles, radius, false)
+        Cloud::assemble_with(x, n, None, obstacles, radius, false, false)
     }
 
     /// [`Cloud::build`] plus the neighbour lists of every surface point `x[i]` over the cloud:
@@ -251,23 +251,12 @@ impl Cloud<'static> {
         obstacles: &Obstacles,
         radius: f32,
     ) -> Cloud<'static> {
-        let mut c = Cloud::assemble(x, n, subset, obstacles, radius, false);
+        let mut c = Cloud::assemble_with(x, n, subset, obstacles, radius, false, false);
         let lists = Lists::build(&c.grid, x, radius);
         // Entry e sits at x[src[e]] (real) or is a ghost (queried through the grid).
         c.lists = Some(Listing::Own(lists));
         c.rho = c.densities(None);
         c
-    }
-
-    fn assemble(
-        x: &[Vec3],
-        n: &[Vec3],
-        subset: Option<&[u32]>,
-        obstacles: &Obstacles,
-        radius: f32,
-        with_densities: bool,
-    ) -> Cloud<'static> {
-        Cloud::assemble_with(x, n, subset, obstacles, radius, with_densities, false)
     }
 
     fn assemble_with(

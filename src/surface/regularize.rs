@@ -57,54 +57,47 @@ pub fn tangent_sum(cloud: &Cloud, p: &Vec3, n: &Vec3, ws: &WeightSet) -> Vec3 {
 /// Normal-regularization offset of point `p` (normal `n`) over the λc cloud.
 ///
 /// `at`: the index of the surface point at `p`, whose list is walked when the cloud has lists.
-pub fn normal_offset(
-    cloud: &Cloud,
-    at: Option<usize>,
-    p: &Vec3,
-    n: &Vec3,
-    ws: &mut WeightSet,
-) -> Vec3 {
-    ws.clear();
+pub fn normal_offset(cloud: &Cloud, at: Option<usize>, p: &Vec3, n: &Vec3) -> Vec3 {
     let delta = cloud.radius;
-    // Offsets are computed while gathering, kept in step with the weight entries.
-    let mut offs: Vec<f32> = Vec::new();
+    // Σ w·offset and Σ w with w = K/ρ (eq 3's weights, normalized at the end).
+    let (mut swo, mut sw) = (0.0f32, 0.0f32);
     cloud.near(at, p, |j, d2| {
         let xj = cloud.pos[j as usize];
         let nj = cloud.nrm[j as usize];
         let dir = xj - p;
+        // n*_j: n_j projected onto the plane spanned by n_i and x_j − x_i, i.e. with its
+        // component along m = n_i × (x_j − x_i) removed (left unnormalized: v, |v| = l).
         let m = n.cross(&dir);
-        let ml = m.norm();
-        let nstar = if ml > 1e-12 {
-            let mh = m / ml;
-            let v = nj - mh * nj.dot(&mh);
-            let l = v.norm();
-            if l < 1e-12 {
-                return;
-            }
-            v / l
+        let mm = m.norm_squared();
+        let v = if mm > 1e-24 {
+            nj - m * (nj.dot(&m) / mm)
         } else {
             nj
         };
-        let denom = 1.0 + n.dot(&nstar);
-        if n.dot(&nstar) < 0.0 || denom < 1e-6 {
+        let l2 = v.norm_squared();
+        if l2 < 1e-24 {
             return;
         }
-        let before = ws.len();
-        ws.push(
-            j,
-            crate::kernel::tri(d2.sqrt(), delta),
-            cloud.rho[j as usize],
-        );
-        if ws.len() > before {
-            // proj_ij = −n_i ((n_i + n*_j)·(x_i − x_j)) / (n_i·(n_i + n*_j)), as a scalar along n_i.
-            offs.push((n + nstar).dot(&dir) / denom);
+        let l = l2.sqrt();
+        // n_i·n*_j = nv / l; offset (n_i + n*_j)·dir / (1 + n_i·n*_j) = (l n_i·dir + v·dir) / (l + nv).
+        let nv = n.dot(&v);
+        let den = l + nv;
+        if nv < 0.0 || den < 1e-6 * l {
+            return;
+        }
+        let rho = cloud.rho[j as usize];
+        let k = crate::kernel::tri(d2.sqrt(), delta);
+        if k > 0.0 && rho > 0.0 {
+            let w = k / rho;
+            sw += w;
+            swo += w * ((l * n.dot(&dir) + v.dot(&dir)) / den);
         }
     });
-    let mut acc = 0.0f32;
-    for ((_, w), o) in ws.normalized().zip(offs.iter()) {
-        acc += w * o;
+    if sw > 0.0 {
+        n * (swo / sw)
+    } else {
+        Vec3::zeros()
     }
-    n * acc
 }
 
 /// One regularization pass: returns the new positions.
@@ -124,7 +117,7 @@ pub fn regularize(
             if ni.norm_squared() < 0.5 {
                 return *xi;
             }
-            let dn = normal_offset(normal_cloud, Some(i), xi, ni, ws) * ns;
+            let dn = normal_offset(normal_cloud, Some(i), xi, ni) * ns;
             let dt = tangent_push(tangent_cloud, Some(i), xi, ni, ws) * ts;
             xi + dn + dt
         })
@@ -142,10 +135,61 @@ mod tests {
         let pts = crate::surface::init::fibonacci_sphere(3000, 0.0);
         let nrm = pts.clone();
         let cloud = Cloud::build(&pts, &nrm, None, &Obstacles::default(), 0.3);
-        let mut ws = WeightSet::default();
         for i in (0..pts.len()).step_by(97) {
-            let o = normal_offset(&cloud, None, &pts[i], &nrm[i], &mut ws);
+            let o = normal_offset(&cloud, None, &pts[i], &nrm[i]);
             assert!(o.norm() < 1e-4, "offset {o:?}");
+        }
+    }
+
+    /// The one-square-root form equals eqs 10–11 written out (n*_j normalized first).
+    #[test]
+    fn normal_offset_matches_the_written_out_equations() {
+        let mut x = Vec::new();
+        let mut nrm = Vec::new();
+        for i in 0..15 {
+            for j in 0..15 {
+                let (u, v) = (i as f32 * 0.07, j as f32 * 0.07);
+                let h =
+                    0.05 * (u * 5.0).sin() * (v * 3.0).cos() + ((i * 7 + j * 3) % 5) as f32 * 0.004;
+                x.push(Vec3::new(u, h, v));
+                let tilt = ((i * 13 + j * 5) % 9) as f32 * 0.03 - 0.12;
+                nrm.push(Vec3::new(tilt, 1.0, -0.5 * tilt).normalize());
+            }
+        }
+        let cloud = Cloud::build(&x, &nrm, None, &Obstacles::default(), 0.25);
+        let mut ws = WeightSet::default();
+        for i in 0..x.len() {
+            let (p, n) = (x[i], nrm[i]);
+            ws.clear();
+            let mut offs = Vec::new();
+            cloud.grid.for_each_within(&p, cloud.radius, |j, d2| {
+                let dir = cloud.pos[j as usize] - p;
+                let m = n.cross(&dir);
+                let nj = cloud.nrm[j as usize];
+                let nstar = if m.norm() > 1e-12 {
+                    let mh = m.normalize();
+                    (nj - mh * nj.dot(&mh)).normalize()
+                } else {
+                    nj
+                };
+                let denom = 1.0 + n.dot(&nstar);
+                if n.dot(&nstar) < 0.0 || denom < 1e-6 {
+                    return;
+                }
+                ws.push(
+                    j,
+                    crate::kernel::tri(d2.sqrt(), cloud.radius),
+                    cloud.rho[j as usize],
+                );
+                offs.push((n + nstar).dot(&dir) / denom);
+            });
+            let want: f32 = ws.normalized().zip(&offs).map(|((_, w), o)| w * o).sum();
+            let got = normal_offset(&cloud, None, &p, &n);
+            assert!(
+                (got - n * want).norm() < 1e-5,
+                "point {i}: {got:?} vs {:?}",
+                n * want
+            );
         }
     }
 
@@ -161,8 +205,7 @@ mod tests {
         x[c].y = 0.05;
         let n = vec![Vec3::y(); x.len()];
         let cloud = Cloud::build(&x, &n, None, &Obstacles::default(), 0.35);
-        let mut ws = WeightSet::default();
-        let o = normal_offset(&cloud, None, &x[c], &n[c], &mut ws);
+        let o = normal_offset(&cloud, None, &x[c], &n[c]);
         assert!(o.y < 0.0 && o.y > -0.05, "{o:?}");
         let (t1, _) = tangent_frame(&Vec3::y());
         assert!(t1.dot(&Vec3::y()).abs() < 1e-6);

@@ -6,7 +6,6 @@
 
 use super::verlet::Verlet;
 use super::{tangent_frame, Cloud};
-use crate::kernel::WeightSet;
 use crate::surface::obstacles::Obstacles;
 use crate::Vec3;
 use nalgebra::{Matrix3, Vector3};
@@ -15,29 +14,31 @@ use rayon::prelude::*;
 /// Plane-fit normal at `p` with initial normal `n0` over the cloud (whose normals are the
 /// initial normals of its entries).
 /// `at`: the index of the surface point at `p` when the cloud has lists.
-pub fn fit_plane_normal(
-    cloud: &Cloud,
-    at: Option<usize>,
-    p: &Vec3,
-    n0: &Vec3,
-    ws: &mut WeightSet,
-) -> Vec3 {
+pub fn fit_plane_normal(cloud: &Cloud, at: Option<usize>, p: &Vec3, n0: &Vec3) -> Vec3 {
     if n0.norm_squared() < 0.5 {
-        return *n0;
-    }
-    cloud.weights_at(at, p, ws, |j| cloud.nrm[j as usize].dot(n0) > 0.0);
-    if ws.len() < 3 {
         return *n0;
     }
     let (t1, t2) = tangent_frame(n0);
     let inv_r = 1.0 / cloud.radius;
-    // Σ w q qᵀ (symmetric: six sums) and Σ w h q for q = (u, v, 1).
+    let delta = cloud.radius;
+    // Σ w q qᵀ (symmetric: six sums) and Σ w h q for q = (u, v, 1), with the weights of eq 3
+    // summed on the fly (w = K/ρ) and normalized at the end.
     let (mut suu, mut suv, mut su, mut svv, mut sv, mut s1) = (0.0f64, 0.0, 0.0, 0.0, 0.0, 0.0);
     let (mut bu, mut bv, mut b1) = (0.0f64, 0.0, 0.0);
-    for (j, w) in ws.normalized() {
-        let d = (cloud.pos[j as usize] - p) * inv_r;
+    let mut count = 0usize;
+    cloud.near(at, p, |j, d2| {
+        let j = j as usize;
+        if cloud.nrm[j].dot(n0) <= 0.0 {
+            return;
+        }
+        let (k, rho) = (crate::kernel::tri(d2.sqrt(), delta), cloud.rho[j]);
+        if !(k > 0.0 && rho > 0.0) {
+            return;
+        }
+        count += 1;
+        let w = (k / rho) as f64;
+        let d = (cloud.pos[j] - p) * inv_r;
         let (u, v, h) = (d.dot(&t1) as f64, d.dot(&t2) as f64, d.dot(n0) as f64);
-        let w = w as f64;
         let (wu, wv) = (w * u, w * v);
         suu += wu * u;
         suv += wu * v;
@@ -49,7 +50,13 @@ pub fn fit_plane_normal(
         bu += wh * u;
         bv += wh * v;
         b1 += wh;
+    });
+    if count < 3 || s1 <= 0.0 {
+        return *n0;
     }
+    let inv = 1.0 / s1;
+    let (suu, suv, su, svv, sv, s1) = (suu * inv, suv * inv, su * inv, svv * inv, sv * inv, 1.0);
+    let (bu, bv, b1) = (bu * inv, bv * inv, b1 * inv);
     let m = Matrix3::new(suu, suv, su, suv, svv, sv, su, sv, s1);
     let b = Vector3::new(bu, bv, b1);
     // Ill-conditioned fits (collinear neighbours) keep the initial normal.
@@ -93,24 +100,35 @@ pub fn normals_and_cloud<'a>(
         .par_iter()
         .zip(g.par_iter())
         .enumerate()
-        .map_init(WeightSet::default, |ws, (i, (p, n0))| {
-            fit_plane_normal(&cloud, Some(i), p, n0, ws)
-        })
+        .map(|(i, (p, n0))| fit_plane_normal(&cloud, Some(i), p, n0))
         .collect();
     cloud.set_normals(&fitted, obstacles);
+    let delta = cloud.radius;
     let normals: Vec<Vec3> = x
         .par_iter()
         .zip(fitted.par_iter())
         .enumerate()
-        .map_init(WeightSet::default, |ws, (i, (p, nf))| {
+        .map(|(i, (p, nf))| {
             if nf.norm_squared() < 0.5 {
                 return *nf;
             }
-            cloud.weights_at(Some(i), p, ws, |j| cloud.nrm[j as usize].dot(nf) > 0.0);
-            let mut acc = Vec3::zeros();
-            for (j, w) in ws.normalized() {
-                acc += cloud.nrm[j as usize] * w;
+            // Σ W n_j over the front-facing neighbours (eq 3's weights; the direction is all
+            // that is kept, so they are normalized at the end).
+            let (mut acc, mut sw) = (Vec3::zeros(), 0.0f32);
+            cloud.near(Some(i), p, |j, d2| {
+                let j = j as usize;
+                let nj = cloud.nrm[j];
+                let (k, rho) = (crate::kernel::tri(d2.sqrt(), delta), cloud.rho[j]);
+                if nj.dot(nf) > 0.0 && k > 0.0 && rho > 0.0 {
+                    let w = k / rho;
+                    acc += nj * w;
+                    sw += w;
+                }
+            });
+            if sw <= 0.0 {
+                return *nf;
             }
+            let acc = acc / sw;
             let len = acc.norm();
             if len > 1e-12 && len.is_finite() {
                 acc / len

@@ -182,16 +182,7 @@ impl Engine {
             push_samples(pts, samples, &mut self.state.next_id);
             // The maintenance sees only the particles near the samples (as in later frames:
             // the samples cover the whole surface, so every value the points see is the same).
-            let radius = p.band_cutoff + (FIELD_MARGIN_LC + 2.0) * p.lambda_c;
-            let near = advect::near_mask(&frame.positions, &pts.x, radius);
-            let sub: Vec<Vec3> = frame
-                .positions
-                .iter()
-                .zip(&near)
-                .filter(|(_, &k)| k)
-                .map(|(x, _)| *x)
-                .collect();
-            field = CoarseField::new(&sub, &p);
+            field = near_field(&frame.positions, &pts.x, &[], &p).0;
             // A first frame, or re-seeding after the surface vanished: converge fully.
             iterations = p.iterations_first;
             stats.initialized = true;
@@ -230,37 +221,13 @@ impl Engine {
                 fresh.len(),
                 tc.elapsed().as_secs_f64()
             );
-            let radius = p.band_cutoff + (FIELD_MARGIN_LC + 2.0) * p.lambda_c;
-            let near = if fresh.is_empty() {
-                advect::near_mask(&frame.positions, &pts.x, radius)
-            } else {
-                let anchors: Vec<Vec3> = pts
-                    .x
-                    .iter()
-                    .copied()
-                    .chain(fresh.iter().map(|&k| frame.positions[k as usize]))
-                    .collect();
-                advect::near_mask(&frame.positions, &anchors, radius)
-            };
-            // Index of each kept particle in the field (prefix count of the mask).
-            let mut field_index = Vec::new();
-            let mut sub: Vec<Vec3> = Vec::new();
-            for (k, (x, &keep)) in frame.positions.iter().zip(&near).enumerate() {
-                if keep {
-                    if fresh.binary_search(&(k as u32)).is_ok() {
-                        field_index.push(sub.len() as u32);
-                    }
-                    sub.push(*x);
-                }
-            }
-            drop(near);
-            field = CoarseField::new(&sub, &p);
+            let (f, field_index) = near_field(&frame.positions, &pts.x, &fresh, &p);
+            field = f;
             log::debug!(
                 "advection seconds: matching {t_match:.3} advection {t_advect:.3} field of {} particles {:.3}",
-                sub.len(),
+                field.len(),
                 tc.elapsed().as_secs_f64()
             );
-            drop(sub);
             if !field_index.is_empty() {
                 let samples = init::sample_around(&field, &field_index, &p, &obst);
                 check_count(pts.len() + samples.len(), &p)?;
@@ -341,14 +308,49 @@ impl Engine {
         self.state.frames_done += 1;
         stats.total = t_start.elapsed().as_secs_f64();
         self.stats = stats;
-        let o = output(&self.state.points);
-        Ok(o)
+        Ok(output(&self.state.points))
     }
 
     /// The current surface as an output frame (what the last `step` returned).
     pub fn surface(&self) -> SurfaceFrame {
         output(&self.state.points)
     }
+}
+
+/// The band field over the particles near the surface: within the band cutoff of an anchor
+/// (a surface point, or a particle of new liquid listed in `fresh`, ascending) that moved up
+/// to FIELD_MARGIN_LC·λc, plus the 2λc their densities ψ sum over. Returns it with the field
+/// index of each `fresh` particle.
+fn near_field(
+    positions: &[Vec3],
+    points: &[Vec3],
+    fresh: &[u32],
+    p: &Resolved,
+) -> (CoarseField, Vec<u32>) {
+    let radius = p.band_cutoff + (FIELD_MARGIN_LC + 2.0) * p.lambda_c;
+    let near = if fresh.is_empty() {
+        advect::near_mask(positions, points, radius)
+    } else {
+        let anchors: Vec<Vec3> = points
+            .iter()
+            .copied()
+            .chain(fresh.iter().map(|&k| positions[k as usize]))
+            .collect();
+        advect::near_mask(positions, &anchors, radius)
+    };
+    // Index of each kept particle in the field (prefix count of the mask).
+    let mut field_index = Vec::new();
+    let mut sub: Vec<Vec3> = Vec::new();
+    for (k, (x, &keep)) in positions.iter().zip(&near).enumerate() {
+        if keep {
+            if fresh.binary_search(&(k as u32)).is_ok() {
+                field_index.push(sub.len() as u32);
+            }
+            sub.push(*x);
+        }
+    }
+    drop(near);
+    (CoarseField::new(&sub, p), field_index)
 }
 
 /// Adds initialization samples as new points (fresh ids, no wave state, mask 1).

@@ -235,11 +235,6 @@ impl Cloud<'static> {
         Cloud::assemble_with(x, n, subset, obstacles, radius, true, false)
     }
 
-    /// A cloud of all points (with ghosts) for plain-kernel queries: no densities (all 1).
-    pub fn grid_only(x: &[Vec3], n: &[Vec3], obstacles: &Obstacles, radius: f32) -> Cloud<'static> {
-        Cloud::assemble_with(x, n, None, obstacles, radius, false, false)
-    }
-
     /// [`Cloud::build`] plus the neighbour lists of every surface point `x[i]` over the cloud:
     /// the passes that query the cloud at the points themselves (while `x` is unchanged) walk
     /// a list instead of the grid, and the densities come from the same lists. Every result is

@@ -125,7 +125,7 @@ pub fn births(
     all: Option<&super::verlet::Verlet>,
 ) -> Vec<Birth> {
     let probe_r = insert_distance * (1.0 - 1e-3);
-    let (probe_r2, delta2) = (probe_r * probe_r, cloud.radius * cloud.radius);
+    let probe_r2 = probe_r * probe_r;
     // The neighbours within λf (the tangent push's query) block most probes; only a probe
     // they leave free is checked against the whole cloud.
     let cands: Vec<Option<(Vec3, u32)>> = pts
@@ -144,7 +144,7 @@ pub fn births(
                 // The same neighbours, order and weights as `tangent_push` over the cloud.
                 cloud.near(Some(i), xi, |j, d2| {
                     near.push(j);
-                    if d2 < delta2 && cloud.nrm[j as usize].dot(ni) > 0.0 {
+                    if cloud.nrm[j as usize].dot(ni) > 0.0 {
                         ws.push(j, tri(d2.sqrt(), cloud.radius), cloud.rho[j as usize]);
                     }
                 });

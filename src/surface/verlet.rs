@@ -127,24 +127,14 @@ impl Verlet {
         }
     }
 
-    /// Approximate heap bytes held.
-    pub fn heap_bytes(&self) -> usize {
-        self.x0.capacity() * 12
-            + self.lists.idx.capacity() * 4
-            + self.lists.start.capacity() * 4
-            + (self.slot_rank.capacity() + self.rank_slot.capacity() + self.extra.capacity()) * 4
-            + self.rank_point.as_ref().map_or(0, |v| v.capacity() * 4)
-            + self.rank_of.as_ref().map_or(0, |v| v.capacity() * 4)
-            + self.grid.len() * 16
-    }
-
     /// Number of members.
     pub fn members(&self) -> usize {
         self.rank_point.as_ref().map_or(self.x0.len(), |r| r.len())
     }
 
     /// True when every point of `x` is within half the skin of its reference (the lists are
-    /// exact for `x`).
+    /// exact for `x`; [`Verlet::refresh`] makes it so).
+    #[cfg(test)]
     pub fn fits(&self, x: &[Vec3]) -> bool {
         if x.len() != self.x0.len() {
             return false;

@@ -350,7 +350,7 @@ impl Grid {
         let r2 = radius * radius;
         let mut acc = [0.0f32; L];
         let (sx, sy, sz) = (&self.sx, &self.sy, &self.sz);
-        let lane = |x: &[f32; L], y: &[f32; L], z: &[f32; L], valid: usize, acc: &mut [f32; L]| {
+        let mut lane = |x: &[f32; L], y: &[f32; L], z: &[f32; L], valid: usize| {
             for l in 0..L {
                 let (dx, dy, dz) = (x[l] - p.x, y[l] - p.y, z[l] - p.z);
                 let d2 = dx * dx + dy * dy + dz * dz;
@@ -358,14 +358,18 @@ impl Grid {
                 acc[l] += if d2 < r2 && l < valid { v } else { 0.0 };
             }
         };
-        self.ranges(p, radius, |s, e| {
+        // The query's closure only collects the rows: summed here, outside any closure, the
+        // loop is compiled inside the caller (with its instruction set) and vectorizes.
+        let rows = self.rows(p, radius);
+        for &(s, e) in rows.as_slice() {
+            let (s, e) = (s as usize, e as usize);
             let (xs, ys, zs) = (&sx[s..e], &sy[s..e], &sz[s..e]);
             let n = e - s;
             let full = n - n % L;
             let mut i = 0;
             while i < full {
                 let arr = |v: &[f32]| -> [f32; L] { v[i..i + L].try_into().unwrap() };
-                lane(&arr(xs), &arr(ys), &arr(zs), L, &mut acc);
+                lane(&arr(xs), &arr(ys), &arr(zs), L);
                 i += L;
             }
             if full < n {
@@ -374,11 +378,25 @@ impl Grid {
                     t[..n - full].copy_from_slice(&v[full..n]);
                     t
                 };
-                lane(&pad(xs), &pad(ys), &pad(zs), n - full, &mut acc);
+                lane(&pad(xs), &pad(ys), &pad(zs), n - full);
             }
+        }
+        ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]))
+    }
+
+    /// The slot ranges of [`Grid::ranges`], collected (on the stack while they are few).
+    #[inline(always)]
+    pub fn rows(&self, p: &Vec3, radius: f32) -> Rows32 {
+        let mut rows = Rows32 {
+            head: [(0, 0); ROWS_ON_STACK],
+            len: 0,
+            more: Vec::new(),
+        };
+        self.ranges(p, radius, |s, e| {
+            rows.push(s as u32, e as u32);
             false
         });
-        ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]))
+        rows
     }
 
     /// Sorted x coordinates (slot order).
@@ -411,6 +429,42 @@ impl Grid {
         let mut v = Vec::new();
         self.for_each_within(p, radius, |j, _| v.push(j));
         v
+    }
+}
+
+/// Slot ranges held on the stack by [`Rows32`] before it spills to a vector.
+const ROWS_ON_STACK: usize = 32;
+
+/// Slot ranges of a query (see [`Grid::rows`]).
+pub struct Rows32 {
+    head: [(u32, u32); ROWS_ON_STACK],
+    len: usize,
+    /// All of them once there are more than fit on the stack.
+    more: Vec<(u32, u32)>,
+}
+
+impl Rows32 {
+    #[inline(always)]
+    fn push(&mut self, s: u32, e: u32) {
+        if self.len < ROWS_ON_STACK {
+            self.head[self.len] = (s, e);
+        } else {
+            if self.more.is_empty() {
+                self.more.extend_from_slice(&self.head);
+            }
+            self.more.push((s, e));
+        }
+        self.len += 1;
+    }
+
+    /// The ranges in query order.
+    #[inline(always)]
+    pub fn as_slice(&self) -> &[(u32, u32)] {
+        if self.len <= ROWS_ON_STACK {
+            &self.head[..self.len]
+        } else {
+            &self.more
+        }
     }
 }
 

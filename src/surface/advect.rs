@@ -198,13 +198,16 @@ where
 {
     let grid = Grid::build(from, radius * 0.5);
     // Densities ρ^δ of the particles near the points only (eq 2 over coarse particles).
-    let rho = coarse_densities(x, &grid, from, radius);
+    let mut inv_rho = vec![0.0f32; from.len()];
+    for (&k, v) in grid.order().iter().zip(inverse_densities(x, &grid, radius)) {
+        inv_rho[k as usize] = v;
+    }
     x.par_iter()
         .map(|y| {
             let mut sw = 0.0f32;
             let mut acc = T::default();
             grid.for_each_within(y, radius, |k, d2| {
-                let w = tri(d2.sqrt(), radius) / rho[k as usize];
+                let w = tri(d2.sqrt(), radius) * inv_rho[k as usize];
                 sw += w;
                 acc = acc + values[k as usize] * w;
             });
@@ -236,10 +239,10 @@ pub fn advect(x: &mut [Vec3], motion: &Motion, radius: f32, affine: bool) -> Vec
         return vec![false; x.len()];
     }
     let grid = Grid::build(&motion.from, radius * 0.5);
-    let rho = coarse_densities(x, &grid, &motion.from, radius);
+    let slots = Slots::new(&grid, motion, inverse_densities(x, &grid, radius));
     let out: Vec<Option<Vec3>> = x
         .par_iter()
-        .map(|y| advect_one(y, &grid, motion, &rho, radius, affine))
+        .map(|y| advect_one(y, &grid, &slots, radius, affine))
         .collect();
     out.into_iter()
         .zip(x.iter_mut())
@@ -253,20 +256,28 @@ pub fn advect(x: &mut [Vec3], motion: &Motion, radius: f32, affine: bool) -> Vec
         .collect()
 }
 
-fn coarse_densities(x: &[Vec3], grid: &Grid, from: &[Vec3], radius: f32) -> Vec<f32> {
-    let need: Vec<AtomicBool> = (0..from.len()).map(|_| AtomicBool::new(false)).collect();
+/// `1/ρ` (eq 2 over the coarse particles of `grid`, radius `radius`) in grid slot order, for
+/// the particles in the grid rows the queries of the points `x` visit (a superset of those
+/// within the radius of a point: whole rows, clipped to the sphere at cell granularity); 0 for
+/// the others, which no point weighs.
+fn inverse_densities(x: &[Vec3], grid: &Grid, radius: f32) -> Vec<f32> {
+    let need: Vec<AtomicBool> = (0..grid.len()).map(|_| AtomicBool::new(false)).collect();
     x.par_iter().for_each(|y| {
-        grid.for_each_within(y, radius, |k, _| {
-            need[k as usize].store(true, Ordering::Relaxed)
+        grid.ranges(y, radius, |s, e| {
+            for f in &need[s..e] {
+                f.store(true, Ordering::Relaxed);
+            }
+            false
         });
     });
-    (0..from.len())
+    let (sx, sy, sz) = (grid.sorted_x(), grid.sorted_y(), grid.sorted_z());
+    (0..grid.len())
         .into_par_iter()
-        .map(|k| {
-            if !need[k].load(Ordering::Relaxed) {
+        .map(|s| {
+            if !need[s].load(Ordering::Relaxed) {
                 return 0.0;
             }
-            coarse_density(grid, &from[k], radius)
+            1.0 / coarse_density(grid, &Vec3::new(sx[s], sy[s], sz[s]), radius)
         })
         .collect()
 }
@@ -296,67 +307,241 @@ fn coarse_density_portable(grid: &Grid, p: &Vec3, radius: f32) -> f32 {
     grid.lane_sum(p, radius, |d2| 1.0 - d2.sqrt() * inv)
 }
 
-fn advect_one(
-    y: &Vec3,
-    grid: &Grid,
-    m: &Motion,
-    rho: &[f32],
-    radius: f32,
-    affine: bool,
-) -> Option<Vec3> {
-    use nalgebra::{Matrix3, Vector3};
-    // One pass of weighted moments, positions relative to the point (so f64 sums stay exact
-    // enough and nothing is allocated per point).
-    let mut s0 = 0.0f64;
-    let mut s1 = Vector3::<f64>::zeros();
-    let mut d1 = Vector3::<f64>::zeros();
-    // Second moments as plain arrays: Σ w r rᵀ (upper triangle) and Σ w d rᵀ.
-    let mut s2 = [0.0f64; 6];
-    let mut c2 = [0.0f64; 9];
-    let mut dlo = Vector3::repeat(f64::MAX);
-    let mut dhi = Vector3::repeat(f64::MIN);
-    let mut count = 0usize;
-    grid.for_each_within(y, radius, |k, d2| {
-        let w = (tri(d2.sqrt(), radius) / rho[k as usize]) as f64;
-        if w <= 0.0 {
-            return;
+/// The displacements and inverse densities of the coarse particles in grid slot order (so
+/// the moment sums read them contiguously, beside the grid's sorted positions).
+struct Slots {
+    disp: [Vec<f32>; 3],
+    /// `1/ρ`, 0 for the particles no point reaches (their ρ was not computed).
+    inv_rho: Vec<f32>,
+}
+
+impl Slots {
+    fn new(grid: &Grid, m: &Motion, inv_rho: Vec<f32>) -> Slots {
+        let order = grid.order();
+        let pick = |f: &(dyn Fn(usize) -> f32 + Sync)| -> Vec<f32> {
+            order.par_iter().map(|&k| f(k as usize)).collect()
+        };
+        Slots {
+            disp: [
+                pick(&|k| m.disp[k].x),
+                pick(&|k| m.disp[k].y),
+                pick(&|k| m.disp[k].z),
+            ],
+            inv_rho,
         }
-        let r = m.from[k as usize] - y;
-        let r = Vector3::new(r.x as f64, r.y as f64, r.z as f64);
-        let d = m.disp[k as usize];
-        let d = Vector3::new(d.x as f64, d.y as f64, d.z as f64);
-        s0 += w;
-        s1 += r * w;
-        d1 += d * w;
-        if affine {
-            let wr = [r.x * w, r.y * w, r.z * w];
-            s2[0] += wr[0] * r.x;
-            s2[1] += wr[0] * r.y;
-            s2[2] += wr[0] * r.z;
-            s2[3] += wr[1] * r.y;
-            s2[4] += wr[1] * r.z;
-            s2[5] += wr[2] * r.z;
-            for (a, da) in [d.x, d.y, d.z].into_iter().enumerate() {
-                for b in 0..3 {
-                    c2[3 * a + b] += da * wr[b];
+    }
+}
+
+/// Accumulator lanes of the advection moments.
+const L: usize = 8;
+
+/// One point's weighted moments over its coarse neighbours, in lanes (slot `i` of a grid row
+/// into lane `i mod L`): `Σ w`, `Σ w r`, `Σ w d`, and with the affine correction `Σ w r rᵀ`
+/// (upper triangle), `Σ w d rᵀ` and the per-axis extremes of `d`; `r = X_k − y`.
+struct Moments {
+    s0: [f32; L],
+    s1: [[f32; L]; 3],
+    d1: [[f32; L]; 3],
+    s2: [[f32; L]; 6],
+    c2: [[f32; L]; 9],
+    lo: [[f32; L]; 3],
+    hi: [[f32; L]; 3],
+    count: [u32; L],
+}
+
+impl Moments {
+    fn new() -> Moments {
+        Moments {
+            s0: [0.0; L],
+            s1: [[0.0; L]; 3],
+            d1: [[0.0; L]; 3],
+            s2: [[0.0; L]; 6],
+            c2: [[0.0; L]; 9],
+            lo: [[f32::MAX; L]; 3],
+            hi: [[f32::MIN; L]; 3],
+            count: [0; L],
+        }
+    }
+
+    /// Adds slots `s..e` of the grid (`valid` of the chunk's `L` lanes real).
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn add<const AFFINE: bool>(
+        &mut self,
+        y: &Vec3,
+        pos: [&[f32; L]; 3],
+        disp: [&[f32; L]; 3],
+        inv_rho: &[f32; L],
+        valid: usize,
+        radius: f32,
+        inv_radius: f32,
+    ) {
+        let r2 = radius * radius;
+        for l in 0..L {
+            let r = [pos[0][l] - y.x, pos[1][l] - y.y, pos[2][l] - y.z];
+            let d2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
+            let w0 = (1.0 - d2.sqrt() * inv_radius) * inv_rho[l];
+            let ok = l < valid && d2 < r2 && w0 > 0.0;
+            let w = if ok { w0 } else { 0.0 };
+            self.s0[l] += w;
+            let d = [disp[0][l], disp[1][l], disp[2][l]];
+            for a in 0..3 {
+                self.s1[a][l] += r[a] * w;
+                self.d1[a][l] += d[a] * w;
+            }
+            self.count[l] += ok as u32;
+            if AFFINE {
+                let wr = [r[0] * w, r[1] * w, r[2] * w];
+                self.s2[0][l] += wr[0] * r[0];
+                self.s2[1][l] += wr[0] * r[1];
+                self.s2[2][l] += wr[0] * r[2];
+                self.s2[3][l] += wr[1] * r[1];
+                self.s2[4][l] += wr[1] * r[2];
+                self.s2[5][l] += wr[2] * r[2];
+                for (a, &da) in d.iter().enumerate() {
+                    for (b, &wb) in wr.iter().enumerate() {
+                        self.c2[3 * a + b][l] += da * wb;
+                    }
+                    // Branch-free (so the lanes vectorize): masked lanes compare with
+                    // the identity of min / max.
+                    let (dn, dx) = if ok { (da, da) } else { (f32::MAX, f32::MIN) };
+                    self.lo[a][l] = self.lo[a][l].min(dn);
+                    self.hi[a][l] = self.hi[a][l].max(dx);
                 }
             }
-            dlo = dlo.inf(&d);
-            dhi = dhi.sup(&d);
         }
-        count += 1;
-    });
+    }
+}
+
+/// Sum of the lanes in a fixed order, in f64.
+fn total(l: &[f32; L]) -> f64 {
+    l.iter().map(|&v| v as f64).sum()
+}
+
+/// The moments of `y` over the coarse particles within `radius`. The grid rows are collected
+/// first and summed outside any closure, so that the sums are compiled inside the caller
+/// (with its instruction set).
+#[inline(always)]
+fn moments<const AFFINE: bool>(y: &Vec3, grid: &Grid, slots: &Slots, radius: f32) -> Moments {
+    let rows = grid.rows(y, radius);
+    let mut m = Moments::new();
+    add_rows::<AFFINE>(rows.as_slice(), y, grid, slots, radius, &mut m);
+    m
+}
+
+#[inline(always)]
+fn add_rows<const AFFINE: bool>(
+    rows: &[(u32, u32)],
+    y: &Vec3,
+    grid: &Grid,
+    slots: &Slots,
+    radius: f32,
+    m: &mut Moments,
+) {
+    let inv_radius = 1.0 / radius;
+    let (sx, sy, sz) = (grid.sorted_x(), grid.sorted_y(), grid.sorted_z());
+    let [dx, dy, dz] = &slots.disp;
+    let ir = &slots.inv_rho;
+    for &(s, e) in rows {
+        let (s, e) = (s as usize, e as usize);
+        let n = e - s;
+        let full = n - n % L;
+        let mut i = s;
+        while i < s + full {
+            let (px, py, pz) = (lanes(sx, i), lanes(sy, i), lanes(sz, i));
+            let (ex, ey, ez, w) = (lanes(dx, i), lanes(dy, i), lanes(dz, i), lanes(ir, i));
+            m.add::<AFFINE>(y, [px, py, pz], [ex, ey, ez], w, L, radius, inv_radius);
+            i += L;
+        }
+        if full < n {
+            let t = s + full..e;
+            let (px, py, pz) = (padded(sx, &t), padded(sy, &t), padded(sz, &t));
+            let (ex, ey, ez) = (padded(dx, &t), padded(dy, &t), padded(dz, &t));
+            let w = padded(ir, &t);
+            m.add::<AFFINE>(
+                y,
+                [&px, &py, &pz],
+                [&ex, &ey, &ez],
+                &w,
+                n - full,
+                radius,
+                inv_radius,
+            );
+        }
+    }
+}
+
+/// `L` values from `i`.
+#[inline(always)]
+fn lanes(v: &[f32], i: usize) -> &[f32; L] {
+    v[i..i + L].try_into().unwrap()
+}
+
+/// The values of `t` (fewer than `L`), padded with zeros.
+#[inline(always)]
+fn padded(v: &[f32], t: &std::ops::Range<usize>) -> [f32; L] {
+    let mut a = [0.0f32; L];
+    a[..t.len()].copy_from_slice(&v[t.clone()]);
+    a
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn moments_avx2(y: &Vec3, grid: &Grid, slots: &Slots, radius: f32, affine: bool) -> Moments {
+    if affine {
+        moments::<true>(y, grid, slots, radius)
+    } else {
+        moments::<false>(y, grid, slots, radius)
+    }
+}
+
+fn moments_portable(y: &Vec3, grid: &Grid, slots: &Slots, radius: f32, affine: bool) -> Moments {
+    if affine {
+        moments::<true>(y, grid, slots, radius)
+    } else {
+        moments::<false>(y, grid, slots, radius)
+    }
+}
+
+fn advect_one(y: &Vec3, grid: &Grid, slots: &Slots, radius: f32, affine: bool) -> Option<Vec3> {
+    use nalgebra::{Matrix3, Vector3};
+    // Weighted moments with positions relative to the point, summed in f32 lanes (AVX2 when
+    // the CPU has it: the same operations, the same bits) and finished in f64.
+    let m = {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2, checked just above.
+                unsafe { moments_avx2(y, grid, slots, radius, affine) }
+            } else {
+                moments_portable(y, grid, slots, radius, affine)
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            moments_portable(y, grid, slots, radius, affine)
+        }
+    };
+    let s0 = total(&m.s0);
     if s0 <= 0.0 {
         return None;
     }
-    let rbar = s1 / s0;
-    let dbar = d1 / s0;
+    let v3 = |a: &[[f32; L]; 3]| Vector3::new(total(&a[0]), total(&a[1]), total(&a[2]));
+    let rbar = v3(&m.s1) / s0;
+    let dbar = v3(&m.d1) / s0;
+    let count: u32 = m.count.iter().sum();
     let mut disp = dbar;
     if affine && count >= 4 {
+        let s2: [f64; 6] = std::array::from_fn(|i| total(&m.s2[i]));
         let s2 = Matrix3::new(
             s2[0], s2[1], s2[2], s2[1], s2[3], s2[4], s2[2], s2[4], s2[5],
         );
+        let c2: [f64; 9] = std::array::from_fn(|i| total(&m.c2[i]));
         let c2 = Matrix3::from_row_slice(&c2);
+        let lane_min = |a: &[f32; L]| a.iter().fold(f32::MAX, |x, &v| x.min(v)) as f64;
+        let lane_max = |a: &[f32; L]| a.iter().fold(f32::MIN, |x, &v| x.max(v)) as f64;
+        let dlo = Vector3::new(lane_min(&m.lo[0]), lane_min(&m.lo[1]), lane_min(&m.lo[2]));
+        let dhi = Vector3::new(lane_max(&m.hi[0]), lane_max(&m.hi[1]), lane_max(&m.hi[2]));
         let cov = s2 / s0 - rbar * rbar.transpose();
         let cross = c2 / s0 - dbar * rbar.transpose();
         let spread = (dhi - dlo).norm();

@@ -8,7 +8,7 @@ use crate::error::{Result, UpresError};
 use crate::frame::{CoarseFrame, SurfaceFrame};
 use crate::params::{Params, Resolved};
 use crate::surface::advect::{self, Correspondence, PrevFrame};
-use crate::surface::band::{project_all, CoarseField};
+use crate::surface::band::{project_all, BandCache, CoarseField};
 use crate::surface::normals::normals_and_cloud;
 use crate::surface::obstacles::{Obstacles, Sdf};
 use crate::surface::regularize::regularize;
@@ -80,6 +80,10 @@ const MAX_EXTENT_IN_LAMBDA_F: f32 = 1.0e8;
 /// Skin of the maintenance loop's candidate lists, in λf: they stay exact while no point moved
 /// more than half of it from where they were built.
 const VERLET_SKIN: f32 = 0.5;
+
+/// A point that moved less than this many λf since its last band sample (in the same frame)
+/// and was well inside the band is not evaluated again (see [`project_all`]).
+const BAND_REUSE_MOVE: f32 = 0.25;
 
 impl Engine {
     /// A fresh engine (validates the parameters).
@@ -468,8 +472,9 @@ pub fn validate_frame(frame: &CoarseFrame, p: &Resolved) -> Result<()> {
 
 /// Per-point scratch of the maintenance loop, kept aligned with the surface points.
 struct Aux {
-    /// Band directions at the points.
-    g: Vec<Vec3>,
+    /// The points' last band samples (their outward directions are Algorithm 1's initial
+    /// normals).
+    band: BandCache,
     /// Membership of the representative subset.
     rep: Vec<bool>,
     /// Every point is a representative (the spacing is not above λf): points born during
@@ -484,7 +489,7 @@ impl Aux {
             return 0;
         }
         pts.retain(keep);
-        retain_flagged(&mut self.g, keep);
+        self.band.retain(keep);
         retain_flagged(&mut self.rep, keep);
         gone
     }
@@ -524,11 +529,11 @@ fn maintain(
         lap = Instant::now();
     };
     let mut aux = Aux {
-        g: Vec::new(),
+        band: BandCache::default(),
         rep: vec![true; pts.len()],
         all_reps: true,
     };
-    let alive = constrain(pts, &mut aux, field, obst, p);
+    let alive = constrain(pts, &mut aux, field, obst, p, false);
     aux.retain(pts, &alive);
     let mut churn = usize::MAX;
     let choose_reps = |pts: &SurfacePoints, aux: &mut Aux| {
@@ -567,7 +572,15 @@ fn maintain(
             vc_builds += vc.take().map_or(0, |v| v.builds);
         }
         let reps = aux.reps();
-        let normal_cloud = normals_pass(pts, &aux.g, reps.as_deref(), &mut vf, &mut vc, obst, p);
+        let normal_cloud = normals_pass(
+            pts,
+            &aux.band.grad,
+            reps.as_deref(),
+            &mut vf,
+            &mut vc,
+            obst,
+            p,
+        );
         tick(1, &mut tm);
         let tangent_cloud =
             Cloud::build_verlet(&pts.x, &pts.n, None, obst, p.tangent_radius, &vf, &vf, true);
@@ -575,7 +588,7 @@ fn maintain(
         pts.x = regularize(&pts.x, &pts.n, &normal_cloud, &tangent_cloud, p);
         drop((normal_cloud, tangent_cloud));
         tick(3, &mut tm);
-        let alive = constrain(pts, &mut aux, field, obst, p);
+        let alive = constrain(pts, &mut aux, field, obst, p, true);
         tick(0, &mut tm);
 
         // Deletion where too dense (among the points the band kept), insertion where too
@@ -627,11 +640,11 @@ fn maintain(
             let id = *next_id;
             *next_id += 1;
             pts.push(x, b.n, b.d, b.v, b.a, b.mask, id);
-            aux.g.push(if s2.grad != Vec3::zeros() {
-                s2.grad
-            } else {
-                s.grad
-            });
+            let mut sample = s2;
+            if s2.grad == Vec3::zeros() {
+                sample.grad = s.grad;
+            }
+            aux.band.push(x, &sample);
             aux.rep.push(aux.all_reps);
             churn = churn.saturating_add(1);
         }
@@ -649,7 +662,15 @@ fn maintain(
     let reps = aux.reps();
     let mut cloud = None;
     if !pts.is_empty() {
-        let c = normals_pass(pts, &aux.g, reps.as_deref(), &mut vf, &mut vc, obst, p);
+        let c = normals_pass(
+            pts,
+            &aux.band.grad,
+            reps.as_deref(),
+            &mut vf,
+            &mut vc,
+            obst,
+            p,
+        );
         cloud = Some(c.into_owned(&pts.x));
     }
     tick(1, &mut tm);
@@ -695,23 +716,33 @@ fn reps_stale(churn: usize, points: usize) -> bool {
     churn == usize::MAX || churn.saturating_mul(50) > points
 }
 
-/// Band projection of all points (in place), refreshing the band directions; returns the
+/// Band projection of all points (in place), refreshing the band samples; returns the
 /// flags of the points that stay (those left outside the band or inside an obstacle go).
+/// `reuse`: the samples were taken in this frame's field (points that certainly stayed in
+/// the band since are not evaluated again, see [`project_all`]).
 fn constrain(
     pts: &mut SurfacePoints,
     aux: &mut Aux,
     field: &CoarseField,
     obst: &Obstacles,
     p: &Resolved,
+    reuse: bool,
 ) -> Vec<bool> {
-    let mut pr = project_all(&mut pts.x, field, p.band_delete_low, p.band_delete_high);
+    let mut keep = project_all(
+        &mut pts.x,
+        field,
+        p.band_delete_low,
+        p.band_delete_high,
+        &mut aux.band,
+        reuse,
+        BAND_REUSE_MOVE * p.lambda_f,
+    );
     if !obst.is_empty() {
-        for (k, x) in pr.keep.iter_mut().zip(&pts.x) {
+        for (k, x) in keep.iter_mut().zip(&pts.x) {
             if *k && obst.min_distance(x) <= 0.0 {
                 *k = false;
             }
         }
     }
-    aux.g = pr.grad;
-    pr.keep
+    keep
 }

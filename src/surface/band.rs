@@ -87,6 +87,8 @@ pub struct BandSample {
     pub grad: Vec3,
     /// The metaball sum f.
     pub f: f32,
+    /// `|∇φ|` (φ per unit length); `+∞` where φ is flat or undefined (f ≥ 1, far away).
+    pub slope: f32,
 }
 
 impl CoarseField {
@@ -223,13 +225,32 @@ impl CoarseField {
             Vec3::zeros()
         };
         let a = self.a;
-        let phi = if f > 0.0 && f.is_finite() {
+        let w = self.outer - self.inner;
+        let (phi, slope) = if f > 0.0 && f.is_finite() {
             let fc = f.min(1.0);
-            ((-fc.ln() / a).max(0.0).sqrt() - self.inner) / (self.outer - self.inner)
+            let dist = (-fc.ln() / a).max(0.0).sqrt();
+            // φ = (√(−ln f / a) − r)/(R − r) and ∇f = −2a Σ w_k (y − X_k), so
+            // |∇φ| = |Σ w_k (y − X_k)| / ((R − r) √(−ln f / a) f).
+            let slope = if f < 1.0 && dist > 0.0 {
+                gn / (w * dist * f)
+            } else {
+                f32::INFINITY
+            };
+            ((dist - self.inner) / w, slope)
+        } else {
+            (f32::INFINITY, f32::INFINITY)
+        };
+        let slope = if slope.is_finite() {
+            slope
         } else {
             f32::INFINITY
         };
-        BandSample { phi, grad, f }
+        BandSample {
+            phi,
+            grad,
+            f,
+            slope,
+        }
     }
 
     /// `[f, Σ dx w, Σ dy w, Σ dz w]` over the particles within the cutoff of `y`, the inverse
@@ -329,23 +350,96 @@ fn lane_total(l: &[f32; LANES]) -> f32 {
     ((l[0] + l[4]) + (l[2] + l[6])) + ((l[1] + l[5]) + (l[3] + l[7]))
 }
 
-/// Result of projecting all points once.
-pub struct Projection {
-    /// The outward band directions at the points before projection.
+/// What the last band evaluation of each point found, kept through a frame's maintenance
+/// iterations (the coarse particles do not move during them): where it was taken, φ, `|∇φ|`
+/// and the outward direction. Aligned with the points.
+#[derive(Clone, Debug, Default)]
+pub struct BandCache {
+    pub at: Vec<Vec3>,
+    pub phi: Vec<f32>,
+    pub slope: Vec<f32>,
+    /// The outward band directions (Algorithm 1's initial normals).
     pub grad: Vec<Vec3>,
-    /// Points to keep (false: still far outside the band after projection).
-    pub keep: Vec<bool>,
+}
+
+impl BandCache {
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.at.len()
+    }
+
+    /// True without points.
+    pub fn is_empty(&self) -> bool {
+        self.at.is_empty()
+    }
+
+    /// Appends the sample `s` taken at `y`.
+    pub fn push(&mut self, y: Vec3, s: &BandSample) {
+        self.at.push(y);
+        self.phi.push(s.phi);
+        self.slope.push(s.slope);
+        self.grad.push(s.grad);
+    }
+
+    /// Keeps the entries whose flag is true.
+    pub fn retain(&mut self, keep: &[bool]) {
+        super::retain_flagged(&mut self.at, keep);
+        super::retain_flagged(&mut self.phi, keep);
+        super::retain_flagged(&mut self.slope, keep);
+        super::retain_flagged(&mut self.grad, keep);
+    }
+
+    /// Whether the point now at `y` is still certainly inside `[lo, hi]` without a new
+    /// evaluation: it moved at most `max_move` since its sample, and even at twice the
+    /// sampled slope (and at least the slope of a lone particle's band, `1/(R − r)`) φ cannot
+    /// have reached either bound.
+    #[inline]
+    fn still_inside(
+        &self,
+        i: usize,
+        y: &Vec3,
+        lo: f32,
+        hi: f32,
+        min_slope: f32,
+        max_move: f32,
+    ) -> bool {
+        let d = (y - self.at[i]).norm();
+        let phi = self.phi[i];
+        d <= max_move && 2.0 * self.slope[i].max(min_slope) * d < (phi - lo).min(hi - phi)
+    }
 }
 
 /// Projects every point into the band (in place) and flags those that stay outside
-/// `[low, high]` (re-evaluated after projection).
-pub fn project_all(x: &mut [Vec3], field: &CoarseField, low: f32, high: f32) -> Projection {
-    let out: Vec<(Vec3, Vec3, bool)> = x
+/// `[low, high]` (re-evaluated after projection); `cache` gets the new samples.
+///
+/// With `reuse` (the same field as when `cache` was filled, and `cache` aligned with `x`),
+/// points that moved so little since their sample that φ certainly stayed within `[0, 1]`
+/// (and `[low, high]`) are not evaluated again: projection would leave them where they are,
+/// and their outward direction, taken at most `max_move` away, is kept. Within a frame the
+/// points of a converged surface move by thousandths of λf per iteration, so most
+/// evaluations after the frame's first are saved.
+pub fn project_all(
+    x: &mut [Vec3],
+    field: &CoarseField,
+    low: f32,
+    high: f32,
+    cache: &mut BandCache,
+    reuse: bool,
+    max_move: f32,
+) -> Vec<bool> {
+    let reuse = reuse && cache.len() == x.len();
+    let (lo, hi) = (low.max(0.0), high.min(1.0));
+    let min_slope = 1.0 / (field.outer - field.inner);
+    let out: Vec<Option<(Vec3, BandSample, bool)>> = x
         .par_iter()
-        .map(|y| {
+        .enumerate()
+        .map(|(i, y)| {
+            if reuse && cache.still_inside(i, y, lo, hi, min_slope, max_move) {
+                return None;
+            }
             let s = field.eval(y);
             if !s.phi.is_finite() || s.grad == Vec3::zeros() {
-                return (*y, Vec3::zeros(), false);
+                return Some((*y, s, false));
             }
             let mut p = field.project(y, &s);
             let mut keep = true;
@@ -364,17 +458,37 @@ pub fn project_all(x: &mut [Vec3], field: &CoarseField, low: f32, high: f32) -> 
                     p = field.project(&p, &s2);
                 }
             }
-            (p, s.grad, keep)
+            Some((p, s, keep))
         })
         .collect();
-    let mut grad = Vec::with_capacity(x.len());
-    let mut keep = Vec::with_capacity(x.len());
-    for (i, (p, g, k)) in out.into_iter().enumerate() {
-        x[i] = p;
-        grad.push(g);
-        keep.push(k);
+    if !reuse {
+        *cache = BandCache {
+            at: Vec::with_capacity(x.len()),
+            phi: Vec::with_capacity(x.len()),
+            slope: Vec::with_capacity(x.len()),
+            grad: Vec::with_capacity(x.len()),
+        };
     }
-    Projection { grad, keep }
+    let mut keep = Vec::with_capacity(x.len());
+    for (i, o) in out.into_iter().enumerate() {
+        match o {
+            None => keep.push(true),
+            Some((p, s, k)) => {
+                // The sample is where it was taken (before the projection moved the point).
+                if reuse {
+                    cache.at[i] = x[i];
+                    cache.phi[i] = s.phi;
+                    cache.slope[i] = s.slope;
+                    cache.grad[i] = s.grad;
+                } else {
+                    cache.push(x[i], &s);
+                }
+                x[i] = p;
+                keep.push(k);
+            }
+        }
+    }
+    keep
 }
 
 #[cfg(test)]
@@ -457,6 +571,69 @@ mod tests {
     }
 
     #[test]
+    fn reused_samples_leave_every_point_where_a_fresh_evaluation_would() {
+        let p = res();
+        let mut pts = Vec::new();
+        for i in 0..8 {
+            for j in 0..8 {
+                for k in 0..8 {
+                    let jit = ((i * 7 + j * 13 + k * 29) % 10) as f32 * 0.01;
+                    pts.push(Vec3::new(i as f32, j as f32, k as f32) * 0.5 + Vec3::repeat(jit));
+                }
+            }
+        }
+        let mut field = CoarseField::new(&pts, &p);
+        // Points at every depth of the band and a little beyond it.
+        let mut ys: Vec<Vec3> = (0..2000)
+            .map(|i| {
+                let t = i as f32 * 0.7;
+                let dir = Vec3::new(t.sin(), (t * 1.3).cos(), (t * 0.4).sin()).normalize();
+                let to_face = 1.75 / dir.abs().max();
+                Vec3::new(1.75, 1.75, 1.75) + dir * (to_face + 0.4 + (i % 13) as f32 * 0.05)
+            })
+            .collect();
+        field.prepare(&ys);
+        let mut cache = BandCache::default();
+        // Projected, then sampled where they landed.
+        project_all(&mut ys, &field, -10.0, 10.0, &mut cache, false, 0.0);
+        project_all(&mut ys, &field, -10.0, 10.0, &mut cache, false, 0.0);
+        // Moved by 0 to 0.4 λf in varied directions, as regularization would.
+        let moved: Vec<Vec3> = ys
+            .iter()
+            .enumerate()
+            .map(|(i, y)| {
+                let t = i as f32 * 1.9;
+                let dir = Vec3::new(t.cos(), (t * 0.7).sin(), (t * 2.3).cos()).normalize();
+                y + dir * (p.lambda_f * 0.4 * ((i * 37 % 101) as f32 / 100.0).powi(2))
+            })
+            .collect();
+        let max_move = 0.25 * p.lambda_f;
+        let (mut reused, mut fresh) = (moved.clone(), moved.clone());
+        let mut c1 = cache.clone();
+        let k1 = project_all(&mut reused, &field, -0.2, 1.2, &mut c1, true, max_move);
+        let mut c2 = BandCache::default();
+        let k2 = project_all(&mut fresh, &field, -0.2, 1.2, &mut c2, false, max_move);
+        assert_eq!(k1, k2);
+        let bits = |v: &[Vec3]| v.iter().map(|y| y.map(f32::to_bits)).collect::<Vec<_>>();
+        assert_eq!(
+            bits(&reused),
+            bits(&fresh),
+            "a reused point would have been projected"
+        );
+        // Most points were not evaluated again (their samples are the old ones), some were;
+        // the kept directions are those of nearby samples.
+        let kept = (0..ys.len()).filter(|&i| c1.at[i] == ys[i]).count();
+        assert!(
+            kept * 2 > ys.len() && kept < ys.len(),
+            "{kept} of {} reused",
+            ys.len()
+        );
+        for i in 0..ys.len() {
+            assert!(c1.grad[i].dot(&c2.grad[i]) > 0.99, "direction at {i}");
+        }
+    }
+
+    #[test]
     fn projection_lands_in_band() {
         let p = res();
         // A blob of particles on a jittered lattice.
@@ -482,10 +659,11 @@ mod tests {
         field.prepare(&ys);
         let n0 = ys.len();
         for _ in 0..3 {
-            let pr = project_all(&mut ys, &field, -0.2, 1.2);
+            let mut cache = BandCache::default();
+            let keep = project_all(&mut ys, &field, -0.2, 1.2, &mut cache, false, 0.0);
             ys = ys
                 .into_iter()
-                .zip(pr.keep)
+                .zip(keep)
                 .filter(|(_, k)| *k)
                 .map(|(y, _)| y)
                 .collect();

@@ -419,6 +419,31 @@ impl Grid {
         &self.order
     }
 
+    /// Appends to `out` the points within `radius` of `p`, in the order of
+    /// [`Grid::for_each_within`]. Without a branch per point (a sphere fills about a third
+    /// of the rows it visits, so a branch would be mispredicted often).
+    #[inline]
+    pub fn collect_within(&self, p: &Vec3, radius: f32, out: &mut Vec<u32>) {
+        let r2 = radius * radius;
+        let rows = self.rows(p, radius);
+        for &(s, e) in rows.as_slice() {
+            let (s, e) = (s as usize, e as usize);
+            let base = out.len();
+            out.resize(base + (e - s), 0);
+            let dst = &mut out[base..];
+            let mut n = 0;
+            for k in s..e {
+                let dx = self.sx[k] - p.x;
+                let dy = self.sy[k] - p.y;
+                let dz = self.sz[k] - p.z;
+                let d2 = dx * dx + dy * dy + dz * dz;
+                dst[n] = self.order[k];
+                n += (d2 < r2) as usize;
+            }
+            out.truncate(base + n);
+        }
+    }
+
     /// True when some point lies strictly within `radius` of `p`.
     pub fn any_within(&self, p: &Vec3, radius: f32) -> bool {
         self.scan(p, radius, |_, _| true)

@@ -560,7 +560,7 @@ fn maintain(
         .max(p.delete_distance);
     let mut vf = Verlet::new(&pts.x, None, reach_f, skin);
     let mut vc: Option<Verlet> = None;
-    let mut vc_builds = 0;
+    let mut vc_builds = (0, 0.0);
     tick(0, &mut tm);
     for _ in 0..iterations {
         if pts.is_empty() {
@@ -569,7 +569,9 @@ fn maintain(
         if reps_stale(churn, pts.len()) {
             choose_reps(pts, &mut aux);
             churn = 0;
-            vc_builds += vc.take().map_or(0, |v| v.builds);
+            if let Some(v) = vc.take() {
+                vc_builds = (vc_builds.0 + v.builds, vc_builds.1 + v.build_secs);
+            }
         }
         let reps = aux.reps();
         let normal_cloud = normals_pass(
@@ -657,7 +659,9 @@ fn maintain(
     // Final normals for the output and the wave passes.
     if reps_stale(churn, pts.len()) {
         choose_reps(pts, &mut aux);
-        vc_builds += vc.take().map_or(0, |v| v.builds);
+        if let Some(v) = vc.take() {
+            vc_builds = (vc_builds.0 + v.builds, vc_builds.1 + v.build_secs);
+        }
     }
     let reps = aux.reps();
     let mut cloud = None;
@@ -675,7 +679,7 @@ fn maintain(
     }
     tick(1, &mut tm);
     log::debug!(
-        "maintenance seconds: band {:.3} normals {:.3} clouds {:.3} regularize {:.3} thin {:.3} births {:.3}; candidate lists built {} (λf) and {} (λc) times",
+        "maintenance seconds: band {:.3} normals {:.3} clouds {:.3} regularize {:.3} thin {:.3} births {:.3}; candidate lists built {} (λf) and {} (λc) times ({:.3} s)",
         tm[0],
         tm[1],
         tm[2],
@@ -683,7 +687,8 @@ fn maintain(
         tm[5],
         tm[4],
         vf.builds,
-        vc_builds + vc.as_ref().map_or(0, |v| v.builds),
+        vc_builds.0 + vc.as_ref().map_or(0, |v| v.builds),
+        vf.build_secs + vc_builds.1 + vc.as_ref().map_or(0.0, |v| v.build_secs),
     );
     (reps, cloud)
 }

@@ -27,7 +27,7 @@ const DEAD: u32 = u32::MAX;
 
 /// More than one moved point in this many builds the lists again instead of moving them one
 /// by one.
-const MOVERS_PER_REBUILD: usize = 200;
+const MOVERS_PER_REBUILD: usize = 20;
 
 /// Candidate neighbour lists of every point over a set of members.
 pub struct Verlet {
@@ -46,12 +46,16 @@ pub struct Verlet {
     grid: Grid,
     slot_rank: Vec<u32>,
     rank_slot: Vec<u32>,
-    /// Members outside the grid (moved or born during the frame), by rank.
+    /// Members outside the grid (moved or born during the frame), by rank, and a grid over
+    /// their references (entry `k` is `extra[k]`): thousands of them join during a first
+    /// frame, too many to walk for every query.
     extra: Vec<u32>,
+    extra_grid: Grid,
     /// The candidates (ranks) of every point.
     lists: Lists,
-    /// How many times the set was built (for the logs).
+    /// How many times the set was built, and the seconds it took (for the logs).
     pub builds: u32,
+    pub build_secs: f64,
 }
 
 impl Verlet {
@@ -69,11 +73,13 @@ impl Verlet {
             slot_rank: Vec::new(),
             rank_slot: Vec::new(),
             extra: Vec::new(),
+            extra_grid: Grid::build(&[], 1.0),
             lists: Lists {
                 start: vec![0],
                 idx: Vec::new(),
             },
             builds: 0,
+            build_secs: 0.0,
         };
         v.rebuild(x, members);
         v
@@ -82,6 +88,7 @@ impl Verlet {
     /// Builds the lists again at the current positions (the members given again).
     pub fn rebuild(&mut self, x: &[Vec3], members: Option<&[u32]>) {
         debug_assert!(members.is_none_or(|m| m.windows(2).all(|w| w[0] < w[1])));
+        let t = std::time::Instant::now();
         self.x0 = x.to_vec();
         let mpos: Vec<Vec3> = match members {
             Some(m) => m.iter().map(|&i| x[i as usize]).collect(),
@@ -102,11 +109,11 @@ impl Verlet {
             self.rank_slot[r as usize] = k as u32;
         }
         self.extra.clear();
+        self.index_extra();
         let (grid, reach) = (&self.grid, self.reach);
-        self.lists = Lists::from_rows(x.len(), |i, out| {
-            grid.for_each_within(&x[i], reach, |r, _| out.push(r))
-        });
+        self.lists = Lists::from_rows(x.len(), |i, out| grid.collect_within(&x[i], reach, out));
         self.builds += 1;
+        self.build_secs += t.elapsed().as_secs_f64();
     }
 
     /// The point of member rank `r`.
@@ -176,9 +183,10 @@ impl Verlet {
                 self.extra.push(r);
             }
         }
+        self.index_extra();
         let r2 = self.reach * self.reach;
         let rows: Vec<Vec<u32>> = movers
-            .iter()
+            .par_iter()
             .map(|&m| self.gather(&x[m as usize]))
             .collect();
         let mut moved = vec![false; x.len()];
@@ -268,8 +276,18 @@ impl Verlet {
             self.slot_rank[s..e].iter().for_each(|&r| visit(r));
             false
         });
-        self.extra.iter().for_each(|&r| visit(r));
+        let eo = self.extra_grid.order();
+        self.extra_grid.ranges(p, self.reach, |s, e| {
+            eo[s..e].iter().for_each(|&k| visit(self.extra[k as usize]));
+            false
+        });
         row
+    }
+
+    /// Builds the grid over the references of the members in `extra` again.
+    fn index_extra(&mut self) {
+        let pos: Vec<Vec3> = self.extra.iter().map(|&r| self.x0[self.point(r)]).collect();
+        self.extra_grid = Grid::build(&pos, self.reach.max(1e-12));
     }
 
     /// The candidates of point `i`: the ranks of the members within the reach of its
@@ -312,9 +330,12 @@ impl Verlet {
             let d2 = dist2(&x[self.point(r)], p);
             d2 < r2 && f(r, d2)
         };
+        let eo = self.extra_grid.order();
         self.grid.ranges(p, radius + self.half_skin, |s, e| {
             self.slot_rank[s..e].iter().any(|&r| visit(r))
-        }) || self.extra.iter().any(|&r| visit(r))
+        }) || self.extra_grid.ranges(p, radius + self.half_skin, |s, e| {
+            eo[s..e].iter().any(|&k| visit(self.extra[k as usize]))
+        })
     }
 
     /// Drops the points whose flag is false (the surface's `retain` with the same flags).
@@ -365,6 +386,7 @@ impl Verlet {
             .map(|&r| remap(r))
             .filter(|&r| r != DEAD)
             .collect();
+        self.index_extra();
         // Rows only shrink: compacted in place (no second copy of the lists).
         let Lists { start, idx } = &mut self.lists;
         let (mut w, mut row, mut s) = (0usize, 0usize, 0usize);
@@ -398,29 +420,31 @@ impl Verlet {
             return;
         }
         let all = self.rank_point.is_none();
-        let mut rows: Vec<Vec<u32>> = Vec::with_capacity(x.len() - n_old);
-        // Symmetric additions to the old rows: (row, new point).
-        let mut pairs: Vec<(u32, u32)> = Vec::new();
-        for (b, &p) in x.iter().enumerate().skip(n_old) {
+        let new = &x[n_old..];
+        for &p in new {
             self.x0.push(p);
             if let Some(r) = &mut self.rank_of {
                 r.push(DEAD);
             }
-            let mut row = self.gather(&p);
-            if all {
-                row.push(b as u32);
-                for &j in &row {
-                    if (j as usize) < n_old {
-                        pairs.push((j, b as u32));
-                    } else if j as usize != b {
-                        // An earlier point of this batch: both rows get the other.
-                        rows[j as usize - n_old].push(b as u32);
-                    }
-                }
+        }
+        // The members before the batch near each new point.
+        let mut rows: Vec<Vec<u32>> = new.par_iter().map(|p| self.gather(p)).collect();
+        // Symmetric additions to the old rows: (row, new point).
+        let mut pairs: Vec<(u32, u32)> = Vec::new();
+        if all {
+            for (k, row) in rows.iter().enumerate() {
+                pairs.extend(row.iter().map(|&j| (j, (n_old + k) as u32)));
+            }
+            // The batch among itself (each point with itself too).
+            let batch = Grid::build(new, self.reach.max(1e-12));
+            for (k, p) in new.iter().enumerate() {
+                batch.for_each_within(p, self.reach, |j, _| rows[k].push(n_old as u32 + j));
+            }
+            for b in n_old..x.len() {
                 self.rank_slot.push(DEAD);
                 self.extra.push(b as u32);
             }
-            rows.push(row);
+            self.index_extra();
         }
         // The old rows with their additions, then the new rows.
         pairs.sort_unstable();
@@ -475,18 +499,22 @@ mod tests {
             let mut all = Verlet::new(&x, None, r, skin);
             for step in 0..4 {
                 // Move everything by less than half the skin, and a few points farther (the
-                // lists are refreshed for those).
+                // lists are refreshed for those; at step 2 so many that they are built again).
+                let every = if step == 2 { 11 } else { 311 };
                 for (k, p) in x.iter_mut().enumerate() {
                     let a = (k as f32 * 0.7 + step as f32).sin();
                     *p += Vec3::new(a, -a, 0.5 * a) * (0.08 * skin);
-                    if (k + 5 * step) % 311 == 0 {
+                    if (k + 5 * step) % every == 0 {
                         *p += Vec3::new(1.5, 0.3, -0.6) * skin;
                     }
                 }
                 assert!(!v.fits(&x));
+                let builds = (all.builds, v.builds);
                 all.refresh(&x, None);
                 v.refresh(&x, Some(&all));
                 assert!(v.fits(&x) && all.fits(&x));
+                let rebuilt = step == 2;
+                assert_eq!((all.builds, v.builds) != builds, rebuilt, "step {step}");
                 // Delete every 7th point, then add a few points in the gaps.
                 let keep: Vec<bool> = (0..x.len()).map(|k| (k + step) % 7 != 0).collect();
                 v.retain(&keep);
@@ -494,11 +522,13 @@ mod tests {
                 super::super::retain_flagged(&mut x, &keep);
                 super::super::retain_flagged(&mut member, &keep);
                 let from = x.len();
+                // Closer to each other than the radius (their rows hold each other), and to
+                // the ones born at the step before.
                 for b in 0..5 {
                     x.push(Vec3::new(
-                        0.3 + 0.11 * b as f32,
+                        0.3 + 0.03 * b as f32,
                         0.01,
-                        0.4 + step as f32 * 0.1,
+                        0.4 + step as f32 * 0.02,
                     ));
                     member.push(!subset);
                 }

@@ -743,11 +743,11 @@ fn constrain(
         BAND_REUSE_MOVE * p.lambda_f,
     );
     if !obst.is_empty() {
-        for (k, x) in keep.iter_mut().zip(&pts.x) {
+        keep.par_iter_mut().zip(&pts.x).for_each(|(k, x)| {
             if *k && obst.min_distance(x) <= 0.0 {
                 *k = false;
             }
-        }
+        });
     }
     keep
 }

@@ -25,15 +25,12 @@ pub fn uncovered(positions: &[Vec3], points: &[Vec3], h: f32, obstacles: &Obstac
         return Vec::new();
     }
     let inv = 1.0 / h;
-    // Eight or so particles per cell: inserting into a set beats sorting the cells.
-    let mut occupied_set: FxHashSet<[i32; 3]> = FxHashSet::default();
-    occupied_set.reserve(positions.len() / 4);
-    for p in positions {
-        occupied_set.insert(cell(p, inv));
-    }
-    // A sorted list for the parallel pass (the set's order depends on its history).
-    let mut occupied: Vec<[i32; 3]> = occupied_set.iter().copied().collect();
+    // The occupied cells, sorted (in parallel), then a set of the distinct ones (eight or so
+    // particles per cell).
+    let mut occupied: Vec<[i32; 3]> = positions.par_iter().map(|p| cell(p, inv)).collect();
     occupied.par_sort_unstable();
+    occupied.dedup();
+    let occupied_set: FxHashSet<[i32; 3]> = occupied.iter().copied().collect();
     let mut covered: FxHashSet<[i32; 3]> = FxHashSet::default();
     let mut point_cells: Vec<[i32; 3]> = points.par_iter().map(|p| cell(p, inv)).collect();
     point_cells.par_sort_unstable();

@@ -6,6 +6,7 @@
 //! of its source (a Neumann condition: waves reflect).
 
 use crate::Vec3;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
@@ -305,15 +306,20 @@ impl Obstacles {
     pub fn ghosts(&self, pos: &[Vec3], nrm: &[Vec3], radius: f32) -> Vec<(u32, Vec3, Vec3)> {
         let mut out = Vec::new();
         for sdf in &self.sdfs {
-            for (i, p) in pos.iter().enumerate() {
-                let (s, g) = sdf.eval(p);
-                if s >= 0.0 && s < radius {
-                    let gp = p - g * (2.0 * s);
-                    let n = nrm[i];
-                    let gn = n - g * (2.0 * n.dot(&g));
-                    out.push((i as u32, gp, gn));
-                }
-            }
+            let mirrored: Vec<(u32, Vec3, Vec3)> = pos
+                .par_iter()
+                .zip(nrm.par_iter())
+                .enumerate()
+                .filter_map(|(i, (p, n))| {
+                    let (s, g) = sdf.eval(p);
+                    (s >= 0.0 && s < radius).then(|| {
+                        let gp = p - g * (2.0 * s);
+                        let gn = n - g * (2.0 * n.dot(&g));
+                        (i as u32, gp, gn)
+                    })
+                })
+                .collect();
+            out.extend(mirrored);
         }
         out
     }

@@ -24,24 +24,26 @@ use rustc_hash::FxHashMap;
 /// Flags which points survive the thinning (`keep[i]`).
 pub fn thin(x: &[Vec3], id: &[u64], delete_distance: f32) -> Vec<bool> {
     let grid = Grid::build(x, delete_distance);
-    // Parallel: which points have any older point that close (most have none)?
-    let crowded: Vec<u32> = (0..x.len() as u32)
-        .into_par_iter()
-        .filter(|&i| {
-            let i = i as usize;
-            grid.scan(&x[i], delete_distance, |j, _| id[j as usize] < id[i])
+    // Parallel: the older points that close to each point (most points have none when
+    // thinning at the deletion distance; a handful when choosing representatives).
+    let older = super::Lists::from_rows(x.len(), |i, out| {
+        grid.for_each_within(&x[i], delete_distance, |j, _| {
+            if id[j as usize] < id[i] {
+                out.push(j);
+            }
         })
-        .collect();
+    });
     // Sequential in id order, only over the crowded points: a point goes when an older
     // point that stays is too close (points that are not crowded always stay).
-    let mut order = crowded;
+    let mut order: Vec<u32> = (0..x.len() as u32)
+        .into_par_iter()
+        .filter(|&i| !older.of(i as usize).is_empty())
+        .collect();
     order.par_sort_unstable_by_key(|&i| id[i as usize]);
     let mut keep = vec![true; x.len()];
     for &i in &order {
         let i = i as usize;
-        keep[i] = !grid.scan(&x[i], delete_distance, |j, _| {
-            id[j as usize] < id[i] && keep[j as usize]
-        });
+        keep[i] = !older.of(i).iter().any(|&j| keep[j as usize]);
     }
     keep
 }

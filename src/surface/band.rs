@@ -500,6 +500,32 @@ mod tests {
         Params::with_lambda_c(1.0).resolve().unwrap()
     }
 
+    /// A blob of particles on a jittered lattice (spacing 0.5, 8³, faces near 0 and 3.5).
+    fn blob() -> Vec<Vec3> {
+        let mut pts = Vec::new();
+        for i in 0..8 {
+            for j in 0..8 {
+                for k in 0..8 {
+                    let jit = ((i * 7 + j * 13 + k * 29) % 10) as f32 * 0.01;
+                    pts.push(Vec3::new(i as f32, j as f32, k as f32) * 0.5 + Vec3::repeat(jit));
+                }
+            }
+        }
+        pts
+    }
+
+    /// `n` points in varied directions from the blob's centre, `offset(i)` beyond its faces.
+    fn around_blob(n: usize, offset: impl Fn(usize) -> f32) -> Vec<Vec3> {
+        (0..n)
+            .map(|i| {
+                let t = i as f32 * 0.7;
+                let dir = Vec3::new(t.sin(), (t * 1.3).cos(), (t * 0.4).sin()).normalize();
+                let to_face = 1.75 / dir.abs().max();
+                Vec3::new(1.75, 1.75, 1.75) + dir * (to_face + offset(i))
+            })
+            .collect()
+    }
+
     #[test]
     fn single_particle_is_exact() {
         let p = res();
@@ -573,25 +599,9 @@ mod tests {
     #[test]
     fn reused_samples_leave_every_point_where_a_fresh_evaluation_would() {
         let p = res();
-        let mut pts = Vec::new();
-        for i in 0..8 {
-            for j in 0..8 {
-                for k in 0..8 {
-                    let jit = ((i * 7 + j * 13 + k * 29) % 10) as f32 * 0.01;
-                    pts.push(Vec3::new(i as f32, j as f32, k as f32) * 0.5 + Vec3::repeat(jit));
-                }
-            }
-        }
-        let mut field = CoarseField::new(&pts, &p);
+        let mut field = CoarseField::new(&blob(), &p);
         // Points at every depth of the band and a little beyond it.
-        let mut ys: Vec<Vec3> = (0..2000)
-            .map(|i| {
-                let t = i as f32 * 0.7;
-                let dir = Vec3::new(t.sin(), (t * 1.3).cos(), (t * 0.4).sin()).normalize();
-                let to_face = 1.75 / dir.abs().max();
-                Vec3::new(1.75, 1.75, 1.75) + dir * (to_face + 0.4 + (i % 13) as f32 * 0.05)
-            })
-            .collect();
+        let mut ys = around_blob(2000, |i| 0.4 + (i % 13) as f32 * 0.05);
         field.prepare(&ys);
         let mut cache = BandCache::default();
         // Projected, then sampled where they landed.
@@ -636,26 +646,9 @@ mod tests {
     #[test]
     fn projection_lands_in_band() {
         let p = res();
-        // A blob of particles on a jittered lattice.
-        let mut pts = Vec::new();
-        for i in 0..8 {
-            for j in 0..8 {
-                for k in 0..8 {
-                    let jit = ((i * 7 + j * 13 + k * 29) % 10) as f32 * 0.01;
-                    pts.push(Vec3::new(i as f32, j as f32, k as f32) * 0.5 + Vec3::repeat(jit));
-                }
-            }
-        }
-        let mut field = CoarseField::new(&pts, &p);
-        let mut ys: Vec<Vec3> = (0..500)
-            .map(|i| {
-                let t = i as f32 * 0.7;
-                let dir = Vec3::new(t.sin(), (t * 1.3).cos(), (t * 0.4).sin()).normalize();
-                // Start between 0.3 inside and 0.9 outside the blob's surface.
-                let to_face = 1.75 / dir.abs().max();
-                Vec3::new(1.75, 1.75, 1.75) + dir * (to_face - 0.3 + (i % 5) as f32 * 0.3)
-            })
-            .collect();
+        let mut field = CoarseField::new(&blob(), &p);
+        // Start between 0.3 inside and 0.9 outside the blob's surface.
+        let mut ys = around_blob(500, |i| -0.3 + (i % 5) as f32 * 0.3);
         field.prepare(&ys);
         let n0 = ys.len();
         for _ in 0..3 {

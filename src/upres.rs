@@ -560,18 +560,26 @@ fn maintain(
         .max(p.delete_distance);
     let mut vf = Verlet::new(&pts.x, None, reach_f, skin);
     let mut vc: Option<Verlet> = None;
-    let mut vc_builds = (0, 0.0);
+    // λc list builds and seconds of the sets dropped so far, seconds choosing representatives.
+    let mut vc_builds = (0, 0.0, 0.0);
+    let rechoose =
+        |pts: &SurfacePoints, aux: &mut Aux, vc: &mut Option<Verlet>, acc: &mut (u32, f64, f64)| {
+            let t = Instant::now();
+            choose_reps(pts, aux);
+            acc.2 += t.elapsed().as_secs_f64();
+            if let Some(v) = vc.take() {
+                acc.0 += v.builds;
+                acc.1 += v.build_secs;
+            }
+        };
     tick(0, &mut tm);
     for _ in 0..iterations {
         if pts.is_empty() {
             break;
         }
         if reps_stale(churn, pts.len()) {
-            choose_reps(pts, &mut aux);
+            rechoose(pts, &mut aux, &mut vc, &mut vc_builds);
             churn = 0;
-            if let Some(v) = vc.take() {
-                vc_builds = (vc_builds.0 + v.builds, vc_builds.1 + v.build_secs);
-            }
         }
         let reps = aux.reps();
         let normal_cloud = normals_pass(
@@ -658,10 +666,7 @@ fn maintain(
     }
     // Final normals for the output and the wave passes.
     if reps_stale(churn, pts.len()) {
-        choose_reps(pts, &mut aux);
-        if let Some(v) = vc.take() {
-            vc_builds = (vc_builds.0 + v.builds, vc_builds.1 + v.build_secs);
-        }
+        rechoose(pts, &mut aux, &mut vc, &mut vc_builds);
     }
     let reps = aux.reps();
     let mut cloud = None;
@@ -679,7 +684,7 @@ fn maintain(
     }
     tick(1, &mut tm);
     log::debug!(
-        "maintenance seconds: band {:.3} normals {:.3} clouds {:.3} regularize {:.3} thin {:.3} births {:.3}; candidate lists built {} (λf) and {} (λc) times ({:.3} s)",
+        "maintenance seconds: band {:.3} normals {:.3} clouds {:.3} regularize {:.3} thin {:.3} births {:.3}; candidate lists built {} (λf) and {} (λc) times ({:.3} s); representatives chosen in {:.3} s",
         tm[0],
         tm[1],
         tm[2],
@@ -689,6 +694,7 @@ fn maintain(
         vf.builds,
         vc_builds.0 + vc.as_ref().map_or(0, |v| v.builds),
         vf.build_secs + vc_builds.1 + vc.as_ref().map_or(0.0, |v| v.build_secs),
+        vc_builds.2,
     );
     (reps, cloud)
 }

@@ -27,11 +27,16 @@ pub fn thin(x: &[Vec3], id: &[u64], delete_distance: f32) -> Vec<bool> {
     // Parallel: the older points that close to each point (most points have none when
     // thinning at the deletion distance; a handful when choosing representatives).
     let older = super::Lists::from_rows(x.len(), |i, out| {
-        grid.for_each_within(&x[i], delete_distance, |j, _| {
-            if id[j as usize] < id[i] {
-                out.push(j);
-            }
-        })
+        let base = out.len();
+        grid.collect_within(&x[i], delete_distance, out);
+        // Branch-free filter (about half the neighbours are older).
+        let mut w = base;
+        for k in base..out.len() {
+            let j = out[k];
+            out[w] = j;
+            w += (id[j as usize] < id[i]) as usize;
+        }
+        out.truncate(w);
     });
     // Sequential in id order, only over the crowded points: a point goes when an older
     // point that stays is too close (points that are not crowded always stay).

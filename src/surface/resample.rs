@@ -122,7 +122,8 @@ fn cell(p: &Vec3, inv: f32) -> [i32; 3] {
 }
 
 /// Insertion candidates, accepted deterministically. `cloud` is the λf cloud (with ghosts)
-/// of the current points.
+/// of the current points; `all`, when given, the frame's candidate lists over every point,
+/// fitting the current positions (the cloud answers queries through them).
 pub fn births(
     pts: &SurfacePoints,
     cloud: &Cloud,
@@ -162,12 +163,19 @@ pub fn births(
                 if ws.len() >= 7 && len < 0.25 {
                     return None;
                 }
+                // The frame's candidates of the point reach farther than its neighbours (up to
+                // λf + skin): one of them within the probe radius blocks the probe as surely
+                // as the full query would, which then runs only for the probes they leave free.
+                let cands = all.map_or(&[][..], |v| v.candidates(i));
+                let blocks = |j: u32, c: &Vec3| {
+                    let q = cloud.pos[j as usize];
+                    let (dx, dy, dz) = (q.x - c.x, q.y - c.y, q.z - c.z);
+                    dx * dx + dy * dy + dz * dz < probe_r2
+                };
                 let free = |c: &Vec3| {
-                    !near.iter().any(|&j| {
-                        let q = cloud.pos[j as usize];
-                        let (dx, dy, dz) = (q.x - c.x, q.y - c.y, q.z - c.z);
-                        dx * dx + dy * dy + dz * dz < probe_r2
-                    }) && !cloud.any_within(all, c, probe_r)
+                    !near.iter().any(|&j| blocks(j, c))
+                        && !cands.iter().any(|&j| blocks(j, c))
+                        && !cloud.any_within(all, c, probe_r)
                         && obstacles.min_distance(c) > 0.0
                 };
                 // The paper probes along the repulsion direction only; a point inside a

@@ -368,17 +368,13 @@ impl Grid {
             let full = n - n % L;
             let mut i = 0;
             while i < full {
-                let arr = |v: &[f32]| -> [f32; L] { v[i..i + L].try_into().unwrap() };
-                lane(&arr(xs), &arr(ys), &arr(zs), L);
+                lane(chunk(xs, i), chunk(ys, i), chunk(zs, i), L);
                 i += L;
             }
             if full < n {
-                let pad = |v: &[f32]| {
-                    let mut t = [0.0f32; L];
-                    t[..n - full].copy_from_slice(&v[full..n]);
-                    t
-                };
-                lane(&pad(xs), &pad(ys), &pad(zs), n - full);
+                let t = full..n;
+                let (px, py, pz) = (padded(xs, &t), padded(ys, &t), padded(zs, &t));
+                lane(&px, &py, &pz, n - full);
             }
         }
         ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]))
@@ -455,6 +451,20 @@ impl Grid {
         self.for_each_within(p, radius, |j, _| v.push(j));
         v
     }
+}
+
+/// `N` values of `v` from `i`: a full chunk of a lane sum.
+#[inline(always)]
+pub fn chunk<const N: usize>(v: &[f32], i: usize) -> &[f32; N] {
+    v[i..i + N].try_into().unwrap()
+}
+
+/// The values `v[t]` (fewer than `N`), padded with zeros: the last chunk of a lane sum.
+#[inline(always)]
+pub fn padded<const N: usize>(v: &[f32], t: &std::ops::Range<usize>) -> [f32; N] {
+    let mut a = [0.0f32; N];
+    a[..t.len()].copy_from_slice(&v[t.clone()]);
+    a
 }
 
 /// Slot ranges held on the stack by [`Rows32`] before it spills to a vector.

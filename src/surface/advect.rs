@@ -7,7 +7,7 @@
 //! between the two frames simply do not contribute (they have no displacement).
 
 use crate::frame::CoarseFrame;
-use crate::grid::Grid;
+use crate::grid::{chunk, padded, Grid};
 use crate::kernel::tri;
 use crate::Vec3;
 use rayon::prelude::*;
@@ -363,7 +363,7 @@ impl Moments {
         }
     }
 
-    /// Adds slots `s..e` of the grid (`valid` of the chunk's `L` lanes real).
+    /// Adds one chunk of `L` grid slots (the first `valid` of them real, the rest padding).
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     fn add<const AFFINE: bool>(
@@ -423,33 +423,19 @@ fn total(l: &[f32; L]) -> f64 {
 /// (with its instruction set).
 #[inline(always)]
 fn moments<const AFFINE: bool>(y: &Vec3, grid: &Grid, slots: &Slots, radius: f32) -> Moments {
-    let rows = grid.rows(y, radius);
     let mut m = Moments::new();
-    add_rows::<AFFINE>(rows.as_slice(), y, grid, slots, radius, &mut m);
-    m
-}
-
-#[inline(always)]
-fn add_rows<const AFFINE: bool>(
-    rows: &[(u32, u32)],
-    y: &Vec3,
-    grid: &Grid,
-    slots: &Slots,
-    radius: f32,
-    m: &mut Moments,
-) {
     let inv_radius = 1.0 / radius;
     let (sx, sy, sz) = (grid.sorted_x(), grid.sorted_y(), grid.sorted_z());
     let [dx, dy, dz] = &slots.disp;
     let ir = &slots.inv_rho;
-    for &(s, e) in rows {
+    for &(s, e) in grid.rows(y, radius).as_slice() {
         let (s, e) = (s as usize, e as usize);
         let n = e - s;
         let full = n - n % L;
         let mut i = s;
         while i < s + full {
-            let (px, py, pz) = (lanes(sx, i), lanes(sy, i), lanes(sz, i));
-            let (ex, ey, ez, w) = (lanes(dx, i), lanes(dy, i), lanes(dz, i), lanes(ir, i));
+            let (px, py, pz) = (chunk(sx, i), chunk(sy, i), chunk(sz, i));
+            let (ex, ey, ez, w) = (chunk(dx, i), chunk(dy, i), chunk(dz, i), chunk(ir, i));
             m.add::<AFFINE>(y, [px, py, pz], [ex, ey, ez], w, L, radius, inv_radius);
             i += L;
         }
@@ -469,20 +455,7 @@ fn add_rows<const AFFINE: bool>(
             );
         }
     }
-}
-
-/// `L` values from `i`.
-#[inline(always)]
-fn lanes(v: &[f32], i: usize) -> &[f32; L] {
-    v[i..i + L].try_into().unwrap()
-}
-
-/// The values of `t` (fewer than `L`), padded with zeros.
-#[inline(always)]
-fn padded(v: &[f32], t: &std::ops::Range<usize>) -> [f32; L] {
-    let mut a = [0.0f32; L];
-    a[..t.len()].copy_from_slice(&v[t.clone()]);
-    a
+    m
 }
 
 #[cfg(target_arch = "x86_64")]

@@ -5,7 +5,7 @@
 //! for a single particle). The coarse particles do not move during a frame's maintenance
 //! iterations, so the grid and the densities ψ are built once per frame and reused.
 
-use crate::grid::Grid;
+use crate::grid::{chunk, padded, Grid};
 use crate::kernel::{exp_neg, metaball_density_kernel};
 use crate::params::Resolved;
 use crate::Vec3;
@@ -330,17 +330,25 @@ fn band_row(y: &Vec3, c: [&[f32]; 3], ps: &[f32], a: f32, r2: f32, acc: &mut [[f
     let full = n - n % LANES;
     let mut i = 0;
     while i < full {
-        let arr = |v: &[f32]| -> [f32; LANES] { v[i..i + LANES].try_into().unwrap() };
-        lane(&arr(c[0]), &arr(c[1]), &arr(c[2]), &arr(ps), LANES, acc);
+        lane(
+            chunk(c[0], i),
+            chunk(c[1], i),
+            chunk(c[2], i),
+            chunk(ps, i),
+            LANES,
+            acc,
+        );
         i += LANES;
     }
     if full < n {
-        let pad = |v: &[f32]| {
-            let mut t = [0.0f32; LANES];
-            t[..n - full].copy_from_slice(&v[full..n]);
-            t
-        };
-        lane(&pad(c[0]), &pad(c[1]), &pad(c[2]), &pad(ps), n - full, acc);
+        let t = full..n;
+        let (px, py, pz, pp) = (
+            padded(c[0], &t),
+            padded(c[1], &t),
+            padded(c[2], &t),
+            padded(ps, &t),
+        );
+        lane(&px, &py, &pz, &pp, n - full, acc);
     }
 }
 
@@ -462,12 +470,12 @@ pub fn project_all(
         })
         .collect();
     if !reuse {
-        *cache = BandCache {
-            at: Vec::with_capacity(x.len()),
-            phi: Vec::with_capacity(x.len()),
-            slope: Vec::with_capacity(x.len()),
-            grad: Vec::with_capacity(x.len()),
-        };
+        // Every point was evaluated: each entry is written below.
+        let n = x.len();
+        cache.at.resize(n, Vec3::zeros());
+        cache.phi.resize(n, 0.0);
+        cache.slope.resize(n, 0.0);
+        cache.grad.resize(n, Vec3::zeros());
     }
     let mut keep = Vec::with_capacity(x.len());
     for (i, o) in out.into_iter().enumerate() {
@@ -475,14 +483,10 @@ pub fn project_all(
             None => keep.push(true),
             Some((p, s, k)) => {
                 // The sample is where it was taken (before the projection moved the point).
-                if reuse {
-                    cache.at[i] = x[i];
-                    cache.phi[i] = s.phi;
-                    cache.slope[i] = s.slope;
-                    cache.grad[i] = s.grad;
-                } else {
-                    cache.push(x[i], &s);
-                }
+                cache.at[i] = x[i];
+                cache.phi[i] = s.phi;
+                cache.slope[i] = s.slope;
+                cache.grad[i] = s.grad;
                 x[i] = p;
                 keep.push(k);
             }
@@ -500,18 +504,23 @@ mod tests {
         Params::with_lambda_c(1.0).resolve().unwrap()
     }
 
-    /// A blob of particles on a jittered lattice (spacing 0.5, 8³, faces near 0 and 3.5).
-    fn blob() -> Vec<Vec3> {
+    /// Particles on a jittered lattice of spacing 0.5 with `dims` nodes, jitter up to 9 × `jit`.
+    fn lattice(dims: [i32; 3], jit: f32) -> Vec<Vec3> {
         let mut pts = Vec::new();
-        for i in 0..8 {
-            for j in 0..8 {
-                for k in 0..8 {
-                    let jit = ((i * 7 + j * 13 + k * 29) % 10) as f32 * 0.01;
-                    pts.push(Vec3::new(i as f32, j as f32, k as f32) * 0.5 + Vec3::repeat(jit));
+        for i in 0..dims[0] {
+            for j in 0..dims[1] {
+                for k in 0..dims[2] {
+                    let off = ((i * 7 + j * 13 + k * 29) % 10) as f32 * jit;
+                    pts.push(Vec3::new(i as f32, j as f32, k as f32) * 0.5 + Vec3::repeat(off));
                 }
             }
         }
         pts
+    }
+
+    /// A blob of particles (8³ lattice, faces near 0 and 3.5).
+    fn blob() -> Vec<Vec3> {
+        lattice([8, 8, 8], 0.01)
     }
 
     /// `n` points in varied directions from the blob's centre, `offset(i)` beyond its faces.
@@ -545,15 +554,7 @@ mod tests {
     #[test]
     fn fast_on_demand_and_portable_sums_agree_bit_for_bit() {
         let p = res();
-        let mut pts = Vec::new();
-        for i in 0..10 {
-            for j in 0..6 {
-                for k in 0..10 {
-                    let jit = ((i * 7 + j * 13 + k * 29) % 10) as f32 * 0.03;
-                    pts.push(Vec3::new(i as f32, j as f32, k as f32) * 0.5 + Vec3::repeat(jit));
-                }
-            }
-        }
+        let pts = lattice([10, 6, 10], 0.03);
         let ys: Vec<Vec3> = (0..300)
             .map(|i| {
                 let t = i as f32 * 0.37;

@@ -367,17 +367,13 @@ impl<'a> Cloud<'a> {
 
     /// The same cloud with lists of its own (no borrowed candidates).
     pub fn into_owned(self, x: &[Vec3]) -> Cloud<'static> {
-        let lists = match &self.lists {
-            Some(Listing::Frame { .. }) => {
-                Some(Listing::Own(Lists::from_rows(x.len(), |i, out| {
-                    self.near(Some(i), &x[i], |e, _| out.push(e))
-                })))
-            }
-            Some(Listing::Own(_)) | None => None,
-        };
-        let own = match (lists, self.lists) {
-            (Some(l), _) => Some(l),
-            (None, Some(Listing::Own(l))) => Some(Listing::Own(l)),
+        let listed = matches!(self.lists, Some(Listing::Frame { .. })).then(|| {
+            Lists::from_rows(x.len(), |i, out| {
+                self.near(Some(i), &x[i], |e, _| out.push(e))
+            })
+        });
+        let own = match (listed, self.lists) {
+            (Some(l), _) | (None, Some(Listing::Own(l))) => Some(Listing::Own(l)),
             _ => None,
         };
         Cloud {

@@ -38,17 +38,28 @@ pub fn thin(x: &[Vec3], id: &[u64], delete_distance: f32) -> Vec<bool> {
         }
         out.truncate(w);
     });
-    // Sequential in id order, only over the crowded points: a point goes when an older
-    // point that stays is too close (points that are not crowded always stay).
-    let mut order: Vec<u32> = (0..x.len() as u32)
+    let crowded: Vec<u32> = (0..x.len() as u32)
         .into_par_iter()
         .filter(|&i| !older.of(i as usize).is_empty())
         .collect();
-    order.par_sort_unstable_by_key(|&i| id[i as usize]);
-    let mut keep = vec![true; x.len()];
-    for &i in &order {
+    id_order_pass(crowded, id, vec![true; x.len()], |i, keep| {
+        older.of(i).iter().any(|&j| keep[j as usize])
+    })
+}
+
+/// The sequential part of thinning, in id order over the `crowded` points (those with an
+/// older point too close; the others always stay): a point goes when `blocked(i, keep)`, i.e.
+/// an older point that stays is too close. Deterministic whatever the storage order.
+fn id_order_pass(
+    mut crowded: Vec<u32>,
+    id: &[u64],
+    mut keep: Vec<bool>,
+    blocked: impl Fn(usize, &[bool]) -> bool,
+) -> Vec<bool> {
+    crowded.par_sort_unstable_by_key(|&i| id[i as usize]);
+    for &i in &crowded {
         let i = i as usize;
-        keep[i] = !older.of(i).iter().any(|&j| keep[j as usize]);
+        keep[i] = !blocked(i, &keep);
     }
     keep
 }
@@ -80,17 +91,11 @@ pub fn thin_listed(
                     .any(|&j| alive[j as usize] && close(i, j))
         })
         .collect();
-    let mut order = crowded;
-    order.par_sort_unstable_by_key(|&i| id[i as usize]);
-    let mut keep = alive.to_vec();
-    for &i in &order {
-        let i = i as usize;
-        keep[i] = !v
-            .candidates(i)
+    id_order_pass(crowded, id, alive.to_vec(), |i, keep| {
+        v.candidates(i)
             .iter()
-            .any(|&j| keep[j as usize] && close(i, j));
-    }
-    keep
+            .any(|&j| keep[j as usize] && close(i, j))
+    })
 }
 
 /// A point to be born.
@@ -164,16 +169,21 @@ pub fn births(
                     return None;
                 }
                 // The frame's candidates of the point reach farther than its neighbours (up to
-                // λf + skin): one of them within the probe radius blocks the probe as surely
-                // as the full query would, which then runs only for the probes they leave free.
+                // λf + skin; the real neighbours are among them, so only the ghosts of `near`
+                // are tested beside them): one of them within the probe radius blocks the probe
+                // as surely as the full query would, which then runs only for the probes they
+                // leave free.
                 let cands = all.map_or(&[][..], |v| v.candidates(i));
+                let n_real = cloud.n_real;
                 let blocks = |j: u32, c: &Vec3| {
                     let q = cloud.pos[j as usize];
                     let (dx, dy, dz) = (q.x - c.x, q.y - c.y, q.z - c.z);
                     dx * dx + dy * dy + dz * dz < probe_r2
                 };
                 let free = |c: &Vec3| {
-                    !near.iter().any(|&j| blocks(j, c))
+                    !near
+                        .iter()
+                        .any(|&j| (all.is_none() || j as usize >= n_real) && blocks(j, c))
                         && !cands.iter().any(|&j| blocks(j, c))
                         && !cloud.any_within(all, c, probe_r)
                         && obstacles.min_distance(c) > 0.0

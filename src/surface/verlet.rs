@@ -267,21 +267,26 @@ impl Verlet {
     fn gather(&self, p: &Vec3) -> Vec<u32> {
         let r2 = self.reach * self.reach;
         let mut row = Vec::new();
-        let mut visit = |r: u32| {
-            if r != DEAD && dist2(&self.x0[self.point(r)], p) < r2 {
+        self.walk(p, self.reach, |r| {
+            if dist2(&self.x0[self.point(r)], p) < r2 {
                 row.push(r);
             }
-        };
-        self.grid.ranges(p, self.reach, |s, e| {
-            self.slot_rank[s..e].iter().for_each(|&r| visit(r));
-            false
-        });
-        let eo = self.extra_grid.order();
-        self.extra_grid.ranges(p, self.reach, |s, e| {
-            eo[s..e].iter().for_each(|&k| visit(self.extra[k as usize]));
             false
         });
         row
+    }
+
+    /// Calls `f(rank)` for the members whose references lie in the grid rows near `p` for a
+    /// query of `radius` (slots, then added members; deleted ones skipped) until it returns
+    /// true; returns whether it did.
+    #[inline]
+    fn walk<F: FnMut(u32) -> bool>(&self, p: &Vec3, radius: f32, mut f: F) -> bool {
+        let eo = self.extra_grid.order();
+        self.grid.ranges(p, radius, |s, e| {
+            self.slot_rank[s..e].iter().any(|&r| r != DEAD && f(r))
+        }) || self.extra_grid.ranges(p, radius, |s, e| {
+            eo[s..e].iter().any(|&k| f(self.extra[k as usize]))
+        })
     }
 
     /// Builds the grid over the references of the members in `extra` again.
@@ -323,18 +328,9 @@ impl Verlet {
         mut f: F,
     ) -> bool {
         let r2 = radius * radius;
-        let mut visit = |r: u32| {
-            if r == DEAD {
-                return false;
-            }
+        self.walk(p, radius + self.half_skin, |r| {
             let d2 = dist2(&x[self.point(r)], p);
             d2 < r2 && f(r, d2)
-        };
-        let eo = self.extra_grid.order();
-        self.grid.ranges(p, radius + self.half_skin, |s, e| {
-            self.slot_rank[s..e].iter().any(|&r| visit(r))
-        }) || self.extra_grid.ranges(p, radius + self.half_skin, |s, e| {
-            eo[s..e].iter().any(|&k| visit(self.extra[k as usize]))
         })
     }
 

@@ -4,6 +4,7 @@ pub mod advect;
 pub mod band;
 pub mod coverage;
 pub mod init;
+pub mod near;
 pub mod normals;
 pub mod obstacles;
 pub mod regularize;
@@ -11,8 +12,9 @@ pub mod resample;
 pub mod verlet;
 
 use crate::grid::Grid;
-use crate::kernel::{densities, tri, WeightSet};
+use crate::kernel::{tri, WeightSet};
 use crate::Vec3;
+pub use near::Near;
 use obstacles::Obstacles;
 use rayon::prelude::*;
 
@@ -140,6 +142,8 @@ pub struct Cloud<'a> {
     pub ghost_grid: bool,
     /// ρ^δ of every entry over the cloud.
     pub rho: Vec<f32>,
+    /// `1/ρ` of every entry (0 where ρ is not positive), for the lane sums.
+    pub irho: Vec<f32>,
     /// The radius δ of the densities and of the queries.
     pub radius: f32,
     /// Per surface point, the entries within `radius` of it (see [`Cloud::build_listed`] and
@@ -250,7 +254,7 @@ impl Cloud<'static> {
         let lists = Lists::build(&c.grid, x, radius);
         // Entry e sits at x[src[e]] (real) or is a ghost (queried through the grid).
         c.lists = Some(Listing::Own(lists));
-        c.rho = c.densities(None);
+        c.set_rho(c.densities(None));
         c
     }
 
@@ -287,22 +291,24 @@ impl Cloud<'static> {
             Grid::build(&pos, radius.max(1e-12))
         };
         debug_assert!(!(ghost_grid && with_densities));
-        let rho = if with_densities {
-            densities(&pos, &grid, radius)
-        } else {
-            vec![1.0; pos.len()]
-        };
-        Cloud {
+        let (rho, irho) = (vec![1.0; pos.len()], vec![1.0; pos.len()]);
+        let mut c = Cloud {
             pos,
             nrm,
             src,
             n_real,
             grid,
             rho,
+            irho,
             radius,
             lists: None,
             ghost_grid,
+        };
+        if with_densities {
+            // Through the grid, summed like the listed clouds' (the same bits).
+            c.set_rho(c.densities(None));
         }
+        c
     }
 }
 
@@ -360,7 +366,7 @@ impl<'a> Cloud<'a> {
             ghosts: near_ghost.into_iter().map(|(_, g)| g).collect(),
         });
         if densities {
-            c.rho = c.densities(Some(all));
+            c.set_rho(c.densities(Some(all)));
         }
         c
     }
@@ -384,6 +390,7 @@ impl<'a> Cloud<'a> {
             grid: self.grid,
             ghost_grid: self.ghost_grid,
             rho: self.rho,
+            irho: self.irho,
             radius: self.radius,
             lists: own,
         }
@@ -395,19 +402,27 @@ impl<'a> Cloud<'a> {
         let (pos, src, radius) = (&self.pos, &self.src, self.radius);
         (0..pos.len())
             .into_par_iter()
-            .map(|e| {
+            .map_init(Near::default, |nb, e| {
                 let p = &pos[e];
                 let mut rho = 0.0f32;
                 if e < self.n_real {
-                    self.near(Some(src[e] as usize), p, |_, d2| {
-                        rho += tri(d2.sqrt(), radius)
-                    });
+                    self.gather(Some(src[e] as usize), p, nb);
+                    rho = near::density(nb, radius);
                 } else {
                     self.for_each_within(all, p, radius, |_, d2| rho += tri(d2.sqrt(), radius));
                 }
                 rho
             })
             .collect()
+    }
+
+    /// Sets the densities (and their inverses).
+    fn set_rho(&mut self, rho: Vec<f32>) {
+        self.irho = rho
+            .iter()
+            .map(|&r| if r > 0.0 { 1.0 / r } else { 0.0 })
+            .collect();
+        self.rho = rho;
     }
 
     /// Replaces the normals from per-surface-point normals (mirroring ghosts).
@@ -491,6 +506,50 @@ impl<'a> Cloud<'a> {
         let off = self.n_real as u32;
         all.scan(&self.pos[..self.n_real], p, radius, &mut f)
             || self.grid.scan(p, radius, |g, d2| f(off + g, d2))
+    }
+
+    /// Fills `out` with the entries near `p`, their offsets, squared distances, normals and
+    /// inverse densities: [`Cloud::near`]'s entries in its order, plus (listed from the
+    /// frame's candidates) candidates beyond the radius, which the lane sums weigh zero
+    /// (`at`: the surface point at `p`, whose list is walked when the cloud has lists).
+    pub fn gather(&self, at: Option<usize>, p: &Vec3, out: &mut Near) {
+        let r2 = self.radius * self.radius;
+        let (pos, nrm, rho) = (&self.pos[..], &self.nrm[..], &self.irho[..]);
+        match (at, &self.lists) {
+            (Some(at), Some(Listing::Own(l))) => {
+                let l = l.of(at);
+                out.start(r2, l.len());
+                out.extend(l, p, pos, nrm, rho);
+            }
+            (
+                Some(at),
+                Some(Listing::Frame {
+                    v,
+                    ghost_start,
+                    ghosts,
+                }),
+            ) => {
+                let cands = v.candidates(at);
+                let gs = if ghost_start.is_empty() {
+                    &[][..]
+                } else {
+                    &ghosts[ghost_start[at] as usize..ghost_start[at + 1] as usize]
+                };
+                out.start(r2, cands.len() + gs.len());
+                out.extend(cands, p, pos, nrm, rho);
+                out.extend(gs, p, pos, nrm, rho);
+            }
+            _ => {
+                debug_assert!(
+                    !self.ghost_grid,
+                    "a ghost-grid cloud is gathered at its points"
+                );
+                out.start(r2, 0);
+                self.grid
+                    .for_each_within(p, self.radius, |j, _| out.push(j, p, pos, nrm, rho));
+            }
+        }
+        out.finish();
     }
 
     /// Calls `f(entry, d²)` for the entries within the radius of `p`, in grid order: from the

@@ -5,7 +5,7 @@
 //! so the two sides of a sheet thinner than λc do not mix.
 
 use super::verlet::Verlet;
-use super::{tangent_frame, Cloud};
+use super::{near, tangent_frame, Cloud, Near};
 use crate::surface::obstacles::Obstacles;
 use crate::Vec3;
 use nalgebra::{Matrix3, Vector3};
@@ -15,42 +15,22 @@ use rayon::prelude::*;
 /// initial normals of its entries).
 /// `at`: the index of the surface point at `p` when the cloud has lists.
 pub fn fit_plane_normal(cloud: &Cloud, at: Option<usize>, p: &Vec3, n0: &Vec3) -> Vec3 {
+    let mut nb = Near::default();
+    cloud.gather(at, p, &mut nb);
+    fit_plane_near(cloud, &nb, n0)
+}
+
+/// [`fit_plane_normal`] over the gathered neighbourhood `nb` of the point.
+pub fn fit_plane_near(cloud: &Cloud, nb: &Near, n0: &Vec3) -> Vec3 {
     if n0.norm_squared() < 0.5 {
         return *n0;
     }
     let (t1, t2) = tangent_frame(n0);
-    let inv_r = 1.0 / cloud.radius;
-    let delta = cloud.radius;
-    // Σ w q qᵀ (symmetric: six sums) and Σ w h q for q = (u, v, 1), with the weights of eq 3
-    // summed on the fly (w = K/ρ) and normalized at the end.
-    let (mut suu, mut suv, mut su, mut svv, mut sv, mut s1) = (0.0f64, 0.0, 0.0, 0.0, 0.0, 0.0);
-    let (mut bu, mut bv, mut b1) = (0.0f64, 0.0, 0.0);
-    let mut count = 0usize;
-    cloud.near(at, p, |j, d2| {
-        let j = j as usize;
-        if cloud.nrm[j].dot(n0) <= 0.0 {
-            return;
-        }
-        let (k, rho) = (crate::kernel::tri(d2.sqrt(), delta), cloud.rho[j]);
-        if !(k > 0.0 && rho > 0.0) {
-            return;
-        }
-        count += 1;
-        let w = (k / rho) as f64;
-        let d = (cloud.pos[j] - p) * inv_r;
-        let (u, v, h) = (d.dot(&t1) as f64, d.dot(&t2) as f64, d.dot(n0) as f64);
-        let (wu, wv) = (w * u, w * v);
-        suu += wu * u;
-        suv += wu * v;
-        su += wu;
-        svv += wv * v;
-        sv += wv;
-        s1 += w;
-        let wh = w * h;
-        bu += wh * u;
-        bv += wh * v;
-        b1 += wh;
-    });
+    // Σ w q qᵀ (symmetric: six sums) and Σ w h q for q = (u, v, 1) in the tangent frame with
+    // offsets in units of the radius, with eq 3's weights (w = K/ρ) normalized at the end;
+    // summed in f32 lanes, solved in f64.
+    let (sums, count) = near::fit_sums(nb, n0, (&t1, &t2), 1.0 / cloud.radius, cloud.radius);
+    let [suu, suv, su, svv, sv, s1, bu, bv, b1] = sums.map(|v| v as f64);
     if count < 3 || s1 <= 0.0 {
         return *n0;
     }
@@ -100,7 +80,13 @@ pub fn normals_and_cloud<'a>(
         .par_iter()
         .zip(g.par_iter())
         .enumerate()
-        .map(|(i, (p, n0))| fit_plane_normal(&cloud, Some(i), p, n0))
+        .map_init(Near::default, |nb, (i, (p, n0))| {
+            if n0.norm_squared() < 0.5 {
+                return *n0;
+            }
+            cloud.gather(Some(i), p, nb);
+            fit_plane_near(&cloud, nb, n0)
+        })
         .collect();
     cloud.set_normals(&fitted, obstacles);
     let delta = cloud.radius;
@@ -108,23 +94,14 @@ pub fn normals_and_cloud<'a>(
         .par_iter()
         .zip(fitted.par_iter())
         .enumerate()
-        .map(|(i, (p, nf))| {
+        .map_init(Near::default, |nb, (i, (p, nf))| {
             if nf.norm_squared() < 0.5 {
                 return *nf;
             }
             // Σ W n_j over the front-facing neighbours (eq 3's weights; the direction is all
             // that is kept, so they are normalized at the end).
-            let (mut acc, mut sw) = (Vec3::zeros(), 0.0f32);
-            cloud.near(Some(i), p, |j, d2| {
-                let j = j as usize;
-                let nj = cloud.nrm[j];
-                let (k, rho) = (crate::kernel::tri(d2.sqrt(), delta), cloud.rho[j]);
-                if nj.dot(nf) > 0.0 && k > 0.0 && rho > 0.0 {
-                    let w = k / rho;
-                    acc += nj * w;
-                    sw += w;
-                }
-            });
+            cloud.gather(Some(i), p, nb);
+            let (acc, sw) = near::normal_average(nb, nf, delta);
             if sw <= 0.0 {
                 return *nf;
             }

@@ -11,8 +11,7 @@
 //!
 //! Both displacements are computed from the same positions and applied together.
 
-use super::Cloud;
-use crate::kernel::WeightSet;
+use super::{near, Cloud, Near};
 use crate::params::Resolved;
 use crate::Vec3;
 use rayon::prelude::*;
@@ -32,67 +31,36 @@ pub fn tangential_unit(v: &Vec3, n: &Vec3) -> Vec3 {
 /// `Σ_j W_i(x_j) T_i(x_i − x_j)` over the tangent cloud (front-facing neighbours).
 ///
 /// `at`: the index of the surface point at `p`, whose list is walked when the cloud has lists.
-#[inline]
-pub fn tangent_push(
-    cloud: &Cloud,
-    at: Option<usize>,
-    p: &Vec3,
-    n: &Vec3,
-    ws: &mut WeightSet,
-) -> Vec3 {
-    cloud.weights_at(at, p, ws, |j| cloud.nrm[j as usize].dot(n) > 0.0);
-    tangent_sum(cloud, p, n, ws)
+pub fn tangent_push(cloud: &Cloud, at: Option<usize>, p: &Vec3, n: &Vec3) -> Vec3 {
+    let mut nb = Near::default();
+    cloud.gather(at, p, &mut nb);
+    tangent_push_near(cloud, &nb, n).0
 }
 
-/// The sum of [`tangent_push`] over neighbours already weighed into `ws`.
-#[inline]
-pub fn tangent_sum(cloud: &Cloud, p: &Vec3, n: &Vec3, ws: &WeightSet) -> Vec3 {
-    let mut acc = Vec3::zeros();
-    for (j, w) in ws.normalized() {
-        acc += tangential_unit(&(p - cloud.pos[j as usize]), n) * w;
+/// [`tangent_push`] over the gathered neighbourhood `nb` of the point, with the number of
+/// neighbours weighed.
+pub fn tangent_push_near(cloud: &Cloud, nb: &Near, n: &Vec3) -> (Vec3, u32) {
+    let (acc, sw, count) = near::tangent_sums(nb, n, cloud.radius);
+    if sw > 0.0 {
+        (acc / sw, count)
+    } else {
+        (Vec3::zeros(), 0)
     }
-    acc
 }
 
 /// Normal-regularization offset of point `p` (normal `n`) over the λc cloud.
 ///
 /// `at`: the index of the surface point at `p`, whose list is walked when the cloud has lists.
 pub fn normal_offset(cloud: &Cloud, at: Option<usize>, p: &Vec3, n: &Vec3) -> Vec3 {
-    let delta = cloud.radius;
+    let mut nb = Near::default();
+    cloud.gather(at, p, &mut nb);
+    normal_offset_near(cloud, &nb, n)
+}
+
+/// [`normal_offset`] over the gathered neighbourhood `nb` of the point.
+pub fn normal_offset_near(cloud: &Cloud, nb: &Near, n: &Vec3) -> Vec3 {
     // Σ w·offset and Σ w with w = K/ρ (eq 3's weights, normalized at the end).
-    let (mut swo, mut sw) = (0.0f32, 0.0f32);
-    cloud.near(at, p, |j, d2| {
-        let xj = cloud.pos[j as usize];
-        let nj = cloud.nrm[j as usize];
-        let dir = xj - p;
-        // n*_j: n_j projected onto the plane spanned by n_i and x_j − x_i, i.e. with its
-        // component along m = n_i × (x_j − x_i) removed (left unnormalized: v, |v| = l).
-        let m = n.cross(&dir);
-        let mm = m.norm_squared();
-        let v = if mm > 1e-24 {
-            nj - m * (nj.dot(&m) / mm)
-        } else {
-            nj
-        };
-        let l2 = v.norm_squared();
-        if l2 < 1e-24 {
-            return;
-        }
-        let l = l2.sqrt();
-        // n_i·n*_j = nv / l; offset (n_i + n*_j)·dir / (1 + n_i·n*_j) = (l n_i·dir + v·dir) / (l + nv).
-        let nv = n.dot(&v);
-        let den = l + nv;
-        if nv < 0.0 || den < 1e-6 * l {
-            return;
-        }
-        let rho = cloud.rho[j as usize];
-        let k = crate::kernel::tri(d2.sqrt(), delta);
-        if k > 0.0 && rho > 0.0 {
-            let w = k / rho;
-            sw += w;
-            swo += w * ((l * n.dot(&dir) + v.dot(&dir)) / den);
-        }
-    });
+    let (swo, sw) = near::normal_offset_sums(nb, n, cloud.radius);
     if sw > 0.0 {
         n * (swo / sw)
     } else {
@@ -113,12 +81,14 @@ pub fn regularize(
     x.par_iter()
         .zip(n.par_iter())
         .enumerate()
-        .map_init(WeightSet::default, |ws, (i, (xi, ni))| {
+        .map_init(Near::default, |nb, (i, (xi, ni))| {
             if ni.norm_squared() < 0.5 {
                 return *xi;
             }
-            let dn = normal_offset(normal_cloud, Some(i), xi, ni) * ns;
-            let dt = tangent_push(tangent_cloud, Some(i), xi, ni, ws) * ts;
+            normal_cloud.gather(Some(i), xi, nb);
+            let dn = normal_offset_near(normal_cloud, nb, ni) * ns;
+            tangent_cloud.gather(Some(i), xi, nb);
+            let dt = tangent_push_near(tangent_cloud, nb, ni).0 * ts;
             xi + dn + dt
         })
         .collect()
@@ -157,7 +127,7 @@ mod tests {
             }
         }
         let cloud = Cloud::build(&x, &nrm, None, &Obstacles::default(), 0.25);
-        let mut ws = WeightSet::default();
+        let mut ws = crate::kernel::WeightSet::default();
         for i in 0..x.len() {
             let (p, n) = (x[i], nrm[i]);
             ws.clear();
@@ -216,8 +186,7 @@ mod tests {
         let x = vec![Vec3::zeros(), Vec3::new(0.05, 0.0, 0.0)];
         let n = vec![Vec3::y(); 2];
         let cloud = Cloud::build(&x, &n, None, &Obstacles::default(), 0.1);
-        let mut ws = WeightSet::default();
-        let t = tangent_push(&cloud, None, &x[0], &n[0], &mut ws);
+        let t = tangent_push(&cloud, None, &x[0], &n[0]);
         assert!(t.x < 0.0 && t.y.abs() < 1e-7);
     }
 }

@@ -12,10 +12,11 @@
 //! 2λf — the reference implementation interpolates over λf, where by construction no old
 //! point exists, so its new points always start with zero wave state.
 
-use super::regularize::tangent_sum;
+use super::regularize::tangent_push_near;
+use super::Near;
 use super::{tangent_frame, Cloud, SurfacePoints};
 use crate::grid::Grid;
-use crate::kernel::{tri, WeightSet};
+use crate::kernel::tri;
 use crate::surface::obstacles::Obstacles;
 use crate::Vec3;
 use rayon::prelude::*;
@@ -147,29 +148,22 @@ pub fn births(
         .zip(pts.n.par_iter())
         .enumerate()
         .map_init(
-            || (WeightSet::default(), Vec::<u32>::new()),
-            |(ws, near), (i, (xi, ni))| {
+            || (Near::default(), Vec::<u32>::new()),
+            |(nb, listed), (i, (xi, ni))| {
                 if ni.norm_squared() < 0.5 {
                     return None;
                 }
-                near.clear();
-                ws.clear();
-                // The same neighbours, order and weights as `tangent_push` over the cloud.
-                cloud.near(Some(i), xi, |j, d2| {
-                    near.push(j);
-                    if cloud.nrm[j as usize].dot(ni) > 0.0 {
-                        ws.push(j, tri(d2.sqrt(), cloud.radius), cloud.rho[j as usize]);
-                    }
-                });
-                let push = tangent_sum(cloud, xi, ni, ws);
+                // The same neighbours and weights as `tangent_push` over the cloud.
+                cloud.gather(Some(i), xi, nb);
+                let (push, count) = tangent_push_near(cloud, nb, ni);
                 let len = push.norm();
                 // A full, balanced neighbourhood (six neighbours within λf, little net push)
                 // has no hole next to it: skip the probes.
-                if ws.len() >= 7 && len < 0.25 {
+                if count >= 7 && len < 0.25 {
                     return None;
                 }
                 // The frame's candidates of the point reach farther than its neighbours (up to
-                // λf + skin; the real neighbours are among them, so only the ghosts of `near`
+                // λf + skin; the real neighbours are among them, so only the ghosts of the neighbourhood
                 // are tested beside them): one of them within the probe radius blocks the probe
                 // as surely as the full query would, which then runs only for the probes they
                 // leave free.
@@ -180,10 +174,17 @@ pub fn births(
                     let (dx, dy, dz) = (q.x - c.x, q.y - c.y, q.z - c.z);
                     dx * dx + dy * dy + dz * dz < probe_r2
                 };
+                // The entries of the neighbourhood (within the radius) that the candidates do
+                // not hold: all without candidates, else the ghosts.
+                listed.clear();
+                listed.extend(
+                    (0..nb.len())
+                        .filter(|&k| nb.d2[k] < nb.r2)
+                        .map(|k| nb.e[k])
+                        .filter(|&j| all.is_none() || j as usize >= n_real),
+                );
                 let free = |c: &Vec3| {
-                    !near
-                        .iter()
-                        .any(|&j| (all.is_none() || j as usize >= n_real) && blocks(j, c))
+                    !listed.iter().any(|&j| blocks(j, c))
                         && !cands.iter().any(|&j| blocks(j, c))
                         && !cloud.any_within(all, c, probe_r)
                         && obstacles.min_distance(c) > 0.0
@@ -202,7 +203,7 @@ pub fn births(
                 if free(&c) {
                     return Some((c, i as u32));
                 }
-                if ws.len() > 4 {
+                if count > 4 {
                     return None;
                 }
                 let side = ni.cross(&first);

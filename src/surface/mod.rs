@@ -407,7 +407,7 @@ impl<'a> Cloud<'a> {
                 let mut rho = 0.0f32;
                 if e < self.n_real {
                     self.gather(Some(src[e] as usize), p, nb);
-                    rho = near::density(nb, radius);
+                    rho = near::density(&self.src(), nb, radius);
                 } else {
                     self.for_each_within(all, p, radius, |_, d2| rho += tri(d2.sqrt(), radius));
                 }
@@ -513,14 +513,9 @@ impl<'a> Cloud<'a> {
     /// frame's candidates) candidates beyond the radius, which the lane sums weigh zero
     /// (`at`: the surface point at `p`, whose list is walked when the cloud has lists).
     pub fn gather(&self, at: Option<usize>, p: &Vec3, out: &mut Near) {
-        let r2 = self.radius * self.radius;
-        let (pos, nrm, rho) = (&self.pos[..], &self.nrm[..], &self.irho[..]);
+        out.start(p, self.radius * self.radius);
         match (at, &self.lists) {
-            (Some(at), Some(Listing::Own(l))) => {
-                let l = l.of(at);
-                out.start(r2, l.len());
-                out.extend(l, p, pos, nrm, rho);
-            }
+            (Some(at), Some(Listing::Own(l))) => out.extend(l.of(at)),
             (
                 Some(at),
                 Some(Listing::Frame {
@@ -529,27 +524,31 @@ impl<'a> Cloud<'a> {
                     ghosts,
                 }),
             ) => {
-                let cands = v.candidates(at);
-                let gs = if ghost_start.is_empty() {
-                    &[][..]
-                } else {
-                    &ghosts[ghost_start[at] as usize..ghost_start[at + 1] as usize]
-                };
-                out.start(r2, cands.len() + gs.len());
-                out.extend(cands, p, pos, nrm, rho);
-                out.extend(gs, p, pos, nrm, rho);
+                out.extend(v.candidates(at));
+                if !ghost_start.is_empty() {
+                    out.extend(&ghosts[ghost_start[at] as usize..ghost_start[at + 1] as usize]);
+                }
             }
             _ => {
                 debug_assert!(
                     !self.ghost_grid,
                     "a ghost-grid cloud is gathered at its points"
                 );
-                out.start(r2, 0);
                 self.grid
-                    .for_each_within(p, self.radius, |j, _| out.push(j, p, pos, nrm, rho));
+                    .for_each_within(p, self.radius, |j, _| out.push(j));
             }
         }
         out.finish();
+    }
+
+    /// The arrays the lane sums read.
+    #[inline]
+    pub fn src(&self) -> near::Src<'_> {
+        near::Src {
+            pos: &self.pos,
+            nrm: &self.nrm,
+            irho: &self.irho,
+        }
     }
 
     /// Calls `f(entry, d²)` for the entries within the radius of `p`, in grid order: from the

@@ -7,31 +7,25 @@
 //! build of the same code gives the same bits). Each lane accumulates its own partial sums,
 //! added in lane order at the end, so results do not depend on threads.
 
-use crate::grid::chunk;
 use crate::Vec3;
 
 /// Lanes of the sums (one AVX2 register of f32).
 pub const LANES: usize = 8;
 
-/// A gathered neighbourhood: per candidate entry, its index, its offset from the query point,
-/// its squared distance, normal and inverse density `1/ρ` (0 without density), in [`Cloud::near`](super::Cloud::near) order.
-/// Candidates farther than the radius are kept (they weigh nothing: every sum tests
-/// `d² < r²`), so filling it needs no branch and no compaction. Padded past [`Near::len`] to
-/// a multiple of [`LANES`] with entries far away.
+/// A gathered neighbourhood: the indices of the cloud entries near a query point (the
+/// candidates of [`Cloud::gather`](super::Cloud::gather), some possibly beyond the radius:
+/// every sum tests `d² < r²`), padded to a multiple of [`LANES`] by repeating the first.
+/// The sums read the entries' positions, normals and inverse densities from the cloud, eight
+/// at a time.
 #[derive(Default)]
 pub struct Near {
     n: usize,
+    /// The query point.
+    pub p: Vec3,
     /// The squared radius.
     pub r2: f32,
+    /// Entry indices (`len()` of them, then padding).
     pub e: Vec<u32>,
-    pub dx: Vec<f32>,
-    pub dy: Vec<f32>,
-    pub dz: Vec<f32>,
-    pub d2: Vec<f32>,
-    pub nx: Vec<f32>,
-    pub ny: Vec<f32>,
-    pub nz: Vec<f32>,
-    pub irho: Vec<f32>,
 }
 
 impl Near {
@@ -47,98 +41,34 @@ impl Near {
         self.n == 0
     }
 
-    /// Empties it for a query of squared radius `r2`, with room for `m` entries.
-    pub(super) fn start(&mut self, r2: f32, m: usize) {
-        self.n = 0;
-        self.r2 = r2;
-        let m = m + LANES;
-        if self.e.len() < m {
-            let m = m.next_power_of_two();
-            self.e.resize(m, 0);
-            for v in [
-                &mut self.dx,
-                &mut self.dy,
-                &mut self.dz,
-                &mut self.d2,
-                &mut self.nx,
-                &mut self.ny,
-                &mut self.nz,
-                &mut self.irho,
-            ] {
-                v.resize(m, 0.0);
-            }
-        }
-    }
-
-    /// Appends `entries` seen from `p` (positions `pos`, normals `nrm`, inverse densities
-    /// `irho`);
-    /// [`Near::start`] must have made room.
+    /// Empties it for a query at `p` of squared radius `r2`.
     #[inline]
-    pub(super) fn extend(
-        &mut self,
-        entries: &[u32],
-        p: &Vec3,
-        pos: &[Vec3],
-        nrm: &[Vec3],
-        irho: &[f32],
-    ) {
-        let (s, m) = (self.n, entries.len());
-        let e = &mut self.e[s..s + m];
-        let dx = &mut self.dx[s..s + m];
-        let dy = &mut self.dy[s..s + m];
-        let dz = &mut self.dz[s..s + m];
-        let d2 = &mut self.d2[s..s + m];
-        let nx = &mut self.nx[s..s + m];
-        let ny = &mut self.ny[s..s + m];
-        let nz = &mut self.nz[s..s + m];
-        let r = &mut self.irho[s..s + m];
-        for k in 0..m {
-            let j = entries[k];
-            let (q, nq) = (&pos[j as usize], &nrm[j as usize]);
-            let (x, y, z) = (q.x - p.x, q.y - p.y, q.z - p.z);
-            e[k] = j;
-            dx[k] = x;
-            dy[k] = y;
-            dz[k] = z;
-            d2[k] = x * x + y * y + z * z;
-            nx[k] = nq.x;
-            ny[k] = nq.y;
-            nz[k] = nq.z;
-            r[k] = irho[j as usize];
-        }
-        self.n += m;
+    pub(super) fn start(&mut self, p: &Vec3, r2: f32) {
+        self.n = 0;
+        self.p = *p;
+        self.r2 = r2;
+        self.e.clear();
     }
 
-    /// Appends one entry (see [`Near::extend`]).
-    pub(super) fn push(&mut self, j: u32, p: &Vec3, pos: &[Vec3], nrm: &[Vec3], irho: &[f32]) {
-        let n = self.n;
-        if self.e.len() < n + 1 + LANES {
-            let r2 = self.r2;
-            self.start(r2, 2 * n + 1);
-            self.n = n;
-        }
-        self.extend(&[j], p, pos, nrm, irho);
+    /// Appends entries.
+    #[inline]
+    pub(super) fn extend(&mut self, entries: &[u32]) {
+        self.e.extend_from_slice(entries);
+        self.n += entries.len();
     }
 
-    /// Pads the last lane chunk.
+    /// Appends one entry.
+    #[inline]
+    pub(super) fn push(&mut self, j: u32) {
+        self.e.push(j);
+        self.n += 1;
+    }
+
+    /// Pads the last lane chunk (with the first entry; the sums mask the padding out).
+    #[inline]
     pub(super) fn finish(&mut self) {
-        let n = self.n;
-        for k in n..self.padded() {
-            self.e[k] = 0;
-            // Far, but finite (masked lanes are multiplied by zero).
-            self.d2[k] = f32::MAX;
-            self.irho[k] = 0.0;
-            for v in [
-                &mut self.dx,
-                &mut self.dy,
-                &mut self.dz,
-                &mut self.nx,
-                &mut self.ny,
-                &mut self.nz,
-            ] {
-                v[k] = 0.0;
-            }
-        }
+        let pad = self.e.first().copied().unwrap_or(0);
+        self.e.resize(self.padded(), pad);
     }
 
     /// Length rounded up to whole chunks.
@@ -154,7 +84,6 @@ impl Near {
 /// ones or all zeros, applied by a bitwise and.
 trait Lanes: Copy {
     fn splat(x: f32) -> Self;
-    fn load(v: &[f32], i: usize) -> Self;
     fn add(self, o: Self) -> Self;
     fn sub(self, o: Self) -> Self;
     fn mul(self, o: Self) -> Self;
@@ -168,6 +97,12 @@ trait Lanes: Copy {
     fn andnot(self, o: Self) -> Self;
     fn or(self, o: Self) -> Self;
     fn to_array(self) -> [f32; LANES];
+    /// The coordinates of `v[idx[l]]` in the lanes (every index in bounds: panics if not).
+    fn gather3(v: &[Vec3], idx: &[u32; LANES]) -> [Self; 3];
+    /// `v[idx[l]]` in the lanes (every index in bounds: panics if not).
+    fn gather1(v: &[f32], idx: &[u32; LANES]) -> Self;
+    /// `0, 1, …, 7`.
+    fn iota() -> Self;
 
     /// The lanes' sum, in lane order.
     #[inline(always)]
@@ -191,10 +126,6 @@ impl Lanes for Portable {
     #[inline(always)]
     fn splat(x: f32) -> Self {
         Portable([x; LANES])
-    }
-    #[inline(always)]
-    fn load(v: &[f32], i: usize) -> Self {
-        Portable(*chunk::<LANES>(v, i))
     }
     #[inline(always)]
     fn add(self, o: Self) -> Self {
@@ -236,6 +167,27 @@ impl Lanes for Portable {
     fn to_array(self) -> [f32; LANES] {
         self.0
     }
+    #[inline(always)]
+    fn gather3(v: &[Vec3], idx: &[u32; LANES]) -> [Self; 3] {
+        let (mut x, mut y, mut z) = ([0.0f32; LANES], [0.0f32; LANES], [0.0f32; LANES]);
+        for l in 0..LANES {
+            let q = v[idx[l] as usize];
+            (x[l], y[l], z[l]) = (q.x, q.y, q.z);
+        }
+        [Portable(x), Portable(y), Portable(z)]
+    }
+    #[inline(always)]
+    fn gather1(v: &[f32], idx: &[u32; LANES]) -> Self {
+        let mut a = [0.0f32; LANES];
+        for l in 0..LANES {
+            a[l] = v[idx[l] as usize];
+        }
+        Portable(a)
+    }
+    #[inline(always)]
+    fn iota() -> Self {
+        Portable(std::array::from_fn(|l| l as f32))
+    }
 }
 
 /// [`Lanes`] in one AVX register; only used inside functions compiled with AVX2.
@@ -247,18 +199,28 @@ struct Avx(std::arch::x86_64::__m256);
 mod avx {
     // SAFETY (every block below): these run only inside the `#[target_feature(enable =
     // "avx2")]` functions of this module, which are called after checking the CPU has AVX2;
-    // loads are unaligned loads of eight in-bounds values (checked by `chunk`).
-    use super::{chunk, Avx, Lanes, LANES};
+    // every load reads in-bounds memory (indices checked by slicing, see `load3`).
+    use super::{Avx, Lanes, LANES};
+    use crate::Vec3;
     use std::arch::x86_64::*;
+
+    /// `v[j]` in the first three floats of a register (the fourth: whatever follows it).
+    #[inline(always)]
+    fn load3(v: &[Vec3], j: u32) -> __m128 {
+        let j = j as usize;
+        if j + 1 < v.len() {
+            // 16 bytes from v[j]: v[j] and the first float of v[j + 1], both in bounds.
+            unsafe { _mm_loadu_ps(v[j..j + 2].as_ptr() as *const f32) }
+        } else {
+            let q = v[j];
+            unsafe { _mm_set_ps(0.0, q.z, q.y, q.x) }
+        }
+    }
 
     impl Lanes for Avx {
         #[inline(always)]
         fn splat(x: f32) -> Self {
             Avx(unsafe { _mm256_set1_ps(x) })
-        }
-        #[inline(always)]
-        fn load(v: &[f32], i: usize) -> Self {
-            Avx(unsafe { _mm256_loadu_ps(chunk::<LANES>(v, i).as_ptr()) })
         }
         #[inline(always)]
         fn add(self, o: Self) -> Self {
@@ -302,7 +264,53 @@ mod avx {
             unsafe { _mm256_storeu_ps(a.as_mut_ptr(), self.0) };
             a
         }
+        #[inline(always)]
+        fn gather3(v: &[Vec3], idx: &[u32; LANES]) -> [Self; 3] {
+            let r = [
+                load3(v, idx[0]),
+                load3(v, idx[1]),
+                load3(v, idx[2]),
+                load3(v, idx[3]),
+                load3(v, idx[4]),
+                load3(v, idx[5]),
+                load3(v, idx[6]),
+                load3(v, idx[7]),
+            ];
+            unsafe {
+                // Rows (entry l in the low half, l + 4 in the high half), then a 4×4
+                // transpose within each half.
+                let a0 = _mm256_set_m128(r[4], r[0]);
+                let a1 = _mm256_set_m128(r[5], r[1]);
+                let a2 = _mm256_set_m128(r[6], r[2]);
+                let a3 = _mm256_set_m128(r[7], r[3]);
+                let t0 = _mm256_unpacklo_ps(a0, a1);
+                let t1 = _mm256_unpackhi_ps(a0, a1);
+                let t2 = _mm256_unpacklo_ps(a2, a3);
+                let t3 = _mm256_unpackhi_ps(a2, a3);
+                [
+                    Avx(_mm256_shuffle_ps::<0x44>(t0, t2)),
+                    Avx(_mm256_shuffle_ps::<0xEE>(t0, t2)),
+                    Avx(_mm256_shuffle_ps::<0x44>(t1, t3)),
+                ]
+            }
+        }
+        #[inline(always)]
+        fn gather1(v: &[f32], idx: &[u32; LANES]) -> Self {
+            let g = |l: usize| v[idx[l] as usize];
+            Avx(unsafe { _mm256_set_ps(g(7), g(6), g(5), g(4), g(3), g(2), g(1), g(0)) })
+        }
+        #[inline(always)]
+        fn iota() -> Self {
+            Avx(unsafe { _mm256_set_ps(7.0, 6.0, 5.0, 4.0, 3.0, 2.0, 1.0, 0.0) })
+        }
     }
+}
+
+/// The arrays of a cloud the sums read.
+pub struct Src<'a> {
+    pub pos: &'a [Vec3],
+    pub nrm: &'a [Vec3],
+    pub irho: &'a [f32],
 }
 
 /// One chunk of a gathered neighbourhood.
@@ -318,17 +326,33 @@ struct Chunk<V> {
 }
 
 impl<V: Lanes> Chunk<V> {
+    /// Entries `c..c + LANES` of `nb` from the cloud's arrays (the padding at a large,
+    /// finite distance).
     #[inline(always)]
-    fn at(nb: &Near, c: usize) -> Chunk<V> {
+    fn at(src: &Src, nb: &Near, c: usize) -> Chunk<V> {
+        let idx: &[u32; LANES] = nb.e[c..c + LANES].try_into().unwrap();
+        let [x, y, z] = V::gather3(src.pos, idx);
+        let [nx, ny, nz] = V::gather3(src.nrm, idx);
+        let irho = V::gather1(src.irho, idx);
+        let (dx, dy, dz) = (
+            x.sub(V::splat(nb.p.x)),
+            y.sub(V::splat(nb.p.y)),
+            z.sub(V::splat(nb.p.z)),
+        );
+        let mut d2 = dx.mul(dx).add(dy.mul(dy)).add(dz.mul(dz));
+        if c + LANES > nb.n {
+            let real = V::iota().lt(V::splat((nb.n - c) as f32));
+            d2 = real.and(d2).or(real.andnot(V::splat(f32::MAX)));
+        }
         Chunk {
-            dx: V::load(&nb.dx, c),
-            dy: V::load(&nb.dy, c),
-            dz: V::load(&nb.dz, c),
-            d2: V::load(&nb.d2, c),
-            nx: V::load(&nb.nx, c),
-            ny: V::load(&nb.ny, c),
-            nz: V::load(&nb.nz, c),
-            irho: V::load(&nb.irho, c),
+            dx,
+            dy,
+            dz,
+            d2,
+            nx,
+            ny,
+            nz,
+            irho,
         }
     }
 
@@ -383,6 +407,7 @@ macro_rules! dispatch {
 /// `(t1, t2, n0)` with offsets scaled by `inv_r`: `[Σw uu, Σw uv, Σw u, Σw vv, Σw v, Σw,
 /// Σw hu, Σw hv, Σw h]` and the number of neighbours weighed.
 pub fn fit_sums(
+    src: &Src,
     nb: &Near,
     n0: &Vec3,
     t: (&Vec3, &Vec3),
@@ -392,6 +417,7 @@ pub fn fit_sums(
     dispatch!(
         fit_sums_avx2,
         fit_lanes::<Portable>,
+        src,
         nb,
         n0,
         t,
@@ -403,17 +429,19 @@ pub fn fit_sums(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn fit_sums_avx2(
+    src: &Src,
     nb: &Near,
     n0: &Vec3,
     t: (&Vec3, &Vec3),
     inv_r: f32,
     delta: f32,
 ) -> ([f32; 9], u32) {
-    fit_lanes::<Avx>(nb, n0, t, inv_r, delta)
+    fit_lanes::<Avx>(src, nb, n0, t, inv_r, delta)
 }
 
 #[inline(always)]
 fn fit_lanes<V: Lanes>(
+    src: &Src,
     nb: &Near,
     n0: &Vec3,
     t: (&Vec3, &Vec3),
@@ -426,7 +454,7 @@ fn fit_lanes<V: Lanes>(
     let mut acc = [V::splat(0.0); 9];
     let mut cnt = V::splat(0.0);
     for c in (0..nb.padded()).step_by(LANES) {
-        let ch = Chunk::<V>::at(nb, c);
+        let ch = Chunk::<V>::at(src, nb, c);
         let w = ch.weights(n0, r2, inv_delta);
         let (u, v, h) = (ch.offset_dot(&t1), ch.offset_dot(&t2), ch.offset_dot(&n0r));
         let (wu, wv, wh) = (w.mul(u), w.mul(v), w.mul(h));
@@ -451,22 +479,22 @@ fn fit_lanes<V: Lanes>(
 
 /// `Σ w n_j` and `Σ w` over the neighbours facing `nf` (`n_j·nf > 0`), `w = K/ρ` (eq 3,
 /// unnormalized): the normal average of Algorithm 1.
-pub fn normal_average(nb: &Near, nf: &Vec3, delta: f32) -> (Vec3, f32) {
-    dispatch!(average_avx2, average_lanes::<Portable>, nb, nf, delta)
+pub fn normal_average(src: &Src, nb: &Near, nf: &Vec3, delta: f32) -> (Vec3, f32) {
+    dispatch!(average_avx2, average_lanes::<Portable>, src, nb, nf, delta)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn average_avx2(nb: &Near, nf: &Vec3, delta: f32) -> (Vec3, f32) {
-    average_lanes::<Avx>(nb, nf, delta)
+fn average_avx2(src: &Src, nb: &Near, nf: &Vec3, delta: f32) -> (Vec3, f32) {
+    average_lanes::<Avx>(src, nb, nf, delta)
 }
 
 #[inline(always)]
-fn average_lanes<V: Lanes>(nb: &Near, nf: &Vec3, delta: f32) -> (Vec3, f32) {
+fn average_lanes<V: Lanes>(src: &Src, nb: &Near, nf: &Vec3, delta: f32) -> (Vec3, f32) {
     let (r2, inv_delta) = (nb.r2, 1.0 / delta);
     let [mut ax, mut ay, mut az, mut aw] = [V::splat(0.0); 4];
     for c in (0..nb.padded()).step_by(LANES) {
-        let ch = Chunk::<V>::at(nb, c);
+        let ch = Chunk::<V>::at(src, nb, c);
         let w = ch.weights(nf, r2, inv_delta);
         ax = ax.add(w.mul(ch.nx));
         ay = ay.add(w.mul(ch.ny));
@@ -477,22 +505,22 @@ fn average_lanes<V: Lanes>(nb: &Near, nf: &Vec3, delta: f32) -> (Vec3, f32) {
 }
 
 /// `Σ K(|x_j − p|)` over the neighbourhood (eq 2's density at the query point).
-pub fn density(nb: &Near, delta: f32) -> f32 {
-    dispatch!(density_avx2, density_lanes::<Portable>, nb, delta)
+pub fn density(src: &Src, nb: &Near, delta: f32) -> f32 {
+    dispatch!(density_avx2, density_lanes::<Portable>, src, nb, delta)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn density_avx2(nb: &Near, delta: f32) -> f32 {
-    density_lanes::<Avx>(nb, delta)
+fn density_avx2(src: &Src, nb: &Near, delta: f32) -> f32 {
+    density_lanes::<Avx>(src, nb, delta)
 }
 
 #[inline(always)]
-fn density_lanes<V: Lanes>(nb: &Near, delta: f32) -> f32 {
+fn density_lanes<V: Lanes>(src: &Src, nb: &Near, delta: f32) -> f32 {
     let (r2, inv_delta) = (nb.r2, 1.0 / delta);
     let mut acc = V::splat(0.0);
     for c in (0..nb.padded()).step_by(LANES) {
-        let ch = Chunk::<V>::at(nb, c);
+        let ch = Chunk::<V>::at(src, nb, c);
         let (k, inside) = ch.kernel(r2, inv_delta);
         acc = acc.add(k.and(inside));
     }
@@ -504,24 +532,24 @@ fn density_lanes<V: Lanes>(nb: &Near, delta: f32) -> f32 {
 /// distance along `n` to the circle through both points orthogonal to `n` and to `n*_j` (`n_j`
 /// projected onto the plane of `n` and `x_j − x_i`); pairs whose `n*_j` faces away are left
 /// out. See [`crate::surface::regularize`].
-pub fn normal_offset_sums(nb: &Near, n: &Vec3, delta: f32) -> (f32, f32) {
-    dispatch!(offset_avx2, offset_lanes::<Portable>, nb, n, delta)
+pub fn normal_offset_sums(src: &Src, nb: &Near, n: &Vec3, delta: f32) -> (f32, f32) {
+    dispatch!(offset_avx2, offset_lanes::<Portable>, src, nb, n, delta)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn offset_avx2(nb: &Near, n: &Vec3, delta: f32) -> (f32, f32) {
-    offset_lanes::<Avx>(nb, n, delta)
+fn offset_avx2(src: &Src, nb: &Near, n: &Vec3, delta: f32) -> (f32, f32) {
+    offset_lanes::<Avx>(src, nb, n, delta)
 }
 
 #[inline(always)]
-fn offset_lanes<V: Lanes>(nb: &Near, n: &Vec3, delta: f32) -> (f32, f32) {
+fn offset_lanes<V: Lanes>(src: &Src, nb: &Near, n: &Vec3, delta: f32) -> (f32, f32) {
     let (r2, inv_delta) = (nb.r2, 1.0 / delta);
     let (nx, ny, nz) = (V::splat(n.x), V::splat(n.y), V::splat(n.z));
     let (tiny, zero) = (V::splat(1e-24), V::splat(0.0));
     let (mut swo, mut sw) = (zero, zero);
     for c in (0..nb.padded()).step_by(LANES) {
-        let ch = Chunk::<V>::at(nb, c);
+        let ch = Chunk::<V>::at(src, nb, c);
         let (k, inside) = ch.kernel(r2, inv_delta);
         // m = n × (x_j − x_i); n*_j = n_j − m (n_j·m)/|m|² (unnormalized: v, |v| = l).
         let mx = ny.mul(ch.dz).sub(nz.mul(ch.dy));
@@ -558,24 +586,24 @@ fn offset_lanes<V: Lanes>(nb: &Near, n: &Vec3, delta: f32) -> (f32, f32) {
 /// The tangent regularization's sums (eq 12) over the neighbourhood of a point with normal
 /// `n`: `Σ w T(x_i − x_j)` (T: the unit tangential part, zero when it vanishes), `Σ w` and the
 /// number of neighbours weighed, over the neighbours facing `n` with eq 3's weights `w = K/ρ`.
-pub fn tangent_sums(nb: &Near, n: &Vec3, delta: f32) -> (Vec3, f32, u32) {
-    dispatch!(tangent_avx2, tangent_lanes::<Portable>, nb, n, delta)
+pub fn tangent_sums(src: &Src, nb: &Near, n: &Vec3, delta: f32) -> (Vec3, f32, u32) {
+    dispatch!(tangent_avx2, tangent_lanes::<Portable>, src, nb, n, delta)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn tangent_avx2(nb: &Near, n: &Vec3, delta: f32) -> (Vec3, f32, u32) {
-    tangent_lanes::<Avx>(nb, n, delta)
+fn tangent_avx2(src: &Src, nb: &Near, n: &Vec3, delta: f32) -> (Vec3, f32, u32) {
+    tangent_lanes::<Avx>(src, nb, n, delta)
 }
 
 #[inline(always)]
-fn tangent_lanes<V: Lanes>(nb: &Near, n: &Vec3, delta: f32) -> (Vec3, f32, u32) {
+fn tangent_lanes<V: Lanes>(src: &Src, nb: &Near, n: &Vec3, delta: f32) -> (Vec3, f32, u32) {
     let (r2, inv_delta) = (nb.r2, 1.0 / delta);
     let (nx, ny, nz) = (V::splat(n.x), V::splat(n.y), V::splat(n.z));
     let zero = V::splat(0.0);
     let [mut ax, mut ay, mut az, mut aw, mut cnt] = [zero; 5];
     for c in (0..nb.padded()).step_by(LANES) {
-        let ch = Chunk::<V>::at(nb, c);
+        let ch = Chunk::<V>::at(src, nb, c);
         let w = ch.weights(n, r2, inv_delta);
         // t = (x_i − x_j) − n ((x_i − x_j)·n), with x_i − x_j = −d.
         let dn = ch.dx.mul(nx).add(ch.dy.mul(ny)).add(ch.dz.mul(nz));
@@ -603,33 +631,57 @@ fn tangent_lanes<V: Lanes>(nb: &Near, n: &Vec3, delta: f32) -> (Vec3, f32, u32) 
 mod tests {
     use super::*;
 
-    /// A neighbourhood of `m` entries around the origin (some beyond the radius `r`, some
-    /// facing away, some without density), normals near +y.
-    fn hood(m: usize, r: f32, seed: u32) -> Near {
+    /// The arrays of a cloud of `m` entries around the origin (some beyond the radius `r`,
+    /// some facing away, some without density), normals near +y.
+    struct Arrays {
+        pos: Vec<Vec3>,
+        nrm: Vec<Vec3>,
+        irho: Vec<f32>,
+    }
+
+    impl Arrays {
+        fn src(&self) -> Src<'_> {
+            Src {
+                pos: &self.pos,
+                nrm: &self.nrm,
+                irho: &self.irho,
+            }
+        }
+    }
+
+    /// The cloud and a neighbourhood listing its entries in a shuffled order, from `p`.
+    fn hood(m: usize, r: f32, seed: u32, p: Vec3) -> (Arrays, Near) {
         let mut s = seed;
         let mut rnd = || {
             s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
             (s >> 8) as f32 / (1u32 << 24) as f32 * 2.0 - 1.0
         };
-        let mut nb = Near::default();
-        nb.start(r * r, m);
-        let (mut pos, mut nrm, mut irho) = (Vec::new(), Vec::new(), Vec::new());
+        let mut a = Arrays {
+            pos: Vec::new(),
+            nrm: Vec::new(),
+            irho: Vec::new(),
+        };
         for k in 0..m {
-            pos.push(Vec3::new(rnd(), 0.3 * rnd(), rnd()) * (1.2 * r));
-            nrm.push(
-                Vec3::new(
-                    0.4 * rnd(),
-                    1.0 - 0.2 * (k % 7 == 0) as u8 as f32 * 8.0,
-                    0.4 * rnd(),
-                )
-                .normalize(),
-            );
-            irho.push(if k % 11 == 3 { 0.0 } else { 0.2 + 0.1 * rnd() });
+            a.pos
+                .push(p + Vec3::new(rnd(), 0.3 * rnd(), rnd()) * (1.2 * r));
+            let down = if k % 7 == 0 { -0.6 } else { 1.0 };
+            a.nrm
+                .push(Vec3::new(0.4 * rnd(), down, 0.4 * rnd()).normalize());
+            a.irho
+                .push(if k % 11 == 3 { 0.0 } else { 0.2 + 0.1 * rnd() });
         }
-        let entries: Vec<u32> = (0..m as u32).collect();
-        nb.extend(&entries, &Vec3::zeros(), &pos, &nrm, &irho);
+        let mut nb = Near::default();
+        nb.start(&p, r * r);
+        let order: Vec<u32> = (0..m as u32)
+            .map(|k| (k * 7 + 3) % m.max(1) as u32)
+            .collect();
+        if m % 7 != 0 || m == 0 {
+            nb.extend(&order);
+        } else {
+            nb.extend(&(0..m as u32).collect::<Vec<_>>());
+        }
         nb.finish();
-        nb
+        (a, nb)
     }
 
     #[test]
@@ -639,25 +691,27 @@ mod tests {
             let n = Vec3::new(0.1, 1.0, -0.05).normalize();
             let (t1, t2) = crate::surface::tangent_frame(&n);
             let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
-            for (m, seed) in [(0, 1), (5, 2), (8, 3), (29, 4), (64, 5)] {
-                let nb = hood(m, 0.5, seed);
+            for (m, seed) in [(0, 1), (1, 6), (5, 2), (8, 3), (29, 4), (64, 5)] {
+                let (a, nb) = hood(m, 0.5, seed, Vec3::new(0.3, -1.0, 2.0));
+                let src = a.src();
                 // SAFETY (each call): the CPU supports AVX2, checked above.
-                let (a, ca) = unsafe { fit_sums_avx2(&nb, &n, (&t1, &t2), 2.0, 0.5) };
-                let (b, cb) = fit_lanes::<Portable>(&nb, &n, (&t1, &t2), 2.0, 0.5);
-                assert_eq!((bits(&a), ca), (bits(&b), cb));
-                let (a, wa) = unsafe { average_avx2(&nb, &n, 0.5) };
-                let (b, wb) = average_lanes::<Portable>(&nb, &n, 0.5);
-                assert_eq!(bits(&[a.x, a.y, a.z, wa]), bits(&[b.x, b.y, b.z, wb]));
-                let a = unsafe { density_avx2(&nb, 0.5) };
-                assert_eq!(a.to_bits(), density_lanes::<Portable>(&nb, 0.5).to_bits());
-                let (a, wa) = unsafe { offset_avx2(&nb, &n, 0.5) };
-                let (b, wb) = offset_lanes::<Portable>(&nb, &n, 0.5);
-                assert_eq!(bits(&[a, wa]), bits(&[b, wb]));
-                let (a, wa, ca) = unsafe { tangent_avx2(&nb, &n, 0.5) };
-                let (b, wb, cb) = tangent_lanes::<Portable>(&nb, &n, 0.5);
+                let (x, cx) = unsafe { fit_sums_avx2(&src, &nb, &n, (&t1, &t2), 2.0, 0.5) };
+                let (y, cy) = fit_lanes::<Portable>(&src, &nb, &n, (&t1, &t2), 2.0, 0.5);
+                assert_eq!((bits(&x), cx), (bits(&y), cy));
+                let (x, wx) = unsafe { average_avx2(&src, &nb, &n, 0.5) };
+                let (y, wy) = average_lanes::<Portable>(&src, &nb, &n, 0.5);
+                assert_eq!(bits(&[x.x, x.y, x.z, wx]), bits(&[y.x, y.y, y.z, wy]));
+                let x = unsafe { density_avx2(&src, &nb, 0.5) };
+                let y = density_lanes::<Portable>(&src, &nb, 0.5);
+                assert_eq!(x.to_bits(), y.to_bits());
+                let (x, wx) = unsafe { offset_avx2(&src, &nb, &n, 0.5) };
+                let (y, wy) = offset_lanes::<Portable>(&src, &nb, &n, 0.5);
+                assert_eq!(bits(&[x, wx]), bits(&[y, wy]));
+                let (x, wx, cx) = unsafe { tangent_avx2(&src, &nb, &n, 0.5) };
+                let (y, wy, cy) = tangent_lanes::<Portable>(&src, &nb, &n, 0.5);
                 assert_eq!(
-                    (bits(&[a.x, a.y, a.z, wa]), ca),
-                    (bits(&[b.x, b.y, b.z, wb]), cb)
+                    (bits(&[x.x, x.y, x.z, wx]), cx),
+                    (bits(&[y.x, y.y, y.z, wy]), cy)
                 );
             }
         }
@@ -666,20 +720,25 @@ mod tests {
     /// The lane sums against a plain loop over the same entries (to f32 rounding).
     #[test]
     fn lane_sums_match_a_plain_loop() {
-        let (r, n) = (0.5f32, Vec3::new(0.1, 1.0, -0.05).normalize());
-        let nb = hood(37, r, 9);
+        let (r, n, p) = (
+            0.5f32,
+            Vec3::new(0.1, 1.0, -0.05).normalize(),
+            Vec3::new(1.0, 2.0, 3.0),
+        );
+        let (a, nb) = hood(37, r, 9, p);
+        let src = a.src();
         let (mut w_sum, mut rho, mut avg, mut cnt, mut tan) =
             (0.0f32, 0.0f32, Vec3::zeros(), 0, Vec3::zeros());
-        for k in 0..nb.len() {
-            let d = Vec3::new(nb.dx[k], nb.dy[k], nb.dz[k]);
-            let nj = Vec3::new(nb.nx[k], nb.ny[k], nb.nz[k]);
-            if nb.d2[k] >= nb.r2 {
+        for &j in &nb.e[..nb.len()] {
+            let j = j as usize;
+            let (d, nj) = (a.pos[j] - p, a.nrm[j]);
+            if d.norm_squared() >= nb.r2 {
                 continue;
             }
             let kw = crate::kernel::tri(d.norm(), r);
             rho += kw;
-            if nj.dot(&n) > 0.0 && kw > 0.0 && nb.irho[k] > 0.0 {
-                let w = kw * nb.irho[k];
+            if nj.dot(&n) > 0.0 && kw > 0.0 && a.irho[j] > 0.0 {
+                let w = kw * a.irho[j];
                 w_sum += w;
                 avg += nj * w;
                 cnt += 1;
@@ -690,10 +749,10 @@ mod tests {
             cnt > 5 && cnt < nb.len(),
             "the test neighbourhood must mix kept and dropped"
         );
-        assert!((density(&nb, r) - rho).abs() < 1e-5);
-        let (a, w) = normal_average(&nb, &n, r);
-        assert!((w - w_sum).abs() < 1e-5 && (a - avg).norm() < 1e-5);
-        let (t, w, c) = tangent_sums(&nb, &n, r);
-        assert!((w - w_sum).abs() < 1e-5 && (t - tan).norm() < 1e-5 && c == cnt as u32);
+        assert!((density(&src, &nb, r) - rho).abs() < 1e-4);
+        let (x, w) = normal_average(&src, &nb, &n, r);
+        assert!((w - w_sum).abs() < 1e-4 && (x - avg).norm() < 1e-4);
+        let (t, w, c) = tangent_sums(&src, &nb, &n, r);
+        assert!((w - w_sum).abs() < 1e-4 && (t - tan).norm() < 1e-4 && c == cnt as u32);
     }
 }

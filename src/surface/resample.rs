@@ -177,12 +177,11 @@ pub fn births(
                 // The entries of the neighbourhood (within the radius) that the candidates do
                 // not hold: all without candidates, else the ghosts.
                 listed.clear();
-                listed.extend(
-                    (0..nb.len())
-                        .filter(|&k| nb.d2[k] < nb.r2)
-                        .map(|k| nb.e[k])
-                        .filter(|&j| all.is_none() || j as usize >= n_real),
-                );
+                listed.extend(nb.e[..nb.len()].iter().copied().filter(|&j| {
+                    let q = cloud.pos[j as usize];
+                    let (dx, dy, dz) = (q.x - xi.x, q.y - xi.y, q.z - xi.z);
+                    (all.is_none() || j as usize >= n_real) && dx * dx + dy * dy + dz * dz < nb.r2
+                }));
                 let free = |c: &Vec3| {
                     !listed.iter().any(|&j| blocks(j, c))
                         && !cands.iter().any(|&j| blocks(j, c))

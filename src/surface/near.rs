@@ -388,55 +388,36 @@ impl<V: Lanes> Chunk<V> {
     }
 }
 
-/// Runs through the AVX2 build when the CPU has it, else the portable one.
-macro_rules! dispatch {
-    ($avx2:ident, $portable:expr, $($arg:expr),*) => {{
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU supports AVX2, checked just above.
-                return unsafe { $avx2($($arg),*) };
+/// A sum's public entry point (the AVX2 build when the CPU has it, else the portable one) and
+/// its AVX2 build, from the generic function over [`Lanes`].
+macro_rules! lane_sum {
+    ($(#[$doc:meta])* pub fn $name:ident, $avx2:ident = $generic:ident($($arg:ident: $ty:ty),*) -> $ret:ty) => {
+        $(#[$doc])*
+        pub fn $name($($arg: $ty),*) -> $ret {
+            #[cfg(target_arch = "x86_64")]
+            {
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the CPU supports AVX2, checked just above.
+                    return unsafe { $avx2($($arg),*) };
+                }
             }
+            $generic::<Portable>($($arg),*)
         }
-        $portable($($arg),*)
-    }};
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2")]
+        fn $avx2($($arg: $ty),*) -> $ret {
+            $generic::<Avx>($($arg),*)
+        }
+    };
 }
 
-/// The sums of the weighted plane fit (Algorithm 1) over the front-facing neighbours
-/// (`n_j·n0 > 0`) with eq 3's unnormalized weights `w = K/ρ`, in the tangent frame
-/// `(t1, t2, n0)` with offsets scaled by `inv_r`: `[Σw uu, Σw uv, Σw u, Σw vv, Σw v, Σw,
-/// Σw hu, Σw hv, Σw h]` and the number of neighbours weighed.
-pub fn fit_sums(
-    src: &Src,
-    nb: &Near,
-    n0: &Vec3,
-    t: (&Vec3, &Vec3),
-    inv_r: f32,
-    delta: f32,
-) -> ([f32; 9], u32) {
-    dispatch!(
-        fit_sums_avx2,
-        fit_lanes::<Portable>,
-        src,
-        nb,
-        n0,
-        t,
-        inv_r,
-        delta
-    )
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn fit_sums_avx2(
-    src: &Src,
-    nb: &Near,
-    n0: &Vec3,
-    t: (&Vec3, &Vec3),
-    inv_r: f32,
-    delta: f32,
-) -> ([f32; 9], u32) {
-    fit_lanes::<Avx>(src, nb, n0, t, inv_r, delta)
+lane_sum! {
+    /// The sums of the weighted plane fit (Algorithm 1) over the front-facing neighbours
+    /// (`n_j·n0 > 0`) with eq 3's unnormalized weights `w = K/ρ`, in the tangent frame
+    /// `(t1, t2, n0)` with offsets scaled by `inv_r`: `[Σw uu, Σw uv, Σw u, Σw vv, Σw v, Σw,
+    /// Σw hu, Σw hv, Σw h]` and the number of neighbours weighed.
+    pub fn fit_sums, fit_sums_avx2 = fit_lanes(src: &Src, nb: &Near, n0: &Vec3, t: (&Vec3, &Vec3), inv_r: f32, delta: f32) -> ([f32; 9], u32)
 }
 
 #[inline(always)]
@@ -477,16 +458,10 @@ fn fit_lanes<V: Lanes>(
     (acc.map(V::sum), cnt.sum() as u32)
 }
 
-/// `Σ w n_j` and `Σ w` over the neighbours facing `nf` (`n_j·nf > 0`), `w = K/ρ` (eq 3,
-/// unnormalized): the normal average of Algorithm 1.
-pub fn normal_average(src: &Src, nb: &Near, nf: &Vec3, delta: f32) -> (Vec3, f32) {
-    dispatch!(average_avx2, average_lanes::<Portable>, src, nb, nf, delta)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn average_avx2(src: &Src, nb: &Near, nf: &Vec3, delta: f32) -> (Vec3, f32) {
-    average_lanes::<Avx>(src, nb, nf, delta)
+lane_sum! {
+    /// `Σ w n_j` and `Σ w` over the neighbours facing `nf` (`n_j·nf > 0`), `w = K/ρ` (eq 3,
+    /// unnormalized): the normal average of Algorithm 1.
+    pub fn normal_average, average_avx2 = average_lanes(src: &Src, nb: &Near, nf: &Vec3, delta: f32) -> (Vec3, f32)
 }
 
 #[inline(always)]
@@ -504,15 +479,9 @@ fn average_lanes<V: Lanes>(src: &Src, nb: &Near, nf: &Vec3, delta: f32) -> (Vec3
     (Vec3::new(ax.sum(), ay.sum(), az.sum()), aw.sum())
 }
 
-/// `Σ K(|x_j − p|)` over the neighbourhood (eq 2's density at the query point).
-pub fn density(src: &Src, nb: &Near, delta: f32) -> f32 {
-    dispatch!(density_avx2, density_lanes::<Portable>, src, nb, delta)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn density_avx2(src: &Src, nb: &Near, delta: f32) -> f32 {
-    density_lanes::<Avx>(src, nb, delta)
+lane_sum! {
+    /// `Σ K(|x_j − p|)` over the neighbourhood (eq 2's density at the query point).
+    pub fn density, density_avx2 = density_lanes(src: &Src, nb: &Near, delta: f32) -> f32
 }
 
 #[inline(always)]
@@ -527,19 +496,13 @@ fn density_lanes<V: Lanes>(src: &Src, nb: &Near, delta: f32) -> f32 {
     acc.sum()
 }
 
-/// The normal regularization's sums (eqs 10–11) over the neighbourhood of a point with normal
-/// `n`: `Σ w·offset_j` and `Σ w` with eq 3's weights `w = K/ρ`, where `offset_j` is the
-/// distance along `n` to the circle through both points orthogonal to `n` and to `n*_j` (`n_j`
-/// projected onto the plane of `n` and `x_j − x_i`); pairs whose `n*_j` faces away are left
-/// out. See [`crate::surface::regularize`].
-pub fn normal_offset_sums(src: &Src, nb: &Near, n: &Vec3, delta: f32) -> (f32, f32) {
-    dispatch!(offset_avx2, offset_lanes::<Portable>, src, nb, n, delta)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn offset_avx2(src: &Src, nb: &Near, n: &Vec3, delta: f32) -> (f32, f32) {
-    offset_lanes::<Avx>(src, nb, n, delta)
+lane_sum! {
+    /// The normal regularization's sums (eqs 10–11) over the neighbourhood of a point with normal
+    /// `n`: `Σ w·offset_j` and `Σ w` with eq 3's weights `w = K/ρ`, where `offset_j` is the
+    /// distance along `n` to the circle through both points orthogonal to `n` and to `n*_j` (`n_j`
+    /// projected onto the plane of `n` and `x_j − x_i`); pairs whose `n*_j` faces away are left
+    /// out. See [`crate::surface::regularize`].
+    pub fn normal_offset_sums, offset_avx2 = offset_lanes(src: &Src, nb: &Near, n: &Vec3, delta: f32) -> (f32, f32)
 }
 
 #[inline(always)]
@@ -583,17 +546,11 @@ fn offset_lanes<V: Lanes>(src: &Src, nb: &Near, n: &Vec3, delta: f32) -> (f32, f
     (swo.sum(), sw.sum())
 }
 
-/// The tangent regularization's sums (eq 12) over the neighbourhood of a point with normal
-/// `n`: `Σ w T(x_i − x_j)` (T: the unit tangential part, zero when it vanishes), `Σ w` and the
-/// number of neighbours weighed, over the neighbours facing `n` with eq 3's weights `w = K/ρ`.
-pub fn tangent_sums(src: &Src, nb: &Near, n: &Vec3, delta: f32) -> (Vec3, f32, u32) {
-    dispatch!(tangent_avx2, tangent_lanes::<Portable>, src, nb, n, delta)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn tangent_avx2(src: &Src, nb: &Near, n: &Vec3, delta: f32) -> (Vec3, f32, u32) {
-    tangent_lanes::<Avx>(src, nb, n, delta)
+lane_sum! {
+    /// The tangent regularization's sums (eq 12) over the neighbourhood of a point with normal
+    /// `n`: `Σ w T(x_i − x_j)` (T: the unit tangential part, zero when it vanishes), `Σ w` and the
+    /// number of neighbours weighed, over the neighbours facing `n` with eq 3's weights `w = K/ρ`.
+    pub fn tangent_sums, tangent_avx2 = tangent_lanes(src: &Src, nb: &Near, n: &Vec3, delta: f32) -> (Vec3, f32, u32)
 }
 
 #[inline(always)]

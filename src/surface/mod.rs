@@ -176,7 +176,7 @@ impl Lists {
     /// The lists of every point of `queries` over `grid` at `radius`.
     pub fn build(grid: &Grid, queries: &[Vec3], radius: f32) -> Lists {
         Lists::from_rows(queries.len(), |i, out| {
-            grid.for_each_within(&queries[i], radius, |j, _| out.push(j))
+            grid.collect_within(&queries[i], radius, out)
         })
     }
 
@@ -508,10 +508,10 @@ impl<'a> Cloud<'a> {
             || self.grid.scan(p, radius, |g, d2| f(off + g, d2))
     }
 
-    /// Fills `out` with the entries near `p`, their offsets, squared distances, normals and
-    /// inverse densities: [`Cloud::near`]'s entries in its order, plus (listed from the
-    /// frame's candidates) candidates beyond the radius, which the lane sums weigh zero
-    /// (`at`: the surface point at `p`, whose list is walked when the cloud has lists).
+    /// Fills `out` with the indices of the entries near `p` for the lane sums of
+    /// [`near`]: [`Cloud::near`]'s entries in its order, plus (listed from the frame's
+    /// candidates) candidates beyond the radius, which the sums weigh zero (`at`: the surface
+    /// point at `p`, whose list is walked when the cloud has lists).
     pub fn gather(&self, at: Option<usize>, p: &Vec3, out: &mut Near) {
         out.start(p, self.radius * self.radius);
         match (at, &self.lists) {

@@ -25,25 +25,32 @@ pub fn uncovered(positions: &[Vec3], points: &[Vec3], h: f32, obstacles: &Obstac
         return Vec::new();
     }
     let inv = 1.0 / h;
-    // The occupied cells, sorted (in parallel), then a set of the distinct ones (eight or so
-    // particles per cell).
-    let mut occupied: Vec<[i32; 3]> = positions.par_iter().map(|p| cell(p, inv)).collect();
-    occupied.par_sort_unstable();
-    occupied.dedup();
-    let occupied_set: FxHashSet<[i32; 3]> = occupied.iter().copied().collect();
-    let mut covered: FxHashSet<[i32; 3]> = FxHashSet::default();
-    let mut point_cells: Vec<[i32; 3]> = points.par_iter().map(|p| cell(p, inv)).collect();
-    point_cells.par_sort_unstable();
-    point_cells.dedup();
+    // The distinct occupied cells (eight or so particles per cell). Their order does not
+    // matter: they only decide which cells join the set `grown`, and the result is listed in
+    // particle order.
+    let occupied_set: FxHashSet<[i32; 3]> = positions
+        .par_chunks(1 << 16)
+        .map(|ps| ps.iter().map(|p| cell(p, inv)).collect::<FxHashSet<_>>())
+        .reduce(FxHashSet::default, |a, b| {
+            let (mut big, small) = if a.len() >= b.len() { (a, b) } else { (b, a) };
+            big.extend(small);
+            big
+        });
+    // The cells within COVERED_CELLS of a surface point's cell (in every axis): the point
+    // cells dilated one axis at a time (5 + 5 + 5 cells per cell instead of 125).
+    let mut covered: FxHashSet<[i32; 3]> = points.iter().map(|p| cell(p, inv)).collect();
     let r = COVERED_CELLS;
-    for c in &point_cells {
-        for dz in -r..=r {
-            for dy in -r..=r {
-                for dx in -r..=r {
-                    covered.insert([c[0] + dx, c[1] + dy, c[2] + dz]);
-                }
+    for axis in 0..3 {
+        let mut grown = FxHashSet::default();
+        grown.reserve(covered.len() * 2);
+        for c in &covered {
+            for d in -r..=r {
+                let mut n = *c;
+                n[axis] += d;
+                grown.insert(n);
             }
         }
+        covered = grown;
     }
     let is_occupied = |c: &[i32; 3]| occupied_set.contains(c);
     let open = |c: &[i32; 3]| {
@@ -66,8 +73,8 @@ pub fn uncovered(positions: &[Vec3], points: &[Vec3], h: f32, obstacles: &Obstac
         [0, 0, 1],
         [0, 0, -1],
     ];
-    let fresh: Vec<[i32; 3]> = occupied
-        .par_iter()
+    let fresh: Vec<[i32; 3]> = occupied_set
+        .iter()
         .filter(|c| !covered.contains(*c))
         .filter(|c| {
             FACES

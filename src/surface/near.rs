@@ -1,11 +1,12 @@
-//! Gathered neighbourhoods and the λc passes' sums over them in f32 lanes.
+//! The λc and λf passes' sums over a point's neighbourhood, eight entries at a time.
 //!
-//! [`Cloud::gather`](super::Cloud::gather) copies the entries within the radius of a point
-//! (offsets, squared distances, normals, densities) into structure-of-arrays buffers padded to
-//! a whole number of lanes; the sums below then run over fixed-size chunks that the compiler
-//! turns into vector instructions (AVX2 when the CPU has it, chosen at run time; the portable
-//! build of the same code gives the same bits). Each lane accumulates its own partial sums,
-//! added in lane order at the end, so results do not depend on threads.
+//! [`Cloud::gather`](super::Cloud::gather) lists the entries near a point (indices only,
+//! padded to a whole number of lanes); the sums below read the entries' positions, normals and
+//! inverse densities from the cloud eight at a time and accumulate in vector lanes: AVX2
+//! instructions when the CPU has them (chosen at run time), else the same operations lane by
+//! lane, which give the same bits (IEEE element-wise operations, no fused multiply-add). Each
+//! lane keeps its own partial sums, added in lane order at the end, so results do not depend
+//! on threads or on the build.
 
 use crate::Vec3;
 

@@ -6,7 +6,7 @@
 //! its reference, any two points within `R` of each other now were within `R + skin` at the
 //! references, so filtering a point's candidates by their current distance gives exactly its
 //! neighbours within `R` — without a grid query. When some point moved farther, the set is
-//! built again (the caller checks [`Verlet::fits`]).
+//! built again ([`Verlet::refresh`] checks and repairs it).
 //!
 //! Deleted points are dropped ([`Verlet::retain`]) and points born during the frame are added
 //! with their own candidates ([`Verlet::add`]), so the lists follow the surface through the

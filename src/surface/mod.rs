@@ -407,7 +407,7 @@ impl<'a> Cloud<'a> {
                 let mut rho = 0.0f32;
                 if e < self.n_real {
                     self.gather(Some(src[e] as usize), p, nb);
-                    rho = near::density(&self.src(), nb, radius);
+                    rho = near::density(&self.src(), nb);
                 } else {
                     self.for_each_within(all, p, radius, |_, d2| rho += tri(d2.sqrt(), radius));
                 }
@@ -513,7 +513,7 @@ impl<'a> Cloud<'a> {
     /// candidates) candidates beyond the radius, which the sums weigh zero (`at`: the surface
     /// point at `p`, whose list is walked when the cloud has lists).
     pub fn gather(&self, at: Option<usize>, p: &Vec3, out: &mut Near) {
-        out.start(p, self.radius * self.radius);
+        out.start(p, self.radius);
         match (at, &self.lists) {
             (Some(at), Some(Listing::Own(l))) => out.extend(l.of(at)),
             (
@@ -682,6 +682,11 @@ mod tests {
             assert_eq!(plain.pos, listed.pos);
             let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&plain.rho), bits(&listed.rho));
+            // Both against eq 2 summed plainly (to rounding: the clouds sum in lanes).
+            let plainly = crate::kernel::densities(&plain.pos, &plain.grid, radius);
+            for (a, b) in plain.rho.iter().zip(&plainly) {
+                assert!((a - b).abs() <= 1e-5 * b.max(1.0), "{a} vs {b}");
+            }
             let (mut a, mut b) = (WeightSet::default(), WeightSet::default());
             for (i, p) in x.iter().enumerate() {
                 let keep = |j: u32| plain.nrm[j as usize].dot(&n[i]) > 0.0;

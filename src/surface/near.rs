@@ -23,8 +23,9 @@ pub struct Near {
     n: usize,
     /// The query point.
     pub p: Vec3,
-    /// The squared radius.
+    /// The squared radius, and the inverse radius (the kernel's `1/δ`).
     pub r2: f32,
+    pub inv_r: f32,
     /// Entry indices (`len()` of them, then padding).
     pub e: Vec<u32>,
 }
@@ -42,12 +43,13 @@ impl Near {
         self.n == 0
     }
 
-    /// Empties it for a query at `p` of squared radius `r2`.
+    /// Empties it for a query at `p` of radius `radius`.
     #[inline]
-    pub(super) fn start(&mut self, p: &Vec3, r2: f32) {
+    pub(super) fn start(&mut self, p: &Vec3, radius: f32) {
         self.n = 0;
         self.p = *p;
-        self.r2 = r2;
+        self.r2 = radius * radius;
+        self.inv_r = 1.0 / radius;
         self.e.clear();
     }
 
@@ -416,23 +418,16 @@ macro_rules! lane_sum {
 lane_sum! {
     /// The sums of the weighted plane fit (Algorithm 1) over the front-facing neighbours
     /// (`n_j·n0 > 0`) with eq 3's unnormalized weights `w = K/ρ`, in the tangent frame
-    /// `(t1, t2, n0)` with offsets scaled by `inv_r`: `[Σw uu, Σw uv, Σw u, Σw vv, Σw v, Σw,
+    /// `(t1, t2, n0)` with offsets in units of the radius: `[Σw uu, Σw uv, Σw u, Σw vv, Σw v, Σw,
     /// Σw hu, Σw hv, Σw h]` and the number of neighbours weighed.
-    pub fn fit_sums, fit_sums_avx2 = fit_lanes(src: &Src, nb: &Near, n0: &Vec3, t: (&Vec3, &Vec3), inv_r: f32, delta: f32) -> ([f32; 9], u32)
+    pub fn fit_sums, fit_sums_avx2 = fit_lanes(src: &Src, nb: &Near, n0: &Vec3, t: (&Vec3, &Vec3)) -> ([f32; 9], u32)
 }
 
 #[inline(always)]
-fn fit_lanes<V: Lanes>(
-    src: &Src,
-    nb: &Near,
-    n0: &Vec3,
-    t: (&Vec3, &Vec3),
-    inv_r: f32,
-    delta: f32,
-) -> ([f32; 9], u32) {
-    let (t1, t2) = (t.0 * inv_r, t.1 * inv_r);
-    let n0r = n0 * inv_r;
-    let (r2, inv_delta) = (nb.r2, 1.0 / delta);
+fn fit_lanes<V: Lanes>(src: &Src, nb: &Near, n0: &Vec3, t: (&Vec3, &Vec3)) -> ([f32; 9], u32) {
+    let (r2, inv_delta) = (nb.r2, nb.inv_r);
+    let (t1, t2) = (t.0 * inv_delta, t.1 * inv_delta);
+    let n0r = n0 * inv_delta;
     let mut acc = [V::splat(0.0); 9];
     let mut cnt = V::splat(0.0);
     for c in (0..nb.padded()).step_by(LANES) {
@@ -462,12 +457,12 @@ fn fit_lanes<V: Lanes>(
 lane_sum! {
     /// `Σ w n_j` and `Σ w` over the neighbours facing `nf` (`n_j·nf > 0`), `w = K/ρ` (eq 3,
     /// unnormalized): the normal average of Algorithm 1.
-    pub fn normal_average, average_avx2 = average_lanes(src: &Src, nb: &Near, nf: &Vec3, delta: f32) -> (Vec3, f32)
+    pub fn normal_average, average_avx2 = average_lanes(src: &Src, nb: &Near, nf: &Vec3) -> (Vec3, f32)
 }
 
 #[inline(always)]
-fn average_lanes<V: Lanes>(src: &Src, nb: &Near, nf: &Vec3, delta: f32) -> (Vec3, f32) {
-    let (r2, inv_delta) = (nb.r2, 1.0 / delta);
+fn average_lanes<V: Lanes>(src: &Src, nb: &Near, nf: &Vec3) -> (Vec3, f32) {
+    let (r2, inv_delta) = (nb.r2, nb.inv_r);
     let [mut ax, mut ay, mut az, mut aw] = [V::splat(0.0); 4];
     for c in (0..nb.padded()).step_by(LANES) {
         let ch = Chunk::<V>::at(src, nb, c);
@@ -482,12 +477,12 @@ fn average_lanes<V: Lanes>(src: &Src, nb: &Near, nf: &Vec3, delta: f32) -> (Vec3
 
 lane_sum! {
     /// `Σ K(|x_j − p|)` over the neighbourhood (eq 2's density at the query point).
-    pub fn density, density_avx2 = density_lanes(src: &Src, nb: &Near, delta: f32) -> f32
+    pub fn density, density_avx2 = density_lanes(src: &Src, nb: &Near) -> f32
 }
 
 #[inline(always)]
-fn density_lanes<V: Lanes>(src: &Src, nb: &Near, delta: f32) -> f32 {
-    let (r2, inv_delta) = (nb.r2, 1.0 / delta);
+fn density_lanes<V: Lanes>(src: &Src, nb: &Near) -> f32 {
+    let (r2, inv_delta) = (nb.r2, nb.inv_r);
     let mut acc = V::splat(0.0);
     for c in (0..nb.padded()).step_by(LANES) {
         let ch = Chunk::<V>::at(src, nb, c);
@@ -503,12 +498,12 @@ lane_sum! {
     /// distance along `n` to the circle through both points orthogonal to `n` and to `n*_j` (`n_j`
     /// projected onto the plane of `n` and `x_j − x_i`); pairs whose `n*_j` faces away are left
     /// out. See [`crate::surface::regularize`].
-    pub fn normal_offset_sums, offset_avx2 = offset_lanes(src: &Src, nb: &Near, n: &Vec3, delta: f32) -> (f32, f32)
+    pub fn normal_offset_sums, offset_avx2 = offset_lanes(src: &Src, nb: &Near, n: &Vec3) -> (f32, f32)
 }
 
 #[inline(always)]
-fn offset_lanes<V: Lanes>(src: &Src, nb: &Near, n: &Vec3, delta: f32) -> (f32, f32) {
-    let (r2, inv_delta) = (nb.r2, 1.0 / delta);
+fn offset_lanes<V: Lanes>(src: &Src, nb: &Near, n: &Vec3) -> (f32, f32) {
+    let (r2, inv_delta) = (nb.r2, nb.inv_r);
     let (nx, ny, nz) = (V::splat(n.x), V::splat(n.y), V::splat(n.z));
     let (tiny, zero) = (V::splat(1e-24), V::splat(0.0));
     let (mut swo, mut sw) = (zero, zero);
@@ -551,12 +546,12 @@ lane_sum! {
     /// The tangent regularization's sums (eq 12) over the neighbourhood of a point with normal
     /// `n`: `Σ w T(x_i − x_j)` (T: the unit tangential part, zero when it vanishes), `Σ w` and the
     /// number of neighbours weighed, over the neighbours facing `n` with eq 3's weights `w = K/ρ`.
-    pub fn tangent_sums, tangent_avx2 = tangent_lanes(src: &Src, nb: &Near, n: &Vec3, delta: f32) -> (Vec3, f32, u32)
+    pub fn tangent_sums, tangent_avx2 = tangent_lanes(src: &Src, nb: &Near, n: &Vec3) -> (Vec3, f32, u32)
 }
 
 #[inline(always)]
-fn tangent_lanes<V: Lanes>(src: &Src, nb: &Near, n: &Vec3, delta: f32) -> (Vec3, f32, u32) {
-    let (r2, inv_delta) = (nb.r2, 1.0 / delta);
+fn tangent_lanes<V: Lanes>(src: &Src, nb: &Near, n: &Vec3) -> (Vec3, f32, u32) {
+    let (r2, inv_delta) = (nb.r2, nb.inv_r);
     let (nx, ny, nz) = (V::splat(n.x), V::splat(n.y), V::splat(n.z));
     let zero = V::splat(0.0);
     let [mut ax, mut ay, mut az, mut aw, mut cnt] = [zero; 5];
@@ -629,7 +624,7 @@ mod tests {
                 .push(if k % 11 == 3 { 0.0 } else { 0.2 + 0.1 * rnd() });
         }
         let mut nb = Near::default();
-        nb.start(&p, r * r);
+        nb.start(&p, r);
         let order: Vec<u32> = (0..m as u32)
             .map(|k| (k * 7 + 3) % m.max(1) as u32)
             .collect();
@@ -653,20 +648,20 @@ mod tests {
                 let (a, nb) = hood(m, 0.5, seed, Vec3::new(0.3, -1.0, 2.0));
                 let src = a.src();
                 // SAFETY (each call): the CPU supports AVX2, checked above.
-                let (x, cx) = unsafe { fit_sums_avx2(&src, &nb, &n, (&t1, &t2), 2.0, 0.5) };
-                let (y, cy) = fit_lanes::<Portable>(&src, &nb, &n, (&t1, &t2), 2.0, 0.5);
+                let (x, cx) = unsafe { fit_sums_avx2(&src, &nb, &n, (&t1, &t2)) };
+                let (y, cy) = fit_lanes::<Portable>(&src, &nb, &n, (&t1, &t2));
                 assert_eq!((bits(&x), cx), (bits(&y), cy));
-                let (x, wx) = unsafe { average_avx2(&src, &nb, &n, 0.5) };
-                let (y, wy) = average_lanes::<Portable>(&src, &nb, &n, 0.5);
+                let (x, wx) = unsafe { average_avx2(&src, &nb, &n) };
+                let (y, wy) = average_lanes::<Portable>(&src, &nb, &n);
                 assert_eq!(bits(&[x.x, x.y, x.z, wx]), bits(&[y.x, y.y, y.z, wy]));
-                let x = unsafe { density_avx2(&src, &nb, 0.5) };
-                let y = density_lanes::<Portable>(&src, &nb, 0.5);
+                let x = unsafe { density_avx2(&src, &nb) };
+                let y = density_lanes::<Portable>(&src, &nb);
                 assert_eq!(x.to_bits(), y.to_bits());
-                let (x, wx) = unsafe { offset_avx2(&src, &nb, &n, 0.5) };
-                let (y, wy) = offset_lanes::<Portable>(&src, &nb, &n, 0.5);
+                let (x, wx) = unsafe { offset_avx2(&src, &nb, &n) };
+                let (y, wy) = offset_lanes::<Portable>(&src, &nb, &n);
                 assert_eq!(bits(&[x, wx]), bits(&[y, wy]));
-                let (x, wx, cx) = unsafe { tangent_avx2(&src, &nb, &n, 0.5) };
-                let (y, wy, cy) = tangent_lanes::<Portable>(&src, &nb, &n, 0.5);
+                let (x, wx, cx) = unsafe { tangent_avx2(&src, &nb, &n) };
+                let (y, wy, cy) = tangent_lanes::<Portable>(&src, &nb, &n);
                 assert_eq!(
                     (bits(&[x.x, x.y, x.z, wx]), cx),
                     (bits(&[y.x, y.y, y.z, wy]), cy)
@@ -707,10 +702,10 @@ mod tests {
             cnt > 5 && cnt < nb.len(),
             "the test neighbourhood must mix kept and dropped"
         );
-        assert!((density(&src, &nb, r) - rho).abs() < 1e-4);
-        let (x, w) = normal_average(&src, &nb, &n, r);
+        assert!((density(&src, &nb) - rho).abs() < 1e-4);
+        let (x, w) = normal_average(&src, &nb, &n);
         assert!((w - w_sum).abs() < 1e-4 && (x - avg).norm() < 1e-4);
-        let (t, w, c) = tangent_sums(&src, &nb, &n, r);
+        let (t, w, c) = tangent_sums(&src, &nb, &n);
         assert!((w - w_sum).abs() < 1e-4 && (t - tan).norm() < 1e-4 && c == cnt as u32);
     }
 }

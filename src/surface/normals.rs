@@ -29,14 +29,7 @@ pub fn fit_plane_near(cloud: &Cloud, nb: &Near, n0: &Vec3) -> Vec3 {
     // Σ w q qᵀ (symmetric: six sums) and Σ w h q for q = (u, v, 1) in the tangent frame with
     // offsets in units of the radius, with eq 3's weights (w = K/ρ) normalized at the end;
     // summed in f32 lanes, solved in f64.
-    let (sums, count) = near::fit_sums(
-        &cloud.src(),
-        nb,
-        n0,
-        (&t1, &t2),
-        1.0 / cloud.radius,
-        cloud.radius,
-    );
+    let (sums, count) = near::fit_sums(&cloud.src(), nb, n0, (&t1, &t2));
     let [suu, suv, su, svv, sv, s1, bu, bv, b1] = sums.map(|v| v as f64);
     if count < 3 || s1 <= 0.0 {
         return *n0;
@@ -96,7 +89,6 @@ pub fn normals_and_cloud<'a>(
         })
         .collect();
     cloud.set_normals(&fitted, obstacles);
-    let delta = cloud.radius;
     let normals: Vec<Vec3> = x
         .par_iter()
         .zip(fitted.par_iter())
@@ -108,7 +100,7 @@ pub fn normals_and_cloud<'a>(
             // Σ W n_j over the front-facing neighbours (eq 3's weights; the direction is all
             // that is kept, so they are normalized at the end).
             cloud.gather(Some(i), p, nb);
-            let (acc, sw) = near::normal_average(&cloud.src(), nb, nf, delta);
+            let (acc, sw) = near::normal_average(&cloud.src(), nb, nf);
             if sw <= 0.0 {
                 return *nf;
             }

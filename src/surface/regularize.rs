@@ -40,7 +40,7 @@ pub fn tangent_push(cloud: &Cloud, at: Option<usize>, p: &Vec3, n: &Vec3) -> Vec
 /// [`tangent_push`] over the gathered neighbourhood `nb` of the point, with the number of
 /// neighbours weighed.
 pub fn tangent_push_near(cloud: &Cloud, nb: &Near, n: &Vec3) -> (Vec3, u32) {
-    let (acc, sw, count) = near::tangent_sums(&cloud.src(), nb, n, cloud.radius);
+    let (acc, sw, count) = near::tangent_sums(&cloud.src(), nb, n);
     if sw > 0.0 {
         (acc / sw, count)
     } else {
@@ -60,7 +60,7 @@ pub fn normal_offset(cloud: &Cloud, at: Option<usize>, p: &Vec3, n: &Vec3) -> Ve
 /// [`normal_offset`] over the gathered neighbourhood `nb` of the point.
 pub fn normal_offset_near(cloud: &Cloud, nb: &Near, n: &Vec3) -> Vec3 {
     // Σ w·offset and Σ w with w = K/ρ (eq 3's weights, normalized at the end).
-    let (swo, sw) = near::normal_offset_sums(&cloud.src(), nb, n, cloud.radius);
+    let (swo, sw) = near::normal_offset_sums(&cloud.src(), nb, n);
     if sw > 0.0 {
         n * (swo / sw)
     } else {

@@ -142,80 +142,81 @@ pub fn births(
     let probe_r2 = probe_r * probe_r;
     // The neighbours within λf (the tangent push's query) block most probes; only a probe
     // they leave free is checked against the whole cloud.
-    let cands: Vec<Option<(Vec3, u32)>> = pts
-        .x
-        .par_iter()
-        .zip(pts.n.par_iter())
-        .enumerate()
-        .map_init(
-            || (Near::default(), Vec::<u32>::new()),
-            |(nb, listed), (i, (xi, ni))| {
-                if ni.norm_squared() < 0.5 {
-                    return None;
-                }
-                // The same neighbours and weights as `tangent_push` over the cloud.
-                cloud.gather(Some(i), xi, nb);
-                let (push, count) = tangent_push_near(cloud, nb, ni);
-                let len = push.norm();
-                // A full, balanced neighbourhood (six neighbours within λf, little net push)
-                // has no hole next to it: skip the probes.
-                if count >= 7 && len < 0.25 {
-                    return None;
-                }
-                // The frame's candidates of the point reach farther than its neighbours (up to
-                // λf + skin; the real neighbours are among them, so only the ghosts of the neighbourhood
-                // are tested beside them): one of them within the probe radius blocks the probe
-                // as surely as the full query would, which then runs only for the probes they
-                // leave free.
-                let cands = all.map_or(&[][..], |v| v.candidates(i));
-                let n_real = cloud.n_real;
-                let blocks = |j: u32, c: &Vec3| {
-                    let q = cloud.pos[j as usize];
-                    let (dx, dy, dz) = (q.x - c.x, q.y - c.y, q.z - c.z);
-                    dx * dx + dy * dy + dz * dz < probe_r2
-                };
-                // The entries of the neighbourhood (within the radius) that the candidates do
-                // not hold: all without candidates, else the ghosts.
-                listed.clear();
-                listed.extend(nb.e[..nb.len()].iter().copied().filter(|&j| {
-                    let q = cloud.pos[j as usize];
-                    let (dx, dy, dz) = (q.x - xi.x, q.y - xi.y, q.z - xi.z);
-                    (all.is_none() || j as usize >= n_real) && dx * dx + dy * dy + dz * dz < nb.r2
-                }));
-                let free = |c: &Vec3| {
-                    !listed.iter().any(|&j| blocks(j, c))
-                        && !cands.iter().any(|&j| blocks(j, c))
-                        && !cloud.any_within(all, c, probe_r)
-                        && obstacles.min_distance(c) > 0.0
-                };
-                // The paper probes along the repulsion direction only; a point inside a
-                // regular chain has no net repulsion and never sees the hole beside it, so
-                // when that probe is blocked and the point has few neighbours (a full
-                // hexagonal neighbourhood has six), five more tangent directions 60° apart
-                // are tried.
-                let first = if len > 1e-4 {
-                    push / len
-                } else {
-                    tangent_frame(ni).0
-                };
-                let c = xi + first * insert_distance;
-                if free(&c) {
-                    return Some((c, i as u32));
-                }
-                if count > 4 {
-                    return None;
-                }
-                let side = ni.cross(&first);
-                for (cos, sin) in SIXTHS {
-                    let c = xi + (first * cos + side * sin) * insert_distance;
+    let cands: Vec<Option<(Vec3, u32)>> =
+        pts.x
+            .par_iter()
+            .zip(pts.n.par_iter())
+            .enumerate()
+            .map_init(
+                || (Near::default(), Vec::<u32>::new()),
+                |(nb, listed), (i, (xi, ni))| {
+                    if ni.norm_squared() < 0.5 {
+                        return None;
+                    }
+                    // The same neighbours and weights as `tangent_push` over the cloud.
+                    cloud.gather(Some(i), xi, nb);
+                    let (push, count) = tangent_push_near(cloud, nb, ni);
+                    let len = push.norm();
+                    // A full, balanced neighbourhood (six neighbours within λf, little net push)
+                    // has no hole next to it: skip the probes.
+                    if count >= 7 && len < 0.25 {
+                        return None;
+                    }
+                    // The frame's candidates of the point reach farther than its neighbours (up to
+                    // λf + skin; the real neighbours are among them, so only the ghosts of the
+                    // neighbourhood are tested beside them): one of them within the probe radius
+                    // blocks the probe as surely as the full query would, which then runs only for
+                    // the probes they leave free.
+                    let cands = all.map_or(&[][..], |v| v.candidates(i));
+                    let n_real = cloud.n_real;
+                    let d2 = |j: u32, c: &Vec3| {
+                        let q = cloud.pos[j as usize];
+                        let (dx, dy, dz) = (q.x - c.x, q.y - c.y, q.z - c.z);
+                        dx * dx + dy * dy + dz * dz
+                    };
+                    let blocks = |j: u32, c: &Vec3| d2(j, c) < probe_r2;
+                    // The entries of the neighbourhood (within the radius) that the candidates do
+                    // not hold: all without candidates, else the ghosts.
+                    listed.clear();
+                    listed.extend(
+                        nb.e[..nb.len()].iter().copied().filter(|&j| {
+                            (all.is_none() || j as usize >= n_real) && d2(j, xi) < nb.r2
+                        }),
+                    );
+                    let free = |c: &Vec3| {
+                        !listed.iter().any(|&j| blocks(j, c))
+                            && !cands.iter().any(|&j| blocks(j, c))
+                            && !cloud.any_within(all, c, probe_r)
+                            && obstacles.min_distance(c) > 0.0
+                    };
+                    // The paper probes along the repulsion direction only; a point inside a
+                    // regular chain has no net repulsion and never sees the hole beside it, so
+                    // when that probe is blocked and the point has few neighbours (a full
+                    // hexagonal neighbourhood has six), five more tangent directions 60° apart
+                    // are tried.
+                    let first = if len > 1e-4 {
+                        push / len
+                    } else {
+                        tangent_frame(ni).0
+                    };
+                    let c = xi + first * insert_distance;
                     if free(&c) {
                         return Some((c, i as u32));
                     }
-                }
-                None
-            },
-        )
-        .collect();
+                    if count > 4 {
+                        return None;
+                    }
+                    let side = ni.cross(&first);
+                    for (cos, sin) in SIXTHS {
+                        let c = xi + (first * cos + side * sin) * insert_distance;
+                        if free(&c) {
+                            return Some((c, i as u32));
+                        }
+                    }
+                    None
+                },
+            )
+            .collect();
     // Sequential acceptance against the already accepted births.
     let inv = 1.0 / insert_distance;
     let mut accepted: FxHashMap<[i32; 3], Vec<Vec3>> = FxHashMap::default();

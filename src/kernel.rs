@@ -90,7 +90,8 @@ impl WeightSet {
 pub fn floor_i32(x: f32) -> i32 {
     let i = x as i32;
     if (i as f32) > x {
-        i - 1
+        // Saturating: below i32::MIN the cast gives MIN, which must stay MIN (not wrap).
+        i.saturating_sub(1)
     } else {
         i
     }
@@ -208,7 +209,9 @@ mod tests {
             assert!((a - b).abs() <= 4e-7 * b + 1e-37, "exp({x}) = {a} vs {b}");
         }
         assert!(exp_neg(-100.0) < 1e-37);
-        for x in [-2.5f32, -2.0, -0.1, 0.0, 0.3, 7.0, -1e-9] {
+        for x in [
+            -2.5f32, -2.0, -0.1, 0.0, 0.3, 7.0, -1e-9, -1e30, 1e30, -3e9, 3e9,
+        ] {
             assert_eq!(floor_i32(x), x.floor() as i32);
         }
     }

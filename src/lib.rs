@@ -9,6 +9,7 @@ pub mod io;
 pub type Vec3 = nalgebra::Vector3<f32>;
 
 pub use frame::{CoarseFrame, SurfaceFrame};
+pub mod cells;
 pub mod error;
 pub mod grid;
 pub mod kernel;

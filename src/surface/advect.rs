@@ -6,6 +6,7 @@
 //! otherwise particles are matched by index when the counts agree. Particles born or deleted
 //! between the two frames simply do not contribute (they have no displacement).
 
+use crate::cells::{CellBox, CellSet};
 use crate::frame::CoarseFrame;
 use crate::grid::{chunk, padded, Grid};
 use crate::kernel::tri;
@@ -100,25 +101,11 @@ impl PrevFrame {
 /// `radius / 2` are kept, so a few up to 1.5 × `radius` away are flagged too).
 pub fn near_mask(positions: &[Vec3], points: &[Vec3], radius: f32) -> Vec<bool> {
     let inv = 2.0 / radius;
-    let cell = |p: &Vec3| crate::grid::cell_of(p, inv);
-    let mut occupied: rustc_hash::FxHashSet<[i32; 3]> = Default::default();
-    for p in points {
-        occupied.insert(cell(p));
-    }
-    // Dilated once (a few thousand surface cells), then one lookup per particle.
-    let mut near: rustc_hash::FxHashSet<[i32; 3]> = Default::default();
-    for c in &occupied {
-        for dz in -2..=2 {
-            for dy in -2..=2 {
-                for dx in -2..=2 {
-                    near.insert([c[0] + dx, c[1] + dy, c[2] + dz]);
-                }
-            }
-        }
-    }
+    let bounds = CellBox::around(points, inv).grown(2);
+    let near = CellSet::of_points(points, inv, bounds).dilated(2);
     positions
         .par_iter()
-        .map(|p| near.contains(&cell(p)))
+        .map(|p| near.contains(&crate::grid::cell_of(p, inv)))
         .collect()
 }
 

@@ -7,13 +7,13 @@
 //! point are found (cells of λc: an occupied cell with an empty neighbour cell that is not
 //! inside an obstacle, and no surface point within two cells), and the initialization
 //! sampling runs around those particles only. In steady state the set is empty and the check
-//! costs one hash of the particles' cells.
+//! costs one pass over the particles' cells.
 
+use crate::cells::{CellBox, CellSet};
 use crate::grid::cell_of as cell;
 use crate::surface::obstacles::Obstacles;
 use crate::Vec3;
 use rayon::prelude::*;
-use rustc_hash::FxHashSet;
 
 /// Cells (of `h`) around surface points within which particles count as covered.
 const COVERED_CELLS: i32 = 2;
@@ -25,34 +25,14 @@ pub fn uncovered(positions: &[Vec3], points: &[Vec3], h: f32, obstacles: &Obstac
         return Vec::new();
     }
     let inv = 1.0 / h;
-    // The distinct occupied cells (eight or so particles per cell). Their order does not
-    // matter: they only decide which cells join the set `grown`, and the result is listed in
-    // particle order.
-    let occupied_set: FxHashSet<[i32; 3]> = positions
-        .par_chunks(1 << 16)
-        .map(|ps| ps.iter().map(|p| cell(p, inv)).collect::<FxHashSet<_>>())
-        .reduce(FxHashSet::default, |a, b| {
-            let (mut big, small) = if a.len() >= b.len() { (a, b) } else { (b, a) };
-            big.extend(small);
-            big
-        });
-    // The cells within COVERED_CELLS of a surface point's cell (in every axis): the point
-    // cells dilated one axis at a time (5 + 5 + 5 cells per cell instead of 125).
-    let mut covered: FxHashSet<[i32; 3]> = points.iter().map(|p| cell(p, inv)).collect();
+    // Everything below is asked about the particles' cells and their face neighbours only.
+    let bounds = CellBox::around(positions, inv).grown(1);
+    let occupied = CellSet::of_points(positions, inv, bounds);
+    // The cells within COVERED_CELLS of a surface point's cell (in every axis). Points up to
+    // COVERED_CELLS outside the box still cover cells in it: their cells are kept for the
+    // dilation, in a box grown by as much.
     let r = COVERED_CELLS;
-    for axis in 0..3 {
-        let mut grown = FxHashSet::default();
-        grown.reserve(covered.len() * 2);
-        for c in &covered {
-            for d in -r..=r {
-                let mut n = *c;
-                n[axis] += d;
-                grown.insert(n);
-            }
-        }
-        covered = grown;
-    }
-    let is_occupied = |c: &[i32; 3]| occupied_set.contains(c);
+    let covered = CellSet::of_points(points, inv, bounds.grown(r)).dilated(r);
     let open = |c: &[i32; 3]| {
         // Empty space next to the liquid, unless an obstacle fills it (a tank wall).
         let centre = Vec3::new(
@@ -60,11 +40,13 @@ pub fn uncovered(positions: &[Vec3], points: &[Vec3], h: f32, obstacles: &Obstac
             (c[1] as f32 + 0.5) * h,
             (c[2] as f32 + 0.5) * h,
         );
-        !is_occupied(c) && (obstacles.is_empty() || obstacles.min_distance(&centre) > 0.5 * h)
+        !occupied.contains(c) && (obstacles.is_empty() || obstacles.min_distance(&centre) > 0.5 * h)
     };
     // Face neighbours suffice to find the surface cells (an empty cell touching the liquid
     // only along an edge is face-adjacent to another liquid cell); the dilation below then
-    // brings in every particle whose sphere can reach the open side.
+    // brings in every particle whose sphere can reach the open side. The order of the cells
+    // does not matter: they only decide which cells join `grown`, and the result is listed
+    // in particle order.
     const FACES: [[i32; 3]; 6] = [
         [1, 0, 0],
         [-1, 0, 0],
@@ -73,25 +55,29 @@ pub fn uncovered(positions: &[Vec3], points: &[Vec3], h: f32, obstacles: &Obstac
         [0, 0, 1],
         [0, 0, -1],
     ];
-    let fresh: Vec<[i32; 3]> = occupied_set
-        .iter()
-        .filter(|c| !covered.contains(*c))
+    let fresh: Vec<[i32; 3]> = occupied
+        .cells()
+        .into_iter()
+        .filter(|c| !covered.contains(c))
         .filter(|c| {
             FACES
                 .iter()
-                .any(|f| open(&[c[0] + f[0], c[1] + f[1], c[2] + f[2]]))
+                .any(|f| open(&[0, 1, 2].map(|a| c[a].saturating_add(f[a]))))
         })
-        .copied()
         .collect();
     if fresh.is_empty() {
         return Vec::new();
     }
-    let mut grown: FxHashSet<[i32; 3]> = FxHashSet::default();
+    let mut grown = CellSet::new(bounds, fresh.len() * 27);
     for c in &fresh {
         for dz in -1..=1 {
             for dy in -1..=1 {
                 for dx in -1..=1 {
-                    let n = [c[0] + dx, c[1] + dy, c[2] + dz];
+                    let n = [
+                        c[0].saturating_add(dx),
+                        c[1].saturating_add(dy),
+                        c[2].saturating_add(dz),
+                    ];
                     if !covered.contains(&n) {
                         grown.insert(n);
                     }

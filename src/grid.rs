@@ -417,9 +417,22 @@ impl Grid {
 
     /// Appends to `out` the points within `radius` of `p`, in the order of
     /// [`Grid::for_each_within`]. Without a branch per point (a sphere fills about a third
-    /// of the rows it visits, so a branch would be mispredicted often).
+    /// of the rows it visits, so a branch would be mispredicted often); with AVX2, eight
+    /// points at a time, the ones within packed to the front of a vector store (the same
+    /// distances, computed in the same order: the same lists).
     #[inline]
     pub fn collect_within(&self, p: &Vec3, radius: f32, out: &mut Vec<u32>) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2, checked just above.
+                return unsafe { self.collect_within_avx2(p, radius, out) };
+            }
+        }
+        self.collect_within_portable(p, radius, out)
+    }
+
+    fn collect_within_portable(&self, p: &Vec3, radius: f32, out: &mut Vec<u32>) {
         let r2 = radius * radius;
         let rows = self.rows(p, radius);
         for &(s, e) in rows.as_slice() {
@@ -440,6 +453,62 @@ impl Grid {
         }
     }
 
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn collect_within_avx2(&self, p: &Vec3, radius: f32, out: &mut Vec<u32>) {
+        use std::arch::x86_64::*;
+        let r2 = radius * radius;
+        let rows = self.rows(p, radius);
+        let (px, py, pz) = (
+            _mm256_set1_ps(p.x),
+            _mm256_set1_ps(p.y),
+            _mm256_set1_ps(p.z),
+        );
+        let vr2 = _mm256_set1_ps(r2);
+        for &(s, e) in rows.as_slice() {
+            let (s, e) = (s as usize, e as usize);
+            // Room for the whole row and one vector store past its end.
+            out.reserve(e - s + 8);
+            let base = out.len();
+            let mut n = 0usize;
+            let mut k = s;
+            // SAFETY: `k + 8 <= e <= len` for every load (all four arrays have the grid's
+            // length); the stores write at `base + n .. base + n + 8` with `n <= k − s`, within
+            // the capacity reserved above; `set_len` covers only the entries written.
+            unsafe {
+                let dst = out.as_mut_ptr().add(base);
+                while k + 8 <= e {
+                    let dx = _mm256_sub_ps(_mm256_loadu_ps(self.sx.as_ptr().add(k)), px);
+                    let dy = _mm256_sub_ps(_mm256_loadu_ps(self.sy.as_ptr().add(k)), py);
+                    let dz = _mm256_sub_ps(_mm256_loadu_ps(self.sz.as_ptr().add(k)), pz);
+                    let d2 = _mm256_add_ps(
+                        _mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy)),
+                        _mm256_mul_ps(dz, dz),
+                    );
+                    let m = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(d2, vr2)) as usize;
+                    let idx = _mm256_loadu_si256(self.order.as_ptr().add(k) as *const __m256i);
+                    let perm = _mm256_loadu_si256(PACK[m].as_ptr() as *const __m256i);
+                    _mm256_storeu_si256(
+                        dst.add(n) as *mut __m256i,
+                        _mm256_permutevar8x32_epi32(idx, perm),
+                    );
+                    n += m.count_ones() as usize;
+                    k += 8;
+                }
+                while k < e {
+                    let dx = self.sx[k] - p.x;
+                    let dy = self.sy[k] - p.y;
+                    let dz = self.sz[k] - p.z;
+                    let d2 = dx * dx + dy * dy + dz * dz;
+                    *dst.add(n) = self.order[k];
+                    n += (d2 < r2) as usize;
+                    k += 1;
+                }
+                out.set_len(base + n);
+            }
+        }
+    }
+
     /// True when some point lies strictly within `radius` of `p`.
     pub fn any_within(&self, p: &Vec3, radius: f32) -> bool {
         self.scan(p, radius, |_, _| true)
@@ -452,6 +521,26 @@ impl Grid {
         v
     }
 }
+
+/// For each 8-bit mask, the positions of its set bits in increasing order (then zeros): the
+/// lane permutation that packs the selected entries of a vector to its front.
+#[cfg(target_arch = "x86_64")]
+static PACK: [[u32; 8]; 256] = {
+    let mut t = [[0u32; 8]; 256];
+    let mut m = 0;
+    while m < 256 {
+        let (mut n, mut b) = (0, 0);
+        while b < 8 {
+            if (m >> b) & 1 == 1 {
+                t[m][n] = b as u32;
+                n += 1;
+            }
+            b += 1;
+        }
+        m += 1;
+    }
+    t
+};
 
 /// `N` values of `v` from `i`: a full chunk of a lane sum.
 #[inline(always)]
@@ -538,6 +627,32 @@ mod tests {
             ((s >> 40) as f32) / ((1u64 << 24) as f32) * 2.0 - 1.0
         };
         (0..n).map(|_| Vec3::new(rnd(), rnd(), rnd())).collect()
+    }
+
+    #[test]
+    fn collected_lists_are_the_same_with_and_without_avx2() {
+        let pts = cloud(40_000, 11);
+        for &(cell, radius) in &[(0.1f32, 0.1f32), (0.1, 0.27), (0.3, 0.05), (0.05, 0.2)] {
+            let g = Grid::build(&pts, cell);
+            let longest = pts
+                .iter()
+                .step_by(97)
+                .flat_map(|q| g.rows(q, radius).as_slice().to_vec())
+                .map(|(s, e)| e - s)
+                .max();
+            assert!(longest >= Some(9), "rows long enough for the vector loop");
+            let (mut a, mut b) = (vec![7u32], vec![7u32]);
+            for q in pts.iter().step_by(97) {
+                g.collect_within(q, radius, &mut a);
+                g.collect_within_portable(q, radius, &mut b);
+            }
+            assert_eq!(a, b, "cell {cell} radius {radius}");
+            // And they are the points within the radius, in query order.
+            let q = pts[5];
+            let mut c = Vec::new();
+            g.collect_within(&q, radius, &mut c);
+            assert_eq!(c, g.within(&q, radius));
+        }
     }
 
     #[test]

@@ -363,18 +363,16 @@ impl Grid {
         let rows = self.rows(p, radius);
         for &(s, e) in rows.as_slice() {
             let (s, e) = (s as usize, e as usize);
-            let (xs, ys, zs) = (&sx[s..e], &sy[s..e], &sz[s..e]);
             let n = e - s;
-            let full = n - n % L;
-            let mut i = 0;
+            let full = s + n - n % L;
+            let mut i = s;
             while i < full {
-                lane(chunk(xs, i), chunk(ys, i), chunk(zs, i), L);
+                lane(chunk(sx, i), chunk(sy, i), chunk(sz, i), L);
                 i += L;
             }
-            if full < n {
-                let t = full..n;
-                let (px, py, pz) = (padded(xs, &t), padded(ys, &t), padded(zs, &t));
-                lane(&px, &py, &pz, n - full);
+            if full < e {
+                let (px, py, pz) = (tail(sx, full, e), tail(sy, full, e), tail(sz, full, e));
+                lane(&px, &py, &pz, e - full);
             }
         }
         ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]))
@@ -546,6 +544,20 @@ static PACK: [[u32; 8]; 256] = {
 #[inline(always)]
 pub fn chunk<const N: usize>(v: &[f32], i: usize) -> &[f32; N] {
     v[i..i + N].try_into().unwrap()
+}
+
+/// The last chunk of a lane sum that starts at `i` and ends at `e` (fewer than `N` values):
+/// read in place when the array goes on for `N` values (the values past `e` belong to other
+/// rows; the sums mask those lanes out with a select, so they never contribute, whatever they
+/// hold), else copied and padded with zeros. Reading in place saves a variable-length copy
+/// per grid row.
+#[inline(always)]
+pub fn tail<const N: usize>(v: &[f32], i: usize, e: usize) -> [f32; N] {
+    if i + N <= v.len() {
+        *chunk(v, i)
+    } else {
+        padded(v, &(i..e))
+    }
 }
 
 /// The values `v[t]` (fewer than `N`), padded with zeros: the last chunk of a lane sum.

@@ -8,7 +8,7 @@
 
 use crate::cells::{CellBox, CellSet};
 use crate::frame::CoarseFrame;
-use crate::grid::{chunk, padded, Grid};
+use crate::grid::{chunk, tail, Grid};
 use crate::kernel::tri;
 use crate::Vec3;
 use rayon::prelude::*;
@@ -427,10 +427,10 @@ fn moments<const AFFINE: bool>(y: &Vec3, grid: &Grid, slots: &Slots, radius: f32
             i += L;
         }
         if full < n {
-            let t = s + full..e;
-            let (px, py, pz) = (padded(sx, &t), padded(sy, &t), padded(sz, &t));
-            let (ex, ey, ez) = (padded(dx, &t), padded(dy, &t), padded(dz, &t));
-            let w = padded(ir, &t);
+            let t = s + full;
+            let (px, py, pz) = (tail(sx, t, e), tail(sy, t, e), tail(sz, t, e));
+            let (ex, ey, ez) = (tail(dx, t, e), tail(dy, t, e), tail(dz, t, e));
+            let w = tail(ir, t, e);
             m.add::<AFFINE>(
                 y,
                 [&px, &py, &pz],

@@ -5,7 +5,7 @@
 //! for a single particle). The coarse particles do not move during a frame's maintenance
 //! iterations, so the grid and the densities ψ are built once per frame and reused.
 
-use crate::grid::{chunk, padded, Grid};
+use crate::grid::{chunk, tail, Grid};
 use crate::kernel::{exp_neg, metaball_density_kernel};
 use crate::params::Resolved;
 use crate::Vec3;
@@ -26,9 +26,9 @@ macro_rules! band_sums {
         let mut acc = [[0.0f32; LANES]; 4];
         let mut buf: Vec<f32> = Vec::new();
         this.grid.ranges(y, this.cutoff, |s, e| {
-            let (xs, ys, zs) = (&gx[s..e], &gy[s..e], &gz[s..e]);
-            let ps: &[f32] = if prepared {
-                &this.psi_plain[s..e]
+            // The densities of slots s..e: `ps[k − base]`.
+            let (ps, base): (&[f32], usize) = if prepared {
+                (&this.psi_plain, 0)
             } else {
                 buf.clear();
                 buf.extend((s..e).map(|k| {
@@ -39,9 +39,9 @@ macro_rules! band_sums {
                         0.0
                     }
                 }));
-                &buf
+                (&buf, s)
             };
-            band_row(y, [xs, ys, zs], ps, this.a, r2, &mut acc);
+            band_row(y, [gx, gy, gz], (s, e), (ps, base), this.a, r2, &mut acc);
             false
         });
         acc.map(|l| lane_total(&l))
@@ -303,13 +303,22 @@ const PREPARE_MARGIN_LC: f32 = 0.25;
 /// Accumulator lanes of the band sums.
 const LANES: usize = 8;
 
-/// Adds one grid row's terms `w = exp(−a d²)/ψ` (d² < r2) to the lane accumulators
-/// `[f, Σ dx w, Σ dy w, Σ dz w]`: the slots are taken `LANES` at a time, slot `i` into lane
-/// `i mod LANES`, so the loop vectorizes (a sequential float sum cannot) and the result
-/// depends only on the positions.
+/// Adds the terms `w = exp(−a d²)/ψ` (d² < r2) of the grid row of slots `s..e` to the lane
+/// accumulators `[f, Σ dx w, Σ dy w, Σ dz w]`: the slots are taken `LANES` at a time, slot `i`
+/// into lane `i mod LANES`, so the loop vectorizes (a sequential float sum cannot) and the
+/// result depends only on the positions. `c`: the grid's sorted coordinates; `ps.0[k − ps.1]`
+/// the inverse density of slot `k`.
 #[inline(always)]
-fn band_row(y: &Vec3, c: [&[f32]; 3], ps: &[f32], a: f32, r2: f32, acc: &mut [[f32; LANES]; 4]) {
-    let n = ps.len();
+fn band_row(
+    y: &Vec3,
+    c: [&[f32]; 3],
+    (s, e): (usize, usize),
+    ps: (&[f32], usize),
+    a: f32,
+    r2: f32,
+    acc: &mut [[f32; LANES]; 4],
+) {
+    let (ps, base) = ps;
     let lane = |x: &[f32; LANES],
                 yy: &[f32; LANES],
                 z: &[f32; LANES],
@@ -327,28 +336,28 @@ fn band_row(y: &Vec3, c: [&[f32]; 3], ps: &[f32], a: f32, r2: f32, acc: &mut [[f
             acc[3][l] += dz * w;
         }
     };
-    let full = n - n % LANES;
-    let mut i = 0;
+    let n = e - s;
+    let full = s + n - n % LANES;
+    let mut i = s;
     while i < full {
         lane(
             chunk(c[0], i),
             chunk(c[1], i),
             chunk(c[2], i),
-            chunk(ps, i),
+            chunk(ps, i - base),
             LANES,
             acc,
         );
         i += LANES;
     }
-    if full < n {
-        let t = full..n;
+    if full < e {
         let (px, py, pz, pp) = (
-            padded(c[0], &t),
-            padded(c[1], &t),
-            padded(c[2], &t),
-            padded(ps, &t),
+            tail(c[0], full, e),
+            tail(c[1], full, e),
+            tail(c[2], full, e),
+            tail(ps, full - base, e - base),
         );
-        lane(&px, &py, &pz, &pp, n - full, acc);
+        lane(&px, &py, &pz, &pp, e - full, acc);
     }
 }
 

@@ -13,6 +13,7 @@ pub mod cells;
 pub mod error;
 pub mod grid;
 pub mod kernel;
+pub mod lanes;
 pub mod levelset;
 pub mod params;
 pub mod scene;

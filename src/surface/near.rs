@@ -8,10 +8,10 @@
 //! lane keeps its own partial sums, added in lane order at the end, so results do not depend
 //! on threads or on the build.
 
+use crate::lanes::{lane_fn, Lanes, LANES};
+#[cfg(test)]
+use crate::lanes::Portable;
 use crate::Vec3;
-
-/// Lanes of the sums (one AVX2 register of f32).
-pub const LANES: usize = 8;
 
 /// A gathered neighbourhood: the indices of the cloud entries near a query point (the
 /// candidates of [`Cloud::gather`](super::Cloud::gather), some possibly beyond the radius:
@@ -78,234 +78,6 @@ impl Near {
     #[inline]
     fn padded(&self) -> usize {
         self.n.div_ceil(LANES) * LANES
-    }
-}
-
-/// Eight f32 lanes: the vector operations the sums need, implemented with AVX
-/// instructions ([`Avx`]) and lane by lane ([`Portable`]). Each operation is IEEE
-/// element-wise (no fused multiply-add), so both give the same bits. Masks are lanes of all
-/// ones or all zeros, applied by a bitwise and.
-trait Lanes: Copy {
-    fn splat(x: f32) -> Self;
-    fn add(self, o: Self) -> Self;
-    fn sub(self, o: Self) -> Self;
-    fn mul(self, o: Self) -> Self;
-    fn sqrt(self) -> Self;
-    /// All ones where `self < o`.
-    fn lt(self, o: Self) -> Self;
-    fn div(self, o: Self) -> Self;
-    /// Bitwise and (masking).
-    fn and(self, o: Self) -> Self;
-    /// `o` where `self` (a mask) is clear: `!self & o`.
-    fn andnot(self, o: Self) -> Self;
-    fn or(self, o: Self) -> Self;
-    fn to_array(self) -> [f32; LANES];
-    /// The coordinates of `v[idx[l]]` in the lanes (every index in bounds: panics if not).
-    fn gather3(v: &[Vec3], idx: &[u32; LANES]) -> [Self; 3];
-    /// `v[idx[l]]` in the lanes (every index in bounds: panics if not).
-    fn gather1(v: &[f32], idx: &[u32; LANES]) -> Self;
-    /// `0, 1, …, 7`.
-    fn iota() -> Self;
-
-    /// The lanes' sum, in lane order.
-    #[inline(always)]
-    fn sum(self) -> f32 {
-        self.to_array().iter().sum()
-    }
-}
-
-/// [`Lanes`] lane by lane.
-#[derive(Clone, Copy)]
-struct Portable([f32; LANES]);
-
-impl Portable {
-    #[inline(always)]
-    fn zip(self, o: Portable, f: impl Fn(f32, f32) -> f32) -> Portable {
-        Portable(std::array::from_fn(|l| f(self.0[l], o.0[l])))
-    }
-}
-
-impl Lanes for Portable {
-    #[inline(always)]
-    fn splat(x: f32) -> Self {
-        Portable([x; LANES])
-    }
-    #[inline(always)]
-    fn add(self, o: Self) -> Self {
-        self.zip(o, |a, b| a + b)
-    }
-    #[inline(always)]
-    fn sub(self, o: Self) -> Self {
-        self.zip(o, |a, b| a - b)
-    }
-    #[inline(always)]
-    fn mul(self, o: Self) -> Self {
-        self.zip(o, |a, b| a * b)
-    }
-    #[inline(always)]
-    fn div(self, o: Self) -> Self {
-        self.zip(o, |a, b| a / b)
-    }
-    #[inline(always)]
-    fn sqrt(self) -> Self {
-        self.zip(self, |a, _| a.sqrt())
-    }
-    #[inline(always)]
-    fn lt(self, o: Self) -> Self {
-        self.zip(o, |a, b| f32::from_bits(if a < b { u32::MAX } else { 0 }))
-    }
-    #[inline(always)]
-    fn and(self, o: Self) -> Self {
-        self.zip(o, |a, b| f32::from_bits(a.to_bits() & b.to_bits()))
-    }
-    #[inline(always)]
-    fn andnot(self, o: Self) -> Self {
-        self.zip(o, |a, b| f32::from_bits(!a.to_bits() & b.to_bits()))
-    }
-    #[inline(always)]
-    fn or(self, o: Self) -> Self {
-        self.zip(o, |a, b| f32::from_bits(a.to_bits() | b.to_bits()))
-    }
-    #[inline(always)]
-    fn to_array(self) -> [f32; LANES] {
-        self.0
-    }
-    #[inline(always)]
-    fn gather3(v: &[Vec3], idx: &[u32; LANES]) -> [Self; 3] {
-        let (mut x, mut y, mut z) = ([0.0f32; LANES], [0.0f32; LANES], [0.0f32; LANES]);
-        for l in 0..LANES {
-            let q = v[idx[l] as usize];
-            (x[l], y[l], z[l]) = (q.x, q.y, q.z);
-        }
-        [Portable(x), Portable(y), Portable(z)]
-    }
-    #[inline(always)]
-    fn gather1(v: &[f32], idx: &[u32; LANES]) -> Self {
-        let mut a = [0.0f32; LANES];
-        for l in 0..LANES {
-            a[l] = v[idx[l] as usize];
-        }
-        Portable(a)
-    }
-    #[inline(always)]
-    fn iota() -> Self {
-        Portable(std::array::from_fn(|l| l as f32))
-    }
-}
-
-/// [`Lanes`] in one AVX register; only used inside functions compiled with AVX2.
-#[cfg(target_arch = "x86_64")]
-#[derive(Clone, Copy)]
-struct Avx(std::arch::x86_64::__m256);
-
-#[cfg(target_arch = "x86_64")]
-mod avx {
-    // SAFETY (every block below): these run only inside the `#[target_feature(enable =
-    // "avx2")]` functions of this module, which are called after checking the CPU has AVX2;
-    // every load reads in-bounds memory (indices checked by slicing, see `load3`).
-    use super::{Avx, Lanes, LANES};
-    use crate::Vec3;
-    use std::arch::x86_64::*;
-
-    /// `v[j]` in the first three floats of a register (the fourth: whatever follows it).
-    #[inline(always)]
-    fn load3(v: &[Vec3], j: u32) -> __m128 {
-        let j = j as usize;
-        if j + 1 < v.len() {
-            // 16 bytes from v[j]: v[j] and the first float of v[j + 1], both in bounds.
-            unsafe { _mm_loadu_ps(v[j..j + 2].as_ptr() as *const f32) }
-        } else {
-            let q = v[j];
-            unsafe { _mm_set_ps(0.0, q.z, q.y, q.x) }
-        }
-    }
-
-    impl Lanes for Avx {
-        #[inline(always)]
-        fn splat(x: f32) -> Self {
-            Avx(unsafe { _mm256_set1_ps(x) })
-        }
-        #[inline(always)]
-        fn add(self, o: Self) -> Self {
-            Avx(unsafe { _mm256_add_ps(self.0, o.0) })
-        }
-        #[inline(always)]
-        fn sub(self, o: Self) -> Self {
-            Avx(unsafe { _mm256_sub_ps(self.0, o.0) })
-        }
-        #[inline(always)]
-        fn mul(self, o: Self) -> Self {
-            Avx(unsafe { _mm256_mul_ps(self.0, o.0) })
-        }
-        #[inline(always)]
-        fn div(self, o: Self) -> Self {
-            Avx(unsafe { _mm256_div_ps(self.0, o.0) })
-        }
-        #[inline(always)]
-        fn sqrt(self) -> Self {
-            Avx(unsafe { _mm256_sqrt_ps(self.0) })
-        }
-        #[inline(always)]
-        fn lt(self, o: Self) -> Self {
-            Avx(unsafe { _mm256_cmp_ps::<_CMP_LT_OQ>(self.0, o.0) })
-        }
-        #[inline(always)]
-        fn and(self, o: Self) -> Self {
-            Avx(unsafe { _mm256_and_ps(self.0, o.0) })
-        }
-        #[inline(always)]
-        fn andnot(self, o: Self) -> Self {
-            Avx(unsafe { _mm256_andnot_ps(self.0, o.0) })
-        }
-        #[inline(always)]
-        fn or(self, o: Self) -> Self {
-            Avx(unsafe { _mm256_or_ps(self.0, o.0) })
-        }
-        #[inline(always)]
-        fn to_array(self) -> [f32; LANES] {
-            let mut a = [0.0f32; LANES];
-            unsafe { _mm256_storeu_ps(a.as_mut_ptr(), self.0) };
-            a
-        }
-        #[inline(always)]
-        fn gather3(v: &[Vec3], idx: &[u32; LANES]) -> [Self; 3] {
-            let r = [
-                load3(v, idx[0]),
-                load3(v, idx[1]),
-                load3(v, idx[2]),
-                load3(v, idx[3]),
-                load3(v, idx[4]),
-                load3(v, idx[5]),
-                load3(v, idx[6]),
-                load3(v, idx[7]),
-            ];
-            unsafe {
-                // Rows (entry l in the low half, l + 4 in the high half), then a 4×4
-                // transpose within each half.
-                let a0 = _mm256_set_m128(r[4], r[0]);
-                let a1 = _mm256_set_m128(r[5], r[1]);
-                let a2 = _mm256_set_m128(r[6], r[2]);
-                let a3 = _mm256_set_m128(r[7], r[3]);
-                let t0 = _mm256_unpacklo_ps(a0, a1);
-                let t1 = _mm256_unpackhi_ps(a0, a1);
-                let t2 = _mm256_unpacklo_ps(a2, a3);
-                let t3 = _mm256_unpackhi_ps(a2, a3);
-                [
-                    Avx(_mm256_shuffle_ps::<0x44>(t0, t2)),
-                    Avx(_mm256_shuffle_ps::<0xEE>(t0, t2)),
-                    Avx(_mm256_shuffle_ps::<0x44>(t1, t3)),
-                ]
-            }
-        }
-        #[inline(always)]
-        fn gather1(v: &[f32], idx: &[u32; LANES]) -> Self {
-            let g = |l: usize| v[idx[l] as usize];
-            Avx(unsafe { _mm256_set_ps(g(7), g(6), g(5), g(4), g(3), g(2), g(1), g(0)) })
-        }
-        #[inline(always)]
-        fn iota() -> Self {
-            Avx(unsafe { _mm256_set_ps(7.0, 6.0, 5.0, 4.0, 3.0, 2.0, 1.0, 0.0) })
-        }
     }
 }
 
@@ -391,31 +163,8 @@ impl<V: Lanes> Chunk<V> {
     }
 }
 
-/// A sum's public entry point (the AVX2 build when the CPU has it, else the portable one) and
-/// its AVX2 build, from the generic function over [`Lanes`].
-macro_rules! lane_sum {
-    ($(#[$doc:meta])* pub fn $name:ident, $avx2:ident = $generic:ident($($arg:ident: $ty:ty),*) -> $ret:ty) => {
-        $(#[$doc])*
-        pub fn $name($($arg: $ty),*) -> $ret {
-            #[cfg(target_arch = "x86_64")]
-            {
-                if std::arch::is_x86_feature_detected!("avx2") {
-                    // SAFETY: the CPU supports AVX2, checked just above.
-                    return unsafe { $avx2($($arg),*) };
-                }
-            }
-            $generic::<Portable>($($arg),*)
-        }
 
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = "avx2")]
-        fn $avx2($($arg: $ty),*) -> $ret {
-            $generic::<Avx>($($arg),*)
-        }
-    };
-}
-
-lane_sum! {
+lane_fn! {
     /// The sums of the weighted plane fit (Algorithm 1) over the front-facing neighbours
     /// (`n_j·n0 > 0`) with eq 3's unnormalized weights `w = K/ρ`, in the tangent frame
     /// `(t1, t2, n0)` with offsets in units of the radius: `[Σw uu, Σw uv, Σw u, Σw vv, Σw v, Σw,
@@ -454,7 +203,7 @@ fn fit_lanes<V: Lanes>(src: &Src, nb: &Near, n0: &Vec3, t: (&Vec3, &Vec3)) -> ([
     (acc.map(V::sum), cnt.sum() as u32)
 }
 
-lane_sum! {
+lane_fn! {
     /// `Σ w n_j` and `Σ w` over the neighbours facing `nf` (`n_j·nf > 0`), `w = K/ρ` (eq 3,
     /// unnormalized): the normal average of Algorithm 1.
     pub fn normal_average, average_avx2 = average_lanes(src: &Src, nb: &Near, nf: &Vec3) -> (Vec3, f32)
@@ -475,7 +224,7 @@ fn average_lanes<V: Lanes>(src: &Src, nb: &Near, nf: &Vec3) -> (Vec3, f32) {
     (Vec3::new(ax.sum(), ay.sum(), az.sum()), aw.sum())
 }
 
-lane_sum! {
+lane_fn! {
     /// `Σ K(|x_j − p|)` over the neighbourhood (eq 2's density at the query point).
     pub fn density, density_avx2 = density_lanes(src: &Src, nb: &Near) -> f32
 }
@@ -492,7 +241,7 @@ fn density_lanes<V: Lanes>(src: &Src, nb: &Near) -> f32 {
     acc.sum()
 }
 
-lane_sum! {
+lane_fn! {
     /// The normal regularization's sums (eqs 10–11) over the neighbourhood of a point with normal
     /// `n`: `Σ w·offset_j` and `Σ w` with eq 3's weights `w = K/ρ`, where `offset_j` is the
     /// distance along `n` to the circle through both points orthogonal to `n` and to `n*_j` (`n_j`
@@ -542,7 +291,7 @@ fn offset_lanes<V: Lanes>(src: &Src, nb: &Near, n: &Vec3) -> (f32, f32) {
     (swo.sum(), sw.sum())
 }
 
-lane_sum! {
+lane_fn! {
     /// The tangent regularization's sums (eq 12) over the neighbourhood of a point with normal
     /// `n`: `Σ w T(x_i − x_j)` (T: the unit tangential part, zero when it vanishes), `Σ w` and the
     /// number of neighbours weighed, over the neighbours facing `n` with eq 3's weights `w = K/ρ`.

@@ -8,6 +8,7 @@
 //! to a hash map of cells.
 
 use crate::kernel::floor_i32;
+use crate::lanes::{LaneKernel, Lanes, LANES};
 use crate::Vec3;
 use rayon::prelude::*;
 use rustc_hash::FxHashMap;
@@ -339,43 +340,43 @@ impl Grid {
         false
     }
 
-    /// `Σ kern(|p − x_j|²)` over the points within `radius` of `p`, summed in 8 lanes (slot
-    /// `i` of each row into lane `i mod 8`, lanes added in a fixed order): the loop vectorizes
-    /// where a sequential float sum cannot, and the result depends only on the positions.
-    /// `kern` is evaluated on every lane (also beyond the radius, where it is masked out), so
-    /// it must be cheap and finite there.
+    /// `Σ kern(|x_k − p|²)` over the points within `radius` of `p`, in lanes (slot `i` of each
+    /// row into lane `i mod 8`, lanes added in a fixed order), so the result depends only on
+    /// the positions; chunks of eight with none within the radius are skipped (they would add
+    /// exact zeros). Generic over the lane type: callers build it for AVX2 and portably.
     #[inline(always)]
-    pub fn lane_sum<K: Fn(f32) -> f32>(&self, p: &Vec3, radius: f32, kern: K) -> f32 {
-        const L: usize = 8;
-        let r2 = radius * radius;
-        let mut acc = [0.0f32; L];
-        let (sx, sy, sz) = (&self.sx, &self.sy, &self.sz);
-        let mut lane = |x: &[f32; L], y: &[f32; L], z: &[f32; L], valid: usize| {
-            for l in 0..L {
-                let (dx, dy, dz) = (x[l] - p.x, y[l] - p.y, z[l] - p.z);
-                let d2 = dx * dx + dy * dy + dz * dz;
-                let v = kern(d2);
-                acc[l] += if d2 < r2 && l < valid { v } else { 0.0 };
-            }
-        };
-        // The query's closure only collects the rows: summed here, outside any closure, the
-        // loop is compiled inside the caller (with its instruction set) and vectorizes.
+    pub fn lanes_sum<V: Lanes, K: LaneKernel>(&self, p: &Vec3, radius: f32, kern: &K) -> f32 {
+        let r2 = V::splat(radius * radius);
+        let (px, py, pz) = (V::splat(p.x), V::splat(p.y), V::splat(p.z));
+        let mut acc = V::splat(0.0);
         let rows = self.rows(p, radius);
         for &(s, e) in rows.as_slice() {
-            let (s, e) = (s as usize, e as usize);
-            let n = e - s;
-            let full = s + n - n % L;
-            let mut i = s;
-            while i < full {
-                lane(chunk(sx, i), chunk(sy, i), chunk(sz, i), L);
-                i += L;
-            }
-            if full < e {
-                let (px, py, pz) = (tail(sx, full, e), tail(sy, full, e), tail(sz, full, e));
-                lane(&px, &py, &pz, e - full);
+            let (mut i, e) = (s as usize, e as usize);
+            while i < e {
+                let full = i + LANES <= e;
+                let (x, y, z) = if full {
+                    (V::load(&self.sx, i), V::load(&self.sy, i), V::load(&self.sz, i))
+                } else {
+                    (
+                        V::load_tail(&self.sx, i, e),
+                        V::load_tail(&self.sy, i, e),
+                        V::load_tail(&self.sz, i, e),
+                    )
+                };
+                let (dx, dy, dz) = (x.sub(px), y.sub(py), z.sub(pz));
+                let d2 = dx.mul(dx).add(dy.mul(dy)).add(dz.mul(dz));
+                let mut inside = d2.lt(r2);
+                if !full {
+                    inside = inside.and(V::valid(e - i));
+                }
+                if inside.any() {
+                    acc = acc.add(kern.eval(d2).and(inside));
+                }
+                i += LANES;
             }
         }
-        ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]))
+        let a = acc.to_array();
+        ((a[0] + a[4]) + (a[2] + a[6])) + ((a[1] + a[5]) + (a[3] + a[7]))
     }
 
     /// The slot ranges of [`Grid::ranges`], collected (on the stack while they are few).

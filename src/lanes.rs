@@ -351,6 +351,37 @@ mod avx {
     }
 }
 
+/// A radial kernel summed in lanes: its value at squared distance `d2`.
+pub trait LaneKernel {
+    fn eval<V: Lanes>(&self, d2: V) -> V;
+}
+
+/// The metaball falloff `D` of eq 6 ([`crate::kernel::metaball_density_kernel`], the same
+/// operations).
+pub struct Metaball {
+    pub lambda_c: f32,
+}
+
+impl LaneKernel for Metaball {
+    #[inline(always)]
+    fn eval<V: Lanes>(&self, d2: V) -> V {
+        let l2 = self.lambda_c * self.lambda_c;
+        V::splat(-2.0).mul(d2).div(V::splat(l2)).exp_neg()
+    }
+}
+
+/// The triangular kernel `1 − d/δ` of eq 1, given `1/δ`.
+pub struct Tri {
+    pub inv_delta: f32,
+}
+
+impl LaneKernel for Tri {
+    #[inline(always)]
+    fn eval<V: Lanes>(&self, d2: V) -> V {
+        V::splat(1.0).sub(d2.sqrt().mul(V::splat(self.inv_delta)))
+    }
+}
+
 /// A sum's public entry point (the AVX2 build when the CPU has it, else the portable one) and
 /// its AVX2 build, from the generic function over [`Lanes`].
 macro_rules! lane_fn {

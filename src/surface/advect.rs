@@ -10,6 +10,7 @@ use crate::cells::{CellBox, CellSet};
 use crate::frame::CoarseFrame;
 use crate::grid::{chunk, tail, Grid};
 use crate::kernel::tri;
+use crate::lanes::{lane_fn, Lanes, Tri};
 use crate::Vec3;
 use rayon::prelude::*;
 use rustc_hash::FxHashMap;
@@ -269,29 +270,18 @@ fn inverse_densities(x: &[Vec3], grid: &Grid, radius: f32) -> Vec<f32> {
         .collect()
 }
 
-/// ρ of a coarse particle at `p` over `radius` (eq 2), summed in lanes (AVX2 when the CPU
-/// has it: the same operations, the same bits).
-fn coarse_density(grid: &Grid, p: &Vec3, radius: f32) -> f32 {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2, checked just above.
-            return unsafe { coarse_density_avx2(grid, p, radius) };
-        }
-    }
-    coarse_density_portable(grid, p, radius)
+lane_fn! {
+    /// ρ of a coarse particle at `p` over `radius` (eq 2), summed in lanes (AVX2 when the CPU
+    /// has it: the same operations, the same bits).
+    fn coarse_density, coarse_density_avx2 = coarse_density_lanes(grid: &Grid, p: &Vec3, radius: f32) -> f32
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn coarse_density_avx2(grid: &Grid, p: &Vec3, radius: f32) -> f32 {
-    let inv = 1.0 / radius;
-    grid.lane_sum(p, radius, |d2| 1.0 - d2.sqrt() * inv)
-}
-
-fn coarse_density_portable(grid: &Grid, p: &Vec3, radius: f32) -> f32 {
-    let inv = 1.0 / radius;
-    grid.lane_sum(p, radius, |d2| 1.0 - d2.sqrt() * inv)
+#[inline(always)]
+fn coarse_density_lanes<V: Lanes>(grid: &Grid, p: &Vec3, radius: f32) -> f32 {
+    let kern = Tri {
+        inv_delta: 1.0 / radius,
+    };
+    grid.lanes_sum::<V, _>(p, radius, &kern)
 }
 
 /// The displacements and inverse densities of the coarse particles in grid slot order (so

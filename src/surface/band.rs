@@ -5,58 +5,64 @@
 //! for a single particle). The coarse particles do not move during a frame's maintenance
 //! iterations, so the grid and the densities ψ are built once per frame and reused.
 
-use crate::grid::{chunk, tail, Grid};
-use crate::kernel::{exp_neg, metaball_density_kernel};
+use crate::grid::Grid;
+use crate::lanes::{lane_fn, Lanes, Metaball, LANES};
 use crate::params::Resolved;
 use crate::Vec3;
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 
-/// The body of the band sums (see `CoarseField::sums`), expanded once per instruction set.
-macro_rules! band_sums {
-    ($field:expr, $y:expr, $prepared:expr) => {{
-        let (this, y, prepared): (&CoarseField, &Vec3, bool) = ($field, $y, $prepared);
-
-        let r2 = this.cutoff * this.cutoff;
-        let (gx, gy, gz) = (
-            this.grid.sorted_x(),
-            this.grid.sorted_y(),
-            this.grid.sorted_z(),
-        );
-        let mut acc = [[0.0f32; LANES]; 4];
-        let mut buf: Vec<f32> = Vec::new();
-        this.grid.ranges(y, this.cutoff, |s, e| {
-            // The densities of slots s..e: `ps[k − base]`.
-            let (ps, base): (&[f32], usize) = if prepared {
-                (&this.psi_plain, 0)
-            } else {
-                buf.clear();
-                buf.extend((s..e).map(|k| {
-                    let (dx, dy, dz) = (y.x - gx[k], y.y - gy[k], y.z - gz[k]);
-                    if dx * dx + dy * dy + dz * dz < r2 {
-                        this.inverse_density(k)
-                    } else {
-                        0.0
-                    }
-                }));
-                (&buf, s)
-            };
-            band_row(y, [gx, gy, gz], (s, e), (ps, base), this.a, r2, &mut acc);
-            false
-        });
-        acc.map(|l| lane_total(&l))
-    }};
+lane_fn! {
+    /// `1/ψ` of the particle in grid slot `slot` of the field (eq 5), summed in lanes.
+    fn inverse_psi, inverse_psi_avx2 = psi_lanes(field: &CoarseField, slot: usize) -> f32
 }
 
-/// The body of `1/ψ` of one particle (eq 5), summed in lanes.
-macro_rules! psi_body {
-    ($field:expr, $slot:expr) => {{
-        let (this, slot): (&CoarseField, usize) = ($field, $slot);
-        let lc = this.lambda_c;
-        let g = &this.grid;
-        let p = Vec3::new(g.sorted_x()[slot], g.sorted_y()[slot], g.sorted_z()[slot]);
-        1.0 / g.lane_sum(&p, 2.0 * lc, |d2| metaball_density_kernel(d2, lc))
-    }};
+#[inline(always)]
+fn psi_lanes<V: Lanes>(field: &CoarseField, slot: usize) -> f32 {
+    let lc = field.lambda_c;
+    let g = &field.grid;
+    let p = Vec3::new(g.sorted_x()[slot], g.sorted_y()[slot], g.sorted_z()[slot]);
+    1.0 / g.lanes_sum::<V, _>(&p, 2.0 * lc, &Metaball { lambda_c: lc })
+}
+
+lane_fn! {
+    /// `[f, Σ dx w, Σ dy w, Σ dz w]` of the field at `y` (see [`CoarseField::eval`]), the
+    /// inverse densities taken from the prepared copy (`prepared`: NaN sums when one is
+    /// missing) or computed on demand. Both give the same bits: the arithmetic is the same;
+    /// and so do the AVX2 and the portable build (the same operations in the same order).
+    fn band_sums, band_sums_avx2 = band_lanes(field: &CoarseField, y: &Vec3, prepared: bool) -> [f32; 4]
+}
+
+#[inline(always)]
+fn band_lanes<V: Lanes>(this: &CoarseField, y: &Vec3, prepared: bool) -> [f32; 4] {
+    let r2 = this.cutoff * this.cutoff;
+    let (gx, gy, gz) = (
+        this.grid.sorted_x(),
+        this.grid.sorted_y(),
+        this.grid.sorted_z(),
+    );
+    let mut acc = [V::splat(0.0); 4];
+    let mut buf: Vec<f32> = Vec::new();
+    for &(s, e) in this.grid.rows(y, this.cutoff).as_slice() {
+        let (s, e) = (s as usize, e as usize);
+        // The densities of slots s..e: `ps[k − base]`.
+        let (ps, base): (&[f32], usize) = if prepared {
+            (&this.psi_plain, 0)
+        } else {
+            buf.clear();
+            buf.extend((s..e).map(|k| {
+                let (dx, dy, dz) = (y.x - gx[k], y.y - gy[k], y.z - gz[k]);
+                if dx * dx + dy * dy + dz * dz < r2 {
+                    this.inverse_density(k)
+                } else {
+                    0.0
+                }
+            }));
+            (&buf, s)
+        };
+        band_row::<V>(y, [gx, gy, gz], (s, e), (ps, base), this.a, r2, &mut acc);
+    }
+    acc.map(|l| lane_total(&l.to_array()))
 }
 
 /// The coarse particles of one frame with everything the band constraint needs.
@@ -134,28 +140,6 @@ impl CoarseField {
         )
     }
 
-    /// `1/ψ` of the particle in grid slot `slot`.
-    fn compute_psi(&self, slot: usize) -> f32 {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU supports AVX2, checked just above.
-                return unsafe { self.compute_psi_avx2(slot) };
-            }
-        }
-        self.compute_psi_portable(slot)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn compute_psi_avx2(&self, slot: usize) -> f32 {
-        psi_body!(self, slot)
-    }
-
-    fn compute_psi_portable(&self, slot: usize) -> f32 {
-        psi_body!(self, slot)
-    }
-
     /// Computes ψ in parallel for the particles near `points` (the others are computed on
     /// demand during `eval`, with the same result).
     pub fn prepare(&mut self, points: &[Vec3]) {
@@ -177,7 +161,7 @@ impl CoarseField {
         let todo: Vec<usize> = (0..self.grid.len())
             .filter(|&k| flags[k].load(Ordering::Relaxed) && self.inv_psi(k).is_nan())
             .collect();
-        let vals: Vec<f32> = todo.par_iter().map(|&k| self.compute_psi(k)).collect();
+        let vals: Vec<f32> = todo.par_iter().map(|&k| inverse_psi(self, k)).collect();
         for (k, v) in todo.into_iter().zip(vals) {
             self.inv_psi[k].store(v.to_bits(), Ordering::Relaxed);
         }
@@ -198,7 +182,7 @@ impl CoarseField {
         if !v.is_nan() {
             return v;
         }
-        let v = self.compute_psi(slot);
+        let v = inverse_psi(self, slot);
         self.inv_psi[slot].store(v.to_bits(), Ordering::Relaxed);
         v
     }
@@ -208,13 +192,13 @@ impl CoarseField {
         let sums = if self.psi_plain.is_empty() {
             None
         } else {
-            Some(self.sums(y, true))
+            Some(band_sums(self, y, true))
         };
         let sums = match sums {
             Some(v) if !v[0].is_nan() => v,
             // A particle within reach without a prepared density: the same sums with the
             // densities computed (and cached) on demand.
-            _ => self.sums(y, false),
+            _ => band_sums(self, y, false),
         };
         let [f, sx, sy, sz] = sums;
         let g = Vec3::new(sx, sy, sz);
@@ -253,35 +237,6 @@ impl CoarseField {
         }
     }
 
-    /// `[f, Σ dx w, Σ dy w, Σ dz w]` over the particles within the cutoff of `y`, the inverse
-    /// densities taken from the prepared copy (`prepared`, NaN sums when one is missing) or
-    /// computed on demand. Both give the same bits: the arithmetic is the same.
-    ///
-    /// On x86-64 CPUs with AVX2 the same code runs compiled for it (twice the vector width;
-    /// the same operations in the same order, so the same bits: Rust never fuses a multiply
-    /// and an add on its own).
-    fn sums(&self, y: &Vec3, prepared: bool) -> [f32; 4] {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU supports AVX2, checked just above.
-                return unsafe { self.sums_avx2(y, prepared) };
-            }
-        }
-        self.sums_portable(y, prepared)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn sums_avx2(&self, y: &Vec3, prepared: bool) -> [f32; 4] {
-        // Expanded here (not called) so that its closures are compiled for AVX2 too.
-        band_sums!(self, y, prepared)
-    }
-
-    fn sums_portable(&self, y: &Vec3, prepared: bool) -> [f32; 4] {
-        band_sums!(self, y, prepared)
-    }
-
     /// Projects `y` into the band (eq 9) given its sample.
     #[inline]
     pub fn project(&self, y: &Vec3, s: &BandSample) -> Vec3 {
@@ -300,64 +255,56 @@ impl CoarseField {
 /// (evaluations farther out compute the missing ones on demand, with the same result).
 const PREPARE_MARGIN_LC: f32 = 0.25;
 
-/// Accumulator lanes of the band sums.
-const LANES: usize = 8;
-
 /// Adds the terms `w = exp(−a d²)/ψ` (d² < r2) of the grid row of slots `s..e` to the lane
 /// accumulators `[f, Σ dx w, Σ dy w, Σ dz w]`: the slots are taken `LANES` at a time, slot `i`
-/// into lane `i mod LANES`, so the loop vectorizes (a sequential float sum cannot) and the
-/// result depends only on the positions. `c`: the grid's sorted coordinates; `ps.0[k − ps.1]`
-/// the inverse density of slot `k`.
+/// into lane `i mod LANES`, so the result depends only on the positions. `c`: the grid's
+/// sorted coordinates; `ps.0[k − ps.1]` the inverse density of slot `k`. A chunk with no slot
+/// within the cutoff (the rows run past the sphere: about 40% of the chunks) is skipped: it
+/// would add exact zeros.
 #[inline(always)]
-fn band_row(
+fn band_row<V: Lanes>(
     y: &Vec3,
     c: [&[f32]; 3],
     (s, e): (usize, usize),
     ps: (&[f32], usize),
     a: f32,
     r2: f32,
-    acc: &mut [[f32; LANES]; 4],
+    acc: &mut [V; 4],
 ) {
     let (ps, base) = ps;
-    let lane = |x: &[f32; LANES],
-                yy: &[f32; LANES],
-                z: &[f32; LANES],
-                p: &[f32; LANES],
-                valid: usize,
-                acc: &mut [[f32; LANES]; 4]| {
-        for l in 0..LANES {
-            let (dx, dy, dz) = (y.x - x[l], y.y - yy[l], y.z - z[l]);
-            let d2 = dx * dx + dy * dy + dz * dz;
-            let v = exp_neg(-a * d2) * p[l];
-            let w = if d2 < r2 && l < valid { v } else { 0.0 };
-            acc[0][l] += w;
-            acc[1][l] += dx * w;
-            acc[2][l] += dy * w;
-            acc[3][l] += dz * w;
-        }
-    };
-    let n = e - s;
-    let full = s + n - n % LANES;
+    let (yx, yy, yz) = (V::splat(y.x), V::splat(y.y), V::splat(y.z));
+    let (r2, na) = (V::splat(r2), V::splat(-a));
     let mut i = s;
-    while i < full {
-        lane(
-            chunk(c[0], i),
-            chunk(c[1], i),
-            chunk(c[2], i),
-            chunk(ps, i - base),
-            LANES,
-            acc,
-        );
+    while i < e {
+        let full = i + LANES <= e;
+        let (x, yv, z) = if full {
+            (V::load(c[0], i), V::load(c[1], i), V::load(c[2], i))
+        } else {
+            (
+                V::load_tail(c[0], i, e),
+                V::load_tail(c[1], i, e),
+                V::load_tail(c[2], i, e),
+            )
+        };
+        let (dx, dy, dz) = (yx.sub(x), yy.sub(yv), yz.sub(z));
+        let d2 = dx.mul(dx).add(dy.mul(dy)).add(dz.mul(dz));
+        let mut inside = d2.lt(r2);
+        if !full {
+            inside = inside.and(V::valid(e - i));
+        }
+        if inside.any() {
+            let p = if full {
+                V::load(ps, i - base)
+            } else {
+                V::load_tail(ps, i - base, e - base)
+            };
+            let w = na.mul(d2).exp_neg().mul(p).and(inside);
+            acc[0] = acc[0].add(w);
+            acc[1] = acc[1].add(dx.mul(w));
+            acc[2] = acc[2].add(dy.mul(w));
+            acc[3] = acc[3].add(dz.mul(w));
+        }
         i += LANES;
-    }
-    if full < e {
-        let (px, py, pz, pp) = (
-            tail(c[0], full, e),
-            tail(c[1], full, e),
-            tail(c[2], full, e),
-            tail(ps, full - base, e - base),
-        );
-        lane(&px, &py, &pz, &pp, e - full, acc);
     }
 }
 
@@ -583,12 +530,19 @@ mod tests {
             let a = prepared.eval(y);
             assert_eq!(bits(a), bits(on_demand.eval(y)), "at {y:?}");
             assert!(a.f > 0.0);
-            fast += !prepared.sums(y, true)[0].is_nan() as usize;
+            fast += !band_sums(&prepared, y, true)[0].is_nan() as usize;
             // The instruction set chosen at run time gives what the portable code gives.
+            let portable = band_lanes::<crate::lanes::Portable>(&prepared, y, true);
             assert_eq!(
-                prepared.sums(y, true).map(f32::to_bits),
-                prepared.sums_portable(y, true).map(f32::to_bits)
+                band_sums(&prepared, y, true).map(f32::to_bits),
+                portable.map(f32::to_bits)
             );
+            for slot in (0..prepared.len()).step_by(7) {
+                assert_eq!(
+                    inverse_psi(&prepared, slot).to_bits(),
+                    psi_lanes::<crate::lanes::Portable>(&prepared, slot).to_bits()
+                );
+            }
         }
         assert_eq!(fast, ys.len(), "prepared points must take the fast path");
     }

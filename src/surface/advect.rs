@@ -8,9 +8,9 @@
 
 use crate::cells::{CellBox, CellSet};
 use crate::frame::CoarseFrame;
-use crate::grid::{chunk, tail, Grid};
+use crate::grid::Grid;
 use crate::kernel::tri;
-use crate::lanes::{lane_fn, Lanes, Tri};
+use crate::lanes::{lane_fn, Lanes, Tri, LANES};
 use crate::Vec3;
 use rayon::prelude::*;
 use rustc_hash::FxHashMap;
@@ -310,7 +310,7 @@ impl Slots {
 }
 
 /// Accumulator lanes of the advection moments.
-const L: usize = 8;
+const L: usize = LANES;
 
 /// One point's weighted moments over its coarse neighbours, in lanes (slot `i` of a grid row
 /// into lane `i mod L`): `Σ w`, `Σ w r`, `Σ w d`, and with the affine correction `Σ w r rᵀ`
@@ -326,66 +326,102 @@ struct Moments {
     count: [u32; L],
 }
 
-impl Moments {
-    fn new() -> Moments {
-        Moments {
-            s0: [0.0; L],
-            s1: [[0.0; L]; 3],
-            d1: [[0.0; L]; 3],
-            s2: [[0.0; L]; 6],
-            c2: [[0.0; L]; 9],
-            lo: [[f32::MAX; L]; 3],
-            hi: [[f32::MIN; L]; 3],
-            count: [0; L],
+/// [`Moments`] while they are summed, in the lane type `V`.
+struct MomentLanes<V> {
+    s0: V,
+    s1: [V; 3],
+    d1: [V; 3],
+    s2: [V; 6],
+    c2: [V; 9],
+    lo: [V; 3],
+    hi: [V; 3],
+    count: V,
+}
+
+impl<V: Lanes> MomentLanes<V> {
+    #[inline(always)]
+    fn new() -> Self {
+        let z = V::splat(0.0);
+        MomentLanes {
+            s0: z,
+            s1: [z; 3],
+            d1: [z; 3],
+            s2: [z; 6],
+            c2: [z; 9],
+            lo: [V::splat(f32::MAX); 3],
+            hi: [V::splat(f32::MIN); 3],
+            count: z,
         }
     }
 
-    /// Adds one chunk of `L` grid slots (the first `valid` of them real, the rest padding).
+    /// Adds the grid slots `i..i + L` (the first `valid` of them real, the rest other rows'
+    /// or padding, masked out). A chunk with no particle weighed is skipped (it would add
+    /// zeros and leave the extremes as they are).
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     fn add<const AFFINE: bool>(
         &mut self,
-        y: &Vec3,
-        pos: [&[f32; L]; 3],
-        disp: [&[f32; L]; 3],
-        inv_rho: &[f32; L],
-        valid: usize,
-        radius: f32,
-        inv_radius: f32,
+        y: [V; 3],
+        pos: [V; 3],
+        disp: [V; 3],
+        inv_rho: V,
+        valid: Option<usize>,
+        r2: V,
+        inv_radius: V,
     ) {
-        let r2 = radius * radius;
-        for l in 0..L {
-            let r = [pos[0][l] - y.x, pos[1][l] - y.y, pos[2][l] - y.z];
-            let d2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
-            let w0 = (1.0 - d2.sqrt() * inv_radius) * inv_rho[l];
-            let ok = l < valid && d2 < r2 && w0 > 0.0;
-            let w = if ok { w0 } else { 0.0 };
-            self.s0[l] += w;
-            let d = [disp[0][l], disp[1][l], disp[2][l]];
-            for a in 0..3 {
-                self.s1[a][l] += r[a] * w;
-                self.d1[a][l] += d[a] * w;
+        let r = [pos[0].sub(y[0]), pos[1].sub(y[1]), pos[2].sub(y[2])];
+        let d2 = r[0].mul(r[0]).add(r[1].mul(r[1])).add(r[2].mul(r[2]));
+        let w0 = V::splat(1.0).sub(d2.sqrt().mul(inv_radius)).mul(inv_rho);
+        let mut ok = d2.lt(r2).and(V::splat(0.0).lt(w0));
+        if let Some(n) = valid {
+            ok = ok.and(V::valid(n));
+        }
+        if !ok.any() {
+            return;
+        }
+        let w = w0.and(ok);
+        self.s0 = self.s0.add(w);
+        for a in 0..3 {
+            self.s1[a] = self.s1[a].add(r[a].mul(w));
+            self.d1[a] = self.d1[a].add(disp[a].mul(w));
+        }
+        self.count = self.count.add(V::splat(1.0).and(ok));
+        if AFFINE {
+            let wr = [r[0].mul(w), r[1].mul(w), r[2].mul(w)];
+            let terms = [
+                wr[0].mul(r[0]),
+                wr[0].mul(r[1]),
+                wr[0].mul(r[2]),
+                wr[1].mul(r[1]),
+                wr[1].mul(r[2]),
+                wr[2].mul(r[2]),
+            ];
+            for (s, t) in self.s2.iter_mut().zip(terms) {
+                *s = s.add(t);
             }
-            self.count[l] += ok as u32;
-            if AFFINE {
-                let wr = [r[0] * w, r[1] * w, r[2] * w];
-                self.s2[0][l] += wr[0] * r[0];
-                self.s2[1][l] += wr[0] * r[1];
-                self.s2[2][l] += wr[0] * r[2];
-                self.s2[3][l] += wr[1] * r[1];
-                self.s2[4][l] += wr[1] * r[2];
-                self.s2[5][l] += wr[2] * r[2];
-                for (a, &da) in d.iter().enumerate() {
-                    for (b, &wb) in wr.iter().enumerate() {
-                        self.c2[3 * a + b][l] += da * wb;
-                    }
-                    // Branch-free (so the lanes vectorize): masked lanes compare with
-                    // the identity of min / max.
-                    let (dn, dx) = if ok { (da, da) } else { (f32::MAX, f32::MIN) };
-                    self.lo[a][l] = self.lo[a][l].min(dn);
-                    self.hi[a][l] = self.hi[a][l].max(dx);
+            let (big, small) = (V::splat(f32::MAX), V::splat(f32::MIN));
+            for (a, &da) in disp.iter().enumerate() {
+                for (b, &wb) in wr.iter().enumerate() {
+                    self.c2[3 * a + b] = self.c2[3 * a + b].add(da.mul(wb));
                 }
+                // Masked lanes compare with the identity of min / max.
+                self.lo[a] = self.lo[a].min(ok.and(da).or(ok.andnot(big)));
+                self.hi[a] = self.hi[a].max(ok.and(da).or(ok.andnot(small)));
             }
+        }
+    }
+
+    #[inline(always)]
+    fn finish(self) -> Moments {
+        Moments {
+            s0: self.s0.to_array(),
+            s1: self.s1.map(V::to_array),
+            d1: self.d1.map(V::to_array),
+            s2: self.s2.map(V::to_array),
+            c2: self.c2.map(V::to_array),
+            lo: self.lo.map(V::to_array),
+            hi: self.hi.map(V::to_array),
+            count: self.count.to_array().map(|c| c as u32),
         }
     }
 }
@@ -395,83 +431,73 @@ fn total(l: &[f32; L]) -> f64 {
     l.iter().map(|&v| v as f64).sum()
 }
 
-/// The moments of `y` over the coarse particles within `radius`. The grid rows are collected
-/// first and summed outside any closure, so that the sums are compiled inside the caller
-/// (with its instruction set).
+lane_fn! {
+    /// The moments of `y` over the coarse particles within `radius` (AVX2 when the CPU has
+    /// it: the same operations, the same bits).
+    fn moments, moments_avx2 = moments_lanes(y: &Vec3, grid: &Grid, slots: &Slots, radius: f32, affine: bool) -> Moments
+}
+
 #[inline(always)]
-fn moments<const AFFINE: bool>(y: &Vec3, grid: &Grid, slots: &Slots, radius: f32) -> Moments {
-    let mut m = Moments::new();
-    let inv_radius = 1.0 / radius;
+fn moments_lanes<V: Lanes>(
+    y: &Vec3,
+    grid: &Grid,
+    slots: &Slots,
+    radius: f32,
+    affine: bool,
+) -> Moments {
+    if affine {
+        moments_of::<V, true>(y, grid, slots, radius)
+    } else {
+        moments_of::<V, false>(y, grid, slots, radius)
+    }
+}
+
+/// The grid rows are collected first and summed outside any closure, so that the sums are
+/// compiled inside the caller (with its instruction set).
+#[inline(always)]
+fn moments_of<V: Lanes, const AFFINE: bool>(
+    y: &Vec3,
+    grid: &Grid,
+    slots: &Slots,
+    radius: f32,
+) -> Moments {
+    let mut m = MomentLanes::<V>::new();
+    let (r2, inv_radius) = (V::splat(radius * radius), V::splat(1.0 / radius));
+    let yv = [V::splat(y.x), V::splat(y.y), V::splat(y.z)];
     let (sx, sy, sz) = (grid.sorted_x(), grid.sorted_y(), grid.sorted_z());
     let [dx, dy, dz] = &slots.disp;
     let ir = &slots.inv_rho;
     for &(s, e) in grid.rows(y, radius).as_slice() {
-        let (s, e) = (s as usize, e as usize);
-        let n = e - s;
-        let full = n - n % L;
-        let mut i = s;
-        while i < s + full {
-            let (px, py, pz) = (chunk(sx, i), chunk(sy, i), chunk(sz, i));
-            let (ex, ey, ez, w) = (chunk(dx, i), chunk(dy, i), chunk(dz, i), chunk(ir, i));
-            m.add::<AFFINE>(y, [px, py, pz], [ex, ey, ez], w, L, radius, inv_radius);
+        let (mut i, e) = (s as usize, e as usize);
+        while i + L <= e {
+            let pos = [V::load(sx, i), V::load(sy, i), V::load(sz, i)];
+            let disp = [V::load(dx, i), V::load(dy, i), V::load(dz, i)];
+            m.add::<AFFINE>(yv, pos, disp, V::load(ir, i), None, r2, inv_radius);
             i += L;
         }
-        if full < n {
-            let t = s + full;
-            let (px, py, pz) = (tail(sx, t, e), tail(sy, t, e), tail(sz, t, e));
-            let (ex, ey, ez) = (tail(dx, t, e), tail(dy, t, e), tail(dz, t, e));
-            let w = tail(ir, t, e);
-            m.add::<AFFINE>(
-                y,
-                [&px, &py, &pz],
-                [&ex, &ey, &ez],
-                &w,
-                n - full,
-                radius,
-                inv_radius,
-            );
+        if i < e {
+            let pos = [
+                V::load_tail(sx, i, e),
+                V::load_tail(sy, i, e),
+                V::load_tail(sz, i, e),
+            ];
+            let disp = [
+                V::load_tail(dx, i, e),
+                V::load_tail(dy, i, e),
+                V::load_tail(dz, i, e),
+            ];
+            let ir = V::load_tail(ir, i, e);
+            m.add::<AFFINE>(yv, pos, disp, ir, Some(e - i), r2, inv_radius);
         }
     }
-    m
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn moments_avx2(y: &Vec3, grid: &Grid, slots: &Slots, radius: f32, affine: bool) -> Moments {
-    if affine {
-        moments::<true>(y, grid, slots, radius)
-    } else {
-        moments::<false>(y, grid, slots, radius)
-    }
-}
-
-fn moments_portable(y: &Vec3, grid: &Grid, slots: &Slots, radius: f32, affine: bool) -> Moments {
-    if affine {
-        moments::<true>(y, grid, slots, radius)
-    } else {
-        moments::<false>(y, grid, slots, radius)
-    }
+    m.finish()
 }
 
 fn advect_one(y: &Vec3, grid: &Grid, slots: &Slots, radius: f32, affine: bool) -> Option<Vec3> {
     use nalgebra::{Matrix3, Vector3};
     // Weighted moments with positions relative to the point, summed in f32 lanes (AVX2 when
     // the CPU has it: the same operations, the same bits) and finished in f64.
-    let m = {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU supports AVX2, checked just above.
-                unsafe { moments_avx2(y, grid, slots, radius, affine) }
-            } else {
-                moments_portable(y, grid, slots, radius, affine)
-            }
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            moments_portable(y, grid, slots, radius, affine)
-        }
-    };
+    let m = moments(y, grid, slots, radius, affine);
     let s0 = total(&m.s0);
     if s0 <= 0.0 {
         return None;

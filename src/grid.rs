@@ -355,7 +355,11 @@ impl Grid {
             while i < e {
                 let full = i + LANES <= e;
                 let (x, y, z) = if full {
-                    (V::load(&self.sx, i), V::load(&self.sy, i), V::load(&self.sz, i))
+                    (
+                        V::load(&self.sx, i),
+                        V::load(&self.sy, i),
+                        V::load(&self.sz, i),
+                    )
                 } else {
                     (
                         V::load_tail(&self.sx, i, e),

@@ -180,7 +180,6 @@ impl Lanes for Portable {
     fn exp_neg(self) -> Self {
         Portable(self.0.map(crate::kernel::exp_neg))
     }
-
 }
 
 /// [`Lanes`] in one AVX register; only used inside functions compiled with AVX2.
@@ -347,7 +346,6 @@ mod avx {
             }
             .into()
         }
-
     }
 }
 
@@ -415,7 +413,16 @@ mod tests {
     fn avx2_and_portable_operations_give_the_same_bits() {
         // Arguments of exp over its whole range (and past it), with the special values.
         let mut xs: Vec<f32> = (0..4000).map(|i| -(i as f32) * 0.0237).collect();
-        xs.extend([0.0, -0.0, -87.0, -87.5, -1e30, f32::NEG_INFINITY, f32::NAN, 1e-30]);
+        xs.extend([
+            0.0,
+            -0.0,
+            -87.0,
+            -87.5,
+            -1e30,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            1e-30,
+        ]);
         while xs.len() % LANES != 0 {
             xs.push(-1.0);
         }
@@ -444,7 +451,10 @@ mod tests {
         assert!(Portable::valid(1).any() && !Portable::valid(0).any());
         // A tail read in place, or padded at the end of the array.
         let v: Vec<f32> = (0..20).map(|i| i as f32).collect();
-        assert_eq!(Portable::load_tail(&v, 3, 6).to_array()[..3], [3.0, 4.0, 5.0]);
+        assert_eq!(
+            Portable::load_tail(&v, 3, 6).to_array()[..3],
+            [3.0, 4.0, 5.0]
+        );
         assert_eq!(
             Portable::load_tail(&v, 16, 20).to_array(),
             [16.0, 17.0, 18.0, 19.0, 0.0, 0.0, 0.0, 0.0]

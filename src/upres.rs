@@ -670,6 +670,7 @@ fn maintain(
     }
     let reps = aux.reps();
     let mut cloud = None;
+    let vf_stats = (vf.builds, vf.build_secs);
     if !pts.is_empty() {
         let c = normals_pass(
             pts,
@@ -680,6 +681,9 @@ fn maintain(
             obst,
             p,
         );
+        // The λf lists are done with: gone before the cloud's own lists are made (the
+        // frame's memory peak).
+        drop(vf);
         cloud = Some(c.into_owned(&pts.x));
     }
     tick(1, &mut tm);
@@ -691,9 +695,9 @@ fn maintain(
         tm[3],
         tm[5],
         tm[4],
-        vf.builds,
+        vf_stats.0,
         vc_builds.0 + vc.as_ref().map_or(0, |v| v.builds),
-        vf.build_secs + vc_builds.1 + vc.as_ref().map_or(0.0, |v| v.build_secs),
+        vf_stats.1 + vc_builds.1 + vc.as_ref().map_or(0.0, |v| v.build_secs),
         vc_builds.2,
     );
     (reps, cloud)

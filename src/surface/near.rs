@@ -8,9 +8,9 @@
 //! lane keeps its own partial sums, added in lane order at the end, so results do not depend
 //! on threads or on the build.
 
-use crate::lanes::{lane_fn, Lanes, LANES};
 #[cfg(test)]
 use crate::lanes::Portable;
+use crate::lanes::{lane_fn, Lanes, LANES};
 use crate::Vec3;
 
 /// A gathered neighbourhood: the indices of the cloud entries near a query point (the
@@ -162,7 +162,6 @@ impl<V: Lanes> Chunk<V> {
         k.mul(self.irho).and(inside).and(front)
     }
 }
-
 
 lane_fn! {
     /// The sums of the weighted plane fit (Algorithm 1) over the front-facing neighbours

@@ -21,6 +21,7 @@ use super::Lists;
 use crate::grid::Grid;
 use crate::Vec3;
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicU32, Ordering};
 
 /// Marks a grid slot whose point was deleted, or a point that is not a member.
 const DEAD: u32 = u32::MAX;
@@ -52,7 +53,7 @@ pub struct Verlet {
     extra: Vec<u32>,
     extra_grid: Grid,
     /// The candidates (ranks) of every point.
-    lists: Lists,
+    lists: Rows,
     /// How many times the set was built, and the seconds it took (for the logs).
     pub builds: u32,
     pub build_secs: f64,
@@ -74,10 +75,7 @@ impl Verlet {
             rank_slot: Vec::new(),
             extra: Vec::new(),
             extra_grid: Grid::build(&[], 1.0),
-            lists: Lists {
-                start: vec![0],
-                idx: Vec::new(),
-            },
+            lists: Rows::default(),
             builds: 0,
             build_secs: 0.0,
         };
@@ -111,7 +109,10 @@ impl Verlet {
         self.extra.clear();
         self.index_extra();
         let (grid, reach) = (&self.grid, self.reach);
-        self.lists = Lists::from_rows(x.len(), |i, out| grid.collect_within(&x[i], reach, out));
+        let slack = if members.is_none() { ROW_SLACK } else { 0 };
+        self.lists = Rows::from_rows(x.len(), slack, |i, out| {
+            grid.collect_within(&x[i], reach, out)
+        });
         self.builds += 1;
         self.build_secs += t.elapsed().as_secs_f64();
     }
@@ -227,39 +228,14 @@ impl Verlet {
     }
 
     /// Inserts `pairs` (row, entry; sorted) at the ends of their rows and appends `tail` as new
-    /// rows, in place: rows only grow, so they are moved back to front within one buffer.
+    /// rows.
     fn insert(&mut self, pairs: &[(u32, u32)], tail: Vec<Vec<u32>>) {
-        let Lists { start, idx } = &mut self.lists;
-        let n_old = start.len() - 1;
-        let old_len = idx.len();
-        let grown = old_len + pairs.len();
-        let total = grown + tail.iter().map(|r| r.len()).sum::<usize>();
+        self.lists.insert(pairs);
         // Exactly (a doubling would keep up to twice the lists for the rest of the frame).
-        idx.reserve_exact(total - old_len);
-        idx.resize(total, 0);
-        start.reserve_exact(tail.len());
-        let (mut w, mut q) = (grown, pairs.len());
-        for i in (0..n_old).rev() {
-            let (s, e) = (start[i] as usize, start[i + 1] as usize);
-            let mut c = 0;
-            while q > c && pairs[q - 1 - c].0 as usize == i {
-                c += 1;
-            }
-            start[i + 1] = w as u32;
-            for (k, pr) in pairs[q - c..q].iter().enumerate() {
-                idx[w - c + k] = pr.1;
-            }
-            q -= c;
-            w -= c;
-            idx.copy_within(s..e, w - (e - s));
-            w -= e - s;
-        }
-        debug_assert!(w == 0 && q == 0);
-        let mut end = grown;
+        let more: usize = tail.iter().map(|r| r.len() + self.lists.slack).sum();
+        self.lists.idx.reserve_exact(more);
         for row in tail {
-            idx[end..end + row.len()].copy_from_slice(&row);
-            end += row.len();
-            start.push(end as u32);
+            self.lists.push_row(&row);
         }
     }
 
@@ -383,27 +359,8 @@ impl Verlet {
             .filter(|&r| r != DEAD)
             .collect();
         self.index_extra();
-        // Rows only shrink: compacted in place (no second copy of the lists).
-        let Lists { start, idx } = &mut self.lists;
-        let (mut w, mut row, mut s) = (0usize, 0usize, 0usize);
-        for i in 0..keep.len() {
-            // The old end, read before this row's new end overwrites it.
-            let e = start[i + 1] as usize;
-            if keep[i] {
-                for k in s..e {
-                    let r = remap(idx[k]);
-                    idx[w] = r;
-                    w += (r != DEAD) as usize;
-                }
-                row += 1;
-                start[row] = w as u32;
-            }
-            s = e;
-        }
-        start.truncate(row + 1);
-        idx.truncate(w);
-        idx.shrink_to_fit();
-        start.shrink_to_fit();
+        // Rows only shrink: each compacted in place, in parallel.
+        self.lists.retain(keep, &rmap);
     }
 
     /// Adds the points `x[from..]` (born since the last call), with references at their
@@ -445,6 +402,173 @@ impl Verlet {
         // The old rows with their additions, then the new rows.
         pairs.sort_unstable();
         self.insert(&pairs, rows);
+    }
+}
+
+/// Spare entries given to every row of a set over every point when the lists are built: the
+/// few entries such a row gains during a frame (births next to it, moved points) are written
+/// in place instead of moving every row behind it. Sets over a subset gain entries only for
+/// moved members (a handful per frame) and get none.
+const ROW_SLACK: usize = 2;
+
+/// Candidate lists with room to grow: row `i` holds `len[i]` entries from `start[i]`, followed
+/// by `spare[i]` unused ones (regions are disjoint; a row that outgrows its region moves to
+/// the end of `idx`; the space of deleted rows is reclaimed when it grows large).
+#[derive(Default)]
+struct Rows {
+    start: Vec<u32>,
+    len: Vec<u32>,
+    /// Unused entries after each row (saturating: a row may own more than it records).
+    spare: Vec<u8>,
+    idx: Vec<u32>,
+    /// Spare entries given to new and moved rows.
+    slack: usize,
+}
+
+impl Rows {
+    /// Rows `0..n`, row `i` appended to `out` by `row(i, out)` (in parallel, see
+    /// [`Lists::from_rows`]), each followed by `slack` spare entries.
+    fn from_rows<F: Fn(usize, &mut Vec<u32>) + Sync>(n: usize, slack: usize, row: F) -> Rows {
+        let Lists { mut start, idx } = Lists::from_rows(n, |i, out| {
+            row(i, out);
+            out.extend(std::iter::repeat_n(DEAD, slack));
+        });
+        let len = start
+            .windows(2)
+            .map(|w| w[1] - w[0] - slack as u32)
+            .collect();
+        start.truncate(n);
+        Rows {
+            start,
+            len,
+            spare: vec![slack as u8; n],
+            idx,
+            slack,
+        }
+    }
+
+    /// The entries of row `i`.
+    #[inline]
+    fn of(&self, i: usize) -> &[u32] {
+        let s = self.start[i] as usize;
+        &self.idx[s..s + self.len[i] as usize]
+    }
+
+    /// Appends a row (with spare entries).
+    fn push_row(&mut self, row: &[u32]) {
+        self.start.push(self.idx.len() as u32);
+        self.len.push(row.len() as u32);
+        self.spare.push(self.slack as u8);
+        self.idx.extend_from_slice(row);
+        self.idx.extend(std::iter::repeat_n(DEAD, self.slack));
+    }
+
+    /// Appends each pair's entry to its row (pairs sorted by row: a row's entries keep their
+    /// order and gain the new ones at the end, in pair order).
+    fn insert(&mut self, pairs: &[(u32, u32)]) {
+        let mut k = 0;
+        while k < pairs.len() {
+            let r = pairs[k].0 as usize;
+            let mut e = k;
+            while e < pairs.len() && pairs[e].0 as usize == r {
+                e += 1;
+            }
+            let (n, add) = (self.len[r] as usize, e - k);
+            if add > self.spare[r] as usize {
+                // Outgrown: the row moves to the end, with room again.
+                let s = self.start[r] as usize;
+                let new_start = self.idx.len();
+                self.idx.extend_from_within(s..s + n);
+                self.idx.resize(new_start + n + add + self.slack, DEAD);
+                self.start[r] = new_start as u32;
+                self.spare[r] = (add + self.slack).min(255) as u8;
+            }
+            let s = self.start[r] as usize + n;
+            for (slot, p) in self.idx[s..s + add].iter_mut().zip(&pairs[k..e]) {
+                *slot = p.1;
+            }
+            self.len[r] += add as u32;
+            self.spare[r] -= add as u8;
+            k = e;
+        }
+        if !pairs.is_empty() {
+            self.reclaim();
+        }
+    }
+
+    /// Keeps the rows whose flag is true, their entries renumbered through `rmap` (entries
+    /// mapped to `DEAD` dropped, the others in their order), each row compacted in place.
+    fn retain(&mut self, keep: &[bool], rmap: &[u32]) {
+        debug_assert_eq!(keep.len(), self.start.len());
+        // Each row is rewritten within its own region (regions are disjoint), in parallel;
+        // the entries are accessed through atomics so that the threads share the array
+        // without aliasing a `&mut`.
+        let idx: &[AtomicU32] = {
+            let v = &mut self.idx[..];
+            // SAFETY: `AtomicU32` has the size, alignment and bit validity of `u32`, and the
+            // exclusive borrow of `self.idx` is held for as long as this view lives.
+            unsafe { std::slice::from_raw_parts(v.as_mut_ptr() as *const AtomicU32, v.len()) }
+        };
+        let start = &self.start;
+        self.len
+            .par_iter_mut()
+            .zip(self.spare.par_iter_mut())
+            .enumerate()
+            .for_each(|(i, (l, sp))| {
+                if !keep[i] {
+                    return;
+                }
+                let s = start[i] as usize;
+                let mut w = s;
+                for k in s..s + *l as usize {
+                    let r = idx[k].load(Ordering::Relaxed);
+                    let m = if r == DEAD { DEAD } else { rmap[r as usize] };
+                    idx[w].store(m, Ordering::Relaxed);
+                    w += (m != DEAD) as usize;
+                }
+                let gone = *l as usize - (w - s);
+                *sp = (*sp as usize + gone).min(255) as u8;
+                *l = (w - s) as u32;
+            });
+        super::retain_flagged(&mut self.start, keep);
+        super::retain_flagged(&mut self.len, keep);
+        super::retain_flagged(&mut self.spare, keep);
+        self.reclaim();
+    }
+
+    /// Deleted rows, emptied entries and moved rows leave their space behind: when it grows
+    /// past an eighth of what the rows need, the rows are packed again (the memory returned).
+    fn reclaim(&mut self) {
+        let need: usize = (0..self.len.len()).map(|i| self.packed(i)).sum();
+        if self.idx.len() > need + need / 8 {
+            self.compact();
+        }
+    }
+
+    /// The region row `i` keeps when packed: its entries and at most `slack` spare ones.
+    #[inline]
+    fn packed(&self, i: usize) -> usize {
+        self.len[i] as usize + (self.spare[i] as usize).min(self.slack)
+    }
+
+    /// Packs the rows to the front of `idx` in the order of their regions, in place (each
+    /// region moves down and does not grow, so it never reaches a region not moved yet).
+    fn compact(&mut self) {
+        let mut order: Vec<u32> = (0..self.start.len() as u32).collect();
+        if !self.start.windows(2).all(|w| w[0] < w[1]) {
+            order.sort_unstable_by_key(|&i| self.start[i as usize]);
+        }
+        let mut w = 0usize;
+        for &i in &order {
+            let i = i as usize;
+            let (s, n, c) = (self.start[i] as usize, self.len[i] as usize, self.packed(i));
+            self.idx.copy_within(s..s + n, w);
+            self.start[i] = w as u32;
+            self.spare[i] = (c - n) as u8;
+            w += c;
+        }
+        self.idx.truncate(w);
+        self.idx.shrink_to_fit();
     }
 }
 

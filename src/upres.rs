@@ -405,7 +405,13 @@ pub fn validate_frame(frame: &CoarseFrame, p: &Resolved) -> Result<()> {
         ));
     }
     let limit = MAX_EXTENT_IN_LAMBDA_F * p.lambda_f;
-    for (k, x) in frame.positions.iter().enumerate() {
+    // The first bad particle (if any) is reported, found in parallel.
+    let bad = frame
+        .positions
+        .par_iter()
+        .position_first(|x| !x.iter().all(|v| v.is_finite() && v.abs() <= limit));
+    if let Some(k) = bad {
+        let x = &frame.positions[k];
         if !x.iter().all(|v| v.is_finite()) {
             return Err(UpresError::InvalidInput(format!(
                 "particle {k} has a non-finite position ({}, {}, {})",
@@ -426,7 +432,10 @@ pub fn validate_frame(frame: &CoarseFrame, p: &Resolved) -> Result<()> {
                 v.len()
             )));
         }
-        if let Some(k) = v.iter().position(|v| !v.iter().all(|c| c.is_finite())) {
+        if let Some(k) = v
+            .par_iter()
+            .position_first(|v| !v.iter().all(|c| c.is_finite()))
+        {
             return Err(UpresError::InvalidInput(format!(
                 "particle {k} has a non-finite velocity"
             )));
@@ -439,7 +448,9 @@ pub fn validate_frame(frame: &CoarseFrame, p: &Resolved) -> Result<()> {
                 ids.len()
             )));
         }
-        let mut sorted = ids.clone();
+        // Caches usually list their ids in increasing order: then there is nothing to sort.
+        let increasing = ids.par_windows(2).all(|w| w[0] < w[1]);
+        let mut sorted = if increasing { Vec::new() } else { ids.clone() };
         sorted.par_sort_unstable();
         if let Some(w) = sorted.windows(2).find(|w| w[0] == w[1]) {
             let dup = w[0];

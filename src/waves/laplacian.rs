@@ -122,7 +122,7 @@ impl Laplacian {
         // the exact size (no per-row allocations, no growth by doubling). Blocks are large
         // enough for the allocator to map them separately, so each one's memory goes back as
         // soon as it is copied.
-        const BLOCK: usize = 8192;
+        const BLOCK: usize = 4096;
         let blocks: Vec<Block> = (0..x.len().div_ceil(BLOCK))
             .into_par_iter()
             .map_init(Scratch::default, |sc, b| {
@@ -173,6 +173,7 @@ impl Laplacian {
     fn limit_outliers(&mut self) {
         const OUTLIER_FACTOR: f32 = 4.0;
         let sums: Vec<f32> = (0..self.len())
+            .into_par_iter()
             .map(|i| {
                 let (s, e) = (self.offsets[i] as usize, self.offsets[i + 1] as usize);
                 self.coef[s..e].iter().map(|c| c.abs()).sum::<f32>()
@@ -182,8 +183,9 @@ impl Laplacian {
         if sorted.is_empty() {
             return;
         }
-        sorted.sort_unstable_by(f32::total_cmp);
-        let cap = OUTLIER_FACTOR * sorted[sorted.len() / 2];
+        // The median (the same element a full sort would put there).
+        let mid = sorted.len() / 2;
+        let cap = OUTLIER_FACTOR * *sorted.select_nth_unstable_by(mid, f32::total_cmp).1;
         for (i, &sum) in sums.iter().enumerate() {
             if sum > cap {
                 let k = cap / sum;

@@ -545,34 +545,6 @@ static PACK: [[u32; 8]; 256] = {
     t
 };
 
-/// `N` values of `v` from `i`: a full chunk of a lane sum.
-#[inline(always)]
-pub fn chunk<const N: usize>(v: &[f32], i: usize) -> &[f32; N] {
-    v[i..i + N].try_into().unwrap()
-}
-
-/// The last chunk of a lane sum that starts at `i` and ends at `e` (fewer than `N` values):
-/// read in place when the array goes on for `N` values (the values past `e` belong to other
-/// rows; the sums mask those lanes out with a select, so they never contribute, whatever they
-/// hold), else copied and padded with zeros. Reading in place saves a variable-length copy
-/// per grid row.
-#[inline(always)]
-pub fn tail<const N: usize>(v: &[f32], i: usize, e: usize) -> [f32; N] {
-    if i + N <= v.len() {
-        *chunk(v, i)
-    } else {
-        padded(v, &(i..e))
-    }
-}
-
-/// The values `v[t]` (fewer than `N`), padded with zeros: the last chunk of a lane sum.
-#[inline(always)]
-pub fn padded<const N: usize>(v: &[f32], t: &std::ops::Range<usize>) -> [f32; N] {
-    let mut a = [0.0f32; N];
-    a[..t.len()].copy_from_slice(&v[t.clone()]);
-    a
-}
-
 /// Slot ranges held on the stack by [`Rows32`] before it spills to a vector.
 const ROWS_ON_STACK: usize = 32;
 

@@ -66,6 +66,17 @@ pub trait Lanes: Copy {
         }
     }
 
+    /// The chunk of a row `..e` that starts at `i`: eight values, or the row's last ones
+    /// (see [`Lanes::load_tail`]).
+    #[inline(always)]
+    fn load_at(v: &[f32], i: usize, e: usize) -> Self {
+        if i + LANES <= e {
+            Self::load(v, i)
+        } else {
+            Self::load_tail(v, i, e)
+        }
+    }
+
     /// The mask of the first `n` lanes.
     #[inline(always)]
     fn valid(n: usize) -> Self {

@@ -469,25 +469,22 @@ fn moments_of<V: Lanes, const AFFINE: bool>(
     let ir = &slots.inv_rho;
     for &(s, e) in grid.rows(y, radius).as_slice() {
         let (mut i, e) = (s as usize, e as usize);
-        while i + L <= e {
-            let pos = [V::load(sx, i), V::load(sy, i), V::load(sz, i)];
-            let disp = [V::load(dx, i), V::load(dy, i), V::load(dz, i)];
-            m.add::<AFFINE>(yv, pos, disp, V::load(ir, i), None, r2, inv_radius);
-            i += L;
-        }
-        if i < e {
+        while i < e {
+            // (No closure here: the loads must inline into the caller's instruction set.)
             let pos = [
-                V::load_tail(sx, i, e),
-                V::load_tail(sy, i, e),
-                V::load_tail(sz, i, e),
+                V::load_at(sx, i, e),
+                V::load_at(sy, i, e),
+                V::load_at(sz, i, e),
             ];
             let disp = [
-                V::load_tail(dx, i, e),
-                V::load_tail(dy, i, e),
-                V::load_tail(dz, i, e),
+                V::load_at(dx, i, e),
+                V::load_at(dy, i, e),
+                V::load_at(dz, i, e),
             ];
-            let ir = V::load_tail(ir, i, e);
-            m.add::<AFFINE>(yv, pos, disp, ir, Some(e - i), r2, inv_radius);
+            let valid = (i + L > e).then_some(e - i);
+            let w = V::load_at(ir, i, e);
+            m.add::<AFFINE>(yv, pos, disp, w, valid, r2, inv_radius);
+            i += L;
         }
     }
     m.finish()

@@ -276,28 +276,19 @@ fn band_row<V: Lanes>(
     let (r2, na) = (V::splat(r2), V::splat(-a));
     let mut i = s;
     while i < e {
-        let full = i + LANES <= e;
-        let (x, yv, z) = if full {
-            (V::load(c[0], i), V::load(c[1], i), V::load(c[2], i))
-        } else {
-            (
-                V::load_tail(c[0], i, e),
-                V::load_tail(c[1], i, e),
-                V::load_tail(c[2], i, e),
-            )
-        };
+        let (x, yv, z) = (
+            V::load_at(c[0], i, e),
+            V::load_at(c[1], i, e),
+            V::load_at(c[2], i, e),
+        );
         let (dx, dy, dz) = (yx.sub(x), yy.sub(yv), yz.sub(z));
         let d2 = dx.mul(dx).add(dy.mul(dy)).add(dz.mul(dz));
         let mut inside = d2.lt(r2);
-        if !full {
+        if i + LANES > e {
             inside = inside.and(V::valid(e - i));
         }
         if inside.any() {
-            let p = if full {
-                V::load(ps, i - base)
-            } else {
-                V::load_tail(ps, i - base, e - base)
-            };
+            let p = V::load_at(ps, i - base, e - base);
             let w = na.mul(d2).exp_neg().mul(p).and(inside);
             acc[0] = acc[0].add(w);
             acc[1] = acc[1].add(dx.mul(w));

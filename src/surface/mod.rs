@@ -207,14 +207,31 @@ impl Lists {
                     (counts, out)
                 })
                 .collect();
-            for (counts, list) in blocks {
+            for (counts, _) in &blocks {
                 let mut s = *start.last().unwrap_or(&0);
-                for c in counts {
+                for &c in counts {
                     s += c;
                     start.push(s);
                 }
-                idx.extend_from_slice(&list);
             }
+            // The wave's lists copied into place side by side (the copies and the page faults
+            // of the new memory spread over the threads).
+            let total: usize = blocks.iter().map(|b| b.1.len()).sum();
+            idx.reserve(total);
+            let mut rest = &mut idx.spare_capacity_mut()[..total];
+            let mut parts = Vec::with_capacity(blocks.len());
+            for (_, list) in &blocks {
+                let (head, tail) = rest.split_at_mut(list.len());
+                parts.push((head, list));
+                rest = tail;
+            }
+            parts.into_par_iter().for_each(|(dst, src)| {
+                for (d, &s) in dst.iter_mut().zip(src.iter()) {
+                    d.write(s);
+                }
+            });
+            // SAFETY: the `total` entries after the old length were all written just above.
+            unsafe { idx.set_len(idx.len() + total) };
         }
         idx.shrink_to_fit();
         Lists { start, idx }

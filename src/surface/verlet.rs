@@ -474,21 +474,23 @@ impl Rows {
                 e += 1;
             }
             let (n, add) = (self.len[r] as usize, e - k);
-            if add > self.spare[r] as usize {
+            let spare_after = if add > self.spare[r] as usize {
                 // Outgrown: the row moves to the end, with room again.
                 let s = self.start[r] as usize;
                 let new_start = self.idx.len();
                 self.idx.extend_from_within(s..s + n);
                 self.idx.resize(new_start + n + add + self.slack, DEAD);
                 self.start[r] = new_start as u32;
-                self.spare[r] = (add + self.slack).min(255) as u8;
-            }
+                self.slack
+            } else {
+                self.spare[r] as usize - add
+            };
             let s = self.start[r] as usize + n;
             for (slot, p) in self.idx[s..s + add].iter_mut().zip(&pairs[k..e]) {
                 *slot = p.1;
             }
             self.len[r] += add as u32;
-            self.spare[r] -= add as u8;
+            self.spare[r] = spare_after as u8;
             k = e;
         }
         if !pairs.is_empty() {
@@ -581,6 +583,79 @@ fn dist2(a: &Vec3, b: &Vec3) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The rows against plain vectors through inserts (some far past the spare room, some
+    /// rows gaining hundreds at once), appended rows, deletions and re-packing.
+    #[test]
+    fn rows_with_spare_room_match_plain_lists() {
+        let mut s = 17u32;
+        let mut rnd = move |m: u32| {
+            s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (s >> 8) % m
+        };
+        let n0 = 50usize;
+        let mut plain: Vec<Vec<u32>> = (0..n0)
+            .map(|i| (0..(i % 7) as u32).map(|k| k * 3 + i as u32).collect())
+            .collect();
+        for slack in [0, ROW_SLACK] {
+            let mut rows = Rows::from_rows(n0, slack, |i, out| out.extend(&plain[i]));
+            let mut model = plain.clone();
+            for round in 0..40 {
+                // Inserts (sorted by row); every tenth round one row gains 300 entries.
+                let mut pairs: Vec<(u32, u32)> = (0..rnd(12))
+                    .map(|_| (rnd(model.len() as u32), rnd(1000)))
+                    .collect();
+                if round % 10 == 3 {
+                    let r = rnd(model.len() as u32);
+                    pairs.extend((0..300).map(|k| (r, 5000 + k)));
+                }
+                pairs.sort_unstable();
+                rows.insert(&pairs);
+                for &(r, e) in &pairs {
+                    model[r as usize].push(e);
+                }
+                if round % 3 == 0 {
+                    let row: Vec<u32> = (0..rnd(9)).map(|_| rnd(1000)).collect();
+                    rows.push_row(&row);
+                    model.push(row);
+                }
+                if round % 4 == 1 {
+                    // Delete rows, drop the entries the map sends to DEAD.
+                    let keep: Vec<bool> = (0..model.len()).map(|_| rnd(5) != 0).collect();
+                    let rmap: Vec<u32> = (0..6000)
+                        .map(|v| if v % 11 == 0 { DEAD } else { v + 1 })
+                        .collect();
+                    rows.retain(&keep, &rmap);
+                    model = model
+                        .into_iter()
+                        .zip(&keep)
+                        .filter(|(_, &k)| k)
+                        .map(|(r, _)| {
+                            r.into_iter()
+                                .map(|v| rmap[v as usize])
+                                .filter(|&v| v != DEAD)
+                                .collect()
+                        })
+                        .collect();
+                }
+                assert_eq!(rows.start.len(), model.len());
+                for (i, want) in model.iter().enumerate() {
+                    assert_eq!(rows.of(i), &want[..], "slack {slack} round {round} row {i}");
+                }
+                // Regions stay disjoint and inside the array.
+                let mut regions: Vec<(usize, usize)> = (0..model.len())
+                    .map(|i| {
+                        let s = rows.start[i] as usize;
+                        (s, s + rows.len[i] as usize + rows.spare[i] as usize)
+                    })
+                    .collect();
+                regions.sort_unstable();
+                assert!(regions.windows(2).all(|w| w[0].1 <= w[1].0));
+                assert!(regions.last().is_none_or(|r| r.1 <= rows.idx.len()));
+            }
+            plain.truncate(n0);
+        }
+    }
 
     /// Points on a wavy sheet, jittered.
     fn sheet(n: usize, h: f32) -> Vec<Vec3> {

@@ -86,6 +86,13 @@ impl CellBox {
 const DENSE_PER_MEMBER: u64 = 8;
 const DENSE_MIN: u64 = 1 << 16;
 
+/// The largest box (in cells) stored as flags for about `members` members.
+fn dense_limit(members: usize) -> u64 {
+    (members as u64)
+        .saturating_mul(DENSE_PER_MEMBER)
+        .max(DENSE_MIN)
+}
+
 /// A set of cells of one box (see the module documentation).
 #[derive(Clone, Debug)]
 pub struct CellSet {
@@ -106,10 +113,7 @@ enum Repr {
 impl CellSet {
     /// An empty set over `bounds`, sized for about `members` cells.
     pub fn new(bounds: CellBox, members: usize) -> CellSet {
-        let limit = (members as u64)
-            .saturating_mul(DENSE_PER_MEMBER)
-            .max(DENSE_MIN);
-        CellSet::with_limit(bounds, members, limit)
+        CellSet::with_limit(bounds, members, dense_limit(members))
     }
 
     /// As [`CellSet::new`], flags per cell only when the box has at most `limit` cells.
@@ -146,11 +150,7 @@ impl CellSet {
         bounds: CellBox,
         limit: Option<u64>,
     ) -> CellSet {
-        let limit = limit.unwrap_or_else(|| {
-            (points.len() as u64)
-                .saturating_mul(DENSE_PER_MEMBER)
-                .max(DENSE_MIN)
-        });
+        let limit = limit.unwrap_or_else(|| dense_limit(points.len()));
         let mut set = CellSet::with_limit(bounds, points.len(), limit);
         match &mut set.repr {
             Repr::Dense { dims, flags } => {
@@ -182,11 +182,6 @@ impl CellSet {
             }
         }
         set
-    }
-
-    /// The box the set lives in.
-    pub fn bounds(&self) -> CellBox {
-        self.bounds
     }
 
     /// Adds cell `c` (nothing when it lies outside the box).

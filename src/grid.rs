@@ -347,32 +347,14 @@ impl Grid {
     #[inline(always)]
     pub fn lanes_sum<V: Lanes, K: LaneKernel>(&self, p: &Vec3, radius: f32, kern: &K) -> f32 {
         let r2 = V::splat(radius * radius);
-        let (px, py, pz) = (V::splat(p.x), V::splat(p.y), V::splat(p.z));
+        let p3 = [V::splat(p.x), V::splat(p.y), V::splat(p.z)];
+        let pos = [&self.sx[..], &self.sy[..], &self.sz[..]];
         let mut acc = V::splat(0.0);
         let rows = self.rows(p, radius);
         for &(s, e) in rows.as_slice() {
             let (mut i, e) = (s as usize, e as usize);
             while i < e {
-                let full = i + LANES <= e;
-                let (x, y, z) = if full {
-                    (
-                        V::load(&self.sx, i),
-                        V::load(&self.sy, i),
-                        V::load(&self.sz, i),
-                    )
-                } else {
-                    (
-                        V::load_tail(&self.sx, i, e),
-                        V::load_tail(&self.sy, i, e),
-                        V::load_tail(&self.sz, i, e),
-                    )
-                };
-                let (dx, dy, dz) = (x.sub(px), y.sub(py), z.sub(pz));
-                let d2 = dx.mul(dx).add(dy.mul(dy)).add(dz.mul(dz));
-                let mut inside = d2.lt(r2);
-                if !full {
-                    inside = inside.and(V::valid(e - i));
-                }
+                let (_, d2, inside) = V::row_chunk(pos, i, e, p3, r2);
                 if inside.any() {
                     acc = acc.add(kern.eval(d2).and(inside));
                 }

@@ -77,6 +77,31 @@ pub trait Lanes: Copy {
         }
     }
 
+    /// The chunk of a grid row `..e` that starts at slot `i` (coordinates `pos`), seen from
+    /// `p`: the offsets `x_k − p`, the squared distances, and the mask of the slots strictly
+    /// within `r2` that belong to the row.
+    #[inline(always)]
+    fn row_chunk(
+        pos: [&[f32]; 3],
+        i: usize,
+        e: usize,
+        p: [Self; 3],
+        r2: Self,
+    ) -> ([Self; 3], Self, Self) {
+        // (No closure: the loads must inline into the caller's instruction set.)
+        let d = [
+            Self::load_at(pos[0], i, e).sub(p[0]),
+            Self::load_at(pos[1], i, e).sub(p[1]),
+            Self::load_at(pos[2], i, e).sub(p[2]),
+        ];
+        let d2 = d[0].mul(d[0]).add(d[1].mul(d[1])).add(d[2].mul(d[2]));
+        let mut inside = d2.lt(r2);
+        if i + LANES > e {
+            inside = inside.and(Self::valid(e - i));
+        }
+        (d, d2, inside)
+    }
+
     /// The mask of the first `n` lanes.
     #[inline(always)]
     fn valid(n: usize) -> Self {

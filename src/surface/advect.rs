@@ -354,28 +354,19 @@ impl<V: Lanes> MomentLanes<V> {
         }
     }
 
-    /// Adds the grid slots `i..i + L` (the first `valid` of them real, the rest other rows'
-    /// or padding, masked out). A chunk with no particle weighed is skipped (it would add
-    /// zeros and leave the extremes as they are).
+    /// Adds a chunk of grid slots given their offsets `r = X_k − y`, squared distances and
+    /// the mask of those within the radius (see [`Lanes::row_chunk`]). A chunk with no
+    /// particle weighed is skipped (it would add zeros and leave the extremes as they are).
     #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
     fn add<const AFFINE: bool>(
         &mut self,
-        y: [V; 3],
-        pos: [V; 3],
+        (r, d2, inside): ([V; 3], V, V),
         disp: [V; 3],
         inv_rho: V,
-        valid: Option<usize>,
-        r2: V,
         inv_radius: V,
     ) {
-        let r = [pos[0].sub(y[0]), pos[1].sub(y[1]), pos[2].sub(y[2])];
-        let d2 = r[0].mul(r[0]).add(r[1].mul(r[1])).add(r[2].mul(r[2]));
         let w0 = V::splat(1.0).sub(d2.sqrt().mul(inv_radius)).mul(inv_rho);
-        let mut ok = d2.lt(r2).and(V::splat(0.0).lt(w0));
-        if let Some(n) = valid {
-            ok = ok.and(V::valid(n));
-        }
+        let ok = inside.and(V::splat(0.0).lt(w0));
         if !ok.any() {
             return;
         }
@@ -464,26 +455,23 @@ fn moments_of<V: Lanes, const AFFINE: bool>(
     let mut m = MomentLanes::<V>::new();
     let (r2, inv_radius) = (V::splat(radius * radius), V::splat(1.0 / radius));
     let yv = [V::splat(y.x), V::splat(y.y), V::splat(y.z)];
-    let (sx, sy, sz) = (grid.sorted_x(), grid.sorted_y(), grid.sorted_z());
+    let pos = [grid.sorted_x(), grid.sorted_y(), grid.sorted_z()];
     let [dx, dy, dz] = &slots.disp;
     let ir = &slots.inv_rho;
     for &(s, e) in grid.rows(y, radius).as_slice() {
         let (mut i, e) = (s as usize, e as usize);
         while i < e {
             // (No closure here: the loads must inline into the caller's instruction set.)
-            let pos = [
-                V::load_at(sx, i, e),
-                V::load_at(sy, i, e),
-                V::load_at(sz, i, e),
-            ];
-            let disp = [
-                V::load_at(dx, i, e),
-                V::load_at(dy, i, e),
-                V::load_at(dz, i, e),
-            ];
-            let valid = (i + L > e).then_some(e - i);
-            let w = V::load_at(ir, i, e);
-            m.add::<AFFINE>(yv, pos, disp, w, valid, r2, inv_radius);
+            let chunk = V::row_chunk(pos, i, e, yv, r2);
+            if chunk.2.any() {
+                let disp = [
+                    V::load_at(dx, i, e),
+                    V::load_at(dy, i, e),
+                    V::load_at(dz, i, e),
+                ];
+                let w = V::load_at(ir, i, e);
+                m.add::<AFFINE>(chunk, disp, w, inv_radius);
+            }
             i += L;
         }
     }

@@ -272,28 +272,20 @@ fn band_row<V: Lanes>(
     acc: &mut [V; 4],
 ) {
     let (ps, base) = ps;
-    let (yx, yy, yz) = (V::splat(y.x), V::splat(y.y), V::splat(y.z));
+    let yv = [V::splat(y.x), V::splat(y.y), V::splat(y.z)];
     let (r2, na) = (V::splat(r2), V::splat(-a));
     let mut i = s;
     while i < e {
-        let (x, yv, z) = (
-            V::load_at(c[0], i, e),
-            V::load_at(c[1], i, e),
-            V::load_at(c[2], i, e),
-        );
-        let (dx, dy, dz) = (yx.sub(x), yy.sub(yv), yz.sub(z));
-        let d2 = dx.mul(dx).add(dy.mul(dy)).add(dz.mul(dz));
-        let mut inside = d2.lt(r2);
-        if i + LANES > e {
-            inside = inside.and(V::valid(e - i));
-        }
+        // The offsets are X_k − y: the sums of (y − X_k) w are taken by subtracting (the same
+        // bits: negation is exact).
+        let (d, d2, inside) = V::row_chunk(c, i, e, yv, r2);
         if inside.any() {
             let p = V::load_at(ps, i - base, e - base);
             let w = na.mul(d2).exp_neg().mul(p).and(inside);
             acc[0] = acc[0].add(w);
-            acc[1] = acc[1].add(dx.mul(w));
-            acc[2] = acc[2].add(dy.mul(w));
-            acc[3] = acc[3].add(dz.mul(w));
+            for a in 0..3 {
+                acc[a + 1] = acc[a + 1].sub(d[a].mul(w));
+            }
         }
         i += LANES;
     }

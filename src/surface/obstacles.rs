@@ -303,23 +303,55 @@ impl Obstacles {
 
     /// Ghosts of the given points within `radius` of each obstacle: (source index,
     /// mirrored position, mirrored normal). Order: obstacle by obstacle, source order.
+    ///
+    /// One parallel pass flags, per point, the obstacles (the first 64) it is near; the
+    /// mirrors are then made from the flagged points only (a few percent of a surface: most
+    /// are far from every wall), evaluating those obstacles again (the same values).
     pub fn ghosts(&self, pos: &[Vec3], nrm: &[Vec3], radius: f32) -> Vec<(u32, Vec3, Vec3)> {
-        let mut out = Vec::new();
-        for sdf in &self.sdfs {
-            let mirrored: Vec<(u32, Vec3, Vec3)> = pos
-                .par_iter()
-                .zip(nrm.par_iter())
+        let near = |s: f32| s >= 0.0 && s < radius;
+        let masked = self.sdfs.len().min(64);
+        let flagged: Vec<(u32, u64)> = if masked == 0 {
+            Vec::new()
+        } else {
+            pos.par_iter()
                 .enumerate()
-                .filter_map(|(i, (p, n))| {
-                    let (s, g) = sdf.eval(p);
-                    (s >= 0.0 && s < radius).then(|| {
-                        let gp = p - g * (2.0 * s);
-                        let gn = n - g * (2.0 * n.dot(&g));
-                        (i as u32, gp, gn)
-                    })
+                .filter_map(|(i, p)| {
+                    let mut m = 0u64;
+                    for (k, sdf) in self.sdfs[..masked].iter().enumerate() {
+                        m |= (near(sdf.eval(p).0) as u64) << k;
+                    }
+                    (m != 0).then_some((i as u32, m))
                 })
-                .collect();
-            out.extend(mirrored);
+                .collect()
+        };
+        let mirror = |i: u32, s: f32, g: Vec3| {
+            let (p, n) = (pos[i as usize], nrm[i as usize]);
+            (i, p - g * (2.0 * s), n - g * (2.0 * n.dot(&g)))
+        };
+        let mut out = Vec::new();
+        for (k, sdf) in self.sdfs.iter().enumerate() {
+            if k < masked {
+                let mirrored: Vec<(u32, Vec3, Vec3)> = flagged
+                    .par_iter()
+                    .with_min_len(1024)
+                    .filter(|&&(_, m)| m >> k & 1 == 1)
+                    .map(|&(i, _)| {
+                        let (s, g) = sdf.eval(&pos[i as usize]);
+                        mirror(i, s, g)
+                    })
+                    .collect();
+                out.extend(mirrored);
+            } else {
+                let mirrored: Vec<(u32, Vec3, Vec3)> = pos
+                    .par_iter()
+                    .enumerate()
+                    .filter_map(|(i, p)| {
+                        let (s, g) = sdf.eval(p);
+                        near(s).then(|| mirror(i as u32, s, g))
+                    })
+                    .collect();
+                out.extend(mirrored);
+            }
         }
         out
     }
@@ -365,6 +397,39 @@ mod tests {
         assert_eq!(g.len(), 1);
         assert!((g[0].1 - Vec3::new(-0.1, 0.5, 0.5)).norm() < 1e-6);
         assert!((g[0].2 - Vec3::new(1.0, 0.0, 0.0)).norm() < 1e-6);
+    }
+
+    #[test]
+    fn ghosts_match_one_pass_per_obstacle() {
+        // 70 planes (past the 64 of the near mask) and points on both sides of them.
+        let planes: Vec<Arc<dyn Sdf>> = (0..70)
+            .map(|k| {
+                let t = k as f32 * 0.9;
+                let n = Vec3::new(t.sin(), (t * 1.7).cos(), 0.3 + (t * 0.3).sin());
+                Arc::new(Plane::new(Vec3::repeat(0.02 * k as f32), n)) as Arc<dyn Sdf>
+            })
+            .collect();
+        let o = Obstacles { sdfs: planes };
+        let pos: Vec<Vec3> = (0..3000)
+            .map(|i| {
+                let t = i as f32 * 0.37;
+                Vec3::new(t.sin(), (t * 0.61).cos(), (t * 1.3).sin()) * 1.5
+            })
+            .collect();
+        let nrm: Vec<Vec3> = pos.iter().map(|p| p.normalize()).collect();
+        let radius = 0.3;
+        let mut expected = Vec::new();
+        for sdf in &o.sdfs {
+            for (i, (p, n)) in pos.iter().zip(&nrm).enumerate() {
+                let (s, g) = sdf.eval(p);
+                if s >= 0.0 && s < radius {
+                    expected.push((i as u32, p - g * (2.0 * s), n - g * (2.0 * n.dot(&g))));
+                }
+            }
+        }
+        let got = o.ghosts(&pos, &nrm, radius);
+        assert!(expected.len() > 10_000, "{}", expected.len());
+        assert_eq!(got, expected);
     }
 
     #[test]

@@ -7,7 +7,7 @@
 use crate::error::{Result, UpresError};
 use crate::frame::{CoarseFrame, SurfaceFrame};
 use crate::params::{Params, Resolved};
-use crate::surface::advect::{self, Correspondence, PrevFrame};
+use crate::surface::advect::{self, Carried, Correspondence, PrevFrame};
 use crate::surface::band::{project_all, BandCache, CoarseField};
 use crate::surface::normals::normals_and_cloud;
 use crate::surface::obstacles::{Obstacles, Sdf};
@@ -20,6 +20,7 @@ use crate::waves::evolve;
 use crate::waves::laplacian::Laplacian;
 use crate::Vec3;
 use rayon::prelude::*;
+use std::borrow::Cow;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -141,22 +142,22 @@ impl Engine {
 
     /// Processes one coarse frame that lies `dt` seconds after the previous one.
     pub fn step_dt(&mut self, frame: &CoarseFrame, dt: f32) -> Result<SurfaceFrame> {
-        self.process(frame, dt)
+        self.process(Cow::Borrowed(frame), dt)
     }
 
     /// [`Engine::step_dt`] taking the frame by value (it is dropped as soon as it is not
     /// needed any more).
     pub fn step_owned(&mut self, frame: CoarseFrame, dt: f32) -> Result<SurfaceFrame> {
-        self.process(&frame, dt)
+        self.process(Cow::Owned(frame), dt)
     }
 
-    fn process(&mut self, frame: &CoarseFrame, dt: f32) -> Result<SurfaceFrame> {
+    fn process(&mut self, frame: Cow<'_, CoarseFrame>, dt: f32) -> Result<SurfaceFrame> {
         if !(dt.is_finite() && dt > 0.0) {
             return Err(UpresError::InvalidInput(format!(
                 "frame time must be a positive number of seconds, got {dt}"
             )));
         }
-        validate_frame(frame, &self.res)?;
+        validate_frame(&frame, &self.res)?;
         let t_start = Instant::now();
         let obst = Obstacles {
             sdfs: self
@@ -195,7 +196,7 @@ impl Engine {
                 UpresError::State("surface points without a previous coarse frame".into())
             })?;
             let ta = Instant::now();
-            let motion = advect::correspond(prev, frame, dt);
+            let motion = advect::correspond(prev, &frame, dt);
             let t_match = ta.elapsed().as_secs_f64();
             if motion.method == Correspondence::None {
                 log::warn!(
@@ -247,6 +248,21 @@ impl Engine {
             }
         }
         let mut field = field;
+        // What the end of the frame needs of the coarse particles (the next frame's advection
+        // and the mask): without a mask only the particles near the surface, so that the
+        // frame (when it was handed over) is dropped before the maintenance's memory peak.
+        let tail = if frame.mask.is_some() {
+            Tail::Whole(frame)
+        } else {
+            let kept = Carried::around(
+                &frame,
+                &pts.x,
+                2.0 * p.advection_radius,
+                FIELD_MARGIN_LC * p.lambda_c,
+            );
+            drop(frame);
+            Tail::Near(kept)
+        };
         stats.advection = t0.elapsed().as_secs_f64();
 
         let t1 = Instant::now();
@@ -283,9 +299,12 @@ impl Engine {
             pts.c.iter().map(|c| c.abs()).collect()
         };
         drop(curv_cloud);
-        pts.mask = match &frame.mask {
-            Some(m) => advect::interpolate(&pts.x, &frame.positions, m, p.advection_radius),
-            None => vec![1.0; pts.len()],
+        pts.mask = match &tail {
+            Tail::Whole(f) => match &f.mask {
+                Some(m) => advect::interpolate(&pts.x, &f.positions, m, p.advection_radius),
+                None => vec![1.0; pts.len()],
+            },
+            Tail::Near(_) => vec![1.0; pts.len()],
         };
         stats.curvature = t2.elapsed().as_secs_f64();
 
@@ -303,11 +322,22 @@ impl Engine {
         // The next frame's advection needs the particles within twice the advection radius
         // of the points (their weights and densities); keep only those.
         stats.surface_points = pts.len();
-        self.state.prev = Some(PrevFrame::near(
-            frame,
-            &self.state.points.x,
-            2.0 * p.advection_radius,
-        ));
+        let x = &self.state.points.x;
+        let prev_radius = 2.0 * p.advection_radius;
+        self.state.prev = Some(match &tail {
+            Tail::Whole(f) => PrevFrame::near(f, x, prev_radius),
+            Tail::Near(kept) => {
+                let strays = kept.uncovered(x);
+                if strays > 0 {
+                    log::warn!(
+                        "{strays} surface points moved more than {FIELD_MARGIN_LC} λc during the \
+                         frame's maintenance: the next frame advects them with the coarse \
+                         particles kept near the surface only"
+                    );
+                }
+                kept.prev_near(x, prev_radius)
+            }
+        });
         self.state.time += dt as f64;
         self.state.frames_done += 1;
         stats.total = t_start.elapsed().as_secs_f64();
@@ -319,6 +349,14 @@ impl Engine {
     pub fn surface(&self) -> SurfaceFrame {
         output(&self.state.points)
     }
+}
+
+/// The coarse particles the end of a frame needs (see `Engine::process`).
+enum Tail<'a> {
+    /// The whole frame (it has a mask, interpolated at the final points).
+    Whole(Cow<'a, CoarseFrame>),
+    /// The particles near the surface the next frame's advection can need.
+    Near(Carried),
 }
 
 /// The band field over the particles near the surface: within the band cutoff of an anchor

@@ -98,6 +98,95 @@ impl PrevFrame {
     }
 }
 
+/// The particles of a frame kept through its maintenance for the end of the frame (so the
+/// frame itself can be dropped before the memory peak): those [`PrevFrame::near`] can select
+/// for surface points that end the frame within `margin` of an anchor (the points the frame
+/// started its maintenance with).
+///
+/// [`PrevFrame::near`] flags particles cell by cell (cells of `radius / 2`, two cells around
+/// each point's); a point within `margin` of an anchor lies at most `⌈margin / cell⌉` cells
+/// from the anchor's along each axis, so flagging that many more cells around the anchors
+/// keeps every particle the final selection can take, and [`Carried::prev_near`] selects the
+/// same particles as [`PrevFrame::near`] over the whole frame would.
+#[derive(Clone, Debug, Default)]
+pub struct Carried {
+    /// The kept particles (positions, velocities, ids; no mask).
+    pub sub: PrevFrame,
+    /// Cell size inverse and extra dilation of the selection (for [`Carried::covers`]).
+    inv: f32,
+    extra: i32,
+    /// The anchors' cells dilated by `extra` (the points whose selection is exact).
+    reach: Option<CellSet>,
+}
+
+impl Carried {
+    /// The particles of `frame` that a [`PrevFrame::near`] with `radius` can flag for points
+    /// within `margin` of one of `anchors`.
+    pub fn around(frame: &CoarseFrame, anchors: &[Vec3], radius: f32, margin: f32) -> Carried {
+        let inv = 2.0 / radius;
+        let extra = (margin * inv).ceil().clamp(0.0, 64.0) as i32;
+        let (flags, reach) = if anchors.is_empty() {
+            (vec![false; frame.len()], None)
+        } else {
+            let dil = 2 + extra;
+            let bounds = CellBox::around(anchors, inv).grown(dil);
+            let cells = CellSet::of_points(anchors, inv, bounds);
+            let near = cells.dilated(dil);
+            let flags: Vec<bool> = frame
+                .positions
+                .par_iter()
+                .map(|p| near.contains(&crate::grid::cell_of(p, inv)))
+                .collect();
+            (flags, Some(cells.dilated(extra)))
+        };
+        let index: Vec<u32> = (0..frame.len() as u32)
+            .filter(|&k| flags[k as usize])
+            .collect();
+        Carried {
+            sub: PrevFrame::subset(frame, index),
+            inv,
+            extra,
+            reach,
+        }
+    }
+
+    /// How many of `points` lie outside the cells where the selection is exact (farther
+    /// than the margin from every anchor, along some axis): 0 when [`Carried::prev_near`] is
+    /// exact for them.
+    pub fn uncovered(&self, points: &[Vec3]) -> usize {
+        match &self.reach {
+            None => points.len(),
+            Some(r) => points
+                .par_iter()
+                .filter(|p| !r.contains(&crate::grid::cell_of(p, self.inv)))
+                .count(),
+        }
+    }
+
+    /// What [`PrevFrame::near`] over the whole frame gives for `points` within the margin
+    /// (see [`Carried::uncovered`]); the radius must be the one the subset was made with.
+    pub fn prev_near(&self, points: &[Vec3], radius: f32) -> PrevFrame {
+        debug_assert_eq!(2.0 / radius, self.inv);
+        debug_assert!(self.extra >= 0);
+        let near = near_mask(&self.sub.positions, points, radius);
+        let keep: Vec<u32> = (0..self.sub.len() as u32)
+            .filter(|&k| near[k as usize])
+            .collect();
+        let pick3 = |v: &[Vec3]| keep.iter().map(|&k| v[k as usize]).collect::<Vec<_>>();
+        PrevFrame {
+            count: self.sub.count,
+            index: keep.iter().map(|&k| self.sub.index[k as usize]).collect(),
+            positions: pick3(&self.sub.positions),
+            velocities: self.sub.velocities.as_deref().map(pick3),
+            ids: self
+                .sub
+                .ids
+                .as_ref()
+                .map(|ids| keep.iter().map(|&k| ids[k as usize]).collect()),
+        }
+    }
+}
+
 /// Flags the `positions` within `radius` of any of `points` (a superset: whole cells of
 /// `radius / 2` are kept, so a few up to 1.5 × `radius` away are flagged too).
 pub fn near_mask(positions: &[Vec3], points: &[Vec3], radius: f32) -> Vec<bool> {
@@ -654,5 +743,56 @@ mod tests {
         let kb = advect(&mut b, &correspond(&shell, &cur, 0.1), radius, true);
         assert_eq!(ka, kb);
         assert_eq!(a, b);
+    }
+
+    #[test]
+    fn carried_particles_give_the_selection_of_the_whole_frame() {
+        // A hash-scattered cloud of particles with velocities and ids.
+        let h = |i: u32, k: u32| {
+            let v = (i.wrapping_mul(2654435761) ^ k.wrapping_mul(40503)).wrapping_mul(2246822519);
+            (v >> 8) as f32 / (1u32 << 24) as f32
+        };
+        let n = 30_000;
+        let pos: Vec<Vec3> = (0..n)
+            .map(|i| Vec3::new(h(i, 1), h(i, 2), h(i, 3)) * 50.0)
+            .collect();
+        let frame = CoarseFrame {
+            velocities: Some(pos.iter().map(|p| p * 0.1).collect()),
+            ids: Some((0..n as i64).map(|i| 7 * i + 3).collect()),
+            positions: pos,
+            mask: None,
+        };
+        // Anchors on a sphere; the final points moved up to the margin from them.
+        let anchors: Vec<Vec3> = (0..800)
+            .map(|i| {
+                let d = Vec3::new(h(i, 4) - 0.5, h(i, 5) - 0.5, h(i, 6) - 0.5);
+                Vec3::repeat(25.0) + d.normalize() * 8.0
+            })
+            .collect();
+        let (radius, margin) = (4.0, 2.0);
+        let kept = Carried::around(&frame, &anchors, radius, margin);
+        assert!(kept.sub.len() < frame.len() * 3 / 4, "{}", kept.sub.len());
+        let moved: Vec<Vec3> = anchors
+            .iter()
+            .enumerate()
+            .map(|(i, a)| {
+                let d = Vec3::new(h(i as u32, 7) - 0.5, h(i as u32, 8) - 0.5, h(i as u32, 9));
+                a + d.normalize() * margin * 0.999
+            })
+            .collect();
+        assert_eq!(kept.uncovered(&moved), 0);
+        let whole = PrevFrame::near(&frame, &moved, radius);
+        assert!(whole.len() > 1000);
+        let got = kept.prev_near(&moved, radius);
+        // (Not assert_eq: the frames are too long to print.)
+        assert!(got == whole, "{} vs {} particles", got.len(), whole.len());
+        // Points far beyond the margin are reported (their selection may lack particles).
+        let far: Vec<Vec3> = anchors.iter().map(|a| a * 1.6).collect();
+        assert!(kept.uncovered(&far) > 700);
+        assert!(kept.prev_near(&far, radius) != PrevFrame::near(&frame, &far, radius));
+        // No anchors: nothing kept, every point uncovered.
+        let none = Carried::around(&frame, &[], radius, margin);
+        assert_eq!(none.sub.len(), 0);
+        assert_eq!(none.uncovered(&moved), moved.len());
     }
 }

@@ -142,13 +142,21 @@ impl Engine {
 
     /// Processes one coarse frame that lies `dt` seconds after the previous one.
     pub fn step_dt(&mut self, frame: &CoarseFrame, dt: f32) -> Result<SurfaceFrame> {
-        self.process(Cow::Borrowed(frame), dt)
+        self.in_pool(Cow::Borrowed(frame), dt)
     }
 
     /// [`Engine::step_dt`] taking the frame by value (it is dropped as soon as it is not
     /// needed any more).
     pub fn step_owned(&mut self, frame: CoarseFrame, dt: f32) -> Result<SurfaceFrame> {
-        self.process(Cow::Owned(frame), dt)
+        self.in_pool(Cow::Owned(frame), dt)
+    }
+
+    /// Runs the frame on a thread of the current rayon pool (the global one unless the
+    /// caller installed another): its parallel loops are then joined by the thread that
+    /// starts them instead of being handed over from outside while the caller sleeps (a
+    /// wake-up per loop, thousands per frame), and its serial stretches run there too.
+    fn in_pool(&mut self, frame: Cow<'_, CoarseFrame>, dt: f32) -> Result<SurfaceFrame> {
+        rayon::scope(|_| self.process(frame, dt))
     }
 
     fn process(&mut self, frame: Cow<'_, CoarseFrame>, dt: f32) -> Result<SurfaceFrame> {
@@ -537,9 +545,11 @@ impl Aux {
         if gone == 0 {
             return 0;
         }
-        pts.retain(keep);
-        self.band.retain(keep);
-        retain_flagged(&mut self.rep, keep);
+        let (band, rep) = (&mut self.band, &mut self.rep);
+        rayon::join(
+            || pts.retain(keep),
+            || rayon::join(|| band.retain(keep), || retain_flagged(rep, keep)),
+        );
         gone
     }
 

@@ -330,10 +330,18 @@ impl BandCache {
 
     /// Keeps the entries whose flag is true.
     pub fn retain(&mut self, keep: &[bool]) {
-        super::retain_flagged(&mut self.at, keep);
-        super::retain_flagged(&mut self.phi, keep);
-        super::retain_flagged(&mut self.slope, keep);
-        super::retain_flagged(&mut self.grad, keep);
+        let BandCache {
+            at,
+            phi,
+            slope,
+            grad,
+        } = self;
+        rayon::scope(|s| {
+            s.spawn(|_| super::retain_flagged(at, keep));
+            s.spawn(|_| super::retain_flagged(phi, keep));
+            s.spawn(|_| super::retain_flagged(slope, keep));
+            s.spawn(|_| super::retain_flagged(grad, keep));
+        });
     }
 
     /// Whether the point now at `y` is still certainly inside `[lo, hi]` without a new

@@ -113,14 +113,27 @@ impl SurfacePoints {
     /// Keeps the points whose flag is true (order preserved).
     pub fn retain(&mut self, keep: &[bool]) {
         debug_assert_eq!(keep.len(), self.len());
-        retain_flagged(&mut self.x, keep);
-        retain_flagged(&mut self.n, keep);
-        retain_flagged(&mut self.d, keep);
-        retain_flagged(&mut self.v, keep);
-        retain_flagged(&mut self.a, keep);
-        retain_flagged(&mut self.c, keep);
-        retain_flagged(&mut self.mask, keep);
-        retain_flagged(&mut self.id, keep);
+        // One array per task (each is compacted in place, serially).
+        let SurfacePoints {
+            x,
+            n,
+            d,
+            v,
+            a,
+            c,
+            mask,
+            id,
+        } = self;
+        rayon::scope(|s| {
+            s.spawn(|_| retain_flagged(x, keep));
+            s.spawn(|_| retain_flagged(n, keep));
+            s.spawn(|_| retain_flagged(d, keep));
+            s.spawn(|_| retain_flagged(v, keep));
+            s.spawn(|_| retain_flagged(a, keep));
+            s.spawn(|_| retain_flagged(c, keep));
+            s.spawn(|_| retain_flagged(mask, keep));
+            s.spawn(|_| retain_flagged(id, keep));
+        });
     }
 }
 
@@ -284,17 +297,25 @@ impl Cloud<'static> {
         with_densities: bool,
         ghost_grid: bool,
     ) -> Cloud<'static> {
+        // Copied in parallel: the arrays are fresh pages (the first touch is a page fault).
         let (mut pos, mut nrm, mut src): (Vec<Vec3>, Vec<Vec3>, Vec<u32>) = match subset {
             Some(s) => (
-                s.iter().map(|&i| x[i as usize]).collect(),
-                s.iter().map(|&i| n[i as usize]).collect(),
-                s.to_vec(),
+                s.par_iter().map(|&i| x[i as usize]).collect(),
+                s.par_iter().map(|&i| n[i as usize]).collect(),
+                par_copy(s),
             ),
-            None => (x.to_vec(), n.to_vec(), (0..x.len() as u32).collect()),
+            None => (
+                par_copy(x),
+                par_copy(n),
+                (0..x.len() as u32).into_par_iter().collect(),
+            ),
         };
         let n_real = pos.len();
         if !obstacles.is_empty() {
             let ghosts = obstacles.ghosts(&pos, &nrm, radius);
+            pos.reserve_exact(ghosts.len());
+            nrm.reserve_exact(ghosts.len());
+            src.reserve_exact(ghosts.len());
             for (k, gp, gn) in ghosts {
                 let s = src[k as usize];
                 pos.push(gp);
@@ -308,7 +329,7 @@ impl Cloud<'static> {
             Grid::build(&pos, radius.max(1e-12))
         };
         debug_assert!(!(ghost_grid && with_densities));
-        let (rho, irho) = (vec![1.0; pos.len()], vec![1.0; pos.len()]);
+        let (rho, irho) = (par_filled(pos.len(), 1.0), par_filled(pos.len(), 1.0));
         let mut c = Cloud {
             pos,
             nrm,
@@ -436,7 +457,7 @@ impl<'a> Cloud<'a> {
     /// Sets the densities (and their inverses).
     fn set_rho(&mut self, rho: Vec<f32>) {
         self.irho = rho
-            .iter()
+            .par_iter()
             .map(|&r| if r > 0.0 { 1.0 / r } else { 0.0 })
             .collect();
         self.rho = rho;
@@ -444,9 +465,11 @@ impl<'a> Cloud<'a> {
 
     /// Replaces the normals from per-surface-point normals (mirroring ghosts).
     pub fn set_normals(&mut self, n: &[Vec3], obstacles: &Obstacles) {
-        for k in 0..self.n_real {
-            self.nrm[k] = n[self.src[k] as usize];
-        }
+        let src = &self.src[..self.n_real];
+        self.nrm[..self.n_real]
+            .par_iter_mut()
+            .zip(src.par_iter())
+            .for_each(|(m, &i)| *m = n[i as usize]);
         if self.pos.len() > self.n_real {
             // Recompute the mirrored normals in the same order the ghosts were built.
             let real_pos = &self.pos[..self.n_real];
@@ -622,14 +645,32 @@ fn dist2(a: &Vec3, b: &Vec3) -> f32 {
 
 /// Keeps the elements whose flag is true (order preserved).
 pub fn retain_flagged<T: Copy>(v: &mut Vec<T>, keep: &[bool]) {
-    let mut k = 0;
-    for i in 0..v.len() {
+    // Everything before the first deletion stays where it is.
+    let Some(first) = keep[..v.len()].iter().position(|&k| !k) else {
+        return;
+    };
+    let mut k = first;
+    for i in first..v.len() {
         if keep[i] {
             v[k] = v[i];
             k += 1;
         }
     }
     v.truncate(k);
+}
+
+/// A copy of `v` made in parallel (fresh pages are faulted in on both threads).
+fn par_copy<T: Copy + Send + Sync>(v: &[T]) -> Vec<T> {
+    let mut out = Vec::with_capacity(v.len());
+    out.par_extend(v.par_iter().copied());
+    out
+}
+
+/// `n` copies of `value`, written in parallel.
+fn par_filled<T: Copy + Send + Sync>(n: usize, value: T) -> Vec<T> {
+    let mut out = Vec::with_capacity(n);
+    out.par_extend(rayon::iter::repeat_n(value, n));
+    out
 }
 
 /// An orthonormal tangent basis (t1, t2) of a unit normal.

@@ -63,6 +63,7 @@ impl PrevFrame {
     pub fn near(frame: &CoarseFrame, points: &[Vec3], radius: f32) -> PrevFrame {
         let near = near_mask(&frame.positions, points, radius);
         let index: Vec<u32> = (0..frame.len() as u32)
+            .into_par_iter()
             .filter(|&k| near[k as usize])
             .collect();
         PrevFrame::subset(frame, index)
@@ -74,15 +75,11 @@ impl PrevFrame {
     }
 
     fn subset(frame: &CoarseFrame, index: Vec<u32>) -> PrevFrame {
-        let pick3 = |v: &[Vec3]| index.iter().map(|&k| v[k as usize]).collect::<Vec<_>>();
         PrevFrame {
             count: frame.len(),
-            positions: pick3(&frame.positions),
-            velocities: frame.velocities.as_deref().map(pick3),
-            ids: frame
-                .ids
-                .as_ref()
-                .map(|ids| index.iter().map(|&k| ids[k as usize]).collect()),
+            positions: pick(&frame.positions, &index),
+            velocities: frame.velocities.as_deref().map(|v| pick(v, &index)),
+            ids: frame.ids.as_deref().map(|v| pick(v, &index)),
             index,
         }
     }
@@ -140,6 +137,7 @@ impl Carried {
             (flags, Some(cells.dilated(extra)))
         };
         let index: Vec<u32> = (0..frame.len() as u32)
+            .into_par_iter()
             .filter(|&k| flags[k as usize])
             .collect();
         Carried {
@@ -170,21 +168,23 @@ impl Carried {
         debug_assert!(self.extra >= 0);
         let near = near_mask(&self.sub.positions, points, radius);
         let keep: Vec<u32> = (0..self.sub.len() as u32)
+            .into_par_iter()
             .filter(|&k| near[k as usize])
             .collect();
-        let pick3 = |v: &[Vec3]| keep.iter().map(|&k| v[k as usize]).collect::<Vec<_>>();
+        let sub = &self.sub;
         PrevFrame {
-            count: self.sub.count,
-            index: keep.iter().map(|&k| self.sub.index[k as usize]).collect(),
-            positions: pick3(&self.sub.positions),
-            velocities: self.sub.velocities.as_deref().map(pick3),
-            ids: self
-                .sub
-                .ids
-                .as_ref()
-                .map(|ids| keep.iter().map(|&k| ids[k as usize]).collect()),
+            count: sub.count,
+            index: pick(&sub.index, &keep),
+            positions: pick(&sub.positions, &keep),
+            velocities: sub.velocities.as_deref().map(|v| pick(v, &keep)),
+            ids: sub.ids.as_deref().map(|v| pick(v, &keep)),
         }
     }
+}
+
+/// `v[k]` for each `k` of `index`, gathered in parallel.
+fn pick<T: Copy + Send + Sync>(v: &[T], index: &[u32]) -> Vec<T> {
+    index.par_iter().map(|&k| v[k as usize]).collect()
 }
 
 /// Flags the `positions` within `radius` of any of `points` (a superset: whole cells of

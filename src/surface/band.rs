@@ -424,21 +424,27 @@ pub fn project_all(
         cache.slope.resize(n, 0.0);
         cache.grad.resize(n, Vec3::zeros());
     }
-    let mut keep = Vec::with_capacity(x.len());
-    for (i, o) in out.into_iter().enumerate() {
-        match o {
-            None => keep.push(true),
-            Some((p, s, k)) => {
+    let mut keep = vec![true; x.len()];
+    let BandCache {
+        at,
+        phi,
+        slope,
+        grad,
+    } = cache;
+    (x, &mut keep[..], &out[..])
+        .into_par_iter()
+        .zip((&mut at[..], &mut phi[..], &mut slope[..], &mut grad[..]))
+        .for_each(|((xi, ki, o), (at, phi, slope, grad))| {
+            if let Some((p, s, k)) = o {
                 // The sample is where it was taken (before the projection moved the point).
-                cache.at[i] = x[i];
-                cache.phi[i] = s.phi;
-                cache.slope[i] = s.slope;
-                cache.grad[i] = s.grad;
-                x[i] = p;
-                keep.push(k);
+                *at = *xi;
+                *phi = s.phi;
+                *slope = s.slope;
+                *grad = s.grad;
+                *xi = *p;
+                *ki = *k;
             }
-        }
-    }
+        });
     keep
 }
 

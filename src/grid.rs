@@ -124,21 +124,7 @@ impl Grid {
                         + (c[0] - lo[0]) as usize) as u32
                 })
                 .collect();
-            // Counting sort by linear cell (stable: ties keep index order).
-            let mut start = vec![0u32; n_cells + 1];
-            for &l in &lin {
-                start[l as usize + 1] += 1;
-            }
-            for c in 0..n_cells {
-                start[c + 1] += start[c];
-            }
-            let mut fill = start.clone();
-            let mut order = vec![0u32; points.len()];
-            for (i, &l) in lin.iter().enumerate() {
-                let s = &mut fill[l as usize];
-                order[*s as usize] = i as u32;
-                *s += 1;
-            }
+            let (start, order) = counting_sort(&lin, n_cells);
             (order, Index::Dense { start })
         } else {
             let mut keyed: Vec<([i32; 3], u32)> = cells
@@ -585,9 +571,155 @@ fn box_gap(x: f32, c: i32, h: f32) -> f32 {
     d * d
 }
 
+/// Counting sort of the points by linear cell `lin[i] < n_cells`: the first slot of each
+/// cell (`n_cells + 1` entries) and the points in slot order (stable: a cell's points in
+/// index order). Large inputs are split by cell range over the threads: each scans every
+/// point and counts and places those of its own cells (disjoint writes), so the result is
+/// the serial one whatever the threads.
+fn counting_sort(lin: &[u32], n_cells: usize) -> (Vec<u32>, Vec<u32>) {
+    let n = lin.len();
+    let parts = if n < PARALLEL_SORT_MIN {
+        1
+    } else {
+        rayon::current_num_threads().clamp(1, 8).min(n_cells.max(1))
+    };
+    let mut start = vec![0u32; n_cells + 1];
+    // Cell ranges of equal size for counting and prefix sums.
+    let bounds = |k: usize| k * n_cells / parts;
+    {
+        let mut rest = &mut start[1..];
+        let mut chunks = Vec::with_capacity(parts);
+        for k in 0..parts {
+            let (head, tail) = rest.split_at_mut(bounds(k + 1) - bounds(k));
+            chunks.push((bounds(k), head));
+            rest = tail;
+        }
+        chunks.into_par_iter().for_each(|(c0, counts)| {
+            let c1 = c0 + counts.len();
+            for &l in lin {
+                let l = l as usize;
+                if l >= c0 && l < c1 {
+                    counts[l - c0] += 1;
+                }
+            }
+            // Local prefix sums (made global below).
+            for c in 1..counts.len() {
+                counts[c] += counts[c - 1];
+            }
+        });
+        // Offsets of the ranges, then added to each range in parallel.
+        let mut offsets = vec![0u32; parts];
+        for k in 1..parts {
+            // Range k − 1's total is its last local sum (none when it is empty).
+            let total = if bounds(k) > bounds(k - 1) {
+                start[bounds(k)]
+            } else {
+                0
+            };
+            offsets[k] = offsets[k - 1] + total;
+        }
+        let mut rest = &mut start[1..];
+        let mut chunks = Vec::with_capacity(parts);
+        for (k, &off) in offsets.iter().enumerate() {
+            let (head, tail) = rest.split_at_mut(bounds(k + 1) - bounds(k));
+            chunks.push((off, head));
+            rest = tail;
+        }
+        chunks.into_par_iter().for_each(|(off, s)| {
+            if off > 0 {
+                s.iter_mut().for_each(|v| *v += off);
+            }
+        });
+    }
+    // Placement: each range writes the slots of its own cells, scanning the points in order.
+    let mut order = vec![0u32; n];
+    {
+        let start = &start;
+        let mut rest = &mut order[..];
+        let mut chunks = Vec::with_capacity(parts);
+        for k in 0..parts {
+            let (c0, c1) = (bounds(k), bounds(k + 1));
+            let len = (start[c1] - start[c0]) as usize;
+            let (head, tail) = rest.split_at_mut(len);
+            chunks.push((c0, c1, head));
+            rest = tail;
+        }
+        chunks.into_par_iter().for_each(|(c0, c1, out)| {
+            let base = start[c0];
+            let mut fill: Vec<u32> = start[c0..c1].iter().map(|&s| s - base).collect();
+            for (i, &l) in lin.iter().enumerate() {
+                let l = l as usize;
+                if l >= c0 && l < c1 {
+                    let f = &mut fill[l - c0];
+                    out[*f as usize] = i as u32;
+                    *f += 1;
+                }
+            }
+        });
+    }
+    (start, order)
+}
+
+/// Points below which a grid is sorted on one thread.
+const PARALLEL_SORT_MIN: usize = 32 * 1024;
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn parallel_counting_sort_is_the_serial_one() {
+        let serial = |lin: &[u32], n_cells: usize| {
+            let mut start = vec![0u32; n_cells + 1];
+            for &l in lin {
+                start[l as usize + 1] += 1;
+            }
+            for c in 0..n_cells {
+                start[c + 1] += start[c];
+            }
+            let mut fill = start.clone();
+            let mut order = vec![0u32; lin.len()];
+            for (i, &l) in lin.iter().enumerate() {
+                order[fill[l as usize] as usize] = i as u32;
+                fill[l as usize] += 1;
+            }
+            (start, order)
+        };
+        let h = |i: u32| {
+            i.wrapping_mul(2654435761)
+                .rotate_left(13)
+                .wrapping_mul(40503)
+        };
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(5)
+            .build()
+            .unwrap();
+        for (n, n_cells) in [
+            (40_000, 1),
+            (40_000, 3),
+            (50_000, 7),
+            (70_000, 200_000),
+            (1000, 50),
+        ] {
+            // Skewed: half the points in the first few cells.
+            let lin: Vec<u32> = (0..n as u32)
+                .map(|i| {
+                    if i % 2 == 0 {
+                        h(i) % n_cells.min(4) as u32
+                    } else {
+                        h(i) % n_cells as u32
+                    }
+                })
+                .collect();
+            let expected = serial(&lin, n_cells);
+            assert_eq!(
+                counting_sort(&lin, n_cells),
+                expected,
+                "{n} points, {n_cells} cells"
+            );
+            assert_eq!(pool.install(|| counting_sort(&lin, n_cells)), expected);
+        }
+    }
 
     fn cloud(n: usize, seed: u64) -> Vec<Vec3> {
         let mut s = seed;

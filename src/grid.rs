@@ -576,7 +576,7 @@ fn box_gap(x: f32, c: i32, h: f32) -> f32 {
 /// index order). Large inputs are split by cell range over the threads: each scans every
 /// point and counts and places those of its own cells (disjoint writes), so the result is
 /// the serial one whatever the threads.
-fn counting_sort(lin: &[u32], n_cells: usize) -> (Vec<u32>, Vec<u32>) {
+pub(crate) fn counting_sort(lin: &[u32], n_cells: usize) -> (Vec<u32>, Vec<u32>) {
     let n = lin.len();
     let parts = if n < PARALLEL_SORT_MIN {
         1

@@ -28,23 +28,10 @@ pub(crate) struct Bins {
 }
 
 impl Bins {
-    /// Stable counting sort of `keys` into `nbins` bins (deterministic, sequential: it is a
-    /// few milliseconds even for millions of items).
+    /// Stable counting sort of `keys` into `nbins` bins (deterministic whatever the threads:
+    /// the grid's counting sort).
     pub fn sort(keys: &[u32], nbins: usize) -> Bins {
-        let mut start = vec![0u32; nbins + 1];
-        for &k in keys {
-            start[k as usize + 1] += 1;
-        }
-        for b in 0..nbins {
-            start[b + 1] += start[b];
-        }
-        let mut fill = start.clone();
-        let mut order = vec![0u32; keys.len()];
-        for (i, &k) in keys.iter().enumerate() {
-            let slot = &mut fill[k as usize];
-            order[*slot as usize] = i as u32;
-            *slot += 1;
-        }
+        let (start, order) = crate::grid::counting_sort(keys, nbins);
         Bins { start, order }
     }
 

@@ -14,7 +14,9 @@ use crate::surface::obstacles::{Obstacles, Sdf};
 use crate::surface::regularize::regularize;
 use crate::surface::resample::{births, thin_listed};
 use crate::surface::verlet::Verlet;
-use crate::surface::{coverage, init, representatives, retain_flagged, Cloud, SurfacePoints};
+use crate::surface::{
+    coverage, flagged, init, representatives, retain_flagged, Cloud, SurfacePoints,
+};
 use crate::waves::curvature::{curvature, smooth_abs};
 use crate::waves::evolve;
 use crate::waves::laplacian::Laplacian;
@@ -307,12 +309,13 @@ impl Engine {
             pts.c.iter().map(|c| c.abs()).collect()
         };
         drop(curv_cloud);
-        pts.mask = match &tail {
-            Tail::Whole(f) => match &f.mask {
-                Some(m) => advect::interpolate(&pts.x, &f.positions, m, p.advection_radius),
-                None => vec![1.0; pts.len()],
-            },
-            Tail::Near(_) => vec![1.0; pts.len()],
+        let mask = match &tail {
+            Tail::Whole(f) => f.mask.as_deref().map(|m| (&f.positions[..], m)),
+            Tail::Near(_) => None,
+        };
+        pts.mask = match mask {
+            Some((from, m)) => advect::interpolate(&pts.x, from, m, p.advection_radius),
+            None => vec![1.0; pts.len()],
         };
         stats.curvature = t2.elapsed().as_secs_f64();
 
@@ -557,11 +560,7 @@ impl Aux {
         if self.rep.iter().all(|&r| r) {
             return None;
         }
-        Some(
-            (0..self.rep.len() as u32)
-                .filter(|&i| self.rep[i as usize])
-                .collect(),
-        )
+        Some(flagged(&self.rep))
     }
 }
 

@@ -11,6 +11,7 @@ use crate::frame::CoarseFrame;
 use crate::grid::Grid;
 use crate::kernel::tri;
 use crate::lanes::{lane_fn, Lanes, Tri, LANES};
+use crate::surface::{flagged, gather_at};
 use crate::Vec3;
 use rayon::prelude::*;
 use rustc_hash::FxHashMap;
@@ -62,10 +63,7 @@ impl PrevFrame {
     /// few more are kept; never fewer).
     pub fn near(frame: &CoarseFrame, points: &[Vec3], radius: f32) -> PrevFrame {
         let near = near_mask(&frame.positions, points, radius);
-        let index: Vec<u32> = (0..frame.len() as u32)
-            .into_par_iter()
-            .filter(|&k| near[k as usize])
-            .collect();
+        let index = flagged(&near);
         PrevFrame::subset(frame, index)
     }
 
@@ -77,9 +75,9 @@ impl PrevFrame {
     fn subset(frame: &CoarseFrame, index: Vec<u32>) -> PrevFrame {
         PrevFrame {
             count: frame.len(),
-            positions: pick(&frame.positions, &index),
-            velocities: frame.velocities.as_deref().map(|v| pick(v, &index)),
-            ids: frame.ids.as_deref().map(|v| pick(v, &index)),
+            positions: gather_at(&frame.positions, &index),
+            velocities: frame.velocities.as_deref().map(|v| gather_at(v, &index)),
+            ids: frame.ids.as_deref().map(|v| gather_at(v, &index)),
             index,
         }
     }
@@ -109,10 +107,10 @@ impl PrevFrame {
 pub struct Carried {
     /// The kept particles (positions, velocities, ids; no mask).
     pub sub: PrevFrame,
-    /// Cell size inverse and extra dilation of the selection (for [`Carried::covers`]).
+    /// Inverse cell size of the selection (that of [`PrevFrame::near`]'s cells).
     inv: f32,
-    extra: i32,
-    /// The anchors' cells dilated by `extra` (the points whose selection is exact).
+    /// The anchors' cells dilated by the margin's cells: the cells of the points whose
+    /// selection is exact (see [`Carried::uncovered`]).
     reach: Option<CellSet>,
 }
 
@@ -128,22 +126,13 @@ impl Carried {
             let dil = 2 + extra;
             let bounds = CellBox::around(anchors, inv).grown(dil);
             let cells = CellSet::of_points(anchors, inv, bounds);
-            let near = cells.dilated(dil);
-            let flags: Vec<bool> = frame
-                .positions
-                .par_iter()
-                .map(|p| near.contains(&crate::grid::cell_of(p, inv)))
-                .collect();
+            let flags = in_cells(&frame.positions, &cells.dilated(dil), inv);
             (flags, Some(cells.dilated(extra)))
         };
-        let index: Vec<u32> = (0..frame.len() as u32)
-            .into_par_iter()
-            .filter(|&k| flags[k as usize])
-            .collect();
+        let index = flagged(&flags);
         Carried {
             sub: PrevFrame::subset(frame, index),
             inv,
-            extra,
             reach,
         }
     }
@@ -165,26 +154,17 @@ impl Carried {
     /// (see [`Carried::uncovered`]); the radius must be the one the subset was made with.
     pub fn prev_near(&self, points: &[Vec3], radius: f32) -> PrevFrame {
         debug_assert_eq!(2.0 / radius, self.inv);
-        debug_assert!(self.extra >= 0);
         let near = near_mask(&self.sub.positions, points, radius);
-        let keep: Vec<u32> = (0..self.sub.len() as u32)
-            .into_par_iter()
-            .filter(|&k| near[k as usize])
-            .collect();
+        let keep = flagged(&near);
         let sub = &self.sub;
         PrevFrame {
             count: sub.count,
-            index: pick(&sub.index, &keep),
-            positions: pick(&sub.positions, &keep),
-            velocities: sub.velocities.as_deref().map(|v| pick(v, &keep)),
-            ids: sub.ids.as_deref().map(|v| pick(v, &keep)),
+            index: gather_at(&sub.index, &keep),
+            positions: gather_at(&sub.positions, &keep),
+            velocities: sub.velocities.as_deref().map(|v| gather_at(v, &keep)),
+            ids: sub.ids.as_deref().map(|v| gather_at(v, &keep)),
         }
     }
-}
-
-/// `v[k]` for each `k` of `index`, gathered in parallel.
-fn pick<T: Copy + Send + Sync>(v: &[T], index: &[u32]) -> Vec<T> {
-    index.par_iter().map(|&k| v[k as usize]).collect()
 }
 
 /// Flags the `positions` within `radius` of any of `points` (a superset: whole cells of
@@ -192,10 +172,18 @@ fn pick<T: Copy + Send + Sync>(v: &[T], index: &[u32]) -> Vec<T> {
 pub fn near_mask(positions: &[Vec3], points: &[Vec3], radius: f32) -> Vec<bool> {
     let inv = 2.0 / radius;
     let bounds = CellBox::around(points, inv).grown(2);
-    let near = CellSet::of_points(points, inv, bounds).dilated(2);
+    in_cells(
+        positions,
+        &CellSet::of_points(points, inv, bounds).dilated(2),
+        inv,
+    )
+}
+
+/// Flags the `positions` whose cell (cells of `1 / inv`) is in `cells`.
+fn in_cells(positions: &[Vec3], cells: &CellSet, inv: f32) -> Vec<bool> {
     positions
         .par_iter()
-        .map(|p| near.contains(&crate::grid::cell_of(p, inv)))
+        .map(|p| cells.contains(&crate::grid::cell_of(p, inv)))
         .collect()
 }
 

@@ -299,11 +299,7 @@ impl Cloud<'static> {
     ) -> Cloud<'static> {
         // Copied in parallel: the arrays are fresh pages (the first touch is a page fault).
         let (mut pos, mut nrm, mut src): (Vec<Vec3>, Vec<Vec3>, Vec<u32>) = match subset {
-            Some(s) => (
-                s.par_iter().map(|&i| x[i as usize]).collect(),
-                s.par_iter().map(|&i| n[i as usize]).collect(),
-                par_copy(s),
-            ),
+            Some(s) => (gather_at(x, s), gather_at(n, s), par_copy(s)),
             None => (
                 par_copy(x),
                 par_copy(n),
@@ -659,6 +655,19 @@ pub fn retain_flagged<T: Copy>(v: &mut Vec<T>, keep: &[bool]) {
     v.truncate(k);
 }
 
+/// The indices of the true flags, ascending (found in parallel).
+pub fn flagged(flags: &[bool]) -> Vec<u32> {
+    (0..flags.len() as u32)
+        .into_par_iter()
+        .filter(|&i| flags[i as usize])
+        .collect()
+}
+
+/// `v[k]` for each `k` of `index`, gathered in parallel.
+pub fn gather_at<T: Copy + Send + Sync>(v: &[T], index: &[u32]) -> Vec<T> {
+    index.par_iter().map(|&k| v[k as usize]).collect()
+}
+
 /// A copy of `v` made in parallel (fresh pages are faulted in on both threads).
 fn par_copy<T: Copy + Send + Sync>(v: &[T]) -> Vec<T> {
     let mut out = Vec::with_capacity(v.len());
@@ -698,7 +707,7 @@ pub fn representatives(x: &[Vec3], id: &[u64], spacing: f32, lambda_f: f32) -> O
         return None;
     }
     let keep = resample::thin(x, id, spacing);
-    Some((0..x.len() as u32).filter(|&i| keep[i as usize]).collect())
+    Some(flagged(&keep))
 }
 
 #[cfg(test)]

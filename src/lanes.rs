@@ -4,7 +4,7 @@
 //! ([`Avx`], chosen at run time when the CPU has them) and lane by lane ([`Portable`]). Every
 //! operation is IEEE element-wise (no fused multiply-add), so both builds give the same bits;
 //! each lane keeps its own partial sums, added in a fixed order at the end, so results depend
-//! neither on threads nor on the build. [`lane_fn!`] writes a sum's entry point and its AVX2
+//! neither on threads nor on the build. `lane_fn!` writes a sum's entry point and its AVX2
 //! build.
 
 use crate::Vec3;

@@ -408,6 +408,7 @@ fn near_field(
 
 /// Adds initialization samples as new points (fresh ids, no wave state, mask 1).
 fn push_samples(pts: &mut SurfacePoints, samples: Vec<(Vec3, Vec3)>, next_id: &mut u64) {
+    pts.reserve_exact(samples.len());
     for (x, n) in samples {
         pts.push(x, n, 0.0, 0.0, 0.0, 1.0, *next_id);
         *next_id += 1;
@@ -692,6 +693,9 @@ fn maintain(
         );
         drop(cloud);
         let before = pts.len();
+        pts.reserve_exact(born.len());
+        aux.band.reserve_exact(born.len());
+        aux.rep.reserve_exact(born.len());
         for b in born {
             if pts.len() > p.max_surface_points {
                 break;

@@ -320,6 +320,14 @@ impl BandCache {
         self.at.is_empty()
     }
 
+    /// Room for `more` samples, exactly.
+    pub fn reserve_exact(&mut self, more: usize) {
+        self.at.reserve_exact(more);
+        self.phi.reserve_exact(more);
+        self.slope.reserve_exact(more);
+        self.grad.reserve_exact(more);
+    }
+
     /// Appends the sample `s` taken at `y`.
     pub fn push(&mut self, y: Vec3, s: &BandSample) {
         self.at.push(y);

@@ -50,6 +50,19 @@ impl SurfacePoints {
         self.x.is_empty()
     }
 
+    /// Room for `more` points in every array, exactly (points born one by one would grow the
+    /// arrays by doubling: up to twice their memory for the rest of the run).
+    pub fn reserve_exact(&mut self, more: usize) {
+        self.x.reserve_exact(more);
+        self.n.reserve_exact(more);
+        self.d.reserve_exact(more);
+        self.v.reserve_exact(more);
+        self.a.reserve_exact(more);
+        self.c.reserve_exact(more);
+        self.mask.reserve_exact(more);
+        self.id.reserve_exact(more);
+    }
+
     /// Appends a point.
     #[allow(clippy::too_many_arguments)]
     pub fn push(&mut self, x: Vec3, n: Vec3, d: f32, v: f32, a: f32, mask: f32, id: u64) {
@@ -194,16 +207,19 @@ impl Lists {
     }
 
     /// Lists of rows `0..n`, row `i` appended to `out` by `row(i, out)`. Rows are made in
-    /// parallel blocks, a few blocks at a time appended in order (the same lists whatever the
-    /// threads; the blocks in flight are the only copy besides the result).
+    /// parallel blocks, a few blocks at a time (two per thread) appended in order (the same
+    /// lists whatever the threads; the blocks in flight are the only copy besides the result).
     pub fn from_rows<F: Fn(usize, &mut Vec<u32>) + Sync>(n: usize, row: F) -> Lists {
         const BLOCK: usize = 1024;
-        const WAVE: usize = 8 * BLOCK;
+        let wave = BLOCK * (2 * rayon::current_num_threads()).clamp(2, 8);
         let mut start = Vec::with_capacity(n + 1);
         start.push(0u32);
         let mut idx: Vec<u32> = Vec::new();
-        for w0 in (0..n).step_by(WAVE) {
-            let w1 = (w0 + WAVE).min(n);
+        for w0 in (0..n).step_by(wave) {
+            let w1 = (w0 + wave).min(n);
+            // Room for a block's lists at the mean row length so far (a block growing by
+            // doubling holds up to twice its lists).
+            let per_row = idx.len().div_ceil(w0.max(1));
             let blocks: Vec<(Vec<u32>, Vec<u32>)> = (w0..w1)
                 .step_by(BLOCK)
                 .collect::<Vec<usize>>()
@@ -211,7 +227,7 @@ impl Lists {
                 .map(|b0| {
                     let b1 = (b0 + BLOCK).min(w1);
                     let mut counts = Vec::with_capacity(b1 - b0);
-                    let mut out = Vec::new();
+                    let mut out = Vec::with_capacity((b1 - b0) * (per_row + 1));
                     for i in b0..b1 {
                         let before = out.len();
                         row(i, &mut out);
@@ -229,8 +245,10 @@ impl Lists {
             }
             // The wave's lists copied into place side by side (the copies and the page faults
             // of the new memory spread over the threads).
+            // Exactly (a doubling would leave up to half the lists' memory unused for as
+            // long as they live).
             let total: usize = blocks.iter().map(|b| b.1.len()).sum();
-            idx.reserve(total);
+            idx.reserve_exact(total);
             let mut rest = &mut idx.spare_capacity_mut()[..total];
             let mut parts = Vec::with_capacity(blocks.len());
             for (_, list) in &blocks {

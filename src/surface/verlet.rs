@@ -87,6 +87,8 @@ impl Verlet {
     pub fn rebuild(&mut self, x: &[Vec3], members: Option<&[u32]>) {
         debug_assert!(members.is_none_or(|m| m.windows(2).all(|w| w[0] < w[1])));
         let t = std::time::Instant::now();
+        // The old lists go first (not alongside the new ones).
+        self.lists = Rows::default();
         self.x0 = x.to_vec();
         let mpos: Vec<Vec3> = match members {
             Some(m) => m.iter().map(|&i| x[i as usize]).collect(),
@@ -374,6 +376,10 @@ impl Verlet {
         }
         let all = self.rank_point.is_none();
         let new = &x[n_old..];
+        self.x0.reserve_exact(new.len());
+        if let Some(r) = &mut self.rank_of {
+            r.reserve_exact(new.len());
+        }
         for &p in new {
             self.x0.push(p);
             if let Some(r) = &mut self.rank_of {
@@ -393,6 +399,8 @@ impl Verlet {
             for (k, p) in new.iter().enumerate() {
                 batch.for_each_within(p, self.reach, |j, _| rows[k].push(n_old as u32 + j));
             }
+            self.rank_slot.reserve_exact(new.len());
+            self.extra.reserve_exact(new.len());
             for b in n_old..x.len() {
                 self.rank_slot.push(DEAD);
                 self.extra.push(b as u32);
@@ -466,6 +474,20 @@ impl Rows {
     /// Appends each pair's entry to its row (pairs sorted by row: a row's entries keep their
     /// order and gain the new ones at the end, in pair order).
     fn insert(&mut self, pairs: &[(u32, u32)]) {
+        // The rows that outgrow their regions move to the end: room for all of them at once,
+        // exactly (growing by doubling would keep up to twice the lists until the next
+        // compaction, the first frame's memory peak).
+        let mut grow = 0usize;
+        let mut k = 0;
+        while k < pairs.len() {
+            let r = pairs[k].0 as usize;
+            let e = k + pairs[k..].partition_point(|p| p.0 as usize == r);
+            if e - k > self.spare[r] as usize {
+                grow += self.len[r] as usize + (e - k) + self.slack;
+            }
+            k = e;
+        }
+        self.idx.reserve_exact(grow);
         let mut k = 0;
         while k < pairs.len() {
             let r = pairs[k].0 as usize;
@@ -610,7 +632,13 @@ mod tests {
                     pairs.extend((0..300).map(|k| (r, 5000 + k)));
                 }
                 pairs.sort_unstable();
+                let cap = rows.idx.capacity();
                 rows.insert(&pairs);
+                // Outgrown rows get exactly the room they need (no doubling).
+                assert!(
+                    rows.idx.capacity() <= cap.max(rows.idx.len()),
+                    "round {round}"
+                );
                 for &(r, e) in &pairs {
                     model[r as usize].push(e);
                 }

@@ -210,6 +210,41 @@ fn peak_mb() -> f64 {
     peak_memory_bytes().map_or(0.0, |b| b as f64 / MB)
 }
 
+/// Maps every page of the read-only file mappings of the process (the code and constants of
+/// the executable and its shared libraries) into memory; returns their bytes. Linux 5.14+
+/// (`MADV_POPULATE_READ`); elsewhere, or for a mapping the kernel refuses, nothing happens.
+fn make_code_resident() -> usize {
+    let Ok(maps) = std::fs::read_to_string("/proc/self/maps") else {
+        return 0;
+    };
+    let mut bytes = 0;
+    for line in maps.lines() {
+        // "start-end perms offset dev inode path"
+        let f: Vec<&str> = line.split_whitespace().collect();
+        if f.len() < 6 || !f[5].starts_with('/') || !f[1].starts_with('r') || f[1].contains('w') {
+            continue;
+        }
+        let Some((a, b)) = f[0].split_once('-') else {
+            continue;
+        };
+        let (Ok(a), Ok(b)) = (usize::from_str_radix(a, 16), usize::from_str_radix(b, 16)) else {
+            continue;
+        };
+        #[cfg(target_os = "linux")]
+        // SAFETY: the range is one of this process's own read-only file mappings, as listed
+        // by the kernel; MADV_POPULATE_READ only faults its pages in (it fails instead of
+        // signalling for pages it cannot read) and changes no contents.
+        let ok =
+            unsafe { libc::madvise(a as *mut libc::c_void, b - a, libc::MADV_POPULATE_READ) == 0 };
+        #[cfg(not(target_os = "linux"))]
+        let ok = false;
+        if ok {
+            bytes += b - a;
+        }
+    }
+    bytes
+}
+
 /// Current resident memory (VmRSS) in MB.
 fn rss_mb() -> f64 {
     std::fs::read_to_string("/proc/self/status")
@@ -305,7 +340,14 @@ pub fn default_factor(size: Size) -> f32 {
 pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
     // Resident memory before any engine work: the executable and its shared libraries (in the
     // `upres` binary mostly libopenvdb's symbol tables, read at load time: clean file pages).
+    // Their code is made resident first: otherwise the pages of code the run executes for the
+    // first time (~2 MB of the engine's) would count as the engine's memory.
+    let code = make_code_resident();
     let startup_mb = rss_mb();
+    log::debug!(
+        "{:.1} MB of code and read-only data of the executable and its libraries made resident",
+        code as f64 / MB
+    );
     init_threads(a.threads)?;
     let factor = a.upres_factor.unwrap_or(default_factor(a.size));
     let scene = BenchScene::new(a.scene, a.size, a.frames as usize);
@@ -369,8 +411,8 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
     let budget_mb = (400.0 * pts as f64 + 64.0 * coarse as f64) / MB;
     println!(
         "peak memory (VmHWM): {peak:.0} MB; {startup_mb:.0} MB resident at startup (executable \
-         and shared libraries); {engine_mb:.0} MB above it (budget 400 B/point + 64 B/particle \
-         = {budget_mb:.0} MB)"
+         and shared libraries); {engine_mb:.1} MB above it (budget 400 B/point + 64 B/particle \
+         = {budget_mb:.1} MB)"
     );
     // After the memory report: the comparison runs have more points.
     let mut compare = Value::Null;

@@ -207,16 +207,16 @@ impl Lists {
     }
 
     /// Lists of rows `0..n`, row `i` appended to `out` by `row(i, out)`. Rows are made in
-    /// parallel blocks, a few blocks at a time (two per thread) appended in order (the same
-    /// lists whatever the threads; the blocks in flight are the only copy besides the result).
+    /// parallel blocks, a few blocks at a time appended in order (the same lists whatever the
+    /// threads; the blocks in flight are the only copy besides the result).
     pub fn from_rows<F: Fn(usize, &mut Vec<u32>) + Sync>(n: usize, row: F) -> Lists {
         const BLOCK: usize = 1024;
-        let wave = BLOCK * (2 * rayon::current_num_threads()).clamp(2, 8);
+        const WAVE: usize = 8 * BLOCK;
         let mut start = Vec::with_capacity(n + 1);
         start.push(0u32);
         let mut idx: Vec<u32> = Vec::new();
-        for w0 in (0..n).step_by(wave) {
-            let w1 = (w0 + wave).min(n);
+        for w0 in (0..n).step_by(WAVE) {
+            let w1 = (w0 + WAVE).min(n);
             // Room for a block's lists at the mean row length so far (a block growing by
             // doubling holds up to twice its lists).
             let per_row = idx.len().div_ceil(w0.max(1));

@@ -244,9 +244,8 @@ impl Lists {
                 }
             }
             // The wave's lists copied into place side by side (the copies and the page faults
-            // of the new memory spread over the threads).
-            // Exactly (a doubling would leave up to half the lists' memory unused for as
-            // long as they live).
+            // of the new memory spread over the threads), into room reserved exactly (a
+            // doubling would leave up to half the lists' memory unused while they live).
             let total: usize = blocks.iter().map(|b| b.1.len()).sum();
             idx.reserve_exact(total);
             let mut rest = &mut idx.spare_capacity_mut()[..total];

@@ -586,16 +586,11 @@ pub(crate) fn counting_sort(lin: &[u32], n_cells: usize) -> (Vec<u32>, Vec<u32>)
     let mut start = vec![0u32; n_cells + 1];
     // Cell ranges of equal size for counting and prefix sums.
     let bounds = |k: usize| k * n_cells / parts;
+    let range_lens = || (0..parts).map(|k| bounds(k + 1) - bounds(k));
     {
-        let mut rest = &mut start[1..];
-        let mut chunks = Vec::with_capacity(parts);
-        for k in 0..parts {
-            let (head, tail) = rest.split_at_mut(bounds(k + 1) - bounds(k));
-            chunks.push((bounds(k), head));
-            rest = tail;
-        }
-        chunks.into_par_iter().for_each(|(c0, counts)| {
-            let c1 = c0 + counts.len();
+        let chunks = crate::split_lens(&mut start[1..], range_lens());
+        chunks.into_par_iter().enumerate().for_each(|(k, counts)| {
+            let (c0, c1) = (bounds(k), bounds(k + 1));
             for &l in lin {
                 let l = l as usize;
                 if l >= c0 && l < c1 {
@@ -618,14 +613,8 @@ pub(crate) fn counting_sort(lin: &[u32], n_cells: usize) -> (Vec<u32>, Vec<u32>)
             };
             offsets[k] = offsets[k - 1] + total;
         }
-        let mut rest = &mut start[1..];
-        let mut chunks = Vec::with_capacity(parts);
-        for (k, &off) in offsets.iter().enumerate() {
-            let (head, tail) = rest.split_at_mut(bounds(k + 1) - bounds(k));
-            chunks.push((off, head));
-            rest = tail;
-        }
-        chunks.into_par_iter().for_each(|(off, s)| {
+        let chunks = crate::split_lens(&mut start[1..], range_lens());
+        chunks.into_par_iter().zip(offsets).for_each(|(s, off)| {
             if off > 0 {
                 s.iter_mut().for_each(|v| *v += off);
             }
@@ -635,16 +624,10 @@ pub(crate) fn counting_sort(lin: &[u32], n_cells: usize) -> (Vec<u32>, Vec<u32>)
     let mut order = vec![0u32; n];
     {
         let start = &start;
-        let mut rest = &mut order[..];
-        let mut chunks = Vec::with_capacity(parts);
-        for k in 0..parts {
+        let lens = (0..parts).map(|k| (start[bounds(k + 1)] - start[bounds(k)]) as usize);
+        let chunks = crate::split_lens(&mut order[..], lens);
+        chunks.into_par_iter().enumerate().for_each(|(k, out)| {
             let (c0, c1) = (bounds(k), bounds(k + 1));
-            let len = (start[c1] - start[c0]) as usize;
-            let (head, tail) = rest.split_at_mut(len);
-            chunks.push((c0, c1, head));
-            rest = tail;
-        }
-        chunks.into_par_iter().for_each(|(c0, c1, out)| {
             let base = start[c0];
             let mut fill: Vec<u32> = start[c0..c1].iter().map(|&s| s - base).collect();
             for (i, &l) in lin.iter().enumerate() {

@@ -26,3 +26,18 @@ pub mod waves;
 pub use error::{Result, UpresError};
 pub use params::Params;
 pub use upres::{Engine, FrameStats, State};
+
+/// `v` cut into consecutive pieces of the given lengths, from its start (their sum must not
+/// exceed `v.len()`): disjoint parts for parallel writers.
+pub(crate) fn split_lens<T>(
+    mut v: &mut [T],
+    lens: impl IntoIterator<Item = usize>,
+) -> Vec<&mut [T]> {
+    let mut parts = Vec::new();
+    for n in lens {
+        let (head, tail) = std::mem::take(&mut v).split_at_mut(n);
+        parts.push(head);
+        v = tail;
+    }
+    parts
+}

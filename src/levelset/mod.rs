@@ -505,18 +505,12 @@ fn assemble(bricks: &[fit::Brick]) -> (Vec<[i32; 3]>, Vec<f32>) {
     let total: usize = sizes.iter().sum();
     let mut coords = vec![[0i32; 3]; total];
     let mut values = vec![0.0f32; total];
-    let mut slices = Vec::with_capacity(groups.len());
-    let (mut cs, mut vs) = (coords.as_mut_slice(), values.as_mut_slice());
-    for &n in &sizes {
-        let (c, rest_c) = cs.split_at_mut(n);
-        let (v, rest_v) = vs.split_at_mut(n);
-        slices.push((c, v));
-        cs = rest_c;
-        vs = rest_v;
-    }
+    let slices = crate::split_lens(&mut coords, sizes.iter().copied())
+        .into_iter()
+        .zip(crate::split_lens(&mut values, sizes.iter().copied()));
     groups
         .par_iter()
-        .zip(slices.into_par_iter())
+        .zip(slices.collect::<Vec<_>>())
         .for_each(|(&(s, e), (coords, values))| {
             let g = &bricks[s..e];
             let mut at_out = 0usize;

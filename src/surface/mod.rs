@@ -248,18 +248,18 @@ impl Lists {
             // doubling would leave up to half the lists' memory unused while they live).
             let total: usize = blocks.iter().map(|b| b.1.len()).sum();
             idx.reserve_exact(total);
-            let mut rest = &mut idx.spare_capacity_mut()[..total];
-            let mut parts = Vec::with_capacity(blocks.len());
-            for (_, list) in &blocks {
-                let (head, tail) = rest.split_at_mut(list.len());
-                parts.push((head, list));
-                rest = tail;
-            }
-            parts.into_par_iter().for_each(|(dst, src)| {
-                for (d, &s) in dst.iter_mut().zip(src.iter()) {
-                    d.write(s);
-                }
-            });
+            let parts = crate::split_lens(
+                &mut idx.spare_capacity_mut()[..total],
+                blocks.iter().map(|b| b.1.len()),
+            );
+            parts
+                .into_par_iter()
+                .zip(&blocks)
+                .for_each(|(dst, (_, src))| {
+                    for (d, &s) in dst.iter_mut().zip(src.iter()) {
+                        d.write(s);
+                    }
+                });
             // SAFETY: the `total` entries after the old length were all written just above.
             unsafe { idx.set_len(idx.len() + total) };
         }

@@ -17,15 +17,17 @@ use rayon::prelude::*;
 
 /// `n` Fibonacci-lattice unit directions, rotated by `twist` radians about the pole.
 pub fn fibonacci_sphere(n: usize, twist: f32) -> Vec<Vec3> {
+    (0..n).map(|i| fibonacci_direction(i, n, twist)).collect()
+}
+
+/// Direction `i` of [`fibonacci_sphere`]`(n, twist)`.
+#[inline]
+pub fn fibonacci_direction(i: usize, n: usize, twist: f32) -> Vec3 {
     let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
-    (0..n)
-        .map(|i| {
-            let y = 1.0 - (2.0 * i as f64 + 1.0) / n as f64;
-            let r = (1.0 - y * y).max(0.0).sqrt();
-            let th = golden * i as f64 + twist as f64;
-            Vec3::new((r * th.cos()) as f32, y as f32, (r * th.sin()) as f32)
-        })
-        .collect()
+    let y = 1.0 - (2.0 * i as f64 + 1.0) / n as f64;
+    let r = (1.0 - y * y).max(0.0).sqrt();
+    let th = golden * i as f64 + twist as f64;
+    Vec3::new((r * th.cos()) as f32, y as f32, (r * th.sin()) as f32)
 }
 
 /// Number of samples on a sphere of radius `radius` for a hexagonal spacing `spacing`.
@@ -44,8 +46,15 @@ pub(crate) struct Cap {
 /// The caps the neighbours of particle `k` within `search` cut out of its sphere of `radius`,
 /// largest first; of duplicate positions the lower index keeps its samples.
 pub(crate) fn caps(field: &CoarseField, k: usize, radius: f32, search: f32) -> Vec<Cap> {
-    let c = field.position(k);
     let mut v = Vec::new();
+    caps_into(field, k, radius, search, &mut v);
+    v
+}
+
+/// [`caps`] into `v` (emptied first: one buffer serves every particle a thread samples).
+pub(crate) fn caps_into(field: &CoarseField, k: usize, radius: f32, search: f32, v: &mut Vec<Cap>) {
+    v.clear();
+    let c = field.position(k);
     field.grid.for_each_within(&c, search, |j, d2| {
         if j as usize == k {
             return;
@@ -68,7 +77,6 @@ pub(crate) fn caps(field: &CoarseField, k: usize, radius: f32, search: f32) -> V
     });
     // Largest caps first: most samples are rejected by the first few.
     v.sort_by(|a, b| a.cos.total_cmp(&b.cos));
-    v
 }
 
 /// Whether direction `dir` of the sphere lies inside one of `caps`.
@@ -99,27 +107,36 @@ pub fn sample_around(
     let radius = p.outer;
     let n = samples_for(radius, p.lambda_f);
     let probe = fibonacci_sphere(64, 0.0);
+    // Per thread: the two cap lists, reused from particle to particle (most particles are
+    // interior ones that keep no sample and allocate nothing).
     let per_particle: Vec<Vec<(Vec3, Vec3)>> = particles
         .par_iter()
-        .map(|&k| {
-            let k = k as usize;
-            let near = caps(field, k, radius, radius);
-            if probe.iter().all(|d| covered(d, &near)) {
-                return Vec::new();
-            }
-            let all = caps(field, k, radius, 2.0 * radius);
-            // A per-particle twist keeps neighbouring lattices from aligning.
-            let twist = (k as f32 * 0.618_034).fract() * std::f32::consts::TAU;
-            let c = field.position(k);
-            fibonacci_sphere(n, twist)
-                .into_iter()
-                .filter(|d| !covered(d, &all))
-                .map(|d| (c + d * radius, d))
-                .filter(|(y, _)| obstacles.min_distance(y) > 0.0)
-                .collect()
-        })
+        .map_init(
+            || (Vec::new(), Vec::new()),
+            |(near, all), &k| {
+                let k = k as usize;
+                caps_into(field, k, radius, radius, near);
+                if probe.iter().all(|d| covered(d, near)) {
+                    return Vec::new();
+                }
+                caps_into(field, k, radius, 2.0 * radius, all);
+                // A per-particle twist keeps neighbouring lattices from aligning.
+                let twist = (k as f32 * 0.618_034).fract() * std::f32::consts::TAU;
+                let c = field.position(k);
+                (0..n)
+                    .map(|i| fibonacci_direction(i, n, twist))
+                    .filter(|d| !covered(d, all))
+                    .map(|d| (c + d * radius, d))
+                    .filter(|(y, _)| obstacles.min_distance(y) > 0.0)
+                    .collect()
+            },
+        )
         .collect();
-    per_particle.into_iter().flatten().collect()
+    let mut out = Vec::with_capacity(per_particle.iter().map(Vec::len).sum());
+    for v in per_particle {
+        out.extend(v);
+    }
+    out
 }
 
 #[cfg(test)]

@@ -351,25 +351,26 @@ impl BandCache {
             s.spawn(|_| super::retain_flagged(grad, keep));
         });
     }
+}
 
-    /// Whether the point now at `y` is still certainly inside `[lo, hi]` without a new
-    /// evaluation: it moved at most `max_move` since its sample, and even at twice the
-    /// sampled slope (and at least the slope of a lone particle's band, `1/(R − r)`) φ cannot
-    /// have reached either bound.
-    #[inline]
-    fn still_inside(
-        &self,
-        i: usize,
-        y: &Vec3,
-        lo: f32,
-        hi: f32,
-        min_slope: f32,
-        max_move: f32,
-    ) -> bool {
-        let d = (y - self.at[i]).norm();
-        let phi = self.phi[i];
-        d <= max_move && 2.0 * self.slope[i].max(min_slope) * d < (phi - lo).min(hi - phi)
-    }
+/// Whether the point now at `y`, sampled at `at` with `phi` and `slope`, is still certainly
+/// inside `[lo, hi]` without a new evaluation: it moved at most `max_move` since its sample,
+/// and even at twice the sampled slope (and at least the slope of a lone particle's band,
+/// `1/(R − r)`) φ cannot have reached either bound.
+#[inline]
+#[allow(clippy::too_many_arguments)]
+fn still_inside(
+    at: &Vec3,
+    phi: f32,
+    slope: f32,
+    y: &Vec3,
+    lo: f32,
+    hi: f32,
+    min_slope: f32,
+    max_move: f32,
+) -> bool {
+    let d = (y - at).norm();
+    d <= max_move && 2.0 * slope.max(min_slope) * d < (phi - lo).min(hi - phi)
 }
 
 /// Projects every point into the band (in place) and flags those that stay outside
@@ -393,39 +394,8 @@ pub fn project_all(
     let reuse = reuse && cache.len() == x.len();
     let (lo, hi) = (low.max(0.0), high.min(1.0));
     let min_slope = 1.0 / (field.outer - field.inner);
-    let out: Vec<Option<(Vec3, BandSample, bool)>> = x
-        .par_iter()
-        .enumerate()
-        .map(|(i, y)| {
-            if reuse && cache.still_inside(i, y, lo, hi, min_slope, max_move) {
-                return None;
-            }
-            let s = field.eval(y);
-            if !s.phi.is_finite() || s.grad == Vec3::zeros() {
-                return Some((*y, s, false));
-            }
-            let mut p = field.project(y, &s);
-            let mut keep = true;
-            if s.phi < low || s.phi > high {
-                // Far outside: a few more projections before giving the point up.
-                keep = false;
-                for _ in 0..3 {
-                    let s2 = field.eval(&p);
-                    if s2.phi >= low && s2.phi <= high {
-                        keep = true;
-                        break;
-                    }
-                    if !s2.phi.is_finite() || s2.grad == Vec3::zeros() {
-                        break;
-                    }
-                    p = field.project(&p, &s2);
-                }
-            }
-            Some((p, s, keep))
-        })
-        .collect();
     if !reuse {
-        // Every point was evaluated: each entry is written below.
+        // Every point is evaluated: each entry is written below.
         let n = x.len();
         cache.at.resize(n, Vec3::zeros());
         cache.phi.resize(n, 0.0);
@@ -439,19 +409,41 @@ pub fn project_all(
         slope,
         grad,
     } = cache;
-    (x, &mut keep[..], &out[..])
+    // In place, point by point: each reads and writes only its own entries.
+    (x, &mut keep[..])
         .into_par_iter()
         .zip((&mut at[..], &mut phi[..], &mut slope[..], &mut grad[..]))
-        .for_each(|((xi, ki, o), (at, phi, slope, grad))| {
-            if let Some((p, s, k)) = o {
-                // The sample is where it was taken (before the projection moved the point).
-                *at = *xi;
-                *phi = s.phi;
-                *slope = s.slope;
-                *grad = s.grad;
-                *xi = *p;
-                *ki = *k;
+        .for_each(|((y, ki), (at, phi, slope, grad))| {
+            if reuse && still_inside(at, *phi, *slope, y, lo, hi, min_slope, max_move) {
+                return;
             }
+            let s = field.eval(y);
+            // The sample is where it was taken (before the projection moves the point).
+            *at = *y;
+            *phi = s.phi;
+            *slope = s.slope;
+            *grad = s.grad;
+            if !s.phi.is_finite() || s.grad == Vec3::zeros() {
+                *ki = false;
+                return;
+            }
+            let mut p = field.project(y, &s);
+            if s.phi < low || s.phi > high {
+                // Far outside: a few more projections before giving the point up.
+                *ki = false;
+                for _ in 0..3 {
+                    let s2 = field.eval(&p);
+                    if s2.phi >= low && s2.phi <= high {
+                        *ki = true;
+                        break;
+                    }
+                    if !s2.phi.is_finite() || s2.grad == Vec3::zeros() {
+                        break;
+                    }
+                    p = field.project(&p, &s2);
+                }
+            }
+            *y = p;
         });
     keep
 }

@@ -15,7 +15,7 @@ use crate::grid::Grid;
 use crate::kernel::{tri, WeightSet};
 use crate::Vec3;
 pub use near::Near;
-use obstacles::Obstacles;
+use obstacles::{mirror_normal, Obstacles};
 use rayon::prelude::*;
 
 /// The surface points and their per-point state, structure of arrays.
@@ -159,6 +159,9 @@ pub struct Cloud<'a> {
     pub nrm: Vec<Vec3>,
     /// Index of the source surface point of each entry.
     pub src: Vec<u32>,
+    /// Per ghost (entry `n_real + k`): the real entry it mirrors and the obstacle's unit
+    /// gradient there (its normal is mirrored again from these when the normals change).
+    pub mirror: Vec<(u32, Vec3)>,
     /// Number of real (non-ghost) entries.
     pub n_real: usize,
     /// Grid over `pos` (over the ghosts only, entry `n_real + k` at slot index `k`, when
@@ -324,16 +327,19 @@ impl Cloud<'static> {
             ),
         };
         let n_real = pos.len();
+        let mut mirror = Vec::new();
         if !obstacles.is_empty() {
-            let ghosts = obstacles.ghosts(&pos, &nrm, radius);
-            pos.reserve_exact(ghosts.len());
-            nrm.reserve_exact(ghosts.len());
-            src.reserve_exact(ghosts.len());
-            for (k, gp, gn) in ghosts {
-                let s = src[k as usize];
-                pos.push(gp);
-                nrm.push(gn);
-                src.push(s);
+            let mirrors = obstacles.mirrors(&pos, radius);
+            pos.reserve_exact(mirrors.len());
+            nrm.reserve_exact(mirrors.len());
+            src.reserve_exact(mirrors.len());
+            mirror.reserve_exact(mirrors.len());
+            for (k, s, g) in mirrors {
+                let (p, n, i) = (pos[k as usize], nrm[k as usize], src[k as usize]);
+                pos.push(p - g * (2.0 * s));
+                nrm.push(mirror_normal(&n, &g));
+                src.push(i);
+                mirror.push((k, g));
             }
         }
         let grid = if ghost_grid {
@@ -347,6 +353,7 @@ impl Cloud<'static> {
             pos,
             nrm,
             src,
+            mirror,
             n_real,
             grid,
             rho,
@@ -390,31 +397,12 @@ impl<'a> Cloud<'a> {
             "the cloud's subset is not the candidate lists' members"
         );
         let mut c = Cloud::assemble_with(x, n, subset, obstacles, radius, false, subset.is_none());
-        // The ghosts next to each point: (point, ghost entry), by point then entry.
-        let (n_real, pos) = (c.n_real, &c.pos);
-        let mut near_ghost: Vec<(u32, u32)> = (n_real..pos.len())
-            .into_par_iter()
-            .flat_map_iter(|g| {
-                let mut out = Vec::new();
-                all.for_each_within(x, &pos[g], radius, |i, _| out.push((i, g as u32)));
-                out
-            })
-            .collect();
-        near_ghost.par_sort_unstable();
-        let mut ghost_start = Vec::new();
-        if !near_ghost.is_empty() {
-            ghost_start = vec![0u32; x.len() + 1];
-            for &(i, _) in &near_ghost {
-                ghost_start[i as usize + 1] += 1;
-            }
-            for i in 0..x.len() {
-                ghost_start[i + 1] += ghost_start[i];
-            }
-        }
+        // The ghosts next to each point, by point then entry.
+        let (ghost_start, ghosts) = ghost_lists(x, &c.pos, c.n_real, radius, all);
         c.lists = Some(Listing::Frame {
             v,
             ghost_start,
-            ghosts: near_ghost.into_iter().map(|(_, g)| g).collect(),
+            ghosts,
         });
         if densities {
             c.set_rho(c.densities(Some(all)));
@@ -437,6 +425,7 @@ impl<'a> Cloud<'a> {
             pos: self.pos,
             nrm: self.nrm,
             src: self.src,
+            mirror: self.mirror,
             n_real: self.n_real,
             grid: self.grid,
             ghost_grid: self.ghost_grid,
@@ -477,20 +466,15 @@ impl<'a> Cloud<'a> {
     }
 
     /// Replaces the normals from per-surface-point normals (mirroring ghosts).
-    pub fn set_normals(&mut self, n: &[Vec3], obstacles: &Obstacles) {
+    pub fn set_normals(&mut self, n: &[Vec3]) {
         let src = &self.src[..self.n_real];
         self.nrm[..self.n_real]
             .par_iter_mut()
             .zip(src.par_iter())
             .for_each(|(m, &i)| *m = n[i as usize]);
-        if self.pos.len() > self.n_real {
-            // Recompute the mirrored normals in the same order the ghosts were built.
-            let real_pos = &self.pos[..self.n_real];
-            let real_nrm = self.nrm[..self.n_real].to_vec();
-            let ghosts = obstacles.ghosts(real_pos, &real_nrm, self.radius);
-            for (g, (_, _, gn)) in ghosts.into_iter().enumerate() {
-                self.nrm[self.n_real + g] = gn;
-            }
+        let (real, ghosts) = self.nrm.split_at_mut(self.n_real);
+        for (gn, (k, g)) in ghosts.iter_mut().zip(&self.mirror) {
+            *gn = mirror_normal(&real[*k as usize], g);
         }
     }
 
@@ -646,6 +630,49 @@ impl<'a> Cloud<'a> {
             }
         }
     }
+}
+
+/// The ghosts (entries `n_real..` of `pos`) within `radius` of each point of `x`, found by
+/// querying `all` (every point a member, fitting `x`) around each ghost: `(start, entries)`
+/// with the entries of point `i`, ascending, at `entries[start[i]..start[i + 1]]`; both
+/// empty when no point has a ghost that close.
+fn ghost_lists(
+    x: &[Vec3],
+    pos: &[Vec3],
+    n_real: usize,
+    radius: f32,
+    all: &verlet::Verlet,
+) -> (Vec<u32>, Vec<u32>) {
+    let mut pairs: Vec<(u32, u32)> = (n_real..pos.len())
+        .into_par_iter()
+        .flat_map_iter(|g| {
+            let mut out = Vec::new();
+            all.for_each_within(x, &pos[g], radius, |i, _| out.push((i, g as u32)));
+            out
+        })
+        .collect();
+    if pairs.is_empty() {
+        return (Vec::new(), Vec::new());
+    }
+    pairs.par_sort_unstable();
+    // start[i]: the number of pairs of the points before i (in parallel chunks, each finding
+    // its first pair by bisection).
+    const CHUNK: usize = 8192;
+    let mut start = vec![0u32; x.len() + 1];
+    start
+        .par_chunks_mut(CHUNK)
+        .enumerate()
+        .for_each(|(c, chunk)| {
+            let base = c * CHUNK;
+            let mut k = pairs.partition_point(|&(i, _)| (i as usize) < base);
+            for (o, s) in chunk.iter_mut().enumerate() {
+                while k < pairs.len() && (pairs[k].0 as usize) < base + o {
+                    k += 1;
+                }
+                *s = k as u32;
+            }
+        });
+    (start, pairs.into_par_iter().map(|(_, g)| g).collect())
 }
 
 /// `|a − b|²` with the arithmetic of the grid queries (so listed and queried neighbours get

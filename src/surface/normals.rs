@@ -88,7 +88,7 @@ pub fn normals_and_cloud<'a>(
             fit_plane_near(&cloud, nb, n0)
         })
         .collect();
-    cloud.set_normals(&fitted, obstacles);
+    cloud.set_normals(&fitted);
     let normals: Vec<Vec3> = x
         .par_iter()
         .zip(fitted.par_iter())
@@ -113,7 +113,7 @@ pub fn normals_and_cloud<'a>(
             }
         })
         .collect();
-    cloud.set_normals(&normals, obstacles);
+    cloud.set_normals(&normals);
     (normals, cloud)
 }
 

@@ -303,11 +303,23 @@ impl Obstacles {
 
     /// Ghosts of the given points within `radius` of each obstacle: (source index,
     /// mirrored position, mirrored normal). Order: obstacle by obstacle, source order.
+    pub fn ghosts(&self, pos: &[Vec3], nrm: &[Vec3], radius: f32) -> Vec<(u32, Vec3, Vec3)> {
+        self.mirrors(pos, radius)
+            .into_iter()
+            .map(|(i, s, g)| {
+                let (p, n) = (pos[i as usize], nrm[i as usize]);
+                (i, p - g * (2.0 * s), mirror_normal(&n, &g))
+            })
+            .collect()
+    }
+
+    /// The mirrors behind [`Obstacles::ghosts`]: (source index, signed distance, unit
+    /// gradient of the obstacle there), in the same order.
     ///
     /// One parallel pass flags, per point, the obstacles (the first 64) it is near; the
     /// mirrors are then made from the flagged points only (a few percent of a surface: most
     /// are far from every wall), evaluating those obstacles again (the same values).
-    pub fn ghosts(&self, pos: &[Vec3], nrm: &[Vec3], radius: f32) -> Vec<(u32, Vec3, Vec3)> {
+    pub fn mirrors(&self, pos: &[Vec3], radius: f32) -> Vec<(u32, f32, Vec3)> {
         let near = |s: f32| s >= 0.0 && s < radius;
         let masked = self.sdfs.len().min(64);
         let flagged: Vec<(u32, u64)> = if masked == 0 {
@@ -324,30 +336,26 @@ impl Obstacles {
                 })
                 .collect()
         };
-        let mirror = |i: u32, s: f32, g: Vec3| {
-            let (p, n) = (pos[i as usize], nrm[i as usize]);
-            (i, p - g * (2.0 * s), n - g * (2.0 * n.dot(&g)))
-        };
         let mut out = Vec::new();
         for (k, sdf) in self.sdfs.iter().enumerate() {
             if k < masked {
-                let mirrored: Vec<(u32, Vec3, Vec3)> = flagged
+                let mirrored: Vec<(u32, f32, Vec3)> = flagged
                     .par_iter()
                     .with_min_len(1024)
                     .filter(|&&(_, m)| m >> k & 1 == 1)
                     .map(|&(i, _)| {
                         let (s, g) = sdf.eval(&pos[i as usize]);
-                        mirror(i, s, g)
+                        (i, s, g)
                     })
                     .collect();
                 out.extend(mirrored);
             } else {
-                let mirrored: Vec<(u32, Vec3, Vec3)> = pos
+                let mirrored: Vec<(u32, f32, Vec3)> = pos
                     .par_iter()
                     .enumerate()
                     .filter_map(|(i, p)| {
                         let (s, g) = sdf.eval(p);
-                        near(s).then(|| mirror(i as u32, s, g))
+                        near(s).then_some((i as u32, s, g))
                     })
                     .collect();
                 out.extend(mirrored);
@@ -355,6 +363,12 @@ impl Obstacles {
         }
         out
     }
+}
+
+/// A normal `n` mirrored at a wall of unit gradient `g`.
+#[inline]
+pub fn mirror_normal(n: &Vec3, g: &Vec3) -> Vec3 {
+    n - g * (2.0 * n.dot(g))
 }
 
 #[cfg(test)]

@@ -337,30 +337,32 @@ pub fn init_threads(threads: Option<u16>) -> Result<(), CliError> {
     Ok(())
 }
 
-/// Makes glibc's malloc give freed arrays back to the system.
+/// Makes glibc's malloc give large freed blocks back to the system.
 ///
-/// Every frame allocates and frees per-point arrays. glibc raises its mmap threshold each
-/// time a large block is freed, after which big arrays come from the heap arenas and stay
-/// resident when freed: the process then keeps the worst frame's transient memory forever.
-/// A fixed threshold of 32 KiB keeps every per-point array of a scene of more than a few
-/// thousand points mmapped, so the resident size follows what is actually live; the arenas
-/// hold the small per-task buffers only. (Measured on the small bench scene, 14k points,
-/// whose arrays are tens to hundreds of KiB: 9.2–9.6 MB above startup with a 256 KiB
-/// threshold, 8.9–9.0 with 64 KiB, 8.4–8.5 with 32 KiB; the medium scene's frames took the
-/// same time with either, within the machine's noise.)
+/// Every frame allocates and frees arrays of tens of megabytes. glibc raises its mmap
+/// threshold each time such a block is freed, after which big arrays come from the heap
+/// arena and stay resident when freed: the process then keeps the worst frame's transient
+/// memory forever. A fixed threshold keeps big arrays mmapped, so the resident size follows
+/// what is actually live. Lower thresholds map more of the per-frame buffers too and lower
+/// the small bench scene's peak (14k points, whose per-point arrays are 56–168 KB: 9.2–9.6
+/// MB above startup at 256 KiB, 8.9–9.2 at 128 KiB, 8.3–8.5 at 32 KiB), but every mapped
+/// buffer is faulted in page by page again: at 32 KiB the medium scene took ~450 more
+/// mappings and ~6k more page faults per frame and ran 3–13% slower (both thresholds at
+/// once, two threads each), so 256 KiB stays.
 ///
 /// One arena for all threads: with one per worker, a block freed by one thread is only
 /// reused by allocations of the thread that made it, and which thread runs which part of a
 /// parallel loop changes from run to run, so the arenas fragment differently every time
 /// (small bench scene: 10.3–15.4 MB above startup over five runs of the same build, against
-/// 9.9–10.0 MB with one arena). The engine's parallel loops allocate per task, not per
-/// element, so the shared arena's lock is not contended (medium and large scenes ran as
-/// fast or faster with it).
+/// 9.2–9.6 MB with one arena). The engine's parallel loops allocate per task, not per
+/// element (about 11k allocations per medium frame), so the shared arena's lock is not
+/// contended: medium and large scenes ran as fast or faster with it, their peaks 2–10 MB
+/// lower.
 fn tune_allocator() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only sets allocator tunables; it is called before any thread starts.
     unsafe {
-        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 * 1024);
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 256 * 1024);
         libc::mallopt(libc::M_TRIM_THRESHOLD, 1024 * 1024);
         libc::mallopt(libc::M_ARENA_MAX, 1);
     }

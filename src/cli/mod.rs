@@ -354,7 +354,7 @@ pub fn init_threads(threads: Option<u16>) -> Result<(), CliError> {
 /// reused by allocations of the thread that made it, and which thread runs which part of a
 /// parallel loop changes from run to run, so the arenas fragment differently every time
 /// (small bench scene: 10.3–15.4 MB above startup over five runs of the same build, against
-/// 9.2–9.6 MB with one arena). The engine's parallel loops allocate per task, not per
+/// 9.0–9.9 MB with one arena). The engine's parallel loops allocate per task, not per
 /// element (about 11k allocations per medium frame), so the shared arena's lock is not
 /// contended: medium and large scenes ran as fast or faster with it, their peaks 2–10 MB
 /// lower.

@@ -344,7 +344,7 @@ pub fn init_threads(threads: Option<u16>) -> Result<(), CliError> {
 /// arena and stay resident when freed: the process then keeps the worst frame's transient
 /// memory forever. A fixed threshold keeps big arrays mmapped, so the resident size follows
 /// what is actually live. Lower thresholds map more of the per-frame buffers too and lower
-/// the small bench scene's peak (14k points, whose per-point arrays are 56–168 KB: 9.2–9.6
+/// the small bench scene's peak (14k points, whose per-point arrays are 56–168 KB: 9.0–9.9
 /// MB above startup at 256 KiB, 8.9–9.2 at 128 KiB, 8.3–8.5 at 32 KiB), but every mapped
 /// buffer is faulted in page by page again: at 32 KiB the medium scene took ~450 more
 /// mappings and ~6k more page faults per frame and ran 3–13% slower (both thresholds at

@@ -810,6 +810,36 @@ mod tests {
         }
     }
 
+    /// New normals reach the ghosts mirrored exactly as building the cloud with them would
+    /// mirror them (every ghost, bit for bit), from clouds over every point and over a subset.
+    #[test]
+    fn set_normals_mirrors_the_ghosts_as_a_fresh_build() {
+        let (x, n) = sheet();
+        // Two walls meeting at a corner, so some entries have two ghosts.
+        let obst = Obstacles::from_specs(&[ObstacleSpec::Domain {
+            min: [0.0, 0.0, -1.0],
+            max: [10.0, 10.0, 2.0],
+        }]);
+        let n2: Vec<Vec3> = n
+            .iter()
+            .enumerate()
+            .map(|(k, v)| (v + Vec3::new((k as f32).sin(), 0.2, (k as f32 * 0.7).cos()) * 0.5))
+            .map(|v| v.normalize())
+            .collect();
+        let subset: Vec<u32> = (0..x.len() as u32).filter(|i| i % 3 != 1).collect();
+        for (sub, radius) in [(None, 0.06f32), (Some(&subset[..]), 0.16)] {
+            let mut c = Cloud::build(&x, &n, sub, &obst, radius);
+            assert!(c.pos.len() > c.n_real, "the walls must make ghosts");
+            let fresh = Cloud::build(&x, &n2, sub, &obst, radius);
+            assert_ne!(c.nrm, fresh.nrm);
+            c.set_normals(&n2);
+            assert_eq!(c.pos, fresh.pos);
+            let bits = |v: &[Vec3]| v.iter().map(|p| p.map(f32::to_bits)).collect::<Vec<_>>();
+            assert_eq!(bits(&c.nrm), bits(&fresh.nrm));
+            assert_eq!(c.mirror.len(), c.pos.len() - c.n_real);
+        }
+    }
+
     /// Clouds listed from the frame's candidates (after moves within half the skin) hold the
     /// grid's neighbour sets, densities equal up to summation order, and the ghost-grid cloud
     /// answers queries anywhere like a full grid.

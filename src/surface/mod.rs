@@ -823,7 +823,7 @@ mod tests {
         let n2: Vec<Vec3> = n
             .iter()
             .enumerate()
-            .map(|(k, v)| (v + Vec3::new((k as f32).sin(), 0.2, (k as f32 * 0.7).cos()) * 0.5))
+            .map(|(k, v)| v + Vec3::new((k as f32).sin(), 0.2, (k as f32 * 0.7).cos()) * 0.5)
             .map(|v| v.normalize())
             .collect();
         let subset: Vec<u32> = (0..x.len() as u32).filter(|i| i % 3 != 1).collect();

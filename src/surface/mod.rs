@@ -15,7 +15,7 @@ use crate::grid::Grid;
 use crate::kernel::{tri, WeightSet};
 use crate::Vec3;
 pub use near::Near;
-use obstacles::{mirror_normal, Obstacles};
+use obstacles::{mirror_normal, mirror_point, Obstacles};
 use rayon::prelude::*;
 
 /// The surface points and their per-point state, structure of arrays.
@@ -336,7 +336,7 @@ impl Cloud<'static> {
             mirror.reserve_exact(mirrors.len());
             for (k, s, g) in mirrors {
                 let (p, n, i) = (pos[k as usize], nrm[k as usize], src[k as usize]);
-                pos.push(p - g * (2.0 * s));
+                pos.push(mirror_point(&p, s, &g));
                 nrm.push(mirror_normal(&n, &g));
                 src.push(i);
                 mirror.push((k, g));

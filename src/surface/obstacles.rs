@@ -308,7 +308,7 @@ impl Obstacles {
             .into_iter()
             .map(|(i, s, g)| {
                 let (p, n) = (pos[i as usize], nrm[i as usize]);
-                (i, p - g * (2.0 * s), mirror_normal(&n, &g))
+                (i, mirror_point(&p, s, &g), mirror_normal(&n, &g))
             })
             .collect()
     }
@@ -363,6 +363,12 @@ impl Obstacles {
         }
         out
     }
+}
+
+/// The point `p`, at signed distance `s` of a wall of unit gradient `g`, mirrored behind it.
+#[inline]
+pub fn mirror_point(p: &Vec3, s: f32, g: &Vec3) -> Vec3 {
+    p - g * (2.0 * s)
 }
 
 /// A normal `n` mirrored at a wall of unit gradient `g`.

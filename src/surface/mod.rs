@@ -778,14 +778,25 @@ mod tests {
         (x, n)
     }
 
+    /// A domain box around the sheet: the sheet's first column lies next to its x = 0 wall;
+    /// a `z_max` within the sheet's depth (0–3) puts a second wall across it.
+    fn walls(z_max: f32) -> Obstacles {
+        Obstacles::from_specs(&[ObstacleSpec::Domain {
+            min: [0.0, 0.0, -1.0],
+            max: [10.0, 10.0, z_max],
+        }])
+    }
+
+    /// A subset of `n` points: two in every three.
+    fn two_in_three(n: usize) -> Vec<u32> {
+        (0..n as u32).filter(|i| i % 3 != 1).collect()
+    }
+
     #[test]
     fn listed_clouds_give_the_grid_results_bit_for_bit() {
         let (x, n) = sheet();
-        let obst = Obstacles::from_specs(&[ObstacleSpec::Domain {
-            min: [0.0, 0.0, -1.0],
-            max: [10.0, 10.0, 10.0],
-        }]);
-        let subset: Vec<u32> = (0..x.len() as u32).filter(|i| i % 3 != 1).collect();
+        let obst = walls(10.0);
+        let subset = two_in_three(x.len());
         for (sub, radius) in [(None, 0.06f32), (Some(&subset[..]), 0.16)] {
             let plain = Cloud::build(&x, &n, sub, &obst, radius);
             let listed = Cloud::build_listed(&x, &n, sub, &obst, radius);
@@ -816,17 +827,14 @@ mod tests {
     fn set_normals_mirrors_the_ghosts_as_a_fresh_build() {
         let (x, n) = sheet();
         // Two walls meeting at a corner, so some entries have two ghosts.
-        let obst = Obstacles::from_specs(&[ObstacleSpec::Domain {
-            min: [0.0, 0.0, -1.0],
-            max: [10.0, 10.0, 2.0],
-        }]);
+        let obst = walls(2.0);
         let n2: Vec<Vec3> = n
             .iter()
             .enumerate()
             .map(|(k, v)| v + Vec3::new((k as f32).sin(), 0.2, (k as f32 * 0.7).cos()) * 0.5)
             .map(|v| v.normalize())
             .collect();
-        let subset: Vec<u32> = (0..x.len() as u32).filter(|i| i % 3 != 1).collect();
+        let subset = two_in_three(x.len());
         for (sub, radius) in [(None, 0.06f32), (Some(&subset[..]), 0.16)] {
             let mut c = Cloud::build(&x, &n, sub, &obst, radius);
             assert!(c.pos.len() > c.n_real, "the walls must make ghosts");
@@ -846,12 +854,9 @@ mod tests {
     #[test]
     fn verlet_clouds_hold_the_grid_neighbours() {
         let (x0, n) = sheet();
-        let obst = Obstacles::from_specs(&[ObstacleSpec::Domain {
-            min: [0.0, 0.0, -1.0],
-            max: [10.0, 10.0, 10.0],
-        }]);
+        let obst = walls(10.0);
         let skin = 0.02f32;
-        let subset: Vec<u32> = (0..x0.len() as u32).filter(|i| i % 3 != 1).collect();
+        let subset = two_in_three(x0.len());
         let vall = verlet::Verlet::new(&x0, None, 0.06, skin);
         let vsub = verlet::Verlet::new(&x0, Some(&subset), 0.16, skin);
         // Moves below half the skin.

@@ -12,10 +12,10 @@ use crate::surface::band::{project_all, BandCache, CoarseField};
 use crate::surface::normals::normals_and_cloud;
 use crate::surface::obstacles::{Obstacles, Sdf};
 use crate::surface::regularize::regularize;
-use crate::surface::resample::{births, thin_listed};
+use crate::surface::resample::{births, thin, thin_listed};
 use crate::surface::verlet::Verlet;
 use crate::surface::{
-    coverage, flagged, init, representatives, retain_flagged, Cloud, SurfacePoints,
+    coverage, gather_at, init, representatives, retain_flagged, Cloud, SurfacePoints,
 };
 use crate::waves::curvature::{curvature, smooth_abs};
 use crate::waves::evolve;
@@ -538,6 +538,9 @@ struct Aux {
     band: BandCache,
     /// Membership of the representative subset.
     rep: Vec<bool>,
+    /// The representatives in the order of their ranks in the λc candidate lists (ascending
+    /// when chosen, points joining later after them); empty when `all_reps`.
+    list: Vec<u32>,
     /// Every point is a representative (the spacing is not above λf): points born during
     /// the frame are too.
     all_reps: bool,
@@ -549,29 +552,49 @@ impl Aux {
         if gone == 0 {
             return 0;
         }
-        let (band, rep) = (&mut self.band, &mut self.rep);
+        let (band, rep, list) = (&mut self.band, &mut self.rep, &mut self.list);
         rayon::join(
             || pts.retain(keep),
-            || rayon::join(|| band.retain(keep), || retain_flagged(rep, keep)),
+            || {
+                rayon::join(
+                    || band.retain(keep),
+                    || {
+                        // The list in the new numbering (before the flags lose the old one).
+                        if !list.is_empty() {
+                            let mut new_index = vec![u32::MAX; keep.len()];
+                            let mut next = 0u32;
+                            for (m, &k) in new_index.iter_mut().zip(keep) {
+                                if k {
+                                    *m = next;
+                                    next += 1;
+                                }
+                            }
+                            list.retain_mut(|i| {
+                                *i = new_index[*i as usize];
+                                *i != u32::MAX
+                            });
+                        }
+                        retain_flagged(rep, keep)
+                    },
+                )
+            },
         );
         gone
     }
 
     fn reps(&self) -> Option<Vec<u32>> {
-        if self.rep.iter().all(|&r| r) {
-            return None;
-        }
-        Some(flagged(&self.rep))
+        (!self.all_reps).then(|| self.list.clone())
     }
 }
 
 /// The maintenance loop (§3.3–3.4), `iterations` times. Returns the final representatives and
 /// the λc cloud of the final normals (over them, with its neighbour lists).
 ///
-/// The representative subset for the λc neighbourhoods is chosen at the start of the frame
-/// and only chosen again when more than 2% of the points were born or deleted since: the
-/// points move by a fraction of λf per iteration, so the subset stays a good Poisson-disk
-/// sample, and the choice costs a full pass.
+/// The representative subset for the λc neighbourhoods is chosen at the start of the frame;
+/// when more than 2% of the points were born or deleted since, the points it no longer covers
+/// join it ([`repair_reps`]): the points move by a fraction of λf per iteration, so the subset
+/// stays a good Poisson-disk sample, and choosing it anew (and building its candidate lists
+/// again) costs two full passes.
 fn maintain(
     pts: &mut SurfacePoints,
     field: &CoarseField,
@@ -590,6 +613,7 @@ fn maintain(
     let mut aux = Aux {
         band: BandCache::default(),
         rep: vec![true; pts.len()],
+        list: Vec::new(),
         all_reps: true,
     };
     let alive = constrain(pts, &mut aux, field, obst, p, false);
@@ -598,16 +622,11 @@ fn maintain(
     let choose_reps = |pts: &SurfacePoints, aux: &mut Aux| {
         let chosen = representatives(&pts.x, &pts.id, p.representative_spacing, p.lambda_f);
         aux.all_reps = chosen.is_none();
-        aux.rep = match chosen {
-            None => vec![true; pts.len()],
-            Some(r) => {
-                let mut m = vec![false; pts.len()];
-                for i in r {
-                    m[i as usize] = true;
-                }
-                m
-            }
-        };
+        aux.list = chosen.unwrap_or_default();
+        aux.rep = vec![aux.all_reps; pts.len()];
+        for &i in &aux.list {
+            aux.rep[i as usize] = true;
+        }
     };
     // The frame's candidate lists: over every point at the λf radii, over the
     // representatives at λc (built again when the representatives are chosen again, or when
@@ -619,25 +638,47 @@ fn maintain(
         .max(p.delete_distance);
     let mut vf = Verlet::new(&pts.x, None, reach_f, skin);
     let mut vc: Option<Verlet> = None;
-    // λc list builds and seconds of the sets dropped so far, seconds choosing representatives.
+    // λc list builds and seconds of the sets dropped so far, seconds choosing representatives;
+    // repairs of the subset and the points they added.
     let mut vc_builds = (0, 0.0, 0.0);
-    let rechoose =
-        |pts: &SurfacePoints, aux: &mut Aux, vc: &mut Option<Verlet>, acc: &mut (u32, f64, f64)| {
-            let t = Instant::now();
-            choose_reps(pts, aux);
-            acc.2 += t.elapsed().as_secs_f64();
-            if let Some(v) = vc.take() {
-                acc.0 += v.builds;
-                acc.1 += v.build_secs;
+    let mut repairs = (0u32, 0usize);
+    // Chosen at the start of the frame, repaired when stale.
+    let update_reps = |pts: &SurfacePoints,
+                       aux: &mut Aux,
+                       vf: &mut Verlet,
+                       vc: &mut Option<Verlet>,
+                       acc: &mut (u32, f64, f64),
+                       repairs: &mut (u32, usize)| {
+        let t = Instant::now();
+        match vc {
+            Some(v) if !aux.all_reps => {
+                repairs.0 += 1;
+                repairs.1 += repair_reps(pts, aux, vf, v, p.representative_spacing);
             }
-        };
+            _ => {
+                choose_reps(pts, aux);
+                if let Some(v) = vc.take() {
+                    acc.0 += v.builds;
+                    acc.1 += v.build_secs;
+                }
+            }
+        }
+        acc.2 += t.elapsed().as_secs_f64();
+    };
     tick(0, &mut tm);
     for _ in 0..iterations {
         if pts.is_empty() {
             break;
         }
         if reps_stale(churn, pts.len()) {
-            rechoose(pts, &mut aux, &mut vc, &mut vc_builds);
+            update_reps(
+                pts,
+                &mut aux,
+                &mut vf,
+                &mut vc,
+                &mut vc_builds,
+                &mut repairs,
+            );
             churn = 0;
         }
         let reps = aux.reps();
@@ -728,7 +769,14 @@ fn maintain(
     }
     // Final normals for the output and the wave passes.
     if reps_stale(churn, pts.len()) {
-        rechoose(pts, &mut aux, &mut vc, &mut vc_builds);
+        update_reps(
+            pts,
+            &mut aux,
+            &mut vf,
+            &mut vc,
+            &mut vc_builds,
+            &mut repairs,
+        );
     }
     let reps = aux.reps();
     let mut cloud = None;
@@ -750,7 +798,7 @@ fn maintain(
     }
     tick(1, &mut tm);
     log::debug!(
-        "maintenance seconds: band {:.3} normals {:.3} clouds {:.3} regularize {:.3} thin {:.3} births {:.3}; candidate lists built {} (λf) and {} (λc) times ({:.3} s); representatives chosen in {:.3} s",
+        "maintenance seconds: band {:.3} normals {:.3} clouds {:.3} regularize {:.3} thin {:.3} births {:.3}; candidate lists built {} (λf) and {} (λc) times ({:.3} s); representatives chosen and repaired ({} repairs adding {} points) in {:.3} s",
         tm[0],
         tm[1],
         tm[2],
@@ -760,6 +808,8 @@ fn maintain(
         vf_stats.0,
         vc_builds.0 + vc.as_ref().map_or(0, |v| v.builds),
         vf_stats.1 + vc_builds.1 + vc.as_ref().map_or(0.0, |v| v.build_secs),
+        repairs.0,
+        repairs.1,
         vc_builds.2,
     );
     (reps, cloud)
@@ -781,16 +831,62 @@ fn normals_pass<'v>(
         Verlet::new(&pts.x, reps, p.normal_radius, VERLET_SKIN * p.lambda_f)
     });
     vc.refresh(&pts.x, Some(vf));
+    debug_assert_eq!(
+        vc.member_points(),
+        reps,
+        "the λc lists' members are the subset"
+    );
     let vc: &'v Verlet = vc;
     let (n, cloud) = normals_and_cloud(&pts.x, g, reps, obst, p.normal_radius, Some((vc, vf)));
     pts.n = n;
     cloud
 }
 
-/// Whether the representative subset must be chosen again: never chosen (`usize::MAX`) or
-/// more than 2% of the points born or deleted since.
+/// Whether the representative subset must be chosen (never chosen: `usize::MAX`) or
+/// repaired (more than 2% of the points born or deleted since).
 fn reps_stale(churn: usize, points: usize) -> bool {
     churn == usize::MAX || churn.saturating_mul(50) > points
+}
+
+/// Adds to the representatives the points none of them covers any more (no representative
+/// within the spacing: points born since the choice, or whose representatives were deleted),
+/// thinned among themselves in id order as a choice is, so that the subset is again a
+/// Poisson-disk sample covering every point (its members that drifted closer than the
+/// spacing stay); the λc candidate lists `vc` gain the new members. Returns how many joined.
+fn repair_reps(
+    pts: &SurfacePoints,
+    aux: &mut Aux,
+    vf: &mut Verlet,
+    vc: &mut Verlet,
+    spacing: f32,
+) -> usize {
+    let x = &pts.x;
+    vf.refresh(x, None);
+    vc.refresh(x, Some(vf));
+    let uncovered: Vec<u32> = (0..x.len() as u32)
+        .into_par_iter()
+        .filter(|&i| !aux.rep[i as usize] && !vc.covered(x, i as usize, spacing))
+        .collect();
+    if uncovered.is_empty() {
+        return 0;
+    }
+    let keep = thin(
+        &gather_at(x, &uncovered),
+        &gather_at(&pts.id, &uncovered),
+        spacing,
+    );
+    let new: Vec<u32> = uncovered
+        .iter()
+        .zip(&keep)
+        .filter(|&(_, &k)| k)
+        .map(|(&i, _)| i)
+        .collect();
+    vc.add_members(x, &new, vf);
+    for &i in &new {
+        aux.rep[i as usize] = true;
+    }
+    aux.list.extend_from_slice(&new);
+    new.len()
 }
 
 /// Band projection of all points (in place), refreshing the band samples; returns the

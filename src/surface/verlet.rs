@@ -13,9 +13,10 @@
 //! whole frame. Every list is in a deterministic order (grid order at the references, points
 //! added later after), whatever the thread count.
 //!
-//! Candidates are member *ranks* (the member's place among the members in point order): with
-//! every point a member the rank is the point index, and with a subset it is the index of the
-//! member in a cloud over that subset, so a cloud walks the lists without a translation.
+//! Candidates are member *ranks* (the member's place among the members in the order they were
+//! given, members added later after them): with every point a member the rank is the point
+//! index, and with a subset it is the index of the member in a cloud over that subset (given in
+//! rank order), so a cloud walks the lists without a translation.
 
 use super::Lists;
 use crate::grid::Grid;
@@ -60,9 +61,8 @@ pub struct Verlet {
 }
 
 impl Verlet {
-    /// The candidates within `radius + skin` of every point of `x` among `members` (in
-    /// increasing point order; every point when `None`, and then points added later are
-    /// members too).
+    /// The candidates within `radius + skin` of every point of `x` among `members` (distinct;
+    /// every point when `None`, and then points added later are members too).
     pub fn new(x: &[Vec3], members: Option<&[u32]>, radius: f32, skin: f32) -> Verlet {
         let mut v = Verlet {
             reach: radius + skin,
@@ -85,7 +85,11 @@ impl Verlet {
 
     /// Builds the lists again at the current positions (the members given again).
     pub fn rebuild(&mut self, x: &[Vec3], members: Option<&[u32]>) {
-        debug_assert!(members.is_none_or(|m| m.windows(2).all(|w| w[0] < w[1])));
+        debug_assert!(members.is_none_or(|m| {
+            let mut seen = vec![false; x.len()];
+            m.iter()
+                .all(|&i| !std::mem::replace(&mut seen[i as usize], true))
+        }));
         let t = std::time::Instant::now();
         // The old lists go first (not alongside the new ones).
         self.lists = Rows::default();
@@ -140,6 +144,66 @@ impl Verlet {
     /// Number of members.
     pub fn members(&self) -> usize {
         self.rank_point.as_ref().map_or(self.x0.len(), |r| r.len())
+    }
+
+    /// The members' points by rank (`None`: every point is a member).
+    pub fn member_points(&self) -> Option<&[u32]> {
+        self.rank_point.as_deref()
+    }
+
+    /// True when some member lies within `radius` (at most the set's radius) of point `i` at
+    /// the positions `x` (which must fit): found among the point's candidates.
+    #[inline]
+    pub fn covered(&self, x: &[Vec3], i: usize, radius: f32) -> bool {
+        debug_assert!(radius <= self.reach - 2.0 * self.half_skin + 1e-6);
+        let (p, r2) = (&x[i], radius * radius);
+        self.candidates(i)
+            .iter()
+            .any(|&r| dist2(&x[self.point(r)], p) < r2)
+    }
+
+    /// Makes the points `new` (distinct, not members yet) members of a set over a subset, with
+    /// the ranks after the existing ones in the order given: each joins the lists of the
+    /// points whose references lie within the reach of its own reference (found through
+    /// `all`, a set over every point fitting `x`), as a moved member would.
+    pub fn add_members(&mut self, x: &[Vec3], new: &[u32], all: &Verlet) {
+        let (Some(rank_point), Some(rank_of)) = (&mut self.rank_point, &mut self.rank_of) else {
+            panic!("members are added to a set over a subset only");
+        };
+        if new.is_empty() {
+            return;
+        }
+        let first = rank_point.len() as u32;
+        self.rank_slot.reserve_exact(new.len());
+        self.extra.reserve_exact(new.len());
+        for (k, &m) in new.iter().enumerate() {
+            debug_assert_eq!(rank_of[m as usize], DEAD, "point {m} is a member already");
+            let r = first + k as u32;
+            rank_of[m as usize] = r;
+            rank_point.push(m);
+            self.rank_slot.push(DEAD);
+            self.extra.push(r);
+        }
+        self.index_extra();
+        // |x0_i − x0_m| < reach implies |x_i − x0_m| < reach + half the skin.
+        let (x0, reach) = (&self.x0, self.reach);
+        let r2 = reach * reach;
+        let mut pairs: Vec<(u32, u32)> = new
+            .par_iter()
+            .enumerate()
+            .flat_map_iter(|(k, &m)| {
+                let p = x0[m as usize];
+                let mut out = Vec::new();
+                all.for_each_within(x, &p, reach + self.half_skin, |i, _| {
+                    if dist2(&x0[i as usize], &p) < r2 {
+                        out.push((i, first + k as u32));
+                    }
+                });
+                out
+            })
+            .collect();
+        pairs.par_sort_unstable();
+        self.insert(&pairs, Vec::new());
     }
 
     /// True when every point of `x` is within half the skin of its reference (the lists are
@@ -757,7 +821,27 @@ mod tests {
                 }
                 v.add(&x, from);
                 all.add(&x, from);
+                if subset {
+                    // The births and a few older points join the members, ranked after the
+                    // others (the next steps move, delete and rebuild them too).
+                    let joined: Vec<u32> = (0..from as u32)
+                        .filter(|&i| !member[i as usize])
+                        .step_by(37)
+                        .chain(from as u32..x.len() as u32)
+                        .collect();
+                    let before = v.members();
+                    v.add_members(&x, &joined, &all);
+                    assert_eq!(&v.member_points().unwrap()[before..], &joined[..]);
+                    for &i in &joined {
+                        member[i as usize] = true;
+                    }
+                }
                 for (i, p) in x.iter().enumerate() {
+                    assert_eq!(
+                        v.covered(&x, i, 0.7 * r),
+                        !brute(&x, &member, p, 0.7 * r).is_empty(),
+                        "point {i} step {step}"
+                    );
                     let got: Vec<u32> = v
                         .candidates(i)
                         .iter()

@@ -262,34 +262,44 @@ impl Verlet {
         }
         // (point, rank) additions: a moved point's row keeps its old entries (farther ones
         // are filtered out by distance anyway) and gains the new ones; the rows of the points
-        // near a moved member gain the member.
-        let mut pairs: Vec<(u32, u32)> = Vec::new();
-        for (&m, row) in movers.iter().zip(&rows) {
-            let old = self.candidates(m as usize);
-            pairs.extend(row.iter().filter(|r| !old.contains(r)).map(|&r| (m, r)));
-            let r = self.rank(m as usize);
-            if r == DEAD {
-                continue;
-            }
-            let p = self.x0[m as usize];
-            let mut consider = |i: u32| {
-                if !moved[i as usize]
-                    && dist2(&self.x0[i as usize], &p) < r2
-                    && !self.candidates(i as usize).contains(&r)
-                {
-                    pairs.push((i, r));
+        // near a moved member gain the member. Each pair comes from one mover only (a row
+        // gains a moved member only when its own point did not move), so the sorted pairs
+        // are the same however the movers are split between threads.
+        let this = &*self;
+        let mut pairs: Vec<(u32, u32)> = movers
+            .par_iter()
+            .zip(rows.par_iter())
+            .flat_map_iter(|(&m, row)| {
+                let old = this.candidates(m as usize);
+                let mut out: Vec<(u32, u32)> = row
+                    .iter()
+                    .filter(|r| !old.contains(r))
+                    .map(|&r| (m, r))
+                    .collect();
+                let r = this.rank(m as usize);
+                if r != DEAD {
+                    let p = this.x0[m as usize];
+                    let mut consider = |i: u32| {
+                        if !moved[i as usize]
+                            && dist2(&this.x0[i as usize], &p) < r2
+                            && !this.candidates(i as usize).contains(&r)
+                        {
+                            out.push((i, r));
+                        }
+                    };
+                    match all {
+                        // Every point a member: ranks are points and the relation is symmetric.
+                        _ if !subset => row.iter().for_each(|&i| consider(i)),
+                        Some(a) => a.for_each_within(x, &p, this.reach + this.half_skin, |i, _| {
+                            consider(i)
+                        }),
+                        None => unreachable!("a subset refreshes with the set over every point"),
+                    }
                 }
-            };
-            match all {
-                // Every point a member: ranks are points and the relation is symmetric.
-                _ if !subset => row.iter().for_each(|&i| consider(i)),
-                Some(a) => {
-                    a.for_each_within(x, &p, self.reach + self.half_skin, |i, _| consider(i))
-                }
-                None => unreachable!("a subset refreshes with the set over every point"),
-            }
-        }
-        pairs.sort_unstable();
+                out
+            })
+            .collect();
+        pairs.par_sort_unstable();
         self.insert(&pairs, Vec::new());
     }
 

@@ -629,8 +629,8 @@ fn maintain(
         }
     };
     // The frame's candidate lists: over every point at the λf radii, over the
-    // representatives at λc (built again when the representatives are chosen again, or when
-    // some point moved more than half the skin).
+    // representatives at λc (built again when many points moved more than half the skin;
+    // representatives joining in a repair are edited in).
     let skin = VERLET_SKIN * p.lambda_f;
     let reach_f = p
         .tangent_radius

@@ -642,13 +642,16 @@ fn maintain(
     // repairs of the subset and the points they added.
     let mut vc_builds = (0, 0.0, 0.0);
     let mut repairs = (0u32, 0usize);
-    // Chosen at the start of the frame, repaired when stale.
-    let update_reps = |pts: &SurfacePoints,
-                       aux: &mut Aux,
-                       vf: &mut Verlet,
-                       vc: &mut Option<Verlet>,
-                       acc: &mut (u32, f64, f64),
-                       repairs: &mut (u32, usize)| {
+    // Chosen at the start of the frame, repaired when stale (see `reps_stale`).
+    let mut update_reps = |pts: &SurfacePoints,
+                           aux: &mut Aux,
+                           vf: &mut Verlet,
+                           vc: &mut Option<Verlet>,
+                           churn: &mut usize| {
+        if !reps_stale(*churn, pts.len()) {
+            return;
+        }
+        *churn = 0;
         let t = Instant::now();
         match vc {
             Some(v) if !aux.all_reps => {
@@ -658,29 +661,19 @@ fn maintain(
             _ => {
                 choose_reps(pts, aux);
                 if let Some(v) = vc.take() {
-                    acc.0 += v.builds;
-                    acc.1 += v.build_secs;
+                    vc_builds.0 += v.builds;
+                    vc_builds.1 += v.build_secs;
                 }
             }
         }
-        acc.2 += t.elapsed().as_secs_f64();
+        vc_builds.2 += t.elapsed().as_secs_f64();
     };
     tick(0, &mut tm);
     for _ in 0..iterations {
         if pts.is_empty() {
             break;
         }
-        if reps_stale(churn, pts.len()) {
-            update_reps(
-                pts,
-                &mut aux,
-                &mut vf,
-                &mut vc,
-                &mut vc_builds,
-                &mut repairs,
-            );
-            churn = 0;
-        }
+        update_reps(pts, &mut aux, &mut vf, &mut vc, &mut churn);
         let reps = aux.reps();
         let normal_cloud = normals_pass(
             pts,
@@ -768,16 +761,7 @@ fn maintain(
         tick(4, &mut tm);
     }
     // Final normals for the output and the wave passes.
-    if reps_stale(churn, pts.len()) {
-        update_reps(
-            pts,
-            &mut aux,
-            &mut vf,
-            &mut vc,
-            &mut vc_builds,
-            &mut repairs,
-        );
-    }
+    update_reps(pts, &mut aux, &mut vf, &mut vc, &mut churn);
     let reps = aux.reps();
     let mut cloud = None;
     let vf_stats = (vf.builds, vf.build_secs);

@@ -344,11 +344,14 @@ pub fn init_threads(threads: Option<u16>) -> Result<(), CliError> {
 /// arena and stay resident when freed: the process then keeps the worst frame's transient
 /// memory forever. A fixed threshold keeps big arrays mmapped, so the resident size follows
 /// what is actually live. Lower thresholds map more of the per-frame buffers too and lower
-/// the small bench scene's peak (14k points, whose per-point arrays are 56–168 KB: 9.0–9.9
-/// MB above startup at 256 KiB, 8.9–9.2 at 128 KiB, 8.3–8.5 at 32 KiB), but every mapped
+/// the small bench scene's peak (14k points, whose per-point arrays are 56–168 KB: 9.0–10.0
+/// MB above startup at 256 KiB, 8.5–9.0 at 128 KiB, 8.3–8.5 at 32 KiB), but every mapped
 /// buffer is faulted in page by page again: at 32 KiB the medium scene took ~450 more
 /// mappings and ~6k more page faults per frame and ran 3–13% slower (both thresholds at
-/// once, two threads each), so 256 KiB stays.
+/// once, two threads each). At 128 KiB (the threshold here) the medium scene takes ~2k more
+/// page faults per frame than at 256 KiB and ran within 1–3% of it in paired runs (both at
+/// once: 0.4% and 1% slower, 3% faster; the large scene 1% slower, the same peak), while the
+/// small scene's peak drops under its budget.
 ///
 /// One arena for all threads: with one per worker, a block freed by one thread is only
 /// reused by allocations of the thread that made it, and which thread runs which part of a
@@ -362,7 +365,7 @@ fn tune_allocator() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only sets allocator tunables; it is called before any thread starts.
     unsafe {
-        libc::mallopt(libc::M_MMAP_THRESHOLD, 256 * 1024);
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 128 * 1024);
         libc::mallopt(libc::M_TRIM_THRESHOLD, 1024 * 1024);
         libc::mallopt(libc::M_ARENA_MAX, 1);
     }

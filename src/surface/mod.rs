@@ -643,14 +643,10 @@ fn ghost_lists(
     radius: f32,
     all: &verlet::Verlet,
 ) -> (Vec<u32>, Vec<u32>) {
-    let mut pairs: Vec<(u32, u32)> = (n_real..pos.len())
-        .into_par_iter()
-        .flat_map_iter(|g| {
-            let mut out = Vec::new();
-            all.for_each_within(x, &pos[g], radius, |i, _| out.push((i, g as u32)));
-            out
-        })
-        .collect();
+    let mut pairs: Vec<(u32, u32)> = crate::par_append(pos.len() - n_real, |k, _: &mut (), out| {
+        let g = n_real + k;
+        all.for_each_within(x, &pos[g], radius, |i, _| out.push((i, g as u32)));
+    });
     if pairs.is_empty() {
         return (Vec::new(), Vec::new());
     }

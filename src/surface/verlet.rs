@@ -188,20 +188,14 @@ impl Verlet {
         // |x0_i − x0_m| < reach implies |x_i − x0_m| < reach + half the skin.
         let (x0, reach) = (&self.x0, self.reach);
         let r2 = reach * reach;
-        let mut pairs: Vec<(u32, u32)> = new
-            .par_iter()
-            .enumerate()
-            .flat_map_iter(|(k, &m)| {
-                let p = x0[m as usize];
-                let mut out = Vec::new();
-                all.for_each_within(x, &p, reach + self.half_skin, |i, _| {
-                    if dist2(&x0[i as usize], &p) < r2 {
-                        out.push((i, first + k as u32));
-                    }
-                });
-                out
-            })
-            .collect();
+        let mut pairs: Vec<(u32, u32)> = crate::par_append(new.len(), |k, _: &mut (), out| {
+            let p = x0[new[k] as usize];
+            all.for_each_within(x, &p, reach + self.half_skin, |i, _| {
+                if dist2(&x0[i as usize], &p) < r2 {
+                    out.push((i, first + k as u32));
+                }
+            });
+        });
         pairs.par_sort_unstable();
         self.insert(&pairs, Vec::new());
     }
@@ -252,10 +246,6 @@ impl Verlet {
         }
         self.index_extra();
         let r2 = self.reach * self.reach;
-        let rows: Vec<Vec<u32>> = movers
-            .par_iter()
-            .map(|&m| self.gather(&x[m as usize]))
-            .collect();
         let mut moved = vec![false; x.len()];
         for &m in &movers {
             moved[m as usize] = true;
@@ -266,39 +256,32 @@ impl Verlet {
         // gains a moved member only when its own point did not move), so the sorted pairs
         // are the same however the movers are split between threads.
         let this = &*self;
-        let mut pairs: Vec<(u32, u32)> = movers
-            .par_iter()
-            .zip(rows.par_iter())
-            .flat_map_iter(|(&m, row)| {
-                let old = this.candidates(m as usize);
-                let mut out: Vec<(u32, u32)> = row
-                    .iter()
-                    .filter(|r| !old.contains(r))
-                    .map(|&r| (m, r))
-                    .collect();
-                let r = this.rank(m as usize);
-                if r != DEAD {
-                    let p = this.x0[m as usize];
-                    let mut consider = |i: u32| {
-                        if !moved[i as usize]
-                            && dist2(&this.x0[i as usize], &p) < r2
-                            && !this.candidates(i as usize).contains(&r)
-                        {
-                            out.push((i, r));
-                        }
-                    };
-                    match all {
-                        // Every point a member: ranks are points and the relation is symmetric.
-                        _ if !subset => row.iter().for_each(|&i| consider(i)),
-                        Some(a) => a.for_each_within(x, &p, this.reach + this.half_skin, |i, _| {
-                            consider(i)
-                        }),
-                        None => unreachable!("a subset refreshes with the set over every point"),
+        let mut pairs: Vec<(u32, u32)> = crate::par_append(movers.len(), |k, row, out| {
+            let m = movers[k];
+            let old = this.candidates(m as usize);
+            this.gather_into(&x[m as usize], row);
+            out.extend(row.iter().filter(|r| !old.contains(r)).map(|&r| (m, r)));
+            let r = this.rank(m as usize);
+            if r != DEAD {
+                let p = this.x0[m as usize];
+                let mut consider = |i: u32| {
+                    if !moved[i as usize]
+                        && dist2(&this.x0[i as usize], &p) < r2
+                        && !this.candidates(i as usize).contains(&r)
+                    {
+                        out.push((i, r));
                     }
+                };
+                match all {
+                    // Every point a member: ranks are points and the relation is symmetric.
+                    _ if !subset => row.iter().for_each(|&i| consider(i)),
+                    Some(a) => {
+                        a.for_each_within(x, &p, this.reach + this.half_skin, |i, _| consider(i))
+                    }
+                    None => unreachable!("a subset refreshes with the set over every point"),
                 }
-                out
-            })
-            .collect();
+            }
+        });
         pairs.par_sort_unstable();
         self.insert(&pairs, Vec::new());
     }
@@ -316,16 +299,15 @@ impl Verlet {
     }
 
     /// The members within the reach of `p` at their references (slots, then added ones).
-    fn gather(&self, p: &Vec3) -> Vec<u32> {
+    fn gather_into(&self, p: &Vec3, row: &mut Vec<u32>) {
         let r2 = self.reach * self.reach;
-        let mut row = Vec::new();
+        row.clear();
         self.walk(p, self.reach, |r| {
             if dist2(&self.x0[self.point(r)], p) < r2 {
                 row.push(r);
             }
             false
         });
-        row
     }
 
     /// Calls `f(rank)` for the members whose references lie in the grid rows near `p` for a
@@ -461,7 +443,14 @@ impl Verlet {
             }
         }
         // The members before the batch near each new point.
-        let mut rows: Vec<Vec<u32>> = new.par_iter().map(|p| self.gather(p)).collect();
+        let mut rows: Vec<Vec<u32>> = new
+            .par_iter()
+            .map(|p| {
+                let mut row = Vec::new();
+                self.gather_into(p, &mut row);
+                row
+            })
+            .collect();
         // Symmetric additions to the old rows: (row, new point).
         let mut pairs: Vec<(u32, u32)> = Vec::new();
         if all {

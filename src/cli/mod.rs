@@ -345,13 +345,13 @@ pub fn init_threads(threads: Option<u16>) -> Result<(), CliError> {
 /// memory forever. A fixed threshold keeps big arrays mmapped, so the resident size follows
 /// what is actually live. Lower thresholds map more of the per-frame buffers too and lower
 /// the small bench scene's peak (14k points, whose per-point arrays are 56–168 KB: 9.0–10.0
-/// MB above startup at 256 KiB, 8.5–9.0 at 128 KiB, 8.3–8.5 at 32 KiB), but every mapped
+/// MB above startup at 256 KiB, 8.45–9.05 at 128 KiB, 8.3–8.5 at 32 KiB), but every mapped
 /// buffer is faulted in page by page again: at 32 KiB the medium scene took ~450 more
 /// mappings and ~6k more page faults per frame and ran 3–13% slower (both thresholds at
 /// once, two threads each). At 128 KiB (the threshold here) the medium scene takes ~2k more
 /// page faults per frame than at 256 KiB and ran within 1–3% of it in paired runs (both at
 /// once: 0.4% and 1% slower, 3% faster; the large scene 1% slower, the same peak), while the
-/// small scene's peak drops under its budget.
+/// small scene's peak drops to about its budget (9.0 MB; 22 of 25 runs within).
 ///
 /// One arena for all threads: with one per worker, a block freed by one thread is only
 /// reused by allocations of the thread that made it, and which thread runs which part of a

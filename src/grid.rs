@@ -12,11 +12,15 @@ use crate::lanes::{LaneKernel, Lanes, LANES};
 use crate::Vec3;
 use rayon::prelude::*;
 use rustc_hash::FxHashMap;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Dense cell tables are used while they have at most this many cells per point (plus a
 /// constant), bounding their memory to a few bytes per point.
 const DENSE_CELLS_PER_POINT: usize = 4;
 const DENSE_CELLS_MIN: usize = 1 << 16;
+
+/// Side of the anchor cells of [`Grid::slots_near`], in units of the query radius.
+const ANCHOR_CELL: f32 = 0.25;
 
 #[derive(Clone, Debug)]
 enum Index {
@@ -240,6 +244,39 @@ impl Grid {
             }
             false
         })
+    }
+
+    /// Flags (in slot order) a superset of the slots that a [`Grid::ranges`] query of
+    /// `radius` from any of `points` visits. Instead of one query per point (neighbouring
+    /// points mark the same rows again and again: ~65M flag stores per medium frame for the
+    /// advection's densities), one query per occupied anchor cell (side
+    /// `ANCHOR_CELL`·radius, ~5 surface points each on a medium frame) from the cell's centre,
+    /// reaching farther by 0.9 of the side: every point lies within √3/2 of the side from its
+    /// anchor, so its ball lies inside the anchor's with a margin of 0.034 of the side, far
+    /// above rounding, and every cell its query visits (a cell meeting its ball) meets the
+    /// anchor's.
+    pub fn slots_near(&self, points: &[Vec3], radius: f32) -> Vec<AtomicBool> {
+        let flags: Vec<AtomicBool> = (0..self.len()).map(|_| AtomicBool::new(false)).collect();
+        let side = radius * ANCHOR_CELL;
+        let inv = 1.0 / side;
+        let mut anchors: Vec<[i32; 3]> = points.par_iter().map(|p| cell_of(p, inv)).collect();
+        anchors.par_sort_unstable();
+        anchors.dedup();
+        let reach = radius + 0.9 * side;
+        anchors.par_iter().for_each(|c| {
+            let centre = Vec3::new(
+                (c[0] as f32 + 0.5) * side,
+                (c[1] as f32 + 0.5) * side,
+                (c[2] as f32 + 0.5) * side,
+            );
+            self.ranges(&centre, reach, |s, e| {
+                for f in &flags[s..e] {
+                    f.store(true, Ordering::Relaxed);
+                }
+                false
+            });
+        });
+        flags
     }
 
     /// Calls `f(s, e)` for contiguous ranges of sorted slots that together contain every point
@@ -649,6 +686,61 @@ const PARALLEL_SORT_MIN: usize = 32 * 1024;
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The anchors' flags hold every slot a query from any point visits (the per-point
+    /// queries they replace), on points scattered at random scales and offsets, and not many
+    /// more.
+    #[test]
+    fn slots_near_cover_every_point_query() {
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut rnd = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 40) as f32 / (1u64 << 24) as f32
+        };
+        for (radius, offset) in [(0.4f32, 0.0f32), (2.0, -37.3), (0.05, 1234.5)] {
+            let particles: Vec<Vec3> = (0..20_000)
+                .map(|_| Vec3::new(rnd(), rnd(), rnd()) * (12.0 * radius) + Vec3::repeat(offset))
+                .collect();
+            let grid = Grid::build(&particles, radius * 0.5);
+            // Points on a sheet through the cloud, and a few lone ones.
+            let points: Vec<Vec3> = (0..3_000)
+                .map(|k| {
+                    let (u, v) = (rnd(), rnd());
+                    let z = if k % 100 == 0 {
+                        rnd()
+                    } else {
+                        0.5 + 0.1 * (6.0 * u).sin()
+                    };
+                    Vec3::new(u, v, z) * (12.0 * radius) + Vec3::repeat(offset)
+                })
+                .collect();
+            let need = grid.slots_near(&points, radius);
+            let mut exact = vec![false; grid.len()];
+            for y in &points {
+                grid.ranges(y, radius, |s, e| {
+                    exact[s..e].iter_mut().for_each(|f| *f = true);
+                    false
+                });
+            }
+            let (mut n_exact, mut n_need) = (0, 0);
+            for (s, &e) in exact.iter().enumerate() {
+                let n = need[s].load(Ordering::Relaxed);
+                assert!(
+                    !e || n,
+                    "slot {s} is visited but not flagged (radius {radius})"
+                );
+                n_exact += e as usize;
+                n_need += n as usize;
+            }
+            assert!(n_exact > 1000, "{n_exact}");
+            assert!(
+                n_need <= n_exact * 3 / 2,
+                "{n_need} flagged for {n_exact} visited"
+            );
+        }
+    }
 
     #[test]
     fn parallel_counting_sort_is_the_serial_one() {

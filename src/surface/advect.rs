@@ -15,7 +15,7 @@ use crate::surface::{flagged, gather_at};
 use crate::Vec3;
 use rayon::prelude::*;
 use rustc_hash::FxHashMap;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::Ordering;
 
 /// How coarse particles were matched between two frames.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -322,10 +322,10 @@ pub fn advect(x: &mut [Vec3], motion: &Motion, radius: f32, affine: bool) -> Vec
 }
 
 /// `1/ρ` (eq 2 over the coarse particles of `grid`, radius `radius`) in grid slot order, for
-/// the particles [`needed_slots`] flags (every particle the queries of the points `x` visit,
-/// and some more); 0 for the others, which no point weighs.
+/// the particles [`Grid::slots_near`] flags (every particle the queries of the points `x`
+/// visit, and some more); 0 for the others, which no point weighs.
 fn inverse_densities(x: &[Vec3], grid: &Grid, radius: f32) -> Vec<f32> {
-    let need = needed_slots(x, grid, radius);
+    let need = grid.slots_near(x, radius);
     let (sx, sy, sz) = (grid.sorted_x(), grid.sorted_y(), grid.sorted_z());
     (0..grid.len())
         .into_par_iter()
@@ -336,40 +336,6 @@ fn inverse_densities(x: &[Vec3], grid: &Grid, radius: f32) -> Vec<f32> {
             1.0 / coarse_density(grid, &Vec3::new(sx[s], sy[s], sz[s]), radius)
         })
         .collect()
-}
-
-/// Side of the anchor cells of [`needed_slots`], in units of the query radius.
-const ANCHOR_CELL: f32 = 0.25;
-
-/// Flags (in grid slot order) a superset of the slots that a [`Grid::ranges`] query of
-/// `radius` from any point of `x` visits. Instead of one query per point (neighbouring points
-/// mark the same rows again and again: ~65M flag stores per medium frame), one query per
-/// occupied anchor cell (side `ANCHOR_CELL`·radius, ~5 points each on a medium frame) from the
-/// cell's centre, reaching farther by 0.9 of the side: every point lies within √3/2 of the side
-/// from its anchor, so its ball lies inside the anchor's with a margin of 0.034 of the side, far
-/// above rounding, and every cell its query visits (a cell meeting its ball) meets the anchor's.
-fn needed_slots(x: &[Vec3], grid: &Grid, radius: f32) -> Vec<AtomicBool> {
-    let need: Vec<AtomicBool> = (0..grid.len()).map(|_| AtomicBool::new(false)).collect();
-    let side = radius * ANCHOR_CELL;
-    let inv = 1.0 / side;
-    let mut anchors: Vec<[i32; 3]> = x.par_iter().map(|p| crate::grid::cell_of(p, inv)).collect();
-    anchors.par_sort_unstable();
-    anchors.dedup();
-    let reach = radius + 0.9 * side;
-    anchors.par_iter().for_each(|c| {
-        let centre = Vec3::new(
-            (c[0] as f32 + 0.5) * side,
-            (c[1] as f32 + 0.5) * side,
-            (c[2] as f32 + 0.5) * side,
-        );
-        grid.ranges(&centre, reach, |s, e| {
-            for f in &need[s..e] {
-                f.store(true, Ordering::Relaxed);
-            }
-            false
-        });
-    });
-    need
 }
 
 lane_fn! {
@@ -637,61 +603,6 @@ pub fn interpolate(x: &[Vec3], from: &[Vec3], values: &[f32], radius: f32) -> Ve
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// The anchors' flags hold every slot a query from any point visits (the per-point
-    /// queries they replace), on points scattered at random scales and offsets, and not many
-    /// more.
-    #[test]
-    fn needed_slots_cover_every_point_query() {
-        let mut seed = 0x2545_f491_4f6c_dd1du64;
-        let mut rnd = || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            (seed >> 40) as f32 / (1u64 << 24) as f32
-        };
-        for (radius, offset) in [(0.4f32, 0.0f32), (2.0, -37.3), (0.05, 1234.5)] {
-            let particles: Vec<Vec3> = (0..20_000)
-                .map(|_| Vec3::new(rnd(), rnd(), rnd()) * (12.0 * radius) + Vec3::repeat(offset))
-                .collect();
-            let grid = Grid::build(&particles, radius * 0.5);
-            // Points on a sheet through the cloud, and a few lone ones.
-            let points: Vec<Vec3> = (0..3_000)
-                .map(|k| {
-                    let (u, v) = (rnd(), rnd());
-                    let z = if k % 100 == 0 {
-                        rnd()
-                    } else {
-                        0.5 + 0.1 * (6.0 * u).sin()
-                    };
-                    Vec3::new(u, v, z) * (12.0 * radius) + Vec3::repeat(offset)
-                })
-                .collect();
-            let need = needed_slots(&points, &grid, radius);
-            let mut exact = vec![false; grid.len()];
-            for y in &points {
-                grid.ranges(y, radius, |s, e| {
-                    exact[s..e].iter_mut().for_each(|f| *f = true);
-                    false
-                });
-            }
-            let (mut n_exact, mut n_need) = (0, 0);
-            for (s, &e) in exact.iter().enumerate() {
-                let n = need[s].load(Ordering::Relaxed);
-                assert!(
-                    !e || n,
-                    "slot {s} is visited but not flagged (radius {radius})"
-                );
-                n_exact += e as usize;
-                n_need += n as usize;
-            }
-            assert!(n_exact > 1000, "{n_exact}");
-            assert!(
-                n_need <= n_exact * 3 / 2,
-                "{n_need} flagged for {n_exact} visited"
-            );
-        }
-    }
 
     fn blob() -> CoarseFrame {
         let mut pos = Vec::new();

@@ -10,7 +10,7 @@ use crate::lanes::{lane_fn, Lanes, Metaball, LANES};
 use crate::params::Resolved;
 use crate::Vec3;
 use rayon::prelude::*;
-use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::atomic::{AtomicU32, Ordering};
 
 lane_fn! {
     /// `1/ψ` of the particle in grid slot `slot` of the field (eq 5), summed in lanes.
@@ -143,21 +143,11 @@ impl CoarseField {
     /// Computes ψ in parallel for the particles near `points` (the others are computed on
     /// demand during `eval`, with the same result).
     pub fn prepare(&mut self, points: &[Vec3]) {
-        let flags: Vec<AtomicBool> = (0..self.grid.len())
-            .map(|_| AtomicBool::new(false))
-            .collect();
         // Flags are per grid slot (a superset: whole rows of cells). The points move during
         // the frame (regularization, projection, births λf away): a margin keeps their
         // evaluations on the fast path (most of them: the rest compute what they miss).
         let cutoff = self.cutoff + PREPARE_MARGIN_LC * self.lambda_c;
-        points.par_iter().for_each(|y| {
-            self.grid.ranges(y, cutoff, |s, e| {
-                for f in &flags[s..e] {
-                    f.store(true, Ordering::Relaxed);
-                }
-                false
-            });
-        });
+        let flags = self.grid.slots_near(points, cutoff);
         let todo: Vec<usize> = (0..self.grid.len())
             .filter(|&k| flags[k].load(Ordering::Relaxed) && self.inv_psi(k).is_nan())
             .collect();

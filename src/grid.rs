@@ -22,6 +22,12 @@ const DENSE_CELLS_MIN: usize = 1 << 16;
 /// Side of the anchor cells of [`Grid::slots_near`], in units of the query radius.
 const ANCHOR_CELL: f32 = 0.25;
 
+/// Points whose anchor cell indices stay below this magnitude are anchored: f32 keeps 24
+/// bits, so such a cell and its centre are off by at most 2¹⁷·2⁻²³ = 1/64 of the side, within
+/// the anchors' margin (0.034 of the side). Points farther out (beyond 655 m from the origin
+/// at λc = 1 cm) are queried themselves.
+const ANCHOR_EXACT: f32 = (1 << 17) as f32;
+
 #[derive(Clone, Debug)]
 enum Index {
     /// `start[c]..start[c+1]` are the points of linear cell `c`.
@@ -259,7 +265,21 @@ impl Grid {
         let flags: Vec<AtomicBool> = (0..self.len()).map(|_| AtomicBool::new(false)).collect();
         let side = radius * ANCHOR_CELL;
         let inv = 1.0 / side;
-        let mut anchors: Vec<[i32; 3]> = points.par_iter().map(|p| cell_of(p, inv)).collect();
+        let mark = |p: &Vec3, r: f32| {
+            self.ranges(p, r, |s, e| {
+                for f in &flags[s..e] {
+                    f.store(true, Ordering::Relaxed);
+                }
+                false
+            });
+        };
+        // Points so far out that f32 rounding could eat the margin are queried themselves.
+        let near = |p: &Vec3| p.iter().all(|v| (v * inv).abs() < ANCHOR_EXACT);
+        let mut anchors: Vec<[i32; 3]> = points
+            .par_iter()
+            .filter(|p| near(p))
+            .map(|p| cell_of(p, inv))
+            .collect();
         anchors.par_sort_unstable();
         anchors.dedup();
         let reach = radius + 0.9 * side;
@@ -269,13 +289,12 @@ impl Grid {
                 (c[1] as f32 + 0.5) * side,
                 (c[2] as f32 + 0.5) * side,
             );
-            self.ranges(&centre, reach, |s, e| {
-                for f in &flags[s..e] {
-                    f.store(true, Ordering::Relaxed);
-                }
-                false
-            });
+            mark(&centre, reach);
         });
+        points
+            .par_iter()
+            .filter(|p| !near(p))
+            .for_each(|p| mark(p, radius));
         flags
     }
 
@@ -699,7 +718,14 @@ mod tests {
             seed ^= seed << 17;
             (seed >> 40) as f32 / (1u64 << 24) as f32
         };
-        for (radius, offset) in [(0.4f32, 0.0f32), (2.0, -37.3), (0.05, 1234.5)] {
+        // The last two: anchor cells near the anchoring limit, and beyond it (points queried
+        // themselves).
+        for (radius, offset) in [
+            (0.4f32, 0.0f32),
+            (2.0, -37.3),
+            (0.05, 1234.5),
+            (0.01, 5000.0),
+        ] {
             let particles: Vec<Vec3> = (0..20_000)
                 .map(|_| Vec3::new(rnd(), rnd(), rnd()) * (12.0 * radius) + Vec3::repeat(offset))
                 .collect();

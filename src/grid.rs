@@ -7,11 +7,13 @@
 //! slice of the sorted points; sparse sets (a few particles spread over a huge box) fall back
 //! to a hash map of cells.
 
+use crate::cells::{CellBox, CellSet};
 use crate::kernel::floor_i32;
 use crate::lanes::{LaneKernel, Lanes, LANES};
 use crate::Vec3;
 use rayon::prelude::*;
 use rustc_hash::FxHashMap;
+use std::borrow::Cow;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Dense cell tables are used while they have at most this many cells per point (plus a
@@ -275,13 +277,14 @@ impl Grid {
         };
         // Points so far out that f32 rounding could eat the margin are queried themselves.
         let near = |p: &Vec3| p.iter().all(|v| (v * inv).abs() < ANCHOR_EXACT);
-        let mut anchors: Vec<[i32; 3]> = points
-            .par_iter()
-            .filter(|p| near(p))
-            .map(|p| cell_of(p, inv))
-            .collect();
-        anchors.par_sort_unstable();
-        anchors.dedup();
+        let far: Vec<Vec3> = points.par_iter().filter(|p| !near(p)).copied().collect();
+        far.par_iter().for_each(|p| mark(p, radius));
+        let anchored: Cow<[Vec3]> = if far.is_empty() {
+            Cow::Borrowed(points)
+        } else {
+            Cow::Owned(points.par_iter().filter(|p| near(p)).copied().collect())
+        };
+        let anchors = CellSet::of_points(&anchored, inv, CellBox::around(&anchored, inv)).cells();
         let reach = radius + 0.9 * side;
         anchors.par_iter().for_each(|c| {
             let centre = Vec3::new(
@@ -291,10 +294,6 @@ impl Grid {
             );
             mark(&centre, reach);
         });
-        points
-            .par_iter()
-            .filter(|p| !near(p))
-            .for_each(|p| mark(p, radius));
         flags
     }
 

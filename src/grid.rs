@@ -286,7 +286,7 @@ impl Grid {
         };
         let anchors = CellSet::of_points(&anchored, inv, CellBox::around(&anchored, inv)).cells();
         let reach = radius + 0.9 * side;
-        anchors.par_iter().for_each(|c| {
+        anchors.par_iter().with_max_len(crate::GRAIN).for_each(|c| {
             let centre = Vec3::new(
                 (c[0] as f32 + 0.5) * side,
                 (c[1] as f32 + 0.5) * side,

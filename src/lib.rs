@@ -42,6 +42,13 @@ pub(crate) fn split_lens<T>(
     parts
 }
 
+/// The most items of a heavy per-point parallel loop (microseconds an item) run as one
+/// piece (`with_max_len`). Rayon's adaptive splitting otherwise stops at pieces of about an
+/// eighth of a loop: the thread that finishes first idles while the other works through its
+/// last piece alone (seen: 15–20 ms tails in 50 ms loops on two threads). Only where items
+/// are heavy: a piece is a job (a fraction of a microsecond).
+pub(crate) const GRAIN: usize = 256;
+
 /// The items `f(k, scratch, out)` appends for every `k` in `0..n`, made in parallel and
 /// returned in the order of `k` (each thread's run of consecutive `k` fills one buffer; the
 /// runs are concatenated in order, so the result does not depend on the threads). One

@@ -8,7 +8,7 @@ use crate::error::{Result, UpresError};
 use crate::frame::{CoarseFrame, SurfaceFrame};
 use crate::params::{Params, Resolved};
 use crate::surface::advect::{self, Carried, Correspondence, PrevFrame};
-use crate::surface::band::{project_all, BandCache, CoarseField};
+use crate::surface::band::{project_all, BandCache, CoarseField, Reuse, LIN_MOVE};
 use crate::surface::normals::normals_and_cloud;
 use crate::surface::obstacles::{Obstacles, Sdf};
 use crate::surface::regularize::regularize;
@@ -849,6 +849,7 @@ fn repair_reps(
     vc.refresh(x, Some(vf));
     let uncovered: Vec<u32> = (0..x.len() as u32)
         .into_par_iter()
+        .with_max_len(crate::GRAIN)
         .filter(|&i| !aux.rep[i as usize] && !vc.covered(x, i as usize, spacing))
         .collect();
     if uncovered.is_empty() {
@@ -891,8 +892,10 @@ fn constrain(
         p.band_delete_low,
         p.band_delete_high,
         &mut aux.band,
-        reuse,
-        BAND_REUSE_MOVE * p.lambda_f,
+        reuse.then_some(Reuse {
+            max_move: BAND_REUSE_MOVE * p.lambda_f,
+            lin_move: LIN_MOVE * p.lambda_f,
+        }),
     );
     if !obst.is_empty() {
         keep.par_iter_mut().zip(&pts.x).for_each(|(k, x)| {

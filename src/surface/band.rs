@@ -151,7 +151,11 @@ impl CoarseField {
         let todo: Vec<usize> = (0..self.grid.len())
             .filter(|&k| flags[k].load(Ordering::Relaxed) && self.inv_psi(k).is_nan())
             .collect();
-        let vals: Vec<f32> = todo.par_iter().map(|&k| inverse_psi(self, k)).collect();
+        let vals: Vec<f32> = todo
+            .par_iter()
+            .with_max_len(crate::GRAIN)
+            .map(|&k| inverse_psi(self, k))
+            .collect();
         for (k, v) in todo.into_iter().zip(vals) {
             self.inv_psi[k].store(v.to_bits(), Ordering::Relaxed);
         }
@@ -244,6 +248,10 @@ impl CoarseField {
 /// Densities are prepared for the particles within the cutoff plus this many λc of the points
 /// (evaluations farther out compute the missing ones on demand, with the same result).
 const PREPARE_MARGIN_LC: f32 = 0.25;
+
+/// Points within this many λf of their band sample are projected with φ taken to first order
+/// from it (see [`project_all`]).
+pub const LIN_MOVE: f32 = 0.02;
 
 /// Adds the terms `w = exp(−a d²)/ψ` (d² < r2) of the grid row of slots `s..e` to the lane
 /// accumulators `[f, Σ dx w, Σ dy w, Σ dz w]`: the slots are taken `LANES` at a time, slot `i`
@@ -343,6 +351,16 @@ impl BandCache {
     }
 }
 
+/// How [`project_all`] reuses the points' last samples: the distances in world units.
+#[derive(Clone, Copy, Debug)]
+pub struct Reuse {
+    /// Points that moved at most this far from their sample, and whose φ cannot have reached
+    /// a bound, keep it.
+    pub max_move: f32,
+    /// Points within this distance of their sample take φ to first order from it (0: off).
+    pub lin_move: f32,
+}
+
 /// Whether the point now at `y`, sampled at `at` with `phi` and `slope`, is still certainly
 /// inside `[lo, hi]` without a new evaluation: it moved at most `max_move` since its sample,
 /// and even at twice the sampled slope (and at least the slope of a lone particle's band,
@@ -372,16 +390,27 @@ fn still_inside(
 /// and their outward direction, taken at most `max_move` away, is kept. Within a frame the
 /// points of a converged surface move by thousandths of λf per iteration, so most
 /// evaluations after the frame's first are saved.
+///
+/// The points held at the band's edges (a fifth of them: regularization pushes them out a
+/// little every iteration, the projection puts them back) would be evaluated every time;
+/// with `lin_move > 0`, a point within `lin_move` of its sample takes φ to first order from
+/// it (`φ + |∇φ| grad·(y − at)`) and is projected with the sample's direction. Eq 9's step is
+/// first order itself: at `lin_move` = 0.02 λf the two projections differ by about 1e-4 λf,
+/// where a fresh one still leaves points up to 0.006 λf outside the band (see the test).
+/// A point whose first-order φ leaves `[low, high]` is evaluated as before.
 pub fn project_all(
     x: &mut [Vec3],
     field: &CoarseField,
     low: f32,
     high: f32,
     cache: &mut BandCache,
-    reuse: bool,
-    max_move: f32,
+    reuse: Option<Reuse>,
 ) -> Vec<bool> {
-    let reuse = reuse && cache.len() == x.len();
+    let Reuse { max_move, lin_move } = reuse.unwrap_or(Reuse {
+        max_move: 0.0,
+        lin_move: 0.0,
+    });
+    let reuse = reuse.is_some() && cache.len() == x.len();
     let (lo, hi) = (low.max(0.0), high.min(1.0));
     let min_slope = 1.0 / (field.outer - field.inner);
     if !reuse {
@@ -403,9 +432,27 @@ pub fn project_all(
     (x, &mut keep[..])
         .into_par_iter()
         .zip((&mut at[..], &mut phi[..], &mut slope[..], &mut grad[..]))
+        .with_max_len(crate::GRAIN)
         .for_each(|((y, ki), (at, phi, slope, grad))| {
             if reuse && still_inside(at, *phi, *slope, y, lo, hi, min_slope, max_move) {
                 return;
+            }
+            if reuse && lin_move > 0.0 && phi.is_finite() && slope.is_finite() {
+                let off = *y - *at;
+                if off.norm_squared() <= lin_move * lin_move {
+                    // φ to first order from the sample (∇φ = slope · grad).
+                    let lin = *phi + *slope * grad.dot(&off);
+                    if (low..=high).contains(&lin) {
+                        let s = BandSample {
+                            phi: lin,
+                            grad: *grad,
+                            f: 0.0,
+                            slope: *slope,
+                        };
+                        *y = field.project(y, &s);
+                        return;
+                    }
+                }
             }
             let s = field.eval(y);
             // The sample is where it was taken (before the projection moves the point).
@@ -556,8 +603,8 @@ mod tests {
         field.prepare(&ys);
         let mut cache = BandCache::default();
         // Projected, then sampled where they landed.
-        project_all(&mut ys, &field, -10.0, 10.0, &mut cache, false, 0.0);
-        project_all(&mut ys, &field, -10.0, 10.0, &mut cache, false, 0.0);
+        project_all(&mut ys, &field, -10.0, 10.0, &mut cache, None);
+        project_all(&mut ys, &field, -10.0, 10.0, &mut cache, None);
         // Moved by 0 to 0.4 λf in varied directions, as regularization would.
         let moved: Vec<Vec3> = ys
             .iter()
@@ -571,9 +618,19 @@ mod tests {
         let max_move = 0.25 * p.lambda_f;
         let (mut reused, mut fresh) = (moved.clone(), moved.clone());
         let mut c1 = cache.clone();
-        let k1 = project_all(&mut reused, &field, -0.2, 1.2, &mut c1, true, max_move);
+        let k1 = project_all(
+            &mut reused,
+            &field,
+            -0.2,
+            1.2,
+            &mut c1,
+            Some(Reuse {
+                max_move,
+                lin_move: 0.0,
+            }),
+        );
         let mut c2 = BandCache::default();
-        let k2 = project_all(&mut fresh, &field, -0.2, 1.2, &mut c2, false, max_move);
+        let k2 = project_all(&mut fresh, &field, -0.2, 1.2, &mut c2, None);
         assert_eq!(k1, k2);
         let bits = |v: &[Vec3]| v.iter().map(|y| y.map(f32::to_bits)).collect::<Vec<_>>();
         assert_eq!(
@@ -595,6 +652,81 @@ mod tests {
     }
 
     #[test]
+    fn linearized_samples_project_where_a_fresh_evaluation_would() {
+        let p = res();
+        let mut field = CoarseField::new(&blob(), &p);
+        let mut ys = around_blob(2000, |i| 0.4 + (i % 13) as f32 * 0.05);
+        field.prepare(&ys);
+        let mut cache = BandCache::default();
+        project_all(&mut ys, &field, -10.0, 10.0, &mut cache, None);
+        project_all(&mut ys, &field, -10.0, 10.0, &mut cache, None);
+        let lin_move = LIN_MOVE * p.lambda_f;
+        // Moved by up to the linearization distance, half of them straight out of the band
+        // (across φ = 0 or 1, as regularization pushes points at its edges).
+        let moved: Vec<Vec3> = ys
+            .iter()
+            .enumerate()
+            .map(|(i, y)| {
+                let t = i as f32 * 1.9;
+                let dir = if i % 2 == 0 {
+                    Vec3::new(t.cos(), (t * 0.7).sin(), (t * 2.3).cos()).normalize()
+                } else {
+                    let sgn = if cache.phi[i] < 0.5 { -1.0 } else { 1.0 };
+                    cache.grad[i] * sgn
+                };
+                y + dir * (lin_move * 0.999 * ((i * 37 % 101) as f32 / 100.0))
+            })
+            .collect();
+        let max_move = 0.25 * p.lambda_f;
+        let (mut lin, mut fresh) = (moved.clone(), moved.clone());
+        let mut c1 = cache.clone();
+        let k1 = project_all(
+            &mut lin,
+            &field,
+            -0.2,
+            1.2,
+            &mut c1,
+            Some(Reuse { max_move, lin_move }),
+        );
+        let mut c2 = BandCache::default();
+        let k2 = project_all(&mut fresh, &field, -0.2, 1.2, &mut c2, None);
+        assert_eq!(k1, k2);
+        let mut worst = 0.0f32;
+        let mut projected = 0;
+        for i in 0..ys.len() {
+            worst = worst.max((lin[i] - fresh[i]).norm());
+            if fresh[i] != moved[i] {
+                projected += 1;
+            }
+        }
+        // How far each result lies outside the band, in λf (|φ beyond [0, 1]| / |∇φ|).
+        let outside = |v: &[Vec3]| {
+            v.iter()
+                .map(|y| {
+                    let s = field.eval(y);
+                    let o = (-s.phi).max(s.phi - 1.0).max(0.0);
+                    o / (s.slope * p.lambda_f)
+                })
+                .fold(0.0f32, f32::max)
+        };
+        eprintln!(
+            "worst {} λf, {projected} projected; outside: lin {} fresh {} λf",
+            worst / p.lambda_f,
+            outside(&lin),
+            outside(&fresh)
+        );
+        assert!(projected > 200, "{projected} points projected");
+        // Eq 9's step is first order itself: a fresh projection leaves points up to 0.006 λf
+        // outside the band here; the linearized one lands within a small part of that.
+        assert!(worst < 5e-4 * p.lambda_f, "{} λf off", worst / p.lambda_f);
+        assert!(outside(&lin) <= outside(&fresh) * 1.01 + 1e-6);
+        // Nearly all were not evaluated again (the rest had moved farther from their samples,
+        // which were taken before the last projection).
+        let kept = (0..ys.len()).filter(|&i| c1.at[i] == cache.at[i]).count();
+        assert!(kept * 10 > ys.len() * 9, "{kept} of {} reused", ys.len());
+    }
+
+    #[test]
     fn projection_lands_in_band() {
         let p = res();
         let mut field = CoarseField::new(&blob(), &p);
@@ -604,7 +736,7 @@ mod tests {
         let n0 = ys.len();
         for _ in 0..3 {
             let mut cache = BandCache::default();
-            let keep = project_all(&mut ys, &field, -0.2, 1.2, &mut cache, false, 0.0);
+            let keep = project_all(&mut ys, &field, -0.2, 1.2, &mut cache, None);
             ys = ys
                 .into_iter()
                 .zip(keep)

@@ -227,6 +227,7 @@ impl Lists {
                 .step_by(BLOCK)
                 .collect::<Vec<usize>>()
                 .into_par_iter()
+                .with_max_len(1)
                 .map(|b0| {
                     let b1 = (b0 + BLOCK).min(w1);
                     let mut counts = Vec::with_capacity(b1 - b0);
@@ -442,6 +443,7 @@ impl<'a> Cloud<'a> {
         let (pos, src, radius) = (&self.pos, &self.src, self.radius);
         (0..pos.len())
             .into_par_iter()
+            .with_max_len(crate::GRAIN)
             .map_init(Near::default, |nb, e| {
                 let p = &pos[e];
                 let mut rho = 0.0f32;

@@ -445,6 +445,7 @@ impl Verlet {
         // The members before the batch near each new point.
         let mut rows: Vec<Vec<u32>> = new
             .par_iter()
+            .with_max_len(crate::GRAIN)
             .map(|p| {
                 let mut row = Vec::new();
                 self.gather_into(p, &mut row);

@@ -125,6 +125,7 @@ impl Laplacian {
         const BLOCK: usize = 4096;
         let blocks: Vec<Block> = (0..x.len().div_ceil(BLOCK))
             .into_par_iter()
+            .with_max_len(1)
             .map_init(Scratch::default, |sc, b| {
                 let rows = b * BLOCK..((b + 1) * BLOCK).min(x.len());
                 let mut blk = Block {

@@ -362,6 +362,7 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
     let tmp = TempDir::new()?;
     let size = format!("{:?}", a.size).to_lowercase();
     let mut first = Some(scene.frame(0));
+    super::tune_allocator_for(first.as_ref().map_or(0, |f| f.len()));
     println!(
         "upres bench: scene {}, size {size}: {} coarse particles, λc {}, up-res factor {} (λf {}), \
          {} threads, {} frames",

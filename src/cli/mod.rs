@@ -371,6 +371,34 @@ fn tune_allocator() {
     }
 }
 
+/// Raises the allocator's thresholds for frames of `particles` coarse particles, once the
+/// first frame is known: blocks below `2 B × particles` (128 KiB to 4 MiB) come from the
+/// arena, and up to `16 B × particles` (1 to 64 MiB) of free memory stays at its top. The
+/// 128 KiB threshold of [`tune_allocator`] is for small scenes, whose memory budget it keeps
+/// (the small bench scene, 53k particles, stays at it); on larger ones every buffer between
+/// it and a few MiB was mapped afresh and faulted in page by page each time it was made, and
+/// unmapped (a cross-core TLB flush) when freed. On the medium bench scene (795 KiB and
+/// 6.2 MiB) page faults go from ~280k to ~60k per 6-frame run; six interleaved pairs ran
+/// 0.654 s per frame against 0.805 and 0.682 against 0.711 (three each), at 39.7–44.9 MB above
+/// startup against 38.4 (budget 52.4); large 3.03 against 3.34 s at 180–197 MB against 160
+/// (budget 232.5). Twice the medium thresholds (2 MiB, 8 MiB) were no faster (0.671 s) at
+/// 45–48 MB. The extra memory is the arena's holes.
+pub fn tune_allocator_for(particles: usize) {
+    let mmap = (2 * particles).clamp(128 << 10, 4 << 20);
+    let trim = (16 * particles).clamp(1 << 20, 64 << 20);
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets allocator tunables (it takes the arena's lock; MT-safe).
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, mmap as i32);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, trim as i32);
+    }
+    log::debug!(
+        "allocator: blocks from {} KiB mapped, {} KiB kept free at the top ({particles} coarse particles)",
+        mmap >> 10,
+        trim >> 10
+    );
+}
+
 /// Entry point of the binary: parses `std::env::args`, runs, returns the exit code.
 pub fn main() -> ExitCode {
     tune_allocator();

@@ -482,6 +482,9 @@ pub fn run(a: &RunArgs, quiet: bool) -> Result<RunSummary, CliError> {
                 log::debug!("frame {f}: colliders in {:.2} s", t.elapsed().as_secs_f64());
             }
         }
+        if k == 0 {
+            super::tune_allocator_for(coarse.len());
+        }
         set_doing(frame_ctx(f, path));
         let gap = prev_frame.map_or(default_gap, |p| f - p);
         let dt = gap as f32 / params.fps;

@@ -378,7 +378,7 @@ fn tune_allocator() {
 /// (the small bench scene, 53k particles, stays at it); on larger ones every buffer between
 /// it and a few MiB was mapped afresh and faulted in page by page each time it was made, and
 /// unmapped (a cross-core TLB flush) when freed. On the medium bench scene (795 KiB and
-/// 6.2 MiB) page faults go from ~280k to ~60k per 6-frame run; six interleaved pairs ran
+/// 6.2 MiB) page faults go from ~285k to ~94k per 6-frame run; six interleaved pairs ran
 /// 0.654 s per frame against 0.805 and 0.682 against 0.711 (three each), at 39.7–44.9 MB above
 /// startup against 38.4 (budget 52.4); large 3.03 against 3.34 s at 180–197 MB against 160
 /// (budget 232.5). Twice the medium thresholds (2 MiB, 8 MiB) were no faster (0.671 s) at

@@ -377,12 +377,12 @@ fn tune_allocator() {
 /// 128 KiB threshold of [`tune_allocator`] is for small scenes, whose memory budget it keeps
 /// (the small bench scene, 53k particles, stays at it); on larger ones every buffer between
 /// it and a few MiB was mapped afresh and faulted in page by page each time it was made, and
-/// unmapped (a cross-core TLB flush) when freed. On the medium bench scene (795 KiB and
-/// 6.2 MiB) page faults go from ~285k to ~94k per 6-frame run; six interleaved pairs ran
+/// unmapped (a cross-core TLB flush) when freed. On the medium bench scene (777 KiB and
+/// 6.1 MiB) page faults go from ~285k to ~94k per 6-frame run; six interleaved pairs ran
 /// 0.654 s per frame against 0.805 and 0.682 against 0.711 (three each), at 39.7–44.9 MB above
 /// startup against 38.4 (budget 52.4); large 3.03 against 3.34 s at 180–197 MB against 160
-/// (budget 232.5). Twice the medium thresholds (2 MiB, 8 MiB) were no faster (0.671 s) at
-/// 45–48 MB. The extra memory is the arena's holes.
+/// (budget 232.5). Larger ones (1.9 MiB, 7.6 MiB) were no faster (0.671 against 0.682 s)
+/// at 45–48 MB. The extra memory is the arena's holes.
 pub fn tune_allocator_for(particles: usize) {
     let mmap = (2 * particles).clamp(128 << 10, 4 << 20);
     let trim = (16 * particles).clamp(1 << 20, 64 << 20);

@@ -594,25 +594,34 @@ mod tests {
         assert!(f2.eval(&Vec3::new(mu * 0.55, 0.0, 0.0)).phi > 0.02);
     }
 
-    #[test]
-    fn reused_samples_leave_every_point_where_a_fresh_evaluation_would() {
+    /// Points at every depth of the blob's band and a little beyond it, projected, then
+    /// sampled where they landed: the field, the points and their samples.
+    fn settled_points() -> (Resolved, CoarseField, Vec<Vec3>, BandCache) {
         let p = res();
         let mut field = CoarseField::new(&blob(), &p);
-        // Points at every depth of the band and a little beyond it.
         let mut ys = around_blob(2000, |i| 0.4 + (i % 13) as f32 * 0.05);
         field.prepare(&ys);
         let mut cache = BandCache::default();
-        // Projected, then sampled where they landed.
         project_all(&mut ys, &field, -10.0, 10.0, &mut cache, None);
         project_all(&mut ys, &field, -10.0, 10.0, &mut cache, None);
+        (p, field, ys, cache)
+    }
+
+    /// A unit direction varying from point to point (as regularization moves them).
+    fn direction(i: usize) -> Vec3 {
+        let t = i as f32 * 1.9;
+        Vec3::new(t.cos(), (t * 0.7).sin(), (t * 2.3).cos()).normalize()
+    }
+
+    #[test]
+    fn reused_samples_leave_every_point_where_a_fresh_evaluation_would() {
+        let (p, field, ys, cache) = settled_points();
         // Moved by 0 to 0.4 λf in varied directions, as regularization would.
         let moved: Vec<Vec3> = ys
             .iter()
             .enumerate()
             .map(|(i, y)| {
-                let t = i as f32 * 1.9;
-                let dir = Vec3::new(t.cos(), (t * 0.7).sin(), (t * 2.3).cos()).normalize();
-                y + dir * (p.lambda_f * 0.4 * ((i * 37 % 101) as f32 / 100.0).powi(2))
+                y + direction(i) * (p.lambda_f * 0.4 * ((i * 37 % 101) as f32 / 100.0).powi(2))
             })
             .collect();
         let max_move = 0.25 * p.lambda_f;
@@ -653,13 +662,7 @@ mod tests {
 
     #[test]
     fn linearized_samples_project_where_a_fresh_evaluation_would() {
-        let p = res();
-        let mut field = CoarseField::new(&blob(), &p);
-        let mut ys = around_blob(2000, |i| 0.4 + (i % 13) as f32 * 0.05);
-        field.prepare(&ys);
-        let mut cache = BandCache::default();
-        project_all(&mut ys, &field, -10.0, 10.0, &mut cache, None);
-        project_all(&mut ys, &field, -10.0, 10.0, &mut cache, None);
+        let (p, field, ys, cache) = settled_points();
         let lin_move = LIN_MOVE * p.lambda_f;
         // Moved by up to the linearization distance, half of them straight out of the band
         // (across φ = 0 or 1, as regularization pushes points at its edges).
@@ -667,9 +670,8 @@ mod tests {
             .iter()
             .enumerate()
             .map(|(i, y)| {
-                let t = i as f32 * 1.9;
                 let dir = if i % 2 == 0 {
-                    Vec3::new(t.cos(), (t * 0.7).sin(), (t * 2.3).cos()).normalize()
+                    direction(i)
                 } else {
                     let sgn = if cache.phi[i] < 0.5 { -1.0 } else { 1.0 };
                     cache.grad[i] * sgn

@@ -688,7 +688,8 @@ fn maintain(
         let tangent_cloud =
             Cloud::build_verlet(&pts.x, &pts.n, None, obst, p.tangent_radius, &vf, &vf, true);
         tick(2, &mut tm);
-        pts.x = regularize(&pts.x, &pts.n, &normal_cloud, &tangent_cloud, p);
+        let (x, mut pushes) = regularize(&pts.x, &pts.n, &normal_cloud, &tangent_cloud, p);
+        pts.x = x;
         drop((normal_cloud, tangent_cloud));
         tick(3, &mut tm);
         let alive = constrain(pts, &mut aux, field, obst, p, true);
@@ -700,6 +701,7 @@ fn maintain(
         let keep = thin_listed(&pts.x, &pts.id, p.delete_distance, &alive, &vf);
         let gone = aux.retain(pts, &keep);
         if gone > 0 {
+            retain_flagged(&mut pushes, &keep);
             vf.retain(&keep);
             if let Some(v) = &mut vc {
                 v.retain(&keep);
@@ -724,8 +726,12 @@ fn maintain(
             p.laplacian_radius,
             obst,
             Some(&vf),
+            // Insertion probes along the tangent repulsion the regularization weighed (the
+            // same neighbourhood when the radii agree, as by default; the points moved by a
+            // fraction of it since).
+            (p.tangent_radius == p.insert_distance).then_some(&pushes[..]),
         );
-        drop(cloud);
+        drop((cloud, pushes));
         let before = pts.len();
         pts.reserve_exact(born.len());
         aux.band.reserve_exact(born.len());

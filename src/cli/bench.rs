@@ -336,6 +336,45 @@ pub fn default_factor(size: Size) -> f32 {
     }
 }
 
+/// Seconds of a fixed workload run on every thread of the pool at once (the median of
+/// three): dependent pseudo-random reads and writes over 4 MiB per thread, the engine's kind
+/// of memory traffic. The same build gives the same figure on a quiet machine; a shared
+/// machine's slower minutes show as a larger one, so runs can be compared across them.
+fn machine_reference() -> f64 {
+    use rayon::prelude::*;
+    fn work(seed: u32) -> f32 {
+        const N: usize = 1 << 20;
+        let mut v: Vec<f32> = (0..N as u32)
+            .map(|i| (i.wrapping_mul(2_654_435_761) ^ seed) as f32 * 2.3e-10)
+            .collect();
+        let (mut acc, mut k) = (0.0f32, seed as usize);
+        for _ in 0..6 {
+            for i in 0..N {
+                k = k.wrapping_mul(1_103_515_245).wrapping_add(12_345) & (N - 1);
+                let a = v[k];
+                v[i] = a.mul_add(0.999, v[i] * 0.001);
+                acc += a;
+            }
+        }
+        std::hint::black_box(acc)
+    }
+    let threads = rayon::current_num_threads();
+    let mut t: Vec<f64> = (0..3)
+        .map(|r| {
+            let t0 = Instant::now();
+            let s: f32 = (0..threads)
+                .into_par_iter()
+                .with_max_len(1)
+                .map(|k| work((r * threads + k) as u32 + 1))
+                .sum();
+            std::hint::black_box(s);
+            t0.elapsed().as_secs_f64()
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[1]
+}
+
 /// `upres bench`.
 pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
     // Resident memory before any engine work: the executable and its shared libraries (in the
@@ -374,6 +413,7 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
         rayon::current_num_threads(),
         a.frames
     );
+    let reference_before = machine_reference();
     println!("{HEADER}");
     let mut engine = Engine::new(params.clone()).map_err(CliError::engine)?;
     let mut rows = Vec::new();
@@ -403,6 +443,13 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
     }
     let peak = peak_mb();
     let engine_mb = peak - startup_mb;
+    let reference_after = machine_reference();
+    println!(
+        "machine reference: {:.1} ms before the frames, {:.1} ms after (a fixed workload on each \
+         thread, see `upres bench --help`; larger in a shared machine's slower minutes)",
+        reference_before * 1e3,
+        reference_after * 1e3
+    );
     // The issue's budget: 400 bytes per surface point plus 64 bytes per coarse particle.
     let (pts, coarse) = rows
         .iter()
@@ -435,6 +482,7 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
             "startup_memory_mb": startup_mb,
             "engine_memory_mb": engine_mb,
             "memory_budget_mb": budget_mb,
+            "machine_reference_ms": [reference_before * 1e3, reference_after * 1e3],
             "compare_lambda": compare,
             "parameters": serde_json::to_value(&params).unwrap_or(Value::Null),
         });

@@ -83,6 +83,12 @@ pub enum Command {
     RunDefault(RunDefaultArgs),
     /// Time the engine on synthetic scenes (per-stage seconds in the layout of the paper's
     /// Table 1, surface points, peak memory).
+    ///
+    /// Before and after the frames a fixed workload runs on every thread (dependent
+    /// pseudo-random reads and writes over 4 MiB each, the median of three runs): the
+    /// "machine reference". On a quiet machine it is the same for the same build; on a shared
+    /// machine (a VM) its slower minutes show as a larger figure, so that frame times taken
+    /// minutes or days apart can be compared.
     Bench(BenchArgs),
     /// Turn up-resed surface point frames (PLY or VDB points with normals) into level sets
     /// and/or meshes, each frame independently.

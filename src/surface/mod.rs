@@ -580,6 +580,24 @@ impl<'a> Cloud<'a> {
         out.finish();
     }
 
+    /// The ghost entries listed next to surface point `at` (a superset of those within the
+    /// radius) when the cloud walks the frame's candidates, else `None`.
+    #[inline]
+    pub fn frame_ghosts(&self, at: usize) -> Option<&[u32]> {
+        match &self.lists {
+            Some(Listing::Frame {
+                ghost_start,
+                ghosts,
+                ..
+            }) => Some(if ghost_start.is_empty() {
+                &[]
+            } else {
+                &ghosts[ghost_start[at] as usize..ghost_start[at + 1] as usize]
+            }),
+            _ => None,
+        }
+    }
+
     /// The arrays the lane sums read.
     #[inline]
     pub fn src(&self) -> near::Src<'_> {

@@ -68,14 +68,17 @@ pub fn normal_offset_near(cloud: &Cloud, nb: &Near, n: &Vec3) -> Vec3 {
     }
 }
 
-/// One regularization pass: returns the new positions.
+/// One regularization pass: returns the new positions and each point's tangent repulsion
+/// (eq 12's weighted sum before the step length, and the number of neighbours it weighed;
+/// zero for the points without a normal). Insertion probes along that direction
+/// ([`super::resample::births`]).
 pub fn regularize(
     x: &[Vec3],
     n: &[Vec3],
     normal_cloud: &Cloud,
     tangent_cloud: &Cloud,
     p: &Resolved,
-) -> Vec<Vec3> {
+) -> (Vec<Vec3>, Vec<Push>) {
     let ns = p.normal_strength;
     let ts = p.tangent_strength * p.lambda_f;
     x.par_iter()
@@ -84,15 +87,23 @@ pub fn regularize(
         .enumerate()
         .map_init(Near::default, |nb, (i, (xi, ni))| {
             if ni.norm_squared() < 0.5 {
-                return *xi;
+                return (*xi, Push::default());
             }
             normal_cloud.gather(Some(i), xi, nb);
             let dn = normal_offset_near(normal_cloud, nb, ni) * ns;
             tangent_cloud.gather(Some(i), xi, nb);
-            let dt = tangent_push_near(tangent_cloud, nb, ni).0 * ts;
-            xi + dn + dt
+            let (push, count) = tangent_push_near(tangent_cloud, nb, ni);
+            (xi + dn + push * ts, Push { push, count })
         })
-        .collect()
+        .unzip()
+}
+
+/// A point's tangent repulsion (eq 12 without the step length) and how many neighbours it
+/// weighed.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Push {
+    pub push: Vec3,
+    pub count: u32,
 }
 
 #[cfg(test)]

@@ -12,7 +12,7 @@
 //! 2λf — the reference implementation interpolates over λf, where by construction no old
 //! point exists, so its new points always start with zero wave state.
 
-use super::regularize::tangent_push_near;
+use super::regularize::{tangent_push_near, Push};
 use super::Near;
 use super::{tangent_frame, Cloud, SurfacePoints};
 use crate::grid::Grid;
@@ -129,7 +129,11 @@ fn cell(p: &Vec3, inv: f32) -> [i32; 3] {
 
 /// Insertion candidates, accepted deterministically. `cloud` is the λf cloud (with ghosts)
 /// of the current points; `all`, when given, the frame's candidate lists over every point,
-/// fitting the current positions (the cloud answers queries through them).
+/// fitting the current positions (the cloud answers queries through them). `pushes`, when
+/// given, are the points' tangent repulsions as the regularization weighed them
+/// ([`super::regularize::regularize`], before the points moved by a fraction of λf): the
+/// probes go along them instead of sums over the cloud (the maintenance loop's case; the
+/// cloud's neighbour sums were a tenth of a pass's time, for a few dozen births in 66k points).
 pub fn births(
     pts: &SurfacePoints,
     cloud: &Cloud,
@@ -137,87 +141,104 @@ pub fn births(
     interp_radius: f32,
     obstacles: &Obstacles,
     all: Option<&super::verlet::Verlet>,
+    pushes: Option<&[Push]>,
 ) -> Vec<Birth> {
     let probe_r = insert_distance * (1.0 - 1e-3);
     let probe_r2 = probe_r * probe_r;
     // The neighbours within λf (the tangent push's query) block most probes; only a probe
     // they leave free is checked against the whole cloud.
-    let cands: Vec<Option<(Vec3, u32)>> =
-        pts.x
-            .par_iter()
-            .zip(pts.n.par_iter())
-            .with_max_len(crate::GRAIN)
-            .enumerate()
-            .map_init(
-                || (Near::default(), Vec::<u32>::new()),
-                |(nb, listed), (i, (xi, ni))| {
-                    if ni.norm_squared() < 0.5 {
-                        return None;
+    let cands: Vec<Option<(Vec3, u32)>> = pts
+        .x
+        .par_iter()
+        .zip(pts.n.par_iter())
+        .with_max_len(crate::GRAIN)
+        .enumerate()
+        .map_init(
+            || (Near::default(), Vec::<u32>::new()),
+            |(nb, listed), (i, (xi, ni))| {
+                if ni.norm_squared() < 0.5 {
+                    return None;
+                }
+                // The regularization's repulsion when given, else the same sums as
+                // `tangent_push` over the cloud.
+                let given = pushes.map(|p| p[i]);
+                let (push, count) = match given {
+                    Some(p) => (p.push, p.count),
+                    None => {
+                        cloud.gather(Some(i), xi, nb);
+                        tangent_push_near(cloud, nb, ni)
                     }
-                    // The same neighbours and weights as `tangent_push` over the cloud.
-                    cloud.gather(Some(i), xi, nb);
-                    let (push, count) = tangent_push_near(cloud, nb, ni);
-                    let len = push.norm();
-                    // A full, balanced neighbourhood (six neighbours within λf, little net push)
-                    // has no hole next to it: skip the probes.
-                    if count >= 7 && len < 0.25 {
-                        return None;
+                };
+                let len = push.norm();
+                // A full, balanced neighbourhood (six neighbours within λf, little net push)
+                // has no hole next to it: skip the probes.
+                if count >= 7 && len < 0.25 {
+                    return None;
+                }
+                // The frame's candidates of the point reach farther than its neighbours (up to
+                // λf + skin; the real neighbours are among them, so only the ghosts of the
+                // neighbourhood are tested beside them): one of them within the probe radius
+                // blocks the probe as surely as the full query would, which then runs only for
+                // the probes they leave free.
+                let cands = all.map_or(&[][..], |v| v.candidates(i));
+                let n_real = cloud.n_real;
+                let d2 = |j: u32, c: &Vec3| {
+                    let q = cloud.pos[j as usize];
+                    let (dx, dy, dz) = (q.x - c.x, q.y - c.y, q.z - c.z);
+                    dx * dx + dy * dy + dz * dz
+                };
+                let blocks = |j: u32, c: &Vec3| d2(j, c) < probe_r2;
+                // The entries of the neighbourhood (within the radius) that the candidates do
+                // not hold: all without candidates, else the ghosts.
+                listed.clear();
+                let r2 = cloud.radius * cloud.radius;
+                match (all, cloud.frame_ghosts(i)) {
+                    (Some(_), Some(g)) => {
+                        listed.extend(g.iter().copied().filter(|&j| d2(j, xi) < r2))
                     }
-                    // The frame's candidates of the point reach farther than its neighbours (up to
-                    // λf + skin; the real neighbours are among them, so only the ghosts of the
-                    // neighbourhood are tested beside them): one of them within the probe radius
-                    // blocks the probe as surely as the full query would, which then runs only for
-                    // the probes they leave free.
-                    let cands = all.map_or(&[][..], |v| v.candidates(i));
-                    let n_real = cloud.n_real;
-                    let d2 = |j: u32, c: &Vec3| {
-                        let q = cloud.pos[j as usize];
-                        let (dx, dy, dz) = (q.x - c.x, q.y - c.y, q.z - c.z);
-                        dx * dx + dy * dy + dz * dz
-                    };
-                    let blocks = |j: u32, c: &Vec3| d2(j, c) < probe_r2;
-                    // The entries of the neighbourhood (within the radius) that the candidates do
-                    // not hold: all without candidates, else the ghosts.
-                    listed.clear();
-                    listed.extend(
-                        nb.e[..nb.len()].iter().copied().filter(|&j| {
+                    _ => {
+                        if given.is_some() {
+                            cloud.gather(Some(i), xi, nb);
+                        }
+                        listed.extend(nb.e[..nb.len()].iter().copied().filter(|&j| {
                             (all.is_none() || j as usize >= n_real) && d2(j, xi) < nb.r2
-                        }),
-                    );
-                    let free = |c: &Vec3| {
-                        !listed.iter().any(|&j| blocks(j, c))
-                            && !cands.iter().any(|&j| blocks(j, c))
-                            && !cloud.any_within(all, c, probe_r)
-                            && obstacles.min_distance(c) > 0.0
-                    };
-                    // The paper probes along the repulsion direction only; a point inside a
-                    // regular chain has no net repulsion and never sees the hole beside it, so
-                    // when that probe is blocked and the point has few neighbours (a full
-                    // hexagonal neighbourhood has six), five more tangent directions 60° apart
-                    // are tried.
-                    let first = if len > 1e-4 {
-                        push / len
-                    } else {
-                        tangent_frame(ni).0
-                    };
-                    let c = xi + first * insert_distance;
+                        }))
+                    }
+                }
+                let free = |c: &Vec3| {
+                    !listed.iter().any(|&j| blocks(j, c))
+                        && !cands.iter().any(|&j| blocks(j, c))
+                        && !cloud.any_within(all, c, probe_r)
+                        && obstacles.min_distance(c) > 0.0
+                };
+                // The paper probes along the repulsion direction only; a point inside a
+                // regular chain has no net repulsion and never sees the hole beside it, so
+                // when that probe is blocked and the point has few neighbours (a full
+                // hexagonal neighbourhood has six), five more tangent directions 60° apart
+                // are tried.
+                let first = if len > 1e-4 {
+                    push / len
+                } else {
+                    tangent_frame(ni).0
+                };
+                let c = xi + first * insert_distance;
+                if free(&c) {
+                    return Some((c, i as u32));
+                }
+                if count > 4 {
+                    return None;
+                }
+                let side = ni.cross(&first);
+                for (cos, sin) in SIXTHS {
+                    let c = xi + (first * cos + side * sin) * insert_distance;
                     if free(&c) {
                         return Some((c, i as u32));
                     }
-                    if count > 4 {
-                        return None;
-                    }
-                    let side = ni.cross(&first);
-                    for (cos, sin) in SIXTHS {
-                        let c = xi + (first * cos + side * sin) * insert_distance;
-                        if free(&c) {
-                            return Some((c, i as u32));
-                        }
-                    }
-                    None
-                },
-            )
-            .collect();
+                }
+                None
+            },
+        )
+        .collect();
     // Sequential acceptance against the already accepted births.
     let inv = 1.0 / insert_distance;
     let mut accepted: FxHashMap<[i32; 3], Vec<Vec3>> = FxHashMap::default();
@@ -303,8 +324,8 @@ mod tests {
         assert_eq!(keep, vec![true, false, true, true]);
     }
 
-    #[test]
-    fn insertion_fills_a_hole_and_inherits_waves() {
+    /// A 13 × 13 patch at spacing 0.1 with a hole in the middle (one point of its rim kept).
+    fn holed_patch() -> SurfacePoints {
         let mut pts = SurfacePoints::default();
         let mut id = 0;
         for i in -6..=6 {
@@ -324,8 +345,45 @@ mod tests {
                 id += 1;
             }
         }
+        pts
+    }
+
+    /// Births given the repulsion the regularization weighed are those the cloud's own sums
+    /// give (the same cloud here), and follow what they are given.
+    #[test]
+    fn insertion_probes_along_the_given_repulsion() {
+        let pts = holed_patch();
+        let obst = Obstacles::default();
+        let cloud = Cloud::build(&pts.x, &pts.n, None, &obst, 0.1);
+        let mut nb = Near::default();
+        let pushes: Vec<Push> = (0..pts.len())
+            .map(|i| {
+                cloud.gather(Some(i), &pts.x[i], &mut nb);
+                let (push, count) = tangent_push_near(&cloud, &nb, &pts.n[i]);
+                Push { push, count }
+            })
+            .collect();
+        let own = births(&pts, &cloud, 0.1, 0.2, &obst, None, None);
+        let given = births(&pts, &cloud, 0.1, 0.2, &obst, None, Some(&pushes));
+        assert!(!own.is_empty());
+        let at = |b: &[Birth]| b.iter().map(|b| b.x).collect::<Vec<_>>();
+        assert_eq!(at(&own), at(&given));
+        // A full, balanced neighbourhood everywhere: no probe at all.
+        let balanced = vec![
+            Push {
+                push: Vec3::zeros(),
+                count: 8
+            };
+            pts.len()
+        ];
+        assert!(births(&pts, &cloud, 0.1, 0.2, &obst, None, Some(&balanced)).is_empty());
+    }
+
+    #[test]
+    fn insertion_fills_a_hole_and_inherits_waves() {
+        let pts = holed_patch();
         let cloud = Cloud::build(&pts.x, &pts.n, None, &Obstacles::default(), 0.1);
-        let b = births(&pts, &cloud, 0.1, 0.2, &Obstacles::default(), None);
+        let b = births(&pts, &cloud, 0.1, 0.2, &Obstacles::default(), None, None);
         // Births happen in the hole and outside the patch's open rim, nowhere else.
         let in_hole: Vec<&Birth> = b
             .iter()

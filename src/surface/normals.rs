@@ -76,13 +76,23 @@ pub fn normals_and_cloud<'a>(
         None => Cloud::build_listed(x, g, subset, obstacles, radius),
     };
 
+    // With a subset, the average (lines 6–8) reads the fitted normals of its members only; a
+    // point outside it would use its own fit just to tell front-facing neighbours from the
+    // others, which its initial normal g (line 2, within 90° of any fit) tells as well: only
+    // the members are fitted (22% of the points on the medium bench scene, 10% on the large).
+    let mut member = vec![subset.is_none(); x.len()];
+    if let Some(s) = subset {
+        for &i in s {
+            member[i as usize] = true;
+        }
+    }
     let fitted: Vec<Vec3> = x
         .par_iter()
         .zip(g.par_iter())
         .with_max_len(crate::GRAIN)
         .enumerate()
         .map_init(Near::default, |nb, (i, (p, n0))| {
-            if n0.norm_squared() < 0.5 {
+            if n0.norm_squared() < 0.5 || !member[i] {
                 return *n0;
             }
             cloud.gather(Some(i), p, nb);
@@ -137,5 +147,48 @@ mod tests {
         let n = normals_and_cloud(&x, &guess, None, &Obstacles::default(), 0.5, None).0;
         let centre = x.len() / 2;
         assert!((n[centre] - n_true).norm() < 1e-4, "{:?}", n[centre]);
+    }
+
+    /// With a representative subset the points outside it are not fitted, and their normals
+    /// (averages of the members' fits) are as good as the members' from guesses 10° off.
+    #[test]
+    fn points_outside_the_subset_get_averaged_normals_from_rough_guesses() {
+        let x = crate::surface::init::fibonacci_sphere(6000, 0.0);
+        let ids: Vec<u64> = (0..x.len() as u64).collect();
+        let subset = crate::surface::representatives(&x, &ids, 0.06, 0.03).expect("a subset");
+        assert!(
+            subset.len() * 2 < x.len(),
+            "{} of {}",
+            subset.len(),
+            x.len()
+        );
+        // Tilted by ~10° about a varying tangent direction.
+        let guess: Vec<Vec3> = x
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let (t1, t2) = tangent_frame(p);
+                let a = i as f32 * 2.4;
+                (p + (t1 * a.cos() + t2 * a.sin()) * 0.18).normalize()
+            })
+            .collect();
+        let worst = |n: &[Vec3], pick: &dyn Fn(usize) -> bool| {
+            (0..x.len())
+                .filter(|&i| pick(i))
+                .map(|i| n[i].dot(&x[i]).clamp(-1.0, 1.0).acos().to_degrees())
+                .fold(0.0f32, f32::max)
+        };
+        let mut member = vec![false; x.len()];
+        for &i in &subset {
+            member[i as usize] = true;
+        }
+        let obst = Obstacles::default();
+        let n = normals_and_cloud(&x, &guess, Some(&subset), &obst, 0.2, None).0;
+        let (inside, outside) = (worst(&n, &|i| member[i]), worst(&n, &|i| !member[i]));
+        assert!(worst(&guess, &|_| true) > 9.0);
+        assert!(
+            inside < 1.5 && outside < 1.5,
+            "members {inside}°, others {outside}°"
+        );
     }
 }

@@ -663,3 +663,39 @@ fn readme_parameter_table_is_current() {
         }
     }
 }
+
+/// `upres bench` runs a scene and writes its report: per-frame stage seconds, memory against
+/// the budget, and the machine reference before and after the frames (no timing asserted).
+#[test]
+fn bench_writes_its_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("bench.json");
+    let o = upres(&[
+        "bench",
+        "--scene",
+        "ball",
+        "--frames",
+        "2",
+        "--set",
+        "iterations_first=4",
+        "--set",
+        "iterations=2",
+        "-q",
+        "--json",
+        &s(&json),
+    ]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let doc: serde_json::Value = serde_json::from_str(&fs::read_to_string(&json).unwrap()).unwrap();
+    let frames = doc["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 2);
+    for f in frames {
+        assert!(f["surface_points"].as_u64().unwrap() > 1000, "{f}");
+        assert!(f["total"].as_f64().unwrap() > 0.0, "{f}");
+    }
+    assert!(doc["memory_budget_mb"].as_f64().unwrap() > 0.0);
+    let reference = doc["machine_reference_ms"].as_array().unwrap();
+    assert_eq!(reference.len(), 2);
+    for r in reference {
+        assert!(r.as_f64().unwrap() > 0.0, "{reference:?}");
+    }
+}

@@ -245,6 +245,19 @@ fn make_code_resident() -> usize {
     bytes
 }
 
+/// Whether the peak resident memory (VmHWM) can be reset.
+fn can_reset_peak() -> bool {
+    std::fs::OpenOptions::new()
+        .write(true)
+        .open("/proc/self/clear_refs")
+        .is_ok()
+}
+
+/// Resets the peak resident memory (VmHWM) to the current resident memory.
+fn reset_peak() {
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+}
+
 /// Current resident memory (VmRSS) in MB.
 fn rss_mb() -> f64 {
     std::fs::read_to_string("/proc/self/status")
@@ -413,7 +426,14 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
         rayon::current_num_threads(),
         a.frames
     );
-    let reference_before = machine_reference();
+    // The reference's arrays must not count as the engine's memory: the peak is reset after
+    // it (Linux: "5" to /proc/self/clear_refs); where that is not possible it runs after the
+    // frames only.
+    let reference_before = can_reset_peak().then(|| {
+        let t = machine_reference();
+        reset_peak();
+        t
+    });
     println!("{HEADER}");
     let mut engine = Engine::new(params.clone()).map_err(CliError::engine)?;
     let mut rows = Vec::new();
@@ -444,10 +464,10 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
     let peak = peak_mb();
     let engine_mb = peak - startup_mb;
     let reference_after = machine_reference();
+    let before = reference_before.map_or("n/a".to_string(), |t| format!("{:.1} ms", t * 1e3));
     println!(
-        "machine reference: {:.1} ms before the frames, {:.1} ms after (a fixed workload on each \
+        "machine reference: {before} before the frames, {:.1} ms after (a fixed workload on each \
          thread, see `upres bench --help`; larger in a shared machine's slower minutes)",
-        reference_before * 1e3,
         reference_after * 1e3
     );
     // The issue's budget: 400 bytes per surface point plus 64 bytes per coarse particle.
@@ -482,7 +502,7 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
             "startup_memory_mb": startup_mb,
             "engine_memory_mb": engine_mb,
             "memory_budget_mb": budget_mb,
-            "machine_reference_ms": [reference_before * 1e3, reference_after * 1e3],
+            "machine_reference_ms": [reference_before.map(|t| t * 1e3), reference_after * 1e3],
             "compare_lambda": compare,
             "parameters": serde_json::to_value(&params).unwrap_or(Value::Null),
         });

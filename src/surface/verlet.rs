@@ -404,6 +404,13 @@ impl Verlet {
                 rmap
             }
         };
+        // No member went (a subset's usual case: thinning deletes the newer point of a pair,
+        // mostly one born during the frame): the ranks, the grid's slots and every entry stay;
+        // only the deleted points' rows go.
+        if rmap.iter().enumerate().all(|(r, &m)| m == r as u32) {
+            self.lists.retain_rows(keep);
+            return;
+        }
         let remap = |r: u32| if r == DEAD { DEAD } else { rmap[r as usize] };
         let kept_ranks: Vec<bool> = rmap.iter().map(|&r| r != DEAD).collect();
         super::retain_flagged(&mut self.rank_slot, &kept_ranks);
@@ -624,6 +631,15 @@ impl Rows {
         self.reclaim();
     }
 
+    /// Keeps the rows whose flag is true, their entries as they are (no member went).
+    fn retain_rows(&mut self, keep: &[bool]) {
+        debug_assert_eq!(keep.len(), self.start.len());
+        super::retain_flagged(&mut self.start, keep);
+        super::retain_flagged(&mut self.len, keep);
+        super::retain_flagged(&mut self.spare, keep);
+        self.reclaim();
+    }
+
     /// Deleted rows, emptied entries and moved rows leave their space behind: when it grows
     /// past an eighth of what the rows need, the rows are packed again (the memory returned).
     fn reclaim(&mut self) {
@@ -802,8 +818,11 @@ mod tests {
                 assert!(v.fits(&x) && all.fits(&x));
                 let rebuilt = step == 2;
                 assert_eq!((all.builds, v.builds) != builds, rebuilt, "step {step}");
-                // Delete every 7th point, then add a few points in the gaps.
-                let keep: Vec<bool> = (0..x.len()).map(|k| (k + step) % 7 != 0).collect();
+                // Delete every 7th point (of a subset's, at odd steps, the non-members only:
+                // no rank changes), then add a few points in the gaps.
+                let keep: Vec<bool> = (0..x.len())
+                    .map(|k| (k + step) % 7 != 0 || (subset && step % 2 == 1 && member[k]))
+                    .collect();
                 v.retain(&keep);
                 all.retain(&keep);
                 super::super::retain_flagged(&mut x, &keep);

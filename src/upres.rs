@@ -15,7 +15,7 @@ use crate::surface::regularize::regularize;
 use crate::surface::resample::{births, thin, thin_listed};
 use crate::surface::verlet::Verlet;
 use crate::surface::{
-    coverage, gather_at, init, representatives, retain_flagged, Cloud, SurfacePoints,
+    coverage, flags_at, gather_at, init, representatives, retain_flagged, Cloud, SurfacePoints,
 };
 use crate::waves::curvature::{curvature, smooth_abs};
 use crate::waves::evolve;
@@ -623,10 +623,11 @@ fn maintain(
         let chosen = representatives(&pts.x, &pts.id, p.representative_spacing, p.lambda_f);
         aux.all_reps = chosen.is_none();
         aux.list = chosen.unwrap_or_default();
-        aux.rep = vec![aux.all_reps; pts.len()];
-        for &i in &aux.list {
-            aux.rep[i as usize] = true;
-        }
+        aux.rep = if aux.all_reps {
+            vec![true; pts.len()]
+        } else {
+            flags_at(&aux.list, pts.len())
+        };
     };
     // The frame's candidate lists: over every point at the λf radii, over the
     // representatives at λc (built again when many points moved more than half the skin;

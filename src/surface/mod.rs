@@ -723,6 +723,15 @@ pub fn flagged(flags: &[bool]) -> Vec<u32> {
         .collect()
 }
 
+/// `n` flags, true at the given indices (the inverse of [`flagged`]).
+pub fn flags_at(index: &[u32], n: usize) -> Vec<bool> {
+    let mut flags = vec![false; n];
+    for &i in index {
+        flags[i as usize] = true;
+    }
+    flags
+}
+
 /// `v[k]` for each `k` of `index`, gathered in parallel.
 pub fn gather_at<T: Copy + Send + Sync>(v: &[T], index: &[u32]) -> Vec<T> {
     index.par_iter().map(|&k| v[k as usize]).collect()

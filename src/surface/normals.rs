@@ -80,19 +80,14 @@ pub fn normals_and_cloud<'a>(
     // point outside it would use its own fit just to tell front-facing neighbours from the
     // others, which its initial normal g (line 2, within 90° of any fit) tells as well: only
     // the members are fitted (22% of the points on the medium bench scene, 10% on the large).
-    let mut member = vec![subset.is_none(); x.len()];
-    if let Some(s) = subset {
-        for &i in s {
-            member[i as usize] = true;
-        }
-    }
+    let member = subset.map(|s| crate::surface::flags_at(s, x.len()));
     let fitted: Vec<Vec3> = x
         .par_iter()
         .zip(g.par_iter())
         .with_max_len(crate::GRAIN)
         .enumerate()
         .map_init(Near::default, |nb, (i, (p, n0))| {
-            if n0.norm_squared() < 0.5 || !member[i] {
+            if n0.norm_squared() < 0.5 || member.as_ref().is_some_and(|m| !m[i]) {
                 return *n0;
             }
             cloud.gather(Some(i), p, nb);
@@ -178,10 +173,7 @@ mod tests {
                 .map(|i| n[i].dot(&x[i]).clamp(-1.0, 1.0).acos().to_degrees())
                 .fold(0.0f32, f32::max)
         };
-        let mut member = vec![false; x.len()];
-        for &i in &subset {
-            member[i as usize] = true;
-        }
+        let member = crate::surface::flags_at(&subset, x.len());
         let obst = Obstacles::default();
         let n = normals_and_cloud(&x, &guess, Some(&subset), &obst, 0.2, None).0;
         let (inside, outside) = (worst(&n, &|i| member[i]), worst(&n, &|i| !member[i]));

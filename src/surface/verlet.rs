@@ -246,10 +246,7 @@ impl Verlet {
         }
         self.index_extra();
         let r2 = self.reach * self.reach;
-        let mut moved = vec![false; x.len()];
-        for &m in &movers {
-            moved[m as usize] = true;
-        }
+        let moved = super::flags_at(&movers, x.len());
         // (point, rank) additions: a moved point's row keeps its old entries (farther ones
         // are filtered out by distance anyway) and gains the new ones; the rows of the points
         // near a moved member gain the member. Each pair comes from one mover only (a row

@@ -613,6 +613,24 @@ mod tests {
         Vec3::new(t.cos(), (t * 0.7).sin(), (t * 2.3).cos()).normalize()
     }
 
+    /// `moved` projected twice into [-0.2, 1.2]: reusing the samples `cache` with `reuse`, and
+    /// evaluated afresh; both must keep the same points. Returns the reused projection and its
+    /// samples, then the fresh ones.
+    fn project_reused_and_fresh(
+        field: &CoarseField,
+        moved: &[Vec3],
+        cache: &BandCache,
+        reuse: Reuse,
+    ) -> (Vec<Vec3>, BandCache, Vec<Vec3>, BandCache) {
+        let (mut reused, mut fresh) = (moved.to_vec(), moved.to_vec());
+        let mut c1 = cache.clone();
+        let k1 = project_all(&mut reused, field, -0.2, 1.2, &mut c1, Some(reuse));
+        let mut c2 = BandCache::default();
+        let k2 = project_all(&mut fresh, field, -0.2, 1.2, &mut c2, None);
+        assert_eq!(k1, k2);
+        (reused, c1, fresh, c2)
+    }
+
     #[test]
     fn reused_samples_leave_every_point_where_a_fresh_evaluation_would() {
         let (p, field, ys, cache) = settled_points();
@@ -625,22 +643,11 @@ mod tests {
             })
             .collect();
         let max_move = 0.25 * p.lambda_f;
-        let (mut reused, mut fresh) = (moved.clone(), moved.clone());
-        let mut c1 = cache.clone();
-        let k1 = project_all(
-            &mut reused,
-            &field,
-            -0.2,
-            1.2,
-            &mut c1,
-            Some(Reuse {
-                max_move,
-                lin_move: 0.0,
-            }),
-        );
-        let mut c2 = BandCache::default();
-        let k2 = project_all(&mut fresh, &field, -0.2, 1.2, &mut c2, None);
-        assert_eq!(k1, k2);
+        let reuse = Reuse {
+            max_move,
+            lin_move: 0.0,
+        };
+        let (reused, c1, fresh, c2) = project_reused_and_fresh(&field, &moved, &cache, reuse);
         let bits = |v: &[Vec3]| v.iter().map(|y| y.map(f32::to_bits)).collect::<Vec<_>>();
         assert_eq!(
             bits(&reused),
@@ -680,19 +687,8 @@ mod tests {
             })
             .collect();
         let max_move = 0.25 * p.lambda_f;
-        let (mut lin, mut fresh) = (moved.clone(), moved.clone());
-        let mut c1 = cache.clone();
-        let k1 = project_all(
-            &mut lin,
-            &field,
-            -0.2,
-            1.2,
-            &mut c1,
-            Some(Reuse { max_move, lin_move }),
-        );
-        let mut c2 = BandCache::default();
-        let k2 = project_all(&mut fresh, &field, -0.2, 1.2, &mut c2, None);
-        assert_eq!(k1, k2);
+        let reuse = Reuse { max_move, lin_move };
+        let (lin, c1, fresh, _) = project_reused_and_fresh(&field, &moved, &cache, reuse);
         let mut worst = 0.0f32;
         let mut projected = 0;
         for i in 0..ys.len() {

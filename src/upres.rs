@@ -905,8 +905,9 @@ fn constrain(
         }),
     );
     if !obst.is_empty() {
-        keep.par_iter_mut().zip(&pts.x).for_each(|(k, x)| {
-            if *k && obst.min_distance(x) <= 0.0 {
+        let s = obst.min_distances(&pts.x);
+        keep.par_iter_mut().zip(&s).for_each(|(k, &s)| {
+            if s <= 0.0 {
                 *k = false;
             }
         });

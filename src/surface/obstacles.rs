@@ -14,7 +14,18 @@ use std::sync::Arc;
 pub trait Sdf: Send + Sync {
     /// Signed distance at `p` (positive in free space) and the unit gradient there.
     fn eval(&self, p: &Vec3) -> (f32, Vec3);
+
+    /// The signed distances at many points, `out[i] = eval(&p[i]).0` bit for bit (one call
+    /// per batch instead of one per point: implement it where a loop of its own is cheaper).
+    fn distances(&self, p: &[Vec3], out: &mut [f32]) {
+        for (o, q) in out.iter_mut().zip(p) {
+            *o = self.eval(q).0;
+        }
+    }
 }
+
+/// Points per batch of [`Sdf::distances`] in the passes over every point.
+const BATCH: usize = 1024;
 
 /// Analytic obstacles as written in parameter files (`type = "plane"` …).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -112,9 +123,22 @@ impl Plane {
     }
 }
 
+impl Plane {
+    #[inline(always)]
+    fn distance(&self, p: &Vec3) -> f32 {
+        (p - self.point).dot(&self.normal)
+    }
+}
+
 impl Sdf for Plane {
     fn eval(&self, p: &Vec3) -> (f32, Vec3) {
-        ((p - self.point).dot(&self.normal), self.normal)
+        (self.distance(p), self.normal)
+    }
+
+    fn distances(&self, p: &[Vec3], out: &mut [f32]) {
+        for (o, q) in out.iter_mut().zip(p) {
+            *o = self.distance(q);
+        }
     }
 }
 
@@ -301,6 +325,29 @@ impl Obstacles {
             .fold(f32::MAX, f32::min)
     }
 
+    /// [`Obstacles::min_distance`] at every point (in batches, in parallel).
+    pub fn min_distances(&self, pos: &[Vec3]) -> Vec<f32> {
+        let mut out = vec![f32::MAX; pos.len()];
+        if self.sdfs.is_empty() {
+            return out;
+        }
+        out.par_chunks_mut(BATCH)
+            .zip(pos.par_chunks(BATCH))
+            .for_each_init(
+                || vec![0.0f32; BATCH],
+                |buf, (o, p)| {
+                    let buf = &mut buf[..p.len()];
+                    for sdf in &self.sdfs {
+                        sdf.distances(p, buf);
+                        for (m, &d) in o.iter_mut().zip(buf.iter()) {
+                            *m = m.min(d);
+                        }
+                    }
+                },
+            );
+        out
+    }
+
     /// Ghosts of the given points within `radius` of each obstacle: (source index,
     /// mirrored position, mirrored normal). Order: obstacle by obstacle, source order.
     pub fn ghosts(&self, pos: &[Vec3], nrm: &[Vec3], radius: f32) -> Vec<(u32, Vec3, Vec3)> {
@@ -325,16 +372,30 @@ impl Obstacles {
         let flagged: Vec<(u32, u64)> = if masked == 0 {
             Vec::new()
         } else {
-            pos.par_iter()
+            let chunks: Vec<Vec<(u32, u64)>> = pos
+                .par_chunks(BATCH)
                 .enumerate()
-                .filter_map(|(i, p)| {
-                    let mut m = 0u64;
-                    for (k, sdf) in self.sdfs[..masked].iter().enumerate() {
-                        m |= (near(sdf.eval(p).0) as u64) << k;
-                    }
-                    (m != 0).then_some((i as u32, m))
-                })
-                .collect()
+                .map_init(
+                    || (vec![0.0f32; BATCH], vec![0u64; BATCH]),
+                    |(buf, bits), (c, p)| {
+                        let (buf, bits) = (&mut buf[..p.len()], &mut bits[..p.len()]);
+                        bits.fill(0);
+                        for (k, sdf) in self.sdfs[..masked].iter().enumerate() {
+                            sdf.distances(p, buf);
+                            for (b, &s) in bits.iter_mut().zip(buf.iter()) {
+                                *b |= (near(s) as u64) << k;
+                            }
+                        }
+                        let base = (c * BATCH) as u32;
+                        bits.iter()
+                            .enumerate()
+                            .filter(|&(_, &m)| m != 0)
+                            .map(|(i, &m)| (base + i as u32, m))
+                            .collect()
+                    },
+                )
+                .collect();
+            chunks.concat()
         };
         let mut out = Vec::new();
         for (k, sdf) in self.sdfs.iter().enumerate() {
@@ -450,6 +511,45 @@ mod tests {
         let got = o.ghosts(&pos, &nrm, radius);
         assert!(expected.len() > 10_000, "{}", expected.len());
         assert_eq!(got, expected);
+    }
+
+    /// The batched distances are the per-point ones bit for bit, over every kind of solid
+    /// and across batches.
+    #[test]
+    fn batched_distances_are_the_pointwise_ones() {
+        let o = Obstacles::from_specs(&[
+            ObstacleSpec::Domain {
+                min: [-1.0; 3],
+                max: [1.0; 3],
+            },
+            ObstacleSpec::Sphere {
+                center: [0.2, 0.1, 0.0],
+                radius: 0.3,
+            },
+            ObstacleSpec::Box {
+                min: [-0.5, -0.9, -0.2],
+                max: [0.1, -0.4, 0.3],
+            },
+        ]);
+        let pos: Vec<Vec3> = (0..2 * BATCH + 77)
+            .map(|i| {
+                let t = i as f32 * 0.37;
+                Vec3::new(t.sin(), (t * 0.61).cos(), (t * 1.3).sin()) * 1.2
+            })
+            .collect();
+        let min = o.min_distances(&pos);
+        for (p, m) in pos.iter().zip(&min) {
+            assert_eq!(m.to_bits(), o.min_distance(p).to_bits(), "{p:?}");
+        }
+        let mut out = vec![0.0; pos.len()];
+        for sdf in &o.sdfs {
+            sdf.distances(&pos, &mut out);
+            for (p, d) in pos.iter().zip(&out) {
+                assert_eq!(d.to_bits(), sdf.eval(p).0.to_bits());
+            }
+        }
+        assert!(min.iter().any(|&m| m < 0.0) && min.iter().any(|&m| m > 0.0));
+        assert!(Obstacles::default().min_distances(&pos).iter().all(|&m| m == f32::MAX));
     }
 
     #[test]

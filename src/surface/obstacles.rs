@@ -549,7 +549,10 @@ mod tests {
             }
         }
         assert!(min.iter().any(|&m| m < 0.0) && min.iter().any(|&m| m > 0.0));
-        assert!(Obstacles::default().min_distances(&pos).iter().all(|&m| m == f32::MAX));
+        assert!(Obstacles::default()
+            .min_distances(&pos)
+            .iter()
+            .all(|&m| m == f32::MAX));
     }
 
     #[test]

@@ -665,7 +665,8 @@ fn readme_parameter_table_is_current() {
 }
 
 /// `upres bench` runs a scene and writes its report: per-frame stage seconds, memory against
-/// the budget, and the machine reference before and after the frames (no timing asserted).
+/// the budget, and the machine and compute references before and after the frames (no timing
+/// asserted).
 #[test]
 fn bench_writes_its_report() {
     let dir = tempfile::tempdir().unwrap();
@@ -693,9 +694,11 @@ fn bench_writes_its_report() {
         assert!(f["total"].as_f64().unwrap() > 0.0, "{f}");
     }
     assert!(doc["memory_budget_mb"].as_f64().unwrap() > 0.0);
-    let reference = doc["machine_reference_ms"].as_array().unwrap();
-    assert_eq!(reference.len(), 2);
-    for r in reference {
-        assert!(r.as_f64().unwrap() > 0.0, "{reference:?}");
+    for key in ["machine_reference_ms", "compute_reference_ms"] {
+        let reference = doc[key].as_array().unwrap();
+        assert_eq!(reference.len(), 2, "{key}");
+        for r in reference {
+            assert!(r.as_f64().unwrap() > 0.0, "{key}: {reference:?}");
+        }
     }
 }

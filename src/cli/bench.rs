@@ -388,6 +388,40 @@ fn machine_reference() -> f64 {
     t[1]
 }
 
+/// Seconds of a fixed compute-bound workload run on every thread of the pool at once (the
+/// median of three): four chains of dependent multiplications and additions per thread, no
+/// memory traffic. Beside the machine reference (memory-bound) it tells how much of the cores'
+/// own throughput a shared machine's host leaves: the engine is compute-bound, and its frames
+/// slow by more than this and less than the machine reference.
+fn compute_reference() -> f64 {
+    use rayon::prelude::*;
+    fn work(seed: u32) -> f64 {
+        let mut c = [1.0f64 + seed as f64 * 1e-9, 0.5, 0.25, 0.125];
+        for _ in 0..16_000_000 {
+            c[0] = c[0] * 1.000_000_1 + 1e-9;
+            c[1] = c[1] * 0.999_999_9 + 1e-9;
+            c[2] = c[2] * 1.000_000_2 - 1e-9;
+            c[3] = c[3] * 0.999_999_8 + 2e-9;
+        }
+        std::hint::black_box(c.iter().sum())
+    }
+    let threads = rayon::current_num_threads();
+    let mut t: Vec<f64> = (0..3)
+        .map(|r| {
+            let t0 = Instant::now();
+            let s: f64 = (0..threads)
+                .into_par_iter()
+                .with_max_len(1)
+                .map(|k| work((r * threads + k) as u32 + 1))
+                .sum();
+            std::hint::black_box(s);
+            t0.elapsed().as_secs_f64()
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[1]
+}
+
 /// `upres bench`.
 pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
     // Resident memory before any engine work: the executable and its shared libraries (in the
@@ -434,6 +468,7 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
         reset_peak();
         t
     });
+    let compute_before = compute_reference();
     println!("{HEADER}");
     let mut engine = Engine::new(params.clone()).map_err(CliError::engine)?;
     let mut rows = Vec::new();
@@ -464,11 +499,18 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
     let peak = peak_mb();
     let engine_mb = peak - startup_mb;
     let reference_after = machine_reference();
+    let compute_after = compute_reference();
     let before = reference_before.map_or("n/a".to_string(), |t| format!("{:.1} ms", t * 1e3));
     println!(
         "machine reference: {before} before the frames, {:.1} ms after (a fixed workload on each \
          thread, see `upres bench --help`; larger in a shared machine's slower minutes)",
         reference_after * 1e3
+    );
+    println!(
+        "compute reference: {:.1} ms before the frames, {:.1} ms after (multiply and add chains on each \
+         thread, no memory traffic; larger while the host takes the cores' throughput)",
+        compute_before * 1e3,
+        compute_after * 1e3
     );
     // The issue's budget: 400 bytes per surface point plus 64 bytes per coarse particle.
     let (pts, coarse) = rows
@@ -503,6 +545,7 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
             "engine_memory_mb": engine_mb,
             "memory_budget_mb": budget_mb,
             "machine_reference_ms": [reference_before.map(|t| t * 1e3), reference_after * 1e3],
+            "compute_reference_ms": [compute_before * 1e3, compute_after * 1e3],
             "compare_lambda": compare,
             "parameters": serde_json::to_value(&params).unwrap_or(Value::Null),
         });

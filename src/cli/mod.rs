@@ -88,7 +88,9 @@ pub enum Command {
     /// pseudo-random reads and writes over 4 MiB each, the median of three runs): the
     /// "machine reference". On a quiet machine it is the same for the same build; on a shared
     /// machine (a VM) its slower minutes show as a larger figure, so that frame times taken
-    /// minutes or days apart can be compared.
+    /// minutes or days apart can be compared. A second one, the "compute reference", runs
+    /// chains of dependent multiplications and additions (no memory traffic): it slows when
+    /// the host takes the cores' own throughput, not only their caches and memory.
     Bench(BenchArgs),
     /// Turn up-resed surface point frames (PLY or VDB points with normals) into level sets
     /// and/or meshes, each frame independently.

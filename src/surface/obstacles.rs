@@ -121,9 +121,7 @@ impl Plane {
             normal: normal.normalize(),
         }
     }
-}
 
-impl Plane {
     #[inline(always)]
     fn distance(&self, p: &Vec3) -> f32 {
         (p - self.point).dot(&self.normal)

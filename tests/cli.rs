@@ -664,9 +664,9 @@ fn readme_parameter_table_is_current() {
     }
 }
 
-/// `upres bench` runs a scene and writes its report: per-frame stage seconds, memory against
-/// the budget, and the machine and compute references before and after the frames (no timing
-/// asserted).
+/// `upres bench` runs a scene (twice, `--repeat 2`) and writes its report: per-frame stage
+/// seconds, every run's mean with the lowest and the median, memory against the budget, and
+/// the machine and compute references before and after the frames (no timing asserted).
 #[test]
 fn bench_writes_its_report() {
     let dir = tempfile::tempdir().unwrap();
@@ -681,12 +681,32 @@ fn bench_writes_its_report() {
         "iterations_first=4",
         "--set",
         "iterations=2",
+        "--repeat",
+        "2",
         "-q",
         "--json",
         &s(&json),
     ]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     let doc: serde_json::Value = serde_json::from_str(&fs::read_to_string(&json).unwrap()).unwrap();
+    // Two runs of the same frames: the same surfaces, the lowest mean one of theirs.
+    let rep = &doc["repeats"];
+    let means = rep["means"].as_array().unwrap();
+    assert_eq!(means.len(), 2, "{rep}");
+    assert_eq!(
+        means[0]["surface_points"], means[1]["surface_points"],
+        "{rep}"
+    );
+    let lowest = rep["lowest"]["total"].as_f64().unwrap();
+    let totals: Vec<f64> = means.iter().map(|m| m["total"].as_f64().unwrap()).collect();
+    assert!(
+        totals.contains(&lowest) && totals.iter().all(|&t| lowest <= t),
+        "{rep}"
+    );
+    assert!(
+        totals.contains(&rep["median_total"].as_f64().unwrap()),
+        "{rep}"
+    );
     let frames = doc["frames"].as_array().unwrap();
     assert_eq!(frames.len(), 2);
     for f in frames {

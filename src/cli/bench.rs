@@ -470,32 +470,75 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
     });
     let compute_before = compute_reference();
     println!("{HEADER}");
-    let mut engine = Engine::new(params.clone()).map_err(CliError::engine)?;
-    let mut rows = Vec::new();
-    for k in 0..a.frames as usize {
-        let f = match first.take() {
-            Some(f) => f,
-            None => scene.frame(k),
-        };
-        let row = step(&mut engine, f, k, &tmp)?;
-        let label = if k == 0 {
-            "1 (init)".to_string()
-        } else {
-            (k + 1).to_string()
-        };
-        println!("{}", row.line(&label));
-        rows.push(row);
+    // Each repeat runs the same frames with a new engine; the first one's rows are the report's
+    // frames (the others' means are listed beside them).
+    let mut runs: Vec<Vec<Row>> = Vec::new();
+    for r in 0..a.repeat {
+        if a.repeat > 1 {
+            println!("run {} of {}", r + 1, a.repeat);
+        }
+        let mut engine = Engine::new(params.clone()).map_err(CliError::engine)?;
+        let mut rows = Vec::new();
+        for k in 0..a.frames as usize {
+            let f = match first.take() {
+                Some(f) => f,
+                None => scene.frame(k),
+            };
+            let row = step(&mut engine, f, k, &tmp)?;
+            let label = if k == 0 {
+                "1 (init)".to_string()
+            } else {
+                (k + 1).to_string()
+            };
+            println!("{}", row.line(&label));
+            rows.push(row);
+        }
+        if rows.len() > 1 {
+            println!(
+                "{}",
+                Row::mean(&rows[1..]).line(&format!("mean 2-{}", rows.len()))
+            );
+        }
+        runs.push(rows);
     }
+    let rows = &runs[0];
     let init = rows[0].clone();
-    let steady = &rows[1..];
-    let mean = (!steady.is_empty()).then(|| Row::mean(steady));
-    if let Some(m) = &mean {
-        println!("{}", m.line(&format!("mean 2-{}", rows.len())));
+    let mean = (rows.len() > 1).then(|| Row::mean(&rows[1..]));
+    if mean.is_some() {
         println!(
             "(seconds per frame; regularization with its iteration count; I/O = writing the \
              surface PLY; the first frame initializes the surface and is not in the mean)"
         );
     }
+    // Every run's mean, the lowest and the median (with more than one run).
+    let means: Vec<Row> = runs
+        .iter()
+        .filter(|r| r.len() > 1)
+        .map(|r| Row::mean(&r[1..]))
+        .collect();
+    let repeats = (means.len() > 1).then(|| {
+        let mut totals: Vec<f64> = means.iter().map(|m| m.total).collect();
+        totals.sort_by(f64::total_cmp);
+        let best = means
+            .iter()
+            .min_by(|x, y| x.total.total_cmp(&y.total))
+            .cloned()
+            .unwrap_or_else(|| means[0].clone());
+        let median = totals[totals.len() / 2];
+        let listed: Vec<String> = means.iter().map(|m| format!("{:.3}", m.total)).collect();
+        println!("{}", best.line("lowest"));
+        println!(
+            "{} runs, mean seconds per frame after the first: {}; lowest {:.3}, median {median:.3}",
+            means.len(),
+            listed.join(", "),
+            best.total
+        );
+        json!({
+            "means": means.iter().map(Row::json).collect::<Vec<_>>(),
+            "lowest": best.json(),
+            "median_total": median,
+        })
+    });
     let peak = peak_mb();
     let engine_mb = peak - startup_mb;
     let reference_after = machine_reference();
@@ -513,8 +556,9 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
         compute_after * 1e3
     );
     // The issue's budget: 400 bytes per surface point plus 64 bytes per coarse particle.
-    let (pts, coarse) = rows
+    let (pts, coarse) = runs
         .iter()
+        .flatten()
         .map(|r| (r.surface, r.coarse))
         .max()
         .unwrap_or((0, 0));
@@ -546,6 +590,7 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
             "memory_budget_mb": budget_mb,
             "machine_reference_ms": [reference_before.map(|t| t * 1e3), reference_after * 1e3],
             "compute_reference_ms": [compute_before * 1e3, compute_after * 1e3],
+            "repeats": repeats.unwrap_or(Value::Null),
             "compare_lambda": compare,
             "parameters": serde_json::to_value(&params).unwrap_or(Value::Null),
         });

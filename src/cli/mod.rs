@@ -327,6 +327,11 @@ pub struct BenchArgs {
     /// Worker threads (default: RAYON_NUM_THREADS, else one per core).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
     pub threads: Option<u16>,
+    /// Run the frames N times, each time with a new engine (the same output), and report
+    /// every run's mean beside the lowest and the median: on a shared machine the host's load
+    /// changes from minute to minute, and the lowest mean is the nearest to a quiet machine's.
+    #[arg(long, value_name = "N", default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=100))]
+    pub repeat: u32,
 }
 
 /// Builds the global rayon pool with `threads` workers (rayon itself honours

@@ -714,6 +714,9 @@ fn bench_writes_its_report() {
         assert!(f["total"].as_f64().unwrap() > 0.0, "{f}");
     }
     assert!(doc["memory_budget_mb"].as_f64().unwrap() > 0.0);
+    // The budget's figure is the first run's peak; the peak after both is never lower.
+    let peak = doc["peak_memory_mb"].as_f64().unwrap();
+    assert!(peak > 0.0 && doc["peak_memory_all_runs_mb"].as_f64().unwrap() >= peak);
     for key in ["machine_reference_ms", "compute_reference_ms"] {
         let reference = doc[key].as_array().unwrap();
         assert_eq!(reference.len(), 2, "{key}");

@@ -473,6 +473,7 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
     // Each repeat runs the same frames with a new engine; the first one's rows are the report's
     // frames (the others' means are listed beside them).
     let mut runs: Vec<Vec<Row>> = Vec::new();
+    let mut first_peak = 0.0;
     for r in 0..a.repeat {
         if a.repeat > 1 {
             println!("run {} of {}", r + 1, a.repeat);
@@ -500,6 +501,11 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
             );
         }
         runs.push(rows);
+        if r == 0 {
+            // The first run's peak is the engine's: later runs start from a heap the earlier
+            // ones fragmented (medium, five runs: 54.4 MB above startup against 41–45).
+            first_peak = peak_mb();
+        }
     }
     let rows = &runs[0];
     let init = rows[0].clone();
@@ -539,7 +545,8 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
             "median_total": median,
         })
     });
-    let peak = peak_mb();
+    let all_peak = peak_mb();
+    let peak = first_peak;
     let engine_mb = peak - startup_mb;
     let reference_after = machine_reference();
     let compute_after = compute_reference();
@@ -568,6 +575,14 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
          and shared libraries); {engine_mb:.1} MB above it (budget 400 B/point + 64 B/particle \
          = {budget_mb:.1} MB)"
     );
+    if runs.len() > 1 {
+        println!(
+            "(the first run's peak; after all {} runs {all_peak:.0} MB, {:.1} MB above startup: \
+             the later runs start from a heap the earlier ones fragmented)",
+            runs.len(),
+            all_peak - startup_mb
+        );
+    }
     // After the memory report: the comparison runs have more points.
     let mut compare = Value::Null;
     if a.compare_lambda {
@@ -585,6 +600,7 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
             "init": init.json(),
             "mean": mean.as_ref().map(Row::json),
             "peak_memory_mb": peak,
+            "peak_memory_all_runs_mb": all_peak,
             "startup_memory_mb": startup_mb,
             "engine_memory_mb": engine_mb,
             "memory_budget_mb": budget_mb,

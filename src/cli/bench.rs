@@ -349,12 +349,32 @@ pub fn default_factor(size: Size) -> f32 {
     }
 }
 
+/// Seconds of `work` run on every thread of the pool at once (each with its own seed), the
+/// median of three such runs: the harness of the machine and compute references.
+fn median_on_every_thread<T: Send + std::iter::Sum>(work: fn(u32) -> T) -> f64 {
+    use rayon::prelude::*;
+    let threads = rayon::current_num_threads();
+    let mut t: Vec<f64> = (0..3)
+        .map(|r| {
+            let t0 = Instant::now();
+            let s: T = (0..threads)
+                .into_par_iter()
+                .with_max_len(1)
+                .map(|k| work((r * threads + k) as u32 + 1))
+                .sum();
+            std::hint::black_box(s);
+            t0.elapsed().as_secs_f64()
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[1]
+}
+
 /// Seconds of a fixed workload run on every thread of the pool at once (the median of
 /// three): dependent pseudo-random reads and writes over 4 MiB per thread, the engine's kind
 /// of memory traffic. The same build gives the same figure on a quiet machine; a shared
 /// machine's slower minutes show as a larger one, so runs can be compared across them.
 fn machine_reference() -> f64 {
-    use rayon::prelude::*;
     fn work(seed: u32) -> f32 {
         const N: usize = 1 << 20;
         let mut v: Vec<f32> = (0..N as u32)
@@ -371,21 +391,7 @@ fn machine_reference() -> f64 {
         }
         std::hint::black_box(acc)
     }
-    let threads = rayon::current_num_threads();
-    let mut t: Vec<f64> = (0..3)
-        .map(|r| {
-            let t0 = Instant::now();
-            let s: f32 = (0..threads)
-                .into_par_iter()
-                .with_max_len(1)
-                .map(|k| work((r * threads + k) as u32 + 1))
-                .sum();
-            std::hint::black_box(s);
-            t0.elapsed().as_secs_f64()
-        })
-        .collect();
-    t.sort_by(f64::total_cmp);
-    t[1]
+    median_on_every_thread(work)
 }
 
 /// Seconds of a fixed compute-bound workload run on every thread of the pool at once (the
@@ -394,7 +400,6 @@ fn machine_reference() -> f64 {
 /// own throughput a shared machine's host leaves: the engine is compute-bound, and its frames
 /// slow by more than this and less than the machine reference.
 fn compute_reference() -> f64 {
-    use rayon::prelude::*;
     fn work(seed: u32) -> f64 {
         let mut c = [1.0f64 + seed as f64 * 1e-9, 0.5, 0.25, 0.125];
         for _ in 0..16_000_000 {
@@ -405,21 +410,7 @@ fn compute_reference() -> f64 {
         }
         std::hint::black_box(c.iter().sum())
     }
-    let threads = rayon::current_num_threads();
-    let mut t: Vec<f64> = (0..3)
-        .map(|r| {
-            let t0 = Instant::now();
-            let s: f64 = (0..threads)
-                .into_par_iter()
-                .with_max_len(1)
-                .map(|k| work((r * threads + k) as u32 + 1))
-                .sum();
-            std::hint::black_box(s);
-            t0.elapsed().as_secs_f64()
-        })
-        .collect();
-    t.sort_by(f64::total_cmp);
-    t[1]
+    median_on_every_thread(work)
 }
 
 /// `upres bench`.
@@ -472,7 +463,8 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
     println!("{HEADER}");
     // Each repeat runs the same frames with a new engine; the first one's rows are the report's
     // frames (the others' means are listed beside them).
-    let mut runs: Vec<Vec<Row>> = Vec::new();
+    // Each run's rows and its mean over the frames after the first (none with one frame).
+    let mut runs: Vec<(Vec<Row>, Option<Row>)> = Vec::new();
     let mut first_peak = 0.0;
     for r in 0..a.repeat {
         if a.repeat > 1 {
@@ -494,22 +486,19 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
             println!("{}", row.line(&label));
             rows.push(row);
         }
-        if rows.len() > 1 {
-            println!(
-                "{}",
-                Row::mean(&rows[1..]).line(&format!("mean 2-{}", rows.len()))
-            );
+        let mean = (rows.len() > 1).then(|| Row::mean(&rows[1..]));
+        if let Some(m) = &mean {
+            println!("{}", m.line(&format!("mean 2-{}", rows.len())));
         }
-        runs.push(rows);
+        runs.push((rows, mean));
         if r == 0 {
             // The first run's peak is the engine's: later runs start from a heap the earlier
             // ones fragmented (medium, five runs: 54.4 MB above startup against 41–45).
             first_peak = peak_mb();
         }
     }
-    let rows = &runs[0];
+    let (rows, mean) = &runs[0];
     let init = rows[0].clone();
-    let mean = (rows.len() > 1).then(|| Row::mean(&rows[1..]));
     if mean.is_some() {
         println!(
             "(seconds per frame; regularization with its iteration count; I/O = writing the \
@@ -517,20 +506,11 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
         );
     }
     // Every run's mean, the lowest and the median (with more than one run).
-    let means: Vec<Row> = runs
-        .iter()
-        .filter(|r| r.len() > 1)
-        .map(|r| Row::mean(&r[1..]))
-        .collect();
+    let means: Vec<&Row> = runs.iter().filter_map(|(_, m)| m.as_ref()).collect();
     let repeats = (means.len() > 1).then(|| {
-        let mut totals: Vec<f64> = means.iter().map(|m| m.total).collect();
-        totals.sort_by(f64::total_cmp);
-        let best = means
-            .iter()
-            .min_by(|x, y| x.total.total_cmp(&y.total))
-            .cloned()
-            .unwrap_or_else(|| means[0].clone());
-        let median = totals[totals.len() / 2];
+        let mut order = means.clone();
+        order.sort_by(|x, y| x.total.total_cmp(&y.total));
+        let (best, median) = (order[0], order[order.len() / 2].total);
         let listed: Vec<String> = means.iter().map(|m| format!("{:.3}", m.total)).collect();
         println!("{}", best.line("lowest"));
         println!(
@@ -540,7 +520,7 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
             best.total
         );
         json!({
-            "means": means.iter().map(Row::json).collect::<Vec<_>>(),
+            "means": means.iter().map(|m| m.json()).collect::<Vec<_>>(),
             "lowest": best.json(),
             "median_total": median,
         })
@@ -565,7 +545,7 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
     // The issue's budget: 400 bytes per surface point plus 64 bytes per coarse particle.
     let (pts, coarse) = runs
         .iter()
-        .flatten()
+        .flat_map(|(rows, _)| rows)
         .map(|r| (r.surface, r.coarse))
         .max()
         .unwrap_or((0, 0));

@@ -114,7 +114,7 @@ pub struct Params {
     pub seed_wavelength: f32,
     /// Number of seeding octaves f_o (amplitude halves, frequency doubles per octave).
     pub octaves: u32,
-    /// Wave substeps are chosen so that c·Δt ≤ cfl·λf.
+    /// Wave substeps are chosen so that c·Δt ≤ cfl·λf (0 < cfl ≤ 1, so never more than λf).
     pub cfl: f32,
 
     /// Frames per second of the input sequence (frame time 1/fps).
@@ -380,6 +380,26 @@ impl Params {
         let seed_wavelength = positive("seed_wavelength", self.seed_wavelength)? * lf;
         let rep = non_negative("representative_spacing", self.representative_spacing)? * lc;
         let fps = positive("fps", self.fps)?;
+        let cfl = positive("cfl", self.cfl)?;
+        if cfl > 1.0 {
+            return Err(perr(
+                "cfl",
+                format!("must be ≤ 1 (substeps with c·Δt ≤ λf), got {cfl}"),
+            ));
+        }
+        let wave_speed = non_negative("wave_speed", self.wave_speed)? * lc;
+        let cfl_steps = wave_speed / fps / (cfl * lf);
+        if cfl_steps > crate::waves::MAX_CFL_SUBSTEPS as f32 {
+            return Err(perr(
+                "wave_speed",
+                format!(
+                    "{} λc/s at {fps} frames/s needs {cfl_steps:.0} wave substeps per frame \
+                     (c·Δt ≤ cfl·λf), more than the {} allowed: lower wave_speed or raise fps or cfl",
+                    self.wave_speed,
+                    crate::waves::MAX_CFL_SUBSTEPS
+                ),
+            ));
+        }
         for (i, o) in self.obstacles.iter().enumerate() {
             o.validate()
                 .map_err(|e| perr(&format!("obstacles[{i}]"), e))?;
@@ -410,7 +430,7 @@ impl Params {
             curvature_min: cmin,
             curvature_max: cmax,
             curvature_smoothing: self.curvature_smoothing,
-            wave_speed: non_negative("wave_speed", self.wave_speed)? * lc,
+            wave_speed,
             wave_damping: non_negative("wave_damping", self.wave_damping)?,
             max_wave: non_negative("max_wave", self.max_wave)? * lc,
             max_frequency: non_negative("max_frequency", self.max_frequency)?,
@@ -418,7 +438,7 @@ impl Params {
             seed_rate: non_negative("seed_rate", self.seed_rate)?,
             seed_frequency: std::f32::consts::TAU / seed_wavelength,
             octaves,
-            cfl: positive("cfl", self.cfl)?,
+            cfl,
             frame_time: 1.0 / fps,
             max_surface_points: if self.max_surface_points == 0 {
                 return Err(perr("max_surface_points", "must be ≥ 1"));
@@ -448,6 +468,17 @@ mod tests {
         assert!((r.curvature_min - 0.1542).abs() < 1e-6);
         assert!((r.curvature_max - 0.3).abs() < 1e-6);
         assert_eq!((r.iterations_first, r.iterations), (30, 5));
+        // µ = 1.5 R and a from eq 8: two particles µ = 3 apart (λc = 2) merge their inner
+        // unions (r = 1) at the midpoint, 1.5 from each, where
+        // exp(−a(1.5² − r²)) (1 + exp(−2 (µ/λc)²)) = 1.
+        let d_mu = (-2.0f64 * (3.0f64 / 2.0).powi(2)).exp();
+        let a = (2.0 / (1.0 + d_mu)).ln() / (1.5f64 * 1.5 - 1.0);
+        assert!(
+            (f64::from(r.falloff) - a).abs() < 1e-5 * a,
+            "a = {} against eq 8's {a}",
+            r.falloff
+        );
+        assert!(r.cfl <= 1.0);
     }
 
     #[test]
@@ -479,6 +510,9 @@ mod tests {
             ("wave_speed", Box::new(|p| p.wave_speed = f32::NAN)),
             ("delete_distance", Box::new(|p| p.delete_distance = 1.5)),
             ("curvature_min", Box::new(|p| p.curvature_min = 0.2)),
+            ("cfl", Box::new(|p| p.cfl = 1.5)),
+            ("cfl", Box::new(|p| p.cfl = 0.0)),
+            ("wave_speed", Box::new(|p| p.wave_speed = 1e5)),
         ];
         for (name, f) in cases {
             let mut p = Params::with_lambda_c(1.0);

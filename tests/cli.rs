@@ -229,6 +229,15 @@ fn bad_input_frames_exit_65_naming_file_and_frame() {
             "non-finite position",
         ),
         (
+            "infinite position",
+            Box::new(|p| {
+                let mut c = ball_frame(2);
+                c.positions[3].z = f32::NEG_INFINITY;
+                write_coarse_ply(p, &c).unwrap();
+            }),
+            "non-finite position",
+        ),
+        (
             "empty frame",
             Box::new(|p| {
                 fs::write(p, header(0, &["x", "y", "z"])).unwrap();
@@ -437,13 +446,40 @@ fn resume_continues_bit_identically() {
             "frame {f} differs after resume"
         );
     }
-    // Only the newest checkpoints are kept.
-    let mut cks: Vec<_> = fs::read_dir(&ck)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
-    cks.sort();
-    assert_eq!(cks, vec!["state.000003.upst", "state.000004.upst"]);
+    // One checkpoint per frame.
+    let checkpoints = |dir: &Path| {
+        let mut cks: Vec<_> = fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        cks.sort();
+        cks
+    };
+    assert_eq!(
+        checkpoints(&ck),
+        (1..=4)
+            .map(|f| format!("state.{f:06}.upst"))
+            .collect::<Vec<_>>()
+    );
+    // --keep-checkpoints 2: only the newest two.
+    let ck2 = d.path().join("ck2");
+    let o = run(
+        &inp,
+        &d.path().join("kept").join("out.$F4.ply"),
+        &[
+            "--frames",
+            "1-4",
+            "--state",
+            &s(&ck2),
+            "--keep-checkpoints",
+            "2",
+        ],
+    );
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert_eq!(
+        checkpoints(&ck2),
+        vec!["state.000003.upst", "state.000004.upst"]
+    );
     // Everything done: a second resume does nothing.
     let o = run(
         &inp,
@@ -497,12 +533,31 @@ fn thread_count_does_not_change_the_output() {
         );
         assert_eq!(code(&o), 0, "{}", stderr(&o));
     }
+    // The same through RAYON_NUM_THREADS (no --threads): the pool follows the variable.
+    for t in ["1", "2"] {
+        let out = d.path().join(format!("env{t}")).join("out.$F4.ply");
+        let (i, o) = (s(&inp), s(&out));
+        let mut args = vec!["-v", "run", &i, "--points-out", &o];
+        args.extend_from_slice(FAST);
+        let o = Command::new(env!("CARGO_BIN_EXE_upres"))
+            .args(&args)
+            .env_remove("RUST_LOG")
+            .env("RAYON_NUM_THREADS", t)
+            .stdin(Stdio::null())
+            .output()
+            .unwrap();
+        assert_eq!(code(&o), 0, "{}", stderr(&o));
+        let want = format!("using {t} worker threads");
+        assert!(stderr(&o).contains(&want), "{}", stderr(&o));
+    }
     for f in 1..=3 {
-        assert_eq!(
-            fs::read(out_file(&d.path().join("t1"), f)).unwrap(),
-            fs::read(out_file(&d.path().join("t2"), f)).unwrap(),
-            "frame {f}"
-        );
+        let t1 = fs::read(out_file(&d.path().join("t1"), f)).unwrap();
+        for other in ["t2", "env1", "env2"] {
+            assert!(
+                t1 == fs::read(out_file(&d.path().join(other), f)).unwrap(),
+                "frame {f}: {other} differs from --threads 1"
+            );
+        }
     }
 }
 

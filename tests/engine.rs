@@ -221,30 +221,75 @@ fn nyquist_waves_stay_bounded_for_1000_steps() {
     let lap = laplacian_of(&pts, &p);
     let nn = nn_distances(&pts.x, p.lambda_f * 2.0);
     let (spacing, _) = mean_sd(&idx.iter().map(|&i| nn[i]).collect::<Vec<_>>());
-    // Highest frequency the point spacing can carry: wavelength 2 × spacing.
+    // Highest frequency the point spacing can carry: wavelength 2 × spacing, along an axis
+    // and along a diagonal of the sheet.
     let kk = std::f32::consts::PI / spacing;
-    for i in 0..pts.len() {
-        pts.d[i] = 0.01 * (kk * pts.x[i].x).cos();
-        pts.v[i] = 0.0;
+    for dir in [Vec3::new(1.0, 0.0, 0.0), Vec3::new(0.6, 0.0, 0.8)] {
+        for i in 0..pts.len() {
+            pts.d[i] = 0.01 * (kk * pts.x[i].dot(&dir)).cos();
+            pts.v[i] = 0.0;
+        }
+        let curv = vec![0.0; pts.len()];
+        let rms =
+            |d: &[f32]| (d.iter().map(|v| (v * v) as f64).sum::<f64>() / d.len() as f64).sqrt();
+        let start = rms(&pts.d);
+        let mut steps = 0;
+        let mut t = 0.0;
+        let mut worst = 0.0f64;
+        while steps < 1000 {
+            steps += upres::waves::evolve(&mut pts, &lap, &curv, &p, t, p.frame_time);
+            t += p.frame_time as f64;
+            assert!(pts.d.iter().all(|d| d.is_finite()));
+            worst = worst.max(rms(&pts.d));
+        }
+        // An unstable operator grows exponentially (orders of magnitude in 1000 steps); a
+        // stable one only exchanges energy between height and velocity.
+        assert!(
+            worst <= 1.5 * start,
+            "Nyquist mode along {dir:?}: RMS grew from {start} to {worst} in {steps} steps"
+        );
     }
-    let curv = vec![0.0; pts.len()];
-    let rms = |d: &[f32]| (d.iter().map(|v| (v * v) as f64).sum::<f64>() / d.len() as f64).sqrt();
-    let start = rms(&pts.d);
-    let mut steps = 0;
-    let mut t = 0.0;
-    let mut worst = 0.0f64;
-    while steps < 1000 {
-        steps += upres::waves::evolve(&mut pts, &lap, &curv, &p, t, p.frame_time);
-        t += p.frame_time as f64;
-        assert!(pts.d.iter().all(|d| d.is_finite()));
-        worst = worst.max(rms(&pts.d));
+}
+
+/// The substeps of a frame keep `c·Δt ≤ cfl·λf` and the explicit scheme's stability bound
+/// `Δt ≤ 2/(c √λmax)` with a 10% margin, and are the fewest that do (one fewer breaks one).
+#[test]
+fn substeps_keep_c_dt_within_lambda_f() {
+    let (pts, _, e) = flat_sheet(1.0, 4.0, 10.0);
+    let base = e.resolved().clone();
+    let lap = laplacian_of(&pts, &base);
+    let lmax = f64::from(lap.spectral_bound());
+    let mut binding = [0usize; 2];
+    for speed in [0.5f32, 8.0, 40.0, 200.0] {
+        for fps in [12.0f32, 24.0, 60.0] {
+            for cfl in [0.25f32, 0.5, 1.0] {
+                let mut p = base.clone();
+                p.wave_speed = speed * p.lambda_c;
+                p.cfl = cfl;
+                let ft = 1.0 / fps;
+                let n = upres::waves::substeps(&p, ft, &lap);
+                let ok = |n: u32| {
+                    let dt = f64::from(ft) / f64::from(n);
+                    let c = f64::from(p.wave_speed);
+                    let by_cfl = c * dt <= f64::from(cfl * p.lambda_f) * (1.0 + 1e-6);
+                    let stable = dt <= 0.9 * 2.0 / (c * lmax.sqrt()) * (1.0 + 1e-6);
+                    (by_cfl, stable)
+                };
+                let (by_cfl, stable) = ok(n);
+                assert!(
+                    by_cfl && stable,
+                    "c = {speed} λc/s, {fps} fps, cfl {cfl}: {n} substeps"
+                );
+                if n > 1 {
+                    let (c1, s1) = ok(n - 1);
+                    assert!(!(c1 && s1), "{n} substeps where {} would do", n - 1);
+                    binding[usize::from(c1)] += 1;
+                }
+            }
+        }
     }
-    // An unstable operator grows exponentially (orders of magnitude in 1000 steps); a stable
-    // one only exchanges energy between height and velocity.
-    assert!(
-        worst <= 1.5 * start,
-        "Nyquist mode RMS grew from {start} to {worst} in {steps} steps"
-    );
+    // Both limits decide some of the cases.
+    assert!(binding[0] > 0 && binding[1] > 0, "{binding:?}");
 }
 
 // ---------------------------------------------------------------- 5. wave speed
@@ -457,6 +502,104 @@ fn rigid_coarse_motion_moves_the_surface_rigidly() {
     }
 }
 
+/// The same through the whole engine: after a converged surface, one frame moved rigidly
+/// gives the surface (advected, projected, regularized, resampled) that the same frame at
+/// rest gives, moved rigidly: the maintenance steps are invariant too.
+#[test]
+fn a_rigidly_moved_frame_gives_the_rigidly_moved_surface() {
+    let lc = 1.0;
+    let f0 = scene::ball(Vec3::new(1.0, 2.0, 3.0), 3.0 * lc, lc);
+    let mut e = Engine::new(params(lc, 4.0)).unwrap();
+    for _ in 0..8 {
+        e.step(&f0).unwrap();
+    }
+    let centre = Vec3::new(0.5, 1.5, 2.0);
+    let mut still = Engine::with_state(e.params().clone(), e.state().clone()).unwrap();
+    let rest = by_id(&still.step(&f0).unwrap());
+    for (angle, shift) in [
+        (0.0f32, Vec3::new(0.3, -0.2, 0.45)),
+        (0.2, Vec3::zeros()),
+        (0.1, Vec3::new(-0.1, 0.2, 0.0)),
+    ] {
+        let mut f1 = f0.clone();
+        for p in &mut f1.positions {
+            *p = rotate(p, angle, &centre) + shift;
+        }
+        let mut moved = Engine::with_state(e.params().clone(), e.state().clone()).unwrap();
+        let s = moved.step(&f1).unwrap();
+        let mut errors: Vec<f32> = s
+            .ids
+            .iter()
+            .zip(&s.rest)
+            .filter_map(|(id, x)| {
+                rest.get(id)
+                    .map(|y| (x - (rotate(y, angle, &centre) + shift)).norm())
+            })
+            .collect();
+        assert!(
+            errors.len() as f32 > 0.99 * rest.len() as f32,
+            "{} of {} points",
+            errors.len(),
+            rest.len()
+        );
+        errors.sort_by(f32::total_cmp);
+        let (median, max) = (errors[errors.len() / 2], errors[errors.len() - 1]);
+        eprintln!("rigid through the engine: angle {angle}: median {median}, largest {max} (× λc)");
+        assert!(max < 1e-4 * lc, "angle {angle}: error {max}");
+    }
+}
+
+/// Coarse particles born in a frame (new ids) take part in the next frame's advection: the
+/// surface made for them moves with them (the reference gives them a zero previous position
+/// and drops them).
+#[test]
+fn particles_born_in_a_frame_carry_the_surface_the_next_frame() {
+    let lc = 1.0;
+    let a = scene::ball(Vec3::zeros(), 2.5, lc);
+    let born = scene::ball(Vec3::new(10.0, 0.0, 0.0), 2.0, lc);
+    let with = |b: &CoarseFrame| {
+        let mut f = a.clone();
+        let base = a.len() as i64;
+        f.positions.extend_from_slice(&b.positions);
+        f.ids
+            .as_mut()
+            .unwrap()
+            .extend((0..b.len() as i64).map(|k| base + k));
+        f
+    };
+    let mut e = Engine::new(params(lc, 4.0)).unwrap();
+    e.step(&a).unwrap();
+    // The second ball's particles are born here (ids the previous frame did not have).
+    e.step(&with(&born)).unwrap();
+    let near_born = |x: &Vec3| (x - Vec3::new(10.0, 0.0, 0.0)).norm() < 4.0;
+    let on_born = e.state().points.x.iter().filter(|x| near_born(x)).count();
+    assert!(on_born > 100, "{on_born} points on the new ball");
+    // The next frame: the new ball moves, the old one stays.
+    let shift = Vec3::new(0.35, -0.2, 0.1);
+    let mut still = Engine::with_state(e.params().clone(), e.state().clone()).unwrap();
+    let rest = by_id(&still.step(&with(&born)).unwrap());
+    let s = e.step(&with(&scene::translated(&born, shift))).unwrap();
+    let mut moved = 0;
+    for (id, x) in s.ids.iter().zip(&s.rest) {
+        let y = rest[id];
+        let expect = if near_born(&y) {
+            moved += 1;
+            y + shift
+        } else {
+            y
+        };
+        assert!(
+            (x - expect).norm() < 1e-4 * lc,
+            "point {id} at {x:?}, expected at {expect:?}"
+        );
+    }
+    assert_eq!(s.len(), rest.len());
+    assert!(
+        moved as f32 > 0.95 * on_born as f32,
+        "{moved} of {on_born} moved"
+    );
+}
+
 fn by_id(s: &SurfaceFrame) -> std::collections::HashMap<u64, Vec3> {
     s.ids.iter().copied().zip(s.rest.iter().copied()).collect()
 }
@@ -481,12 +624,26 @@ fn a_static_input_keeps_the_surface_still() {
             .filter_map(|(id, x)| a.get(id).map(|y| (x - y).norm()))
             .collect();
         let (m, _) = mean_sd(&moved);
-        eprintln!("static drift {} λf", m / p.lambda_f);
+        let mut sorted = moved.clone();
+        sorted.sort_by(f32::total_cmp);
+        let (p99, max) = (sorted[sorted.len() * 99 / 100], sorted[sorted.len() - 1]);
+        eprintln!(
+            "static drift: mean {} λf, 99th percentile {} λf, largest {} λf",
+            m / p.lambda_f,
+            p99 / p.lambda_f,
+            max / p.lambda_f
+        );
         assert!(
             m < 0.02 * p.lambda_f,
             "frame {frame}: mean drift {} λf",
             m / p.lambda_f
         );
+        // The few points still relaxing: a twentieth and a tenth of λf at most.
+        assert!(
+            p99 < 0.05 * p.lambda_f,
+            "frame {frame}: 99th percentile {p99}"
+        );
+        assert!(max < 0.1 * p.lambda_f, "frame {frame}: largest drift {max}");
         assert!(moved.len() as f32 > 0.98 * s.len() as f32);
         prev = s;
     }
@@ -639,6 +796,34 @@ fn output_is_identical_with_one_and_two_threads() {
     for (x, y) in a.iter().zip(&b) {
         assert!(bitwise_eq(x, y));
     }
+    // And with waves.
+    let lc = 1.0;
+    let frames = gliding_bump(8, lc);
+    let a = run(&frames, 1);
+    let b = run(&frames, 2);
+    for (f, (x, y)) in a.iter().zip(&b).enumerate() {
+        assert!(bitwise_eq(x, y), "frame {f} differs");
+    }
+    let most = |v: &[f32]| v.iter().map(|d| d.abs()).fold(0.0f32, f32::max);
+    let seeded = a.iter().map(|s| most(&s.amp)).fold(0.0f32, f32::max);
+    let waves = most(&a.last().unwrap().wave);
+    assert!(
+        seeded > 0.0 && waves > 1e-3 * lc,
+        "no waves to compare: |d| ≤ {waves}, amp ≤ {seeded}"
+    );
+}
+
+/// A pool with a bump of liquid gliding over it (the bump seeds, the pool's top carries the
+/// waves away): visible waves within a few frames.
+fn gliding_bump(frames: usize, lc: f32) -> Vec<CoarseFrame> {
+    (0..frames)
+        .map(|f| {
+            scene::merge(&[
+                scene::slab(Vec3::new(0.0, 0.0, 0.0), Vec3::new(6.0, 2.0, 6.0), lc),
+                scene::ball(Vec3::new(2.5 + 0.02 * f as f32, 2.7, 3.0), 0.7, lc),
+            ])
+        })
+        .collect()
 }
 
 /// The default scene cut down to a corner (keeps the test fast).
@@ -695,6 +880,26 @@ fn save_load_continue_equals_an_uninterrupted_run() {
     let s2 = e.step(&frames[2]).unwrap();
     let s3 = e.step(&frames[3]).unwrap();
     assert!(bitwise_eq(&s2, &straight[2]) && bitwise_eq(&s3, &straight[3]));
+    // Saved while waves run (heights, velocities and amplitudes all in the checkpoint).
+    let frames = gliding_bump(8, 1.0);
+    let straight = run(&frames, 2);
+    let mut e = Engine::new(params(1.0, 4.0)).unwrap();
+    for f in &frames[..5] {
+        e.step(f).unwrap();
+    }
+    let most = |v: &[f32]| v.iter().map(|d| d.abs()).fold(0.0f32, f32::max);
+    let pts = &e.state().points;
+    assert!(most(&pts.d) > 0.0 && most(&pts.v) > 0.0 && most(&pts.a) > 0.0);
+    let (state, p) =
+        upres::state::from_bytes(&upres::state::to_bytes(e.state(), e.params())).unwrap();
+    drop(e);
+    let mut e = Engine::with_state(p, state).unwrap();
+    for (f, frame) in frames.iter().enumerate().skip(5) {
+        assert!(
+            bitwise_eq(&e.step(frame).unwrap(), &straight[f]),
+            "frame {f}"
+        );
+    }
     // A damaged checkpoint is refused.
     let mut bad = bytes.clone();
     let mid = bad.len() / 2;
@@ -784,6 +989,42 @@ fn a_zero_mask_switches_seeding_off_in_its_region() {
         right.iter().all(|&a| a > 0.0 && a <= 0.5 * a_max + 1e-6),
         "half-masked amplitudes {:?}",
         &right[..3]
+    );
+
+    // The mask acts on the seeding itself, not only on the `amp` output: two pools apart,
+    // each with a small bump of liquid on its top (the bump seeds, the flat top carries the
+    // waves away), the left one masked out: no wave at all there, visible waves on the
+    // right one.
+    let mut e = Engine::new(params(lc, 4.0)).unwrap();
+    let left = scene::merge(&[
+        scene::slab(Vec3::new(-8.0, 0.0, -1.0), Vec3::new(-2.0, 2.0, 5.0), lc),
+        scene::ball(Vec3::new(-5.0, 2.6, 2.0), 0.9, lc),
+    ]);
+    let right = scene::translated(&left, Vec3::new(10.0, 0.0, 0.0));
+    let mut frame = scene::merge(&[left.clone(), right]);
+    let nl = left.positions.len();
+    frame.mask = Some(
+        (0..frame.positions.len())
+            .map(|i| if i < nl { 0.0 } else { 1.0 })
+            .collect(),
+    );
+    let mut s = e.step(&frame).unwrap();
+    for _ in 0..12 {
+        s = e.step(&frame).unwrap();
+    }
+    let max_wave = |keep: fn(f32) -> bool| {
+        s.rest
+            .iter()
+            .zip(&s.wave)
+            .filter(|(x, _)| keep(x.x))
+            .map(|(_, d)| d.abs())
+            .fold(0.0f32, f32::max)
+    };
+    let (masked, free) = (max_wave(|x| x < 0.0), max_wave(|x| x > 0.0));
+    assert_eq!(masked, 0.0, "waves on the masked box");
+    assert!(
+        free > 1e-3 * lc,
+        "no visible waves on the unmasked box: {free}"
     );
 }
 

@@ -167,10 +167,10 @@ pub struct ParamArgs {
     /// Maintenance iterations on the first frame (default 30).
     #[arg(long, value_name = "N", help_heading = PARAMS)]
     pub iterations_first: Option<u32>,
-    /// Wave speed (× λc per second; default 16).
+    /// Wave speed (× λc per second; default 8).
     #[arg(long, value_name = "C", help_heading = PARAMS)]
     pub wave_speed: Option<f32>,
-    /// Maximum oscillator amplitude, `seed_amplitude` (× λc; default 0.05).
+    /// Maximum oscillator amplitude, `seed_amplitude` (× λc; default 0.125).
     #[arg(long, value_name = "A", help_heading = PARAMS)]
     pub amplitude: Option<f32>,
     /// Number of seeding octaves (default 2).
@@ -243,9 +243,16 @@ pub struct RunArgs {
     /// Per-particle vertex property scaling the wave seeding (0 = no waves).
     #[arg(long, value_name = "NAME", help_heading = IO)]
     pub mask_attr: Option<String>,
-    /// Save a checkpoint DIR/state.<frame>.upst after every frame (the 2 newest are kept).
+    /// Save a checkpoint DIR/state.<frame>.upst after every frame (all are kept, one per
+    /// frame, unless --keep-checkpoints).
     #[arg(long, value_name = "DIR", help_heading = EXEC)]
     pub state: Option<PathBuf>,
+    /// Keep only the N newest checkpoints in --state DIR (older ones are removed as the run
+    /// goes; default: every frame's).
+    #[arg(long, value_name = "N", requires = "state",
+          value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..),
+          help_heading = EXEC)]
+    pub keep_checkpoints: Option<usize>,
     /// Continue after the newest checkpoint in --state DIR whose frame's output exists;
     /// frames already done are skipped (starts from the first frame when there is none).
     #[arg(long, requires = "state", help_heading = EXEC)]
@@ -540,5 +547,35 @@ mod tests {
         let e = Cli::try_parse_from(["upres", "--help"]).unwrap_err();
         assert_eq!(e.exit_code(), 0);
         assert!(e.to_string().contains("Exit codes"));
+    }
+
+    #[test]
+    fn dedicated_flags_state_the_engine_defaults() {
+        let p = upres::params::Params::default();
+        let expected: [(&str, String); 7] = [
+            (
+                "upres_factor",
+                upres::params::DEFAULT_UPRES_FACTOR.to_string(),
+            ),
+            ("fps", p.fps.to_string()),
+            ("iterations", p.iterations.to_string()),
+            ("iterations_first", p.iterations_first.to_string()),
+            ("wave_speed", p.wave_speed.to_string()),
+            ("amplitude", p.seed_amplitude.to_string()),
+            ("octaves", p.octaves.to_string()),
+        ];
+        let cmd = Cli::command();
+        let run = cmd.find_subcommand("run").expect("run subcommand");
+        for (id, value) in expected {
+            let arg = run
+                .get_arguments()
+                .find(|a| a.get_id() == id)
+                .unwrap_or_else(|| panic!("no --{id}"));
+            let help = arg.get_help().map(|h| h.to_string()).unwrap_or_default();
+            assert!(
+                help.contains(&format!("default {value})")),
+                "--{id}: help {help:?} does not state the default {value}"
+            );
+        }
     }
 }

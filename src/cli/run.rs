@@ -13,9 +13,6 @@ use upres::io::pattern::{FramePattern, FrameRange};
 use upres::io::ply::{read_coarse_ply, write_coarse_ply};
 use upres::{state, CoarseFrame, Engine, Params, State};
 
-/// Checkpoints kept in the state directory (the newest ones; older ones are removed).
-pub const KEEP_CHECKPOINTS: usize = 2;
-
 /// What a run did.
 #[derive(Clone, Debug, Default)]
 pub struct RunSummary {
@@ -55,12 +52,13 @@ pub fn list_checkpoints(dir: &Path) -> Vec<(i64, PathBuf)> {
 }
 
 /// After the checkpoint of `frame` was written: removes checkpoints of later frames (left by an
-/// earlier run with another history) and all but the newest [`KEEP_CHECKPOINTS`] up to `frame`.
-fn prune_checkpoints(dir: &Path, frame: i64) {
+/// earlier run with another history) and, with `keep`, all but the newest `keep` up to `frame`
+/// (without, every frame's checkpoint stays).
+fn prune_checkpoints(dir: &Path, frame: i64, keep: Option<usize>) {
     let all = list_checkpoints(dir);
     let upto = all.iter().filter(|(f, _)| *f <= frame).count();
     for (k, (f, p)) in all.iter().enumerate() {
-        if *f > frame || k + KEEP_CHECKPOINTS < upto {
+        if *f > frame || keep.is_some_and(|n| k + n < upto) {
             match std::fs::remove_file(p) {
                 Ok(()) => log::debug!("removed old checkpoint {}", p.display()),
                 Err(e) => log::warn!("cannot remove old checkpoint {}: {e}", p.display()),
@@ -501,7 +499,7 @@ pub fn run(a: &RunArgs, quiet: bool) -> Result<RunSummary, CliError> {
             state::save(&ck, engine.state(), engine.params()).map_err(|e| {
                 CliError::new(Exit::CantCreat, format!("frame {f}: checkpoint: {e}"))
             })?;
-            prune_checkpoints(dir, f);
+            prune_checkpoints(dir, f, a.keep_checkpoints);
         }
         let io = read_secs + t_io.elapsed().as_secs_f64() - surfacing;
         let st = engine.stats();
@@ -624,6 +622,7 @@ pub fn run_default(a: &RunDefaultArgs, quiet: bool) -> Result<(), CliError> {
         frames: None,
         mask_attr: None,
         state: Some(state_dir.clone()),
+        keep_checkpoints: None,
         resume: false,
         threads: a.threads,
         vdb: Default::default(),
@@ -673,7 +672,12 @@ mod tests {
             std::fs::write(checkpoint_path(d.path(), f), b"x").unwrap();
         }
         std::fs::write(d.path().join("state.7.upst"), b"x").unwrap(); // not ours
-        prune_checkpoints(d.path(), 3);
+                                                                      // Every frame's checkpoint is kept; a later history's go.
+        prune_checkpoints(d.path(), 9, None);
+        let left: Vec<i64> = list_checkpoints(d.path()).iter().map(|c| c.0).collect();
+        assert_eq!(left, vec![1, 2, 3, 9]);
+        // With a limit only the newest ones up to the frame.
+        prune_checkpoints(d.path(), 3, Some(2));
         let left: Vec<i64> = list_checkpoints(d.path()).iter().map(|c| c.0).collect();
         assert_eq!(left, vec![2, 3]);
         assert!(d.path().join("state.7.upst").exists());

@@ -541,6 +541,54 @@ mod tests {
         assert!((mid.phi - 0.5).abs() < 1e-5);
     }
 
+    /// ψ and f as eq 5 defines them, summed in f64 without the grid: ψ over every particle
+    /// (the field truncates at 2λc, where D = e⁻⁸), f over the particles within 2R (the
+    /// band's own cutoff, as the spec says).
+    #[test]
+    fn densities_and_metaball_sum_follow_equation_5() {
+        let p = res();
+        let pts = lattice([6, 5, 7], 0.013);
+        let field = CoarseField::new(&pts, &p);
+        let lc = f64::from(p.lambda_c);
+        let d = |a: &Vec3, b: &Vec3| f64::from((a - b).norm_squared());
+        let psi: Vec<f64> = pts
+            .iter()
+            .map(|xk| {
+                pts.iter()
+                    .map(|xj| (-2.0 * d(xk, xj) / (lc * lc)).exp())
+                    .sum()
+            })
+            .collect();
+        for (k, (x, want)) in pts.iter().zip(&psi).enumerate() {
+            // Dense interior particles have ψ well above 1; the isolated sum would be 1.
+            assert!(*want > 1.5, "ψ_{k} = {want}");
+            let got = 1.0 / f64::from(field.inverse_density(field.slot_of[k] as usize));
+            assert!(
+                (got - want).abs() < 2e-3 * want,
+                "ψ at {x:?}: {got} against {want}"
+            );
+        }
+        let a = f64::from(p.falloff);
+        let probes = around_blob(300, |i| -0.6 + (i % 11) as f32 * 0.12);
+        let mut checked = 0;
+        for y in &probes {
+            let cut2 = f64::from(p.band_cutoff).powi(2);
+            let want: f64 = pts
+                .iter()
+                .zip(&psi)
+                .filter(|(xk, _)| d(y, xk) < cut2)
+                .map(|(xk, ps)| (-a * d(y, xk)).exp() / ps)
+                .sum();
+            let got = f64::from(field.eval(y).f);
+            assert!(
+                (got - want).abs() < 2e-3 * want + 1e-6,
+                "f at {y:?}: {got} against {want}"
+            );
+            checked += usize::from(want > 0.05);
+        }
+        assert!(checked > 100, "only {checked} probes inside the band");
+    }
+
     #[test]
     fn fast_on_demand_and_portable_sums_agree_bit_for_bit() {
         let p = res();

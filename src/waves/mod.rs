@@ -9,6 +9,14 @@ use crate::surface::SurfacePoints;
 use laplacian::Laplacian;
 use rayon::prelude::*;
 
+/// The most substeps per frame that `c·Δt ≤ cfl·λf` may ask for: parameters that need
+/// more (a wave speed far beyond any physical one) are refused when they are resolved.
+pub const MAX_CFL_SUBSTEPS: u32 = 1024;
+
+/// Upper bound on the substeps of one frame (the stability bound may ask for a few times
+/// the CFL count; it is never reached with parameters that resolve).
+const MAX_SUBSTEPS: f32 = 16384.0;
+
 /// Number of wave substeps for one frame: `c·Δt ≤ cfl·λf`, and never above the explicit
 /// scheme's stability bound for this Laplacian (Gershgorin estimate of its spectrum).
 pub fn substeps(p: &Resolved, frame_time: f32, lap: &Laplacian) -> u32 {
@@ -20,7 +28,7 @@ pub fn substeps(p: &Resolved, frame_time: f32, lap: &Laplacian) -> u32 {
     // Symplectic Euler on h'' = c² L h is stable for Δt ≤ 2 / (c √λmax).
     let lmax = lap.spectral_bound().max(1e-30);
     let by_spectrum = (frame_time * c * lmax.sqrt() / (2.0 * 0.9)).ceil();
-    by_cfl.max(by_spectrum).clamp(1.0, 4096.0) as u32
+    by_cfl.max(by_spectrum).clamp(1.0, MAX_SUBSTEPS) as u32
 }
 
 /// The oscillator of Algorithm 2 line 6 with `octaves` octaves for a unit amplitude:

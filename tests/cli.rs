@@ -99,14 +99,41 @@ fn normal_run_writes_readable_frames_with_stable_ids() {
         assert!(s.len() > 100, "{} points", s.len());
         assert!(s.positions.iter().all(|p| p.iter().all(|v| v.is_finite())));
     }
-    for w in frames.windows(2) {
-        let a: HashSet<u64> = w[0].ids.iter().copied().collect();
-        let kept = w[1].ids.iter().filter(|i| a.contains(i)).count();
-        assert!(
-            kept as f64 > 0.8 * w[1].len() as f64,
-            "{kept} of {} ids kept",
-            w[1].len()
-        );
+    // Ids: unique in every frame; a point keeps its id from frame to frame and moves with
+    // the liquid (0.1 λc along x per frame); points new in a frame get ids never used before.
+    let mut used: HashSet<u64> = HashSet::new();
+    for (k, s) in frames.iter().enumerate() {
+        let unique: HashSet<u64> = s.ids.iter().copied().collect();
+        assert_eq!(unique.len(), s.len(), "frame {}: repeated ids", k + 1);
+        if k > 0 {
+            let before: std::collections::HashMap<u64, Vec3> = frames[k - 1]
+                .ids
+                .iter()
+                .copied()
+                .zip(frames[k - 1].rest.iter().copied())
+                .collect();
+            let mut kept = 0;
+            let mut worst = 0.0f32;
+            for (id, x) in s.ids.iter().zip(&s.rest) {
+                if let Some(y) = before.get(id) {
+                    kept += 1;
+                    worst = worst.max((x - y - Vec3::new(0.1, 0.0, 0.0)).norm());
+                } else {
+                    assert!(!used.contains(id), "frame {}: id {id} reused", k + 1);
+                }
+            }
+            assert!(
+                kept as f64 > 0.95 * s.len() as f64,
+                "{kept} of {} ids kept",
+                s.len()
+            );
+            assert!(
+                worst < 0.1,
+                "frame {}: a kept id moved {worst} λc off",
+                k + 1
+            );
+        }
+        used.extend(s.ids.iter().copied());
     }
     // Nothing but the outputs and inputs (no temporary files left).
     let names: Vec<String> = fs::read_dir(d.path())

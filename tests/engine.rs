@@ -600,6 +600,49 @@ fn particles_born_in_a_frame_carry_the_surface_the_next_frame() {
     );
 }
 
+/// Point ids: unique in every frame, kept by a point from frame to frame, and never reused:
+/// a ball that grows (births), shrinks (deletions) and grows again.
+#[test]
+fn ids_are_stable_and_new_points_get_fresh_ones() {
+    let lc = 1.0;
+    let radii = [2.0f32, 2.3, 2.6, 2.9, 2.5, 2.1, 2.4, 2.8];
+    let mut e = Engine::new(params(lc, 4.0)).unwrap();
+    let mut used = std::collections::HashSet::new();
+    let mut prev: Option<SurfaceFrame> = None;
+    let (mut born, mut gone) = (0, 0);
+    let base = scene::ball(Vec3::zeros(), 2.0, lc);
+    for (f, r) in radii.iter().enumerate() {
+        // The same particles (the same ids) spread or gathered about the centre.
+        let mut frame = base.clone();
+        for x in &mut frame.positions {
+            *x *= r / 2.0;
+        }
+        let s = e.step(&frame).unwrap();
+        let ids: std::collections::HashSet<u64> = s.ids.iter().copied().collect();
+        assert_eq!(ids.len(), s.len(), "frame {f}: repeated ids");
+        if let Some(p) = &prev {
+            let before = by_id(p);
+            for (id, x) in s.ids.iter().zip(&s.rest) {
+                match before.get(id) {
+                    // The ball's radius changes by 0.3–0.4 λc a frame: a point keeps its id
+                    // and moves about as far.
+                    Some(y) => assert!((x - y).norm() < 0.6 * lc, "id {id} jumped"),
+                    None => {
+                        assert!(!used.contains(id), "frame {f}: id {id} reused");
+                        born += 1;
+                    }
+                }
+            }
+            gone += p.ids.iter().filter(|id| !ids.contains(id)).count();
+        }
+        used.extend(s.ids.iter().copied());
+        prev = Some(s);
+    }
+    // Stretching the surface by half its area brings tens of births, gathering it back a
+    // few deletions (the spacing between the thresholds absorbs the rest).
+    assert!(born > 20 && gone > 0, "{born} born, {gone} deleted");
+}
+
 fn by_id(s: &SurfaceFrame) -> std::collections::HashMap<u64, Vec3> {
     s.ids.iter().copied().zip(s.rest.iter().copied()).collect()
 }

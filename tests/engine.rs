@@ -752,6 +752,144 @@ fn a_pool_against_walls_keeps_uniform_density_up_to_the_wall() {
     }
 }
 
+/// A box pillar and a sphere standing in a pool (the analytic solids, not the domain's
+/// planes): no surface point inside either, and the top's density stays uniform up to them.
+#[test]
+fn a_pool_around_a_box_and_a_sphere_keeps_uniform_density_up_to_them() {
+    let (lc, size) = (1.0, 12.0);
+    let (bmin, bmax) = (Vec3::new(2.5, -1.0, 4.5), Vec3::new(5.0, 8.0, 7.5));
+    let (centre, radius) = (Vec3::new(9.0, 3.0, 6.0), 1.6);
+    let mut p = params(lc, 4.0);
+    p.obstacles = vec![
+        ObstacleSpec::Domain {
+            min: [0.0, 0.0, 0.0],
+            max: [size, 10.0 * size, size],
+        },
+        ObstacleSpec::Box {
+            min: bmin.into(),
+            max: bmax.into(),
+        },
+        ObstacleSpec::Sphere {
+            center: centre.into(),
+            radius,
+        },
+    ];
+    let obstacles = Obstacles::from_specs(&p.obstacles);
+    let s0 = 0.25 * lc;
+    let f = scene::fill(
+        Vec3::repeat(s0),
+        Vec3::new(size - s0, 3.0 * lc, size - s0),
+        0.5 * lc,
+        0.1,
+        |x| obstacles.min_distance(x) > s0,
+    );
+    let mut e = Engine::new(p).unwrap();
+    let mut s = e.step(&f).unwrap();
+    for _ in 0..3 {
+        s = e.step(&f).unwrap();
+    }
+    let lf = e.resolved().lambda_f;
+    let box_gap = |x: &Vec3| {
+        let q = Vec3::new(
+            (bmin.x - x.x).max(x.x - bmax.x),
+            0.0,
+            (bmin.z - x.z).max(x.z - bmax.z),
+        );
+        q.x.max(q.z)
+    };
+    let sphere_gap = |x: &Vec3| (x - centre).norm() - radius;
+    let inside = s
+        .rest
+        .iter()
+        .filter(|x| box_gap(x) < -0.05 * lf || sphere_gap(x) < -0.05 * lf)
+        .count();
+    assert_eq!(inside, 0, "surface points inside the solids");
+    // The top face: strips of width λf around each solid (by the distance to it, in the
+    // horizontal plane for the box, in 3-D for the sphere, which the top cuts at its
+    // equator) against the density far from every solid and wall, per unit area.
+    let top_y = s.rest.iter().map(|x| x.y).fold(f32::MIN, f32::max);
+    let top: Vec<Vec3> = s
+        .rest
+        .iter()
+        .copied()
+        .filter(|x| x.y > top_y - 0.3 * lc)
+        .collect();
+    let inner = |x: &Vec3| {
+        x.x > 1.5 * lc && x.x < size - 1.5 * lc && x.z > 1.5 * lc && x.z < size - 1.5 * lc
+    };
+    let near_box = |x: &Vec3| box_gap(x) < 2.0 * lc;
+    let near_sphere = |x: &Vec3| sphere_gap(x) < 2.0 * lc;
+    // Areas by counting the cells of a fine lattice over the top face.
+    let n = 600;
+    let cell = size / n as f32;
+    let area_where = |keep: &dyn Fn(&Vec3) -> bool| {
+        let mut a = 0.0f64;
+        for i in 0..n {
+            for k in 0..n {
+                let x = Vec3::new((i as f32 + 0.5) * cell, top_y, (k as f32 + 0.5) * cell);
+                if keep(&x) {
+                    a += f64::from(cell * cell);
+                }
+            }
+        }
+        a as f32
+    };
+    // Points per area far from both solids and from the walls.
+    let far = |x: &Vec3| inner(x) && !near_box(x) && !near_sphere(x);
+    let far_count = top.iter().filter(|x| far(x)).count();
+    let far_density = far_count as f32 / area_where(&far);
+    assert!(far_count > 200, "{far_count} points far from the solids");
+    let strip_of = |gap: f32| (gap / lf).floor() as i32;
+    for (name, gap) in [
+        ("box", &box_gap as &dyn Fn(&Vec3) -> f32),
+        ("sphere", &sphere_gap),
+    ] {
+        let strips = 4;
+        let mut area = vec![0.0f32; strips];
+        for i in 0..n {
+            for k in 0..n {
+                let x = Vec3::new((i as f32 + 0.5) * cell, top_y, (k as f32 + 0.5) * cell);
+                let g = gap(&x);
+                let other = if name == "box" {
+                    sphere_gap(&x)
+                } else {
+                    box_gap(&x)
+                };
+                let st = strip_of(g);
+                if inner(&x) && st >= 0 && (st as usize) < strips && other > 2.0 * lc {
+                    area[st as usize] += cell * cell;
+                }
+            }
+        }
+        let mut count = vec![0usize; strips];
+        for x in &top {
+            let g = gap(x);
+            let other = if name == "box" {
+                sphere_gap(x)
+            } else {
+                box_gap(x)
+            };
+            let st = strip_of(g);
+            if inner(x) && st >= 0 && (st as usize) < strips && other > 2.0 * lc {
+                count[st as usize] += 1;
+            }
+        }
+        for k in 0..strips {
+            let ratio = count[k] as f32 / area[k] / far_density;
+            eprintln!(
+                "{name} strip {k}: {} points, density ratio {ratio}",
+                count[k]
+            );
+            assert!(
+                (0.8..=1.2).contains(&ratio),
+                "{name}: strip {k} (gap {}–{} λf): density ratio {ratio}",
+                k,
+                k + 1
+            );
+        }
+    }
+}
+
 #[test]
 fn a_wave_reflects_off_a_wall() {
     let (lc, size) = (1.0, 12.0);

@@ -100,6 +100,12 @@ def same(node, s):
 
 
 def main():
+    # The node's defaults are the engine's (but λc, which the engine needs to be given).
+    d = upres.default_params()
+    for name, _label, default, _help in sop.PARMS:
+        if name in sop.ENGINE_PARMS and name != "lambda_c":
+            assert abs(d[name] - default) <= 1e-6 * abs(default), (name, default, d[name])
+
     hou.setFps(24.0)
     node = hou.Node(PARMS)
 

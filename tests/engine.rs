@@ -469,6 +469,24 @@ fn rotate(x: &Vec3, angle: f32, centre: &Vec3) -> Vec3 {
     r * (x - centre) + centre
 }
 
+/// A translation, a rotation about `centre` and both, each with `f` moved by it.
+fn rigid_motions(f: &CoarseFrame, centre: &Vec3) -> Vec<(f32, Vec3, CoarseFrame)> {
+    [
+        (0.0f32, Vec3::new(0.3, -0.2, 0.45)),
+        (0.2, Vec3::zeros()),
+        (0.1, Vec3::new(-0.1, 0.2, 0.0)),
+    ]
+    .into_iter()
+    .map(|(angle, shift)| {
+        let mut g = f.clone();
+        for p in &mut g.positions {
+            *p = rotate(p, angle, centre) + shift;
+        }
+        (angle, shift, g)
+    })
+    .collect()
+}
+
 #[test]
 fn rigid_coarse_motion_moves_the_surface_rigidly() {
     let lc = 1.0;
@@ -476,15 +494,7 @@ fn rigid_coarse_motion_moves_the_surface_rigidly() {
     let mut e = Engine::new(params(lc, 4.0)).unwrap();
     let s0 = e.step(&f0).unwrap();
     let centre = Vec3::new(0.5, 1.5, 2.0);
-    for (angle, shift) in [
-        (0.0f32, Vec3::new(0.3, -0.2, 0.45)),
-        (0.2, Vec3::zeros()),
-        (0.1, Vec3::new(-0.1, 0.2, 0.0)),
-    ] {
-        let mut f1 = f0.clone();
-        for p in &mut f1.positions {
-            *p = rotate(p, angle, &centre) + shift;
-        }
+    for (angle, shift, f1) in rigid_motions(&f0, &centre) {
         let m = upres::surface::advect::correspond(
             &upres::surface::advect::PrevFrame::whole(&f0),
             &f1,
@@ -516,15 +526,7 @@ fn a_rigidly_moved_frame_gives_the_rigidly_moved_surface() {
     let centre = Vec3::new(0.5, 1.5, 2.0);
     let mut still = Engine::with_state(e.params().clone(), e.state().clone()).unwrap();
     let rest = by_id(&still.step(&f0).unwrap());
-    for (angle, shift) in [
-        (0.0f32, Vec3::new(0.3, -0.2, 0.45)),
-        (0.2, Vec3::zeros()),
-        (0.1, Vec3::new(-0.1, 0.2, 0.0)),
-    ] {
-        let mut f1 = f0.clone();
-        for p in &mut f1.positions {
-            *p = rotate(p, angle, &centre) + shift;
-        }
+    for (angle, shift, f1) in rigid_motions(&f0, &centre) {
         let mut moved = Engine::with_state(e.params().clone(), e.state().clone()).unwrap();
         let s = moved.step(&f1).unwrap();
         let mut errors: Vec<f32> = s

@@ -39,13 +39,20 @@ fn write_frames(dir: &Path, frames: &[i64]) {
 }
 
 fn upres(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_upres"))
-        .args(args)
+    upres_with_env(args, &[])
+}
+
+/// `upres` with `RUST_LOG` and `RAYON_NUM_THREADS` cleared, then `env` set.
+fn upres_with_env(args: &[&str], env: &[(&str, &str)]) -> Output {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_upres"));
+    c.args(args)
         .env_remove("RUST_LOG")
         .env_remove("RAYON_NUM_THREADS")
-        .stdin(Stdio::null())
-        .output()
-        .unwrap()
+        .stdin(Stdio::null());
+    for (k, v) in env {
+        c.env(k, v);
+    }
+    c.output().unwrap()
 }
 
 fn stderr(o: &Output) -> String {
@@ -566,13 +573,7 @@ fn thread_count_does_not_change_the_output() {
         let (i, o) = (s(&inp), s(&out));
         let mut args = vec!["-v", "run", &i, "--points-out", &o];
         args.extend_from_slice(FAST);
-        let o = Command::new(env!("CARGO_BIN_EXE_upres"))
-            .args(&args)
-            .env_remove("RUST_LOG")
-            .env("RAYON_NUM_THREADS", t)
-            .stdin(Stdio::null())
-            .output()
-            .unwrap();
+        let o = upres_with_env(&args, &[("RAYON_NUM_THREADS", t)]);
         assert_eq!(code(&o), 0, "{}", stderr(&o));
         let want = format!("using {t} worker threads");
         assert!(stderr(&o).contains(&want), "{}", stderr(&o));

@@ -31,6 +31,16 @@ fn nn_distances(x: &[Vec3], max: f32) -> Vec<f32> {
         .collect()
 }
 
+/// The largest magnitude in `v` (0 for none).
+fn max_abs(v: &[f32]) -> f32 {
+    v.iter().map(|d| d.abs()).fold(0.0f32, f32::max)
+}
+
+/// A second engine continuing from `e`'s state (the same parameters).
+fn fork(e: &Engine) -> Engine {
+    Engine::with_state(e.params().clone(), e.state().clone()).unwrap()
+}
+
 fn mean_sd(v: &[f32]) -> (f32, f32) {
     let m = v.iter().sum::<f32>() / v.len() as f32;
     let s = (v.iter().map(|x| (x - m) * (x - m)).sum::<f32>() / v.len() as f32).sqrt();
@@ -452,7 +462,7 @@ fn a_lone_falling_drop_gets_no_waves() {
         };
         let s = e.step(&frame).unwrap();
         assert!(!s.is_empty());
-        worst = worst.max(s.wave.iter().map(|d| d.abs()).fold(0.0, f32::max));
+        worst = worst.max(max_abs(&s.wave));
     }
     assert!(worst < 1e-6, "max |d| = {worst}");
     // The oscillators did run (the drop is curved): the absence of waves is the scheme's doing.
@@ -524,10 +534,10 @@ fn a_rigidly_moved_frame_gives_the_rigidly_moved_surface() {
         e.step(&f0).unwrap();
     }
     let centre = Vec3::new(0.5, 1.5, 2.0);
-    let mut still = Engine::with_state(e.params().clone(), e.state().clone()).unwrap();
+    let mut still = fork(&e);
     let rest = by_id(&still.step(&f0).unwrap());
     for (angle, shift, f1) in rigid_motions(&f0, &centre) {
-        let mut moved = Engine::with_state(e.params().clone(), e.state().clone()).unwrap();
+        let mut moved = fork(&e);
         let s = moved.step(&f1).unwrap();
         let mut errors: Vec<f32> = s
             .ids
@@ -578,7 +588,7 @@ fn particles_born_in_a_frame_carry_the_surface_the_next_frame() {
     assert!(on_born > 100, "{on_born} points on the new ball");
     // The next frame: the new ball moves, the old one stays.
     let shift = Vec3::new(0.35, -0.2, 0.1);
-    let mut still = Engine::with_state(e.params().clone(), e.state().clone()).unwrap();
+    let mut still = fork(&e);
     let rest = by_id(&still.step(&with(&born)).unwrap());
     let s = e.step(&with(&scene::translated(&born, shift))).unwrap();
     let mut moved = 0;
@@ -987,9 +997,8 @@ fn output_is_identical_with_one_and_two_threads() {
     for (f, (x, y)) in a.iter().zip(&b).enumerate() {
         assert!(bitwise_eq(x, y), "frame {f} differs");
     }
-    let most = |v: &[f32]| v.iter().map(|d| d.abs()).fold(0.0f32, f32::max);
-    let seeded = a.iter().map(|s| most(&s.amp)).fold(0.0f32, f32::max);
-    let waves = most(&a.last().unwrap().wave);
+    let seeded = a.iter().map(|s| max_abs(&s.amp)).fold(0.0f32, f32::max);
+    let waves = max_abs(&a.last().unwrap().wave);
     assert!(
         seeded > 0.0 && waves > 1e-3 * lc,
         "no waves to compare: |d| ≤ {waves}, amp ≤ {seeded}"
@@ -1070,9 +1079,8 @@ fn save_load_continue_equals_an_uninterrupted_run() {
     for f in &frames[..5] {
         e.step(f).unwrap();
     }
-    let most = |v: &[f32]| v.iter().map(|d| d.abs()).fold(0.0f32, f32::max);
     let pts = &e.state().points;
-    assert!(most(&pts.d) > 0.0 && most(&pts.v) > 0.0 && most(&pts.a) > 0.0);
+    assert!(max_abs(&pts.d) > 0.0 && max_abs(&pts.v) > 0.0 && max_abs(&pts.a) > 0.0);
     let (state, p) =
         upres::state::from_bytes(&upres::state::to_bytes(e.state(), e.params())).unwrap();
     drop(e);

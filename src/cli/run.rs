@@ -672,7 +672,8 @@ mod tests {
             std::fs::write(checkpoint_path(d.path(), f), b"x").unwrap();
         }
         std::fs::write(d.path().join("state.7.upst"), b"x").unwrap(); // not ours
-                                                                      // Every frame's checkpoint is kept; a later history's go.
+
+        // Every frame's checkpoint is kept; a later history's go.
         prune_checkpoints(d.path(), 9, None);
         let left: Vec<i64> = list_checkpoints(d.path()).iter().map(|c| c.0).collect();
         assert_eq!(left, vec![1, 2, 3, 9]);

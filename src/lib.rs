@@ -16,6 +16,7 @@ pub mod kernel;
 pub mod lanes;
 pub mod levelset;
 pub mod params;
+pub mod qa;
 pub mod scene;
 pub mod sim;
 pub mod state;

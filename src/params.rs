@@ -57,6 +57,9 @@ pub struct Params {
     /// First-order (affine) correction of the advection (exact for rigid and affine coarse
     /// motion); false gives eq 4 exactly.
     pub advection_affine: bool,
+    /// Each advected point keeps its band level φ from the previous frame (moved along the
+    /// band direction), so that the surface does not sink into the liquid over a shot.
+    pub hold_levels: bool,
     /// Normal fitting / averaging / normal regularization neighbourhood (× λc). Paper: 1.
     pub normal_radius: f32,
     /// Curvature neighbourhood (× λc). Paper: 1.
@@ -142,6 +145,7 @@ impl Default for Params {
             band_delete_high: 1.2,
             advection_radius: 2.0,
             advection_affine: true,
+            hold_levels: true,
             normal_radius: 1.0,
             curvature_radius: 1.0,
             tangent_radius: 1.0,
@@ -158,7 +162,7 @@ impl Default for Params {
             curvature_max: 0.15,
             curvature_smoothing: true,
             wave_speed: 8.0,
-            wave_damping: 0.5,
+            wave_damping: 1.0,
             max_wave: 0.25,
             max_frequency: 64.0,
             seed_amplitude: 0.125,
@@ -192,6 +196,7 @@ pub struct Resolved {
     pub band_delete_high: f32,
     pub advection_radius: f32,
     pub advection_affine: bool,
+    pub hold_levels: bool,
     pub normal_radius: f32,
     pub curvature_radius: f32,
     pub tangent_radius: f32,
@@ -378,6 +383,19 @@ impl Params {
             return Err(perr("octaves", format!("must be 1..=8, got {octaves}")));
         }
         let seed_wavelength = positive("seed_wavelength", self.seed_wavelength)? * lf;
+        // The finest octave must be resolved by the points (two per wavelength) and stay
+        // below the velocity clamp's frequency.
+        let finest = self.seed_wavelength / 2f32.powi(octaves as i32 - 1);
+        if finest < 2.0 {
+            return Err(perr(
+                "octaves",
+                format!(
+                    "{octaves} octaves of a {} λf base wavelength end at {finest} λf, shorter than \
+                     the 2 λf the points resolve: use fewer octaves or a longer seed_wavelength",
+                    self.seed_wavelength
+                ),
+            ));
+        }
         let rep = non_negative("representative_spacing", self.representative_spacing)? * lc;
         let fps = positive("fps", self.fps)?;
         let cfl = positive("cfl", self.cfl)?;
@@ -388,6 +406,14 @@ impl Params {
             ));
         }
         let wave_speed = non_negative("wave_speed", self.wave_speed)? * lc;
+        let omega_finest = std::f32::consts::TAU * wave_speed / (finest * lf);
+        if self.max_frequency > 0.0 && omega_finest > self.max_frequency {
+            log::warn!(
+                "the finest seeding octave oscillates at {omega_finest:.0}/s, above \
+                 max_frequency = {}/s: its waves will sit at the velocity clamp",
+                self.max_frequency
+            );
+        }
         let cfl_steps = wave_speed / fps / (cfl * lf);
         if cfl_steps > crate::waves::MAX_CFL_SUBSTEPS as f32 {
             return Err(perr(
@@ -415,6 +441,7 @@ impl Params {
             band_delete_high: high,
             advection_radius: positive("advection_radius", self.advection_radius)? * lc,
             advection_affine: self.advection_affine,
+            hold_levels: self.hold_levels,
             normal_radius: positive("normal_radius", self.normal_radius)? * lc,
             curvature_radius: positive("curvature_radius", self.curvature_radius)? * lc,
             tangent_radius: positive("tangent_radius", self.tangent_radius)? * lf,

@@ -2,7 +2,8 @@
 //!
 //! Layout (little endian): magic `UPRESST\0`, format version `u32`, the parameters as JSON
 //! (`u64` length + bytes), `frames_done u64`, `time f64`, `next_id u64`, the surface points
-//! (`u64` count, then x, n as f32 triples, d, v, a, c, mask as f32, id as u64), the previous
+//! (`u64` count, then x, n as f32 triples, d, v, a, c, mask as f32, id as u64, and since
+//! version 3 the band level as f32), the previous
 //! coarse frame's particles near the surface (presence byte, kept count, positions, optional
 //! velocities, optional ids, then — since version 2 — the whole frame's particle count and
 //! the kept particles' indices as u32), and a CRC-32 of everything before it. Version 1
@@ -20,7 +21,7 @@ use std::path::Path;
 
 const MAGIC: &[u8; 8] = b"UPRESST\0";
 /// Current checkpoint format version.
-pub const FORMAT_VERSION: u32 = 2;
+pub const FORMAT_VERSION: u32 = 3;
 
 struct W(Vec<u8>);
 
@@ -130,9 +131,14 @@ impl<'a> R<'a> {
 
 /// Serializes the state and its parameters.
 pub fn to_bytes(state: &State, params: &Params) -> Vec<u8> {
+    encode(state, params, FORMAT_VERSION)
+}
+
+/// The checkpoint in format `version` (older ones for the tests of their loading).
+fn encode(state: &State, params: &Params, version: u32) -> Vec<u8> {
     let mut w = W(Vec::new());
     w.0.extend_from_slice(MAGIC);
-    w.u32(FORMAT_VERSION);
+    w.u32(version);
     let pj = serde_json::to_vec(params).unwrap_or_default();
     w.u64(pj.len() as u64);
     w.0.extend_from_slice(&pj);
@@ -150,6 +156,9 @@ pub fn to_bytes(state: &State, params: &Params) -> Vec<u8> {
     w.f32s(&p.mask);
     for id in &p.id {
         w.u64(*id);
+    }
+    if version >= 3 {
+        w.f32s(&p.level);
     }
     match &state.prev {
         None => w.u8(0),
@@ -173,9 +182,11 @@ pub fn to_bytes(state: &State, params: &Params) -> Vec<u8> {
                 }
                 None => w.u8(0),
             }
-            w.u64(f.count as u64);
-            for k in &f.index {
-                w.u32(*k);
+            if version >= 2 {
+                w.u64(f.count as u64);
+                for k in &f.index {
+                    w.u32(*k);
+                }
             }
         }
     }
@@ -196,7 +207,7 @@ pub fn from_bytes(b: &[u8]) -> Result<(State, Params)> {
     crc.copy_from_slice(&b[b.len() - 4..]);
     let mut r = R { b: body, at: 8 };
     let version = r.u32("version")?;
-    if version != FORMAT_VERSION && version != 1 {
+    if !(1..=FORMAT_VERSION).contains(&version) {
         return Err(UpresError::State(format!(
             "checkpoint format version {version} is not supported (this build reads {FORMAT_VERSION})"
         )));
@@ -223,6 +234,12 @@ pub fn from_bytes(b: &[u8]) -> Result<(State, Params)> {
         c: r.f32s(n, "curvature")?,
         mask: r.f32s(n, "mask")?,
         id: r.u64s(n, "ids")?,
+        // Older checkpoints have no levels: the resumed frame sets them.
+        level: if version >= 3 {
+            r.f32s(n, "band levels")?
+        } else {
+            vec![f32::NAN; n]
+        },
     };
     let mut sorted_ids = points.id.clone();
     sorted_ids.sort_unstable();
@@ -324,7 +341,14 @@ mod tests {
             CoarseFrame::from_positions((0..10).map(|i| Vec3::new(i as f32, 0.5, -1.0)).collect());
         frame.ids = Some((100..110).collect());
         let mut points = SurfacePoints::default();
-        points.push(Vec3::new(1.0, 2.0, 3.0), Vec3::y(), 0.1, 0.2, 0.3, 1.0, 7);
+        points.push(
+            Vec3::new(1.0, 2.0, 3.0),
+            Vec3::y(),
+            (0.1, 0.2, 0.3),
+            1.0,
+            7,
+            0.5,
+        );
         let state = State {
             frames_done: 3,
             time: 0.125,
@@ -336,18 +360,20 @@ mod tests {
     }
 
     #[test]
-    fn version_1_checkpoints_still_load() {
+    fn older_checkpoints_still_load() {
         let (state, params) = state_with_prev();
-        let v2 = to_bytes(&state, &params);
-        let m = state.prev.as_ref().unwrap().len();
-        // Version 1 had no frame count and no indices after the ids.
-        let mut v1 = v2[..v2.len() - 4 - 8 - 4 * m].to_vec();
-        v1[8..12].copy_from_slice(&1u32.to_le_bytes());
-        let crc = crc32fast::hash(&v1);
-        v1.extend_from_slice(&crc.to_le_bytes());
-        let (back, _) = from_bytes(&v1).unwrap();
-        assert_eq!(back, state);
-        assert_eq!(from_bytes(&v2).unwrap().0, state);
+        assert_eq!(from_bytes(&to_bytes(&state, &params)).unwrap().0, state);
+        // Versions 1 and 2 have no band levels (the resumed frame sets them: NaN until then);
+        // version 1 has no frame count and indices (the whole previous frame was kept).
+        for version in [1, 2] {
+            let (mut back, _) = from_bytes(&encode(&state, &params, version)).unwrap();
+            assert!(
+                back.points.level.iter().all(|l| l.is_nan()),
+                "version {version}"
+            );
+            back.points.level = state.points.level.clone();
+            assert_eq!(back, state, "version {version}");
+        }
     }
 
     #[test]

@@ -8,7 +8,7 @@ use crate::error::{Result, UpresError};
 use crate::frame::{CoarseFrame, SurfaceFrame};
 use crate::params::{Params, Resolved};
 use crate::surface::advect::{self, Carried, Correspondence, PrevFrame};
-use crate::surface::band::{project_all, BandCache, CoarseField, Reuse, LIN_MOVE};
+use crate::surface::band::{self, project_all, BandCache, CoarseField, Reuse, LIN_MOVE};
 use crate::surface::normals::normals_and_cloud;
 use crate::surface::obstacles::{Obstacles, Sdf};
 use crate::surface::regularize::regularize;
@@ -59,6 +59,10 @@ pub struct FrameStats {
     pub initialized: bool,
     /// Surface points seeded on new liquid this frame (see [`crate::surface::coverage`]).
     pub seeded: usize,
+    /// Surface points born during the frame (seeding and insertion).
+    pub births: usize,
+    /// Surface points deleted during the frame.
+    pub deletions: usize,
 }
 
 /// The up-res engine: parameters, obstacles and the state between frames.
@@ -77,8 +81,9 @@ pub struct Engine {
 /// deleted like any point outside the band.
 const FIELD_MARGIN_LC: f32 = 2.0;
 
-/// Largest coordinate magnitude accepted, in units of λf (keeps grid cell indices in range).
-const MAX_EXTENT_IN_LAMBDA_F: f32 = 1.0e8;
+/// Largest coordinate magnitude accepted, in units of λf: there an f32 position resolves
+/// 0.12 λf, the coarsest step the regularization's fractions of λf survive.
+const MAX_EXTENT_IN_LAMBDA_F: f32 = 1.0e6;
 
 /// Skin of the maintenance loop's candidate lists, in λf: they stay exact while no point moved
 /// more than half of it from where they were built.
@@ -184,7 +189,9 @@ impl Engine {
         };
 
         let t0 = Instant::now();
+        let first_new_id = self.state.next_id;
         let pts = &mut self.state.points;
+        let start_count = pts.len();
         let iterations;
         let reinit = pts.is_empty();
         let field;
@@ -236,7 +243,11 @@ impl Engine {
                 fresh.len(),
                 tc.elapsed().as_secs_f64()
             );
-            let (f, field_index) = near_field(&frame.positions, &pts.x, &fresh, &p);
+            let (mut f, field_index) = near_field(&frame.positions, &pts.x, &fresh, &p);
+            if p.hold_levels {
+                f.prepare(&pts.x);
+                band::hold_levels(&mut pts.x, &pts.level, &f);
+            }
             field = f;
             log::debug!(
                 "advection seconds: matching {t_match:.3} advection {t_advect:.3} field of {} particles {:.3}",
@@ -286,6 +297,8 @@ impl Engine {
         );
         let next_id = &mut self.state.next_id;
         let (reps, normal_cloud) = maintain(pts, &field, &obst, &p, iterations, next_id);
+        // New points keep the level they reached in their first frame.
+        set_missing_levels(pts, &field);
         // The band is not needed after maintenance (the wave passes' memory peak).
         drop(field);
         if let Err(e) = check_count(pts.len(), &p) {
@@ -333,6 +346,8 @@ impl Engine {
         // The next frame's advection needs the particles within twice the advection radius
         // of the points (their weights and densities); keep only those.
         stats.surface_points = pts.len();
+        stats.births = pts.id.iter().filter(|&&id| id >= first_new_id).count();
+        stats.deletions = (start_count + stats.births).saturating_sub(pts.len());
         let x = &self.state.points.x;
         let prev_radius = 2.0 * p.advection_radius;
         self.state.prev = Some(match &tail {
@@ -354,6 +369,18 @@ impl Engine {
         stats.total = t_start.elapsed().as_secs_f64();
         self.stats = stats;
         Ok(output(&self.state.points))
+    }
+
+    /// Quality measures of the current surface against `frame`, the coarse frame of the last
+    /// `step` (see [`crate::qa`]).
+    pub fn qa(&self, frame: &CoarseFrame) -> crate::qa::FrameQa {
+        crate::qa::measure(
+            &self.state.points,
+            frame,
+            &self.res,
+            self.stats.births,
+            self.stats.deletions,
+        )
     }
 
     /// The current surface as an output frame (what the last `step` returned).
@@ -406,11 +433,31 @@ fn near_field(
     (CoarseField::new(&sub, p), field_index)
 }
 
+/// Sets the band level of the points that have none (born this frame) to their φ, clamped
+/// into the band (1 out of its reach, where the band keeps no point anyway).
+fn set_missing_levels(pts: &mut SurfacePoints, field: &CoarseField) {
+    let SurfacePoints { x, level, .. } = pts;
+    level
+        .par_iter_mut()
+        .zip(x.par_iter())
+        .with_max_len(crate::GRAIN)
+        .for_each(|(l, y)| {
+            if !l.is_finite() {
+                let phi = field.eval(y).phi;
+                *l = if phi.is_finite() {
+                    phi.clamp(0.0, 1.0)
+                } else {
+                    1.0
+                };
+            }
+        });
+}
+
 /// Adds initialization samples as new points (fresh ids, no wave state, mask 1).
 fn push_samples(pts: &mut SurfacePoints, samples: Vec<(Vec3, Vec3)>, next_id: &mut u64) {
     pts.reserve_exact(samples.len());
     for (x, n) in samples {
-        pts.push(x, n, 0.0, 0.0, 0.0, 1.0, *next_id);
+        pts.push(x, n, (0.0, 0.0, 0.0), 1.0, *next_id, f32::NAN);
         *next_id += 1;
     }
 }
@@ -470,7 +517,9 @@ pub fn validate_frame(frame: &CoarseFrame, p: &Resolved) -> Result<()> {
         }
         if x.iter().any(|v| v.abs() > limit) {
             return Err(UpresError::InvalidInput(format!(
-                "particle {k} lies implausibly far from the origin ({}, {}, {}) for λf = {}",
+                "particle {k} lies too far from the origin ({}, {}, {}) for λf = {}: positions \
+                 beyond 10^6 λf cannot resolve λf in single precision; move the scene nearer \
+                 the origin",
                 x.x, x.y, x.z, p.lambda_f
             )));
         }
@@ -745,14 +794,21 @@ fn maintain(
             if !s.phi.is_finite() || s.grad == Vec3::zeros() {
                 continue;
             }
-            let x = field.project(&b.x, &s);
+            // A point born beside its parent starts at the parent's depth in the band (the
+            // probe's step along the parent's tangent plane leaves it wherever the plane
+            // crosses the band); else eq 9's projection into the band.
+            let x = if p.hold_levels {
+                field.to_level(&b.x, aux.band.phi[b.parent as usize])
+            } else {
+                field.project(&b.x, &s)
+            };
             let s2 = field.eval(&x);
             if !(s2.phi >= low && s2.phi <= high) || obst.min_distance(&x) <= 0.0 {
                 continue;
             }
             let id = *next_id;
             *next_id += 1;
-            pts.push(x, b.n, b.d, b.v, b.a, b.mask, id);
+            pts.push(x, b.n, (b.d, b.v, b.a), b.mask, id, b.level);
             let mut sample = s2;
             if s2.grad == Vec3::zeros() {
                 sample.grad = s.grad;

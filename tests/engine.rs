@@ -198,8 +198,11 @@ fn laplacian_of_sines_on_a_regularized_sheet() {
             (ratio - 1.0).abs() < 0.05,
             "wavelength {wl} λf: Δh / (−k²h) = {ratio}"
         );
+        // The self-adjoint form (each coupling the mean of i's and j's, which keeps every
+        // wave mode bounded) is not exact on linear functions: a pointwise error of about
+        // k^1.5, relative 0.13, 0.15, 0.19 at 8, 12, 16 λf (the amplitude stays within 1%).
         assert!(
-            scatter < 0.12,
+            scatter < 0.22,
             "wavelength {wl} λf: per-point RMS deviation {scatter}"
         );
     }
@@ -259,6 +262,25 @@ fn nyquist_waves_stay_bounded_for_1000_steps() {
             "Nyquist mode along {dir:?}: RMS grew from {start} to {worst} in {steps} steps"
         );
     }
+}
+
+/// A non-finite wave value (or curvature) restarts that point at rest instead of spreading
+/// over the surface.
+#[test]
+fn a_non_finite_wave_value_does_not_spread() {
+    let (lc, k) = (1.0, 4.0);
+    let (mut pts, idx, e) = flat_sheet(lc, k, 10.0);
+    let p = e.resolved().clone();
+    let lap = laplacian_of(&pts, &p);
+    let mut curv = vec![0.5 * (p.curvature_min + p.curvature_max); pts.len()];
+    pts.d[idx[0]] = f32::NAN;
+    pts.v[idx[1]] = f32::INFINITY;
+    curv[idx[2]] = f32::NAN;
+    upres::waves::evolve(&mut pts, &lap, &curv, &p, 0.0, p.frame_time);
+    let bad = (0..pts.len())
+        .filter(|&i| !(pts.d[i].is_finite() && pts.v[i].is_finite() && pts.a[i].is_finite()))
+        .count();
+    assert_eq!(bad, 0, "{bad} points with non-finite wave state");
 }
 
 /// The substeps of a frame keep `c·Δt ≤ cfl·λf` and the explicit scheme's stability bound
@@ -617,7 +639,7 @@ fn particles_born_in_a_frame_carry_the_surface_the_next_frame() {
 #[test]
 fn ids_are_stable_and_new_points_get_fresh_ones() {
     let lc = 1.0;
-    let radii = [2.0f32, 2.3, 2.6, 2.9, 2.5, 2.1, 2.4, 2.8];
+    let radii = [2.0f32, 2.3, 2.6, 2.9, 2.4, 1.9, 1.7, 2.2, 2.6];
     let mut e = Engine::new(params(lc, 4.0)).unwrap();
     let mut used = std::collections::HashSet::new();
     let mut prev: Option<SurfaceFrame> = None;

@@ -231,6 +231,29 @@ impl CoarseField {
         }
     }
 
+    /// `y` moved along the band direction to where φ is `level` (clamped into the band),
+    /// by Newton steps on φ; `y` itself where the band is undefined.
+    pub fn to_level(&self, y: &Vec3, level: f32) -> Vec3 {
+        let target = level.clamp(0.0, 1.0);
+        let w = self.outer - self.inner;
+        let mut y = *y;
+        for _ in 0..LEVEL_STEPS {
+            let s = self.eval(&y);
+            if !s.phi.is_finite() || s.grad == Vec3::zeros() {
+                break;
+            }
+            let err = s.phi - target;
+            // |∇φ| where defined (the band's true rate), eq 9's (R − r) where φ is flat.
+            let step = if s.slope.is_finite() && s.slope > 0.0 {
+                err / s.slope
+            } else {
+                w * err
+            };
+            y -= s.grad * step;
+        }
+        y
+    }
+
     /// Projects `y` into the band (eq 9) given its sample.
     #[inline]
     pub fn project(&self, y: &Vec3, s: &BandSample) -> Vec3 {
@@ -243,6 +266,34 @@ impl CoarseField {
             *y
         }
     }
+}
+
+/// The band levels of `x` (φ, `+∞` out of reach), evaluated in parallel.
+pub fn levels(x: &[Vec3], field: &CoarseField) -> Vec<f32> {
+    x.par_iter()
+        .with_max_len(crate::GRAIN)
+        .map(|y| field.eval(y).phi)
+        .collect()
+}
+
+/// Newton steps of [`hold_levels`]: the second leaves about 1e-3 of the first's error.
+const LEVEL_STEPS: usize = 2;
+
+/// Moves each point along the band direction until its φ is back at `level` (see
+/// [`CoarseField::to_level`]): an advected point keeps its depth in the band instead of
+/// taking the error that the particles' rearrangement gives its offset (the coarse surface is
+/// not material), which otherwise accumulates over a shot until the points sit on the band's
+/// inner bound. Points without a level (out of reach in the last frame) are left as they are.
+pub fn hold_levels(x: &mut [Vec3], level: &[f32], field: &CoarseField) {
+    debug_assert_eq!(x.len(), level.len());
+    x.par_iter_mut()
+        .zip(level)
+        .with_max_len(crate::GRAIN)
+        .for_each(|(y, &l)| {
+            if l.is_finite() {
+                *y = field.to_level(y, l);
+            }
+        });
 }
 
 /// Densities are prepared for the particles within the cutoff plus this many λc of the points
@@ -802,5 +853,47 @@ mod tests {
             "{bad} points outside the band, e.g. {:?}",
             phis.iter().find(|&&f| !(-0.02..=1.02).contains(&f))
         );
+    }
+
+    #[test]
+    fn held_points_return_to_their_levels_after_the_particles_rearrange() {
+        let p = res();
+        let before = CoarseField::new(&blob(), &p);
+        // Points inside the band (its inner bound is about 0.3 beyond the faces).
+        let (mut ys, levels): (Vec<Vec3>, Vec<f32>) =
+            around_blob(600, |i| 0.3 + (i % 6) as f32 * 0.1)
+                .into_iter()
+                .map(|y| (y, before.eval(&y).phi))
+                .filter(|(_, l)| (0.05..=0.95).contains(l))
+                .unzip();
+        assert!(ys.len() >= 300, "only {} points in the band", ys.len());
+        // The same blob with its particles rearranged (another jitter pattern) and moved by
+        // 0.3: the points, moved rigidly with it, are off their levels until held.
+        let moved: Vec<Vec3> = lattice([8, 8, 8], 0.03)
+            .into_iter()
+            .map(|x| x + Vec3::new(0.3, 0.0, 0.0))
+            .collect();
+        let mut after = CoarseField::new(&moved, &p);
+        for y in &mut ys {
+            *y += Vec3::new(0.3, 0.0, 0.0);
+        }
+        after.prepare(&ys);
+        let off = |ys: &[Vec3]| {
+            ys.iter()
+                .zip(&levels)
+                .map(|(y, l)| (after.eval(y).phi - l).abs())
+                .fold(0.0f32, f32::max)
+        };
+        let drift = off(&ys);
+        assert!(drift > 0.02, "the rearrangement moved no level ({drift})");
+        hold_levels(&mut ys, &levels, &after);
+        let held = off(&ys);
+        assert!(
+            held < 1e-3,
+            "levels off by up to {held} after holding (from {drift})"
+        );
+        // A level outside the band is held at its bound.
+        let y = after.to_level(&ys[0], 1.7);
+        assert!((after.eval(&y).phi - 1.0).abs() < 1e-3);
     }
 }

@@ -37,6 +37,10 @@ pub struct SurfacePoints {
     pub mask: Vec<f32>,
     /// Stable ids.
     pub id: Vec<u64>,
+    /// The band level φ the point keeps from frame to frame (see
+    /// [`band::hold_levels`]): set at the end of its first frame, inherited at birth; NaN
+    /// until then.
+    pub level: Vec<f32>,
 }
 
 impl SurfacePoints {
@@ -61,11 +65,20 @@ impl SurfacePoints {
         self.c.reserve_exact(more);
         self.mask.reserve_exact(more);
         self.id.reserve_exact(more);
+        self.level.reserve_exact(more);
     }
 
     /// Appends a point.
     #[allow(clippy::too_many_arguments)]
-    pub fn push(&mut self, x: Vec3, n: Vec3, d: f32, v: f32, a: f32, mask: f32, id: u64) {
+    pub fn push(
+        &mut self,
+        x: Vec3,
+        n: Vec3,
+        (d, v, a): (f32, f32, f32),
+        mask: f32,
+        id: u64,
+        level: f32,
+    ) {
         self.x.push(x);
         self.n.push(n);
         self.d.push(d);
@@ -74,6 +87,7 @@ impl SurfacePoints {
         self.c.push(0.0);
         self.mask.push(mask);
         self.id.push(id);
+        self.level.push(level);
     }
 
     /// Reorders the points along a Morton (Z-order) curve of cells of size `cell`, ties by
@@ -121,6 +135,7 @@ impl SurfacePoints {
         permute(&mut self.c, &keyed);
         permute(&mut self.mask, &keyed);
         permute(&mut self.id, &keyed);
+        permute(&mut self.level, &keyed);
     }
 
     /// Keeps the points whose flag is true (order preserved).
@@ -136,6 +151,7 @@ impl SurfacePoints {
             c,
             mask,
             id,
+            level,
         } = self;
         rayon::scope(|s| {
             s.spawn(|_| retain_flagged(x, keep));
@@ -146,6 +162,7 @@ impl SurfacePoints {
             s.spawn(|_| retain_flagged(c, keep));
             s.spawn(|_| retain_flagged(mask, keep));
             s.spawn(|_| retain_flagged(id, keep));
+            s.spawn(|_| retain_flagged(level, keep));
         });
     }
 }

@@ -108,6 +108,10 @@ pub struct Birth {
     pub v: f32,
     pub a: f32,
     pub mask: f32,
+    /// The point whose probe found the hole.
+    pub parent: u32,
+    /// The band level interpolated like the wave state (NaN where no neighbour has one).
+    pub level: f32,
 }
 
 /// cos/sin of 60°, 120°, …, 300°.
@@ -276,6 +280,7 @@ pub fn births(
         .map(|(c, parent)| {
             let mut sw = 0.0f32;
             let (mut d, mut v, mut a, mut m) = (0.0f32, 0.0f32, 0.0f32, 0.0f32);
+            let (mut lw, mut l) = (0.0f32, 0.0f32);
             let np = pts.n[*parent as usize];
             cloud.for_each_within(all, c, interp_radius, |j, d2| {
                 let j = j as usize;
@@ -288,6 +293,10 @@ pub fn births(
                 v += w * pts.v[j];
                 a += w * pts.a[j];
                 m += w * pts.mask[j];
+                if pts.level[j].is_finite() {
+                    lw += w;
+                    l += w * pts.level[j];
+                }
             });
             let p = *parent as usize;
             let (d, v, a, m) = if sw > 0.0 {
@@ -302,6 +311,8 @@ pub fn births(
                 v,
                 a,
                 mask: m,
+                parent: *parent,
+                level: if lw > 0.0 { l / lw } else { pts.level[p] },
             }
         })
         .collect()
@@ -336,11 +347,10 @@ mod tests {
                 pts.push(
                     Vec3::new(i as f32 * 0.1, 0.0, j as f32 * 0.1),
                     Vec3::y(),
-                    0.01,
-                    0.0,
-                    0.02,
+                    (0.01, 0.0, 0.02),
                     1.0,
                     id,
+                    0.5,
                 );
                 id += 1;
             }

@@ -94,8 +94,11 @@ fn row(
     // operator on a wave of number k is +k⁴ times this (see `Laplacian`).
     let mut m4 = 0.0f64;
     for (k, &j) in ws.idx.iter().enumerate() {
+        // The affine fit turns some couplings negative where the neighbourhood is lopsided
+        // (a far neighbour on the crowded side); a negative coupling lets a wave mode grow
+        // without bound, so it is dropped.
         let l = match &corr {
-            Some(c) => betas[k] - wts[k] * us[k].dot(c),
+            Some(c) => (betas[k] - wts[k] * us[k].dot(c)).max(0.0),
             None => betas[k],
         };
         m4 += l * us[k].norm_squared().powi(2);
@@ -161,8 +164,88 @@ impl Laplacian {
             lap.coef.extend_from_slice(&blk.coef);
             lap.gamma.extend_from_slice(&blk.gamma);
         }
+        let area: Vec<f32> = (0..x.len())
+            .map(|i| {
+                let r = cloud.rho[i];
+                if r > 0.0 {
+                    1.0 / r
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        lap.symmetrize(&area);
         lap.limit_outliers();
         lap
+    }
+
+    /// Makes the operator self-adjoint for the point areas `area` (1/ρ): `A_i L_ij` becomes
+    /// `(A_i L_ij + A_j L_ji)/2` on both sides, and a coupling only one side lists (a ghost
+    /// whose mirror the other side does not see) is dropped. The fitted rows are not
+    /// symmetric, and a non-symmetric operator has complex eigenvalues, some of whose wave
+    /// modes grow (measured: RMS ×12 in 100 frames on a frozen dam-break surface without
+    /// seeding or damping); self-adjoint with non-negative couplings, every mode oscillates.
+    fn symmetrize(&mut self, area: &[f32]) {
+        let n = self.len();
+        // Each row sorted by column, duplicates (a point and its ghost) merged.
+        let rows: Vec<(Vec<u32>, Vec<f32>)> = (0..n)
+            .into_par_iter()
+            .with_max_len(crate::GRAIN)
+            .map(|i| {
+                let (s, e) = (self.offsets[i] as usize, self.offsets[i + 1] as usize);
+                let mut r: Vec<(u32, f32)> = self.idx[s..e]
+                    .iter()
+                    .zip(&self.coef[s..e])
+                    .filter(|(&j, _)| j as usize != i)
+                    .map(|(&j, &c)| (j, c))
+                    .collect();
+                r.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
+                let mut idx: Vec<u32> = Vec::with_capacity(r.len());
+                let mut coef: Vec<f32> = Vec::with_capacity(r.len());
+                for (j, c) in r {
+                    if idx.last() == Some(&j) {
+                        *coef.last_mut().unwrap() += c;
+                    } else {
+                        idx.push(j);
+                        coef.push(c);
+                    }
+                }
+                (idx, coef)
+            })
+            .collect();
+        let lookup = |j: usize, i: u32| -> Option<f32> {
+            let (idx, coef) = &rows[j];
+            idx.binary_search(&i).ok().map(|k| coef[k])
+        };
+        let sym: Vec<(Vec<u32>, Vec<f32>)> = (0..n)
+            .into_par_iter()
+            .with_max_len(crate::GRAIN)
+            .map(|i| {
+                let (idx, coef) = &rows[i];
+                let mut out = (Vec::with_capacity(idx.len()), Vec::with_capacity(idx.len()));
+                if area[i] <= 0.0 {
+                    return out;
+                }
+                for (&j, &c) in idx.iter().zip(coef) {
+                    if let Some(back) = lookup(j as usize, i as u32) {
+                        let k = 0.5 * (area[i] * c + area[j as usize] * back);
+                        out.0.push(j);
+                        out.1.push(k / area[i]);
+                    }
+                }
+                out
+            })
+            .collect();
+        drop(rows);
+        self.offsets.clear();
+        self.idx.clear();
+        self.coef.clear();
+        self.offsets.push(0);
+        for (idx, coef) in sym {
+            self.idx.extend_from_slice(&idx);
+            self.coef.extend_from_slice(&coef);
+            self.offsets.push(self.idx.len() as u32);
+        }
     }
 
     /// Rows whose total weight exceeds `OUTLIER_FACTOR` × the median are scaled down to it.
@@ -227,18 +310,19 @@ impl Laplacian {
         });
     }
 
-    /// The Laplacian with the bias correction: `L h − γ ⊙ L(L h)`; `tmp` is scratch space.
+    /// The Laplacian with the bias correction: `L(h − γ ⊙ L h)` (= `L h − L Γ L h`, which
+    /// keeps the operator self-adjoint and its eigenvalues non-positive); `tmp` is scratch.
     pub fn apply_with(&self, h: &[f32], out: &mut [f32], tmp: &mut [f32]) {
-        self.apply_raw(h, tmp);
         if self.gamma.iter().all(|&g| g == 0.0) {
-            out.copy_from_slice(tmp);
+            self.apply_raw(h, out);
             return;
         }
-        self.apply_raw(tmp, out);
-        out.par_iter_mut()
-            .zip(tmp.par_iter())
+        self.apply_raw(h, tmp);
+        tmp.par_iter_mut()
+            .zip(h.par_iter())
             .zip(self.gamma.par_iter())
-            .for_each(|((o, t), g)| *o = t - g * *o);
+            .for_each(|((t, h), g)| *t = h - g * *t);
+        self.apply_raw(tmp, out);
     }
 
     /// [`Laplacian::apply_with`] with its own scratch buffer.

@@ -88,7 +88,9 @@ pub fn evolve(
             .zip(pts.d.par_iter().zip(pts.mask.par_iter()))
             .for_each(|((((a, s), h), c), (d, m))| {
                 let ramp = 2.0 * smoothstep(c.abs(), p.curvature_min, p.curvature_max) - 1.0;
-                *a = (*a + ramp * da).clamp(0.0, p.seed_amplitude);
+                // (A non-finite curvature seeds nothing.)
+                let na = (*a + ramp * da).clamp(0.0, p.seed_amplitude);
+                *a = if na.is_finite() { na } else { 0.0 };
                 *s = ((*a * m) as f64 * osc) as f32;
                 *h = d + *s;
             });
@@ -102,8 +104,17 @@ pub fn evolve(
             .for_each(|(((v, d), (h, s)), l)| {
                 let vn = (*v + c2dt * l) * damp;
                 let hn = h + dt * vn;
-                *d = ((hn - s) * damp).clamp(-wmax, wmax);
-                *v = vn.clamp(-vmax, vmax);
+                let dn = (hn - s) * damp;
+                // A non-finite value (degenerate geometry upstream) would spread through
+                // the Laplacian to the whole surface and into the checkpoints: the point
+                // starts over at rest instead.
+                if dn.is_finite() && vn.is_finite() {
+                    *d = dn.clamp(-wmax, wmax);
+                    *v = vn.clamp(-vmax, vmax);
+                } else {
+                    *d = 0.0;
+                    *v = 0.0;
+                }
             });
     }
     steps

@@ -12,6 +12,7 @@ pub mod estimate;
 pub mod logging;
 pub mod outputs;
 pub mod params;
+pub mod report;
 pub mod run;
 #[cfg(feature = "vdb")]
 pub mod vdb;
@@ -257,6 +258,11 @@ pub struct RunArgs {
     /// frames already done are skipped (starts from the first frame when there is none).
     #[arg(long, requires = "state", help_heading = EXEC)]
     pub resume: bool,
+    /// Writes a per-frame quality report (JSON) to FILE and its summary to stderr: where the
+    /// surface sits relative to the coarse particles, its spacing and its waves (see
+    /// docs/qa.md).
+    #[arg(long, value_name = "FILE", help_heading = EXEC)]
+    pub report: Option<PathBuf>,
     /// Worker threads (default: RAYON_NUM_THREADS, else one per core).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..), help_heading = EXEC)]
     pub threads: Option<u16>,

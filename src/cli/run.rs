@@ -444,6 +444,9 @@ pub fn run(a: &RunArgs, quiet: bool) -> Result<RunSummary, CliError> {
     }
     .map_err(CliError::engine)?;
 
+    let mut report = a.report.as_deref().map(|path| {
+        super::report::Report::new(path, engine.resolved().lambda_c, engine.resolved().lambda_f)
+    });
     let bar = logging::progress(todo.len() as u64, quiet);
     let mut summary = RunSummary {
         frames_skipped: start,
@@ -492,6 +495,9 @@ pub fn run(a: &RunArgs, quiet: bool) -> Result<RunSummary, CliError> {
         let t_io = Instant::now();
         // The coarse particles close the level set where the surface points leave gaps.
         let times = outputs.write(f, &surface, Some(&coarse), engine.resolved(), &all_inputs)?;
+        if let Some(r) = &mut report {
+            r.add(f, engine.qa(&coarse))?;
+        }
         drop(coarse);
         let surfacing = times.levelset + times.mesh;
         if let Some(dir) = &a.state {
@@ -559,6 +565,11 @@ pub fn run(a: &RunArgs, quiet: bool) -> Result<RunSummary, CliError> {
             summary.last_surface_points,
             out_pat
         );
+        if let Some(r) = &report {
+            for line in r.summary() {
+                eprintln!("upres: QA: {line}");
+            }
+        }
     }
     Ok(summary)
 }
@@ -624,6 +635,7 @@ pub fn run_default(a: &RunDefaultArgs, quiet: bool) -> Result<(), CliError> {
         state: Some(state_dir.clone()),
         keep_checkpoints: None,
         resume: false,
+        report: None,
         threads: a.threads,
         vdb: Default::default(),
         params: ParamArgs {

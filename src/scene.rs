@@ -1,6 +1,6 @@
-//! Synthetic coarse scenes (lattices of particles) for tests, benchmarks and the built-in
-//! default scene. Particles sit on a jittered cubic lattice at spacing `λc/2` (two particles
-//! per FLIP cell and axis), jitter deterministic.
+//! Synthetic coarse scenes (lattices of particles) for tests and benchmarks. Particles sit
+//! on a jittered cubic lattice at spacing `λc/2` (two particles per FLIP cell and axis),
+//! jitter deterministic.
 
 use crate::frame::CoarseFrame;
 use crate::Vec3;
@@ -94,12 +94,12 @@ pub fn translated(f: &CoarseFrame, t: Vec3) -> CoarseFrame {
     g
 }
 
-/// The built-in default scene: a pool with a ball of liquid falling into it, as `frames`
-/// coarse frames at `fps`. Kinematic, not simulated (a stand-in until the demo's solver): the
-/// ball falls ballistically and is absorbed as it sinks below the pool's surface, and at the
-/// impact a crown of droplets is thrown out that falls back into the pool, so the surface
-/// gets the small, strongly curved features that seed waves. Particles carry ids and
-/// velocities. λc = 1 corresponds to 2.5 cm cells for gravity.
+/// A pool with a ball of liquid falling into it, as `frames` coarse frames at `fps` (the
+/// bench's `pool-and-drop`). Kinematic, not simulated: the ball falls ballistically and is
+/// absorbed as it sinks below the pool's surface, and at the impact a crown of droplets is
+/// thrown out that falls back into the pool, so the surface gets the small, strongly
+/// curved features that seed waves. Particles carry ids and velocities. λc = 1 corresponds
+/// to 2.5 cm cells for gravity.
 pub fn pool_and_drop(lambda_c: f32, frames: usize, fps: f32) -> Vec<CoarseFrame> {
     let size = 24.0 * lambda_c;
     let top = 4.0 * lambda_c;

@@ -1,5 +1,5 @@
 //! The `upres` command-line program: argument parsing, logging, exit codes and the
-//! subcommands `run`, `run-default` and `bench`.
+//! subcommands.
 //!
 //! The binary (`src/main.rs`) only calls [`main`]; everything else lives here so it can be
 //! tested and reused.
@@ -79,8 +79,6 @@ pub enum Command {
     /// points, level sets and side-by-side previews (coarse left, up-resed right).
     #[cfg(feature = "vdb")]
     Demo(demo::DemoArgs),
-    /// Generate the built-in synthetic scene (a pool with a falling drop) and up-res it.
-    RunDefault(RunDefaultArgs),
     /// Time the engine on synthetic scenes (per-stage seconds in the layout of the paper's
     /// Table 1, surface points, peak memory).
     ///
@@ -266,23 +264,6 @@ pub struct RunArgs {
     pub params: ParamArgs,
 }
 
-/// Arguments of `upres run-default`.
-#[derive(Args, Debug, Clone)]
-pub struct RunDefaultArgs {
-    /// Output directory (coarse/ and surface/ frames, params.json, state/).
-    #[arg(long, value_name = "DIR", default_value = "out")]
-    pub out: PathBuf,
-    /// Number of frames to generate and up-res.
-    #[arg(long, value_name = "N", default_value_t = 24, value_parser = clap::value_parser!(u32).range(1..=10000))]
-    pub frames: u32,
-    /// Up-res factor λc/λf (default 4).
-    #[arg(long, value_name = "K")]
-    pub upres_factor: Option<f32>,
-    /// Worker threads (default: RAYON_NUM_THREADS, else one per core).
-    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
-    pub threads: Option<u16>,
-}
-
 /// Benchmark scene sizes.
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Size {
@@ -299,7 +280,7 @@ pub enum Size {
 pub enum Scene {
     /// A tank (walls as obstacles) with two balls falling into it; sized by --size.
     DoubleDrop,
-    /// The built-in default scene of `run-default` (fixed size, ~19k particles).
+    /// A kinematic pool with a falling drop (fixed size, ~19k particles).
     PoolAndDrop,
     /// A resting ball of liquid sized by --size (no obstacles).
     Ball,
@@ -349,7 +330,7 @@ pub fn init_threads(threads: Option<u16>) -> Result<(), CliError> {
             .num_threads(n as usize)
             .build_global()
         {
-            // Only fails when the pool already exists (e.g. run-default calling run).
+            // Only fails when the global pool already exists.
             log::debug!("thread pool already initialized: {e}");
         }
     }
@@ -442,7 +423,6 @@ pub fn main() -> ExitCode {
     );
     let result = error::catch_internal(|| match &cli.command {
         Command::Run(a) => run::run(a, cli.quiet).map(|_| ()),
-        Command::RunDefault(a) => run::run_default(a, cli.quiet),
         #[cfg(feature = "vdb")]
         Command::Demo(a) => demo::demo(a, cli.quiet).map(|_| ()),
         Command::Bench(a) => bench::bench(a),

@@ -1,16 +1,16 @@
-//! `upres run` (and `upres run-default`): the frame loop with discovery, validation, λc
+//! `upres run`: the frame loop with discovery, validation, λc
 //! estimation, checkpoints, resume, progress and per-frame summary lines.
 
 use super::error::{set_doing, CliError, Exit};
 use super::estimate::estimate_lambda_c;
 use super::outputs::{is_vdb, Outputs, SurfaceOpts};
 use super::params::{build, diff, prevalidate, CliParams};
-use super::{init_threads, logging, ParamArgs, RunArgs, RunDefaultArgs};
+use super::{init_threads, logging, RunArgs};
 use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use upres::io::pattern::{FramePattern, FrameRange};
-use upres::io::ply::{read_coarse_ply, write_coarse_ply};
+use upres::io::ply::read_coarse_ply;
 use upres::{state, CoarseFrame, Engine, Params, State};
 
 /// What a run did.
@@ -573,84 +573,6 @@ pub fn write_params_file(path: &std::path::Path, params: &Params) -> Result<(), 
             .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", path.display()))
     })
     .map_err(|e: anyhow::Error| CliError::new(Exit::CantCreat, format!("{e:#}")))
-}
-
-/// λc of the built-in default scene.
-pub const DEFAULT_SCENE_LAMBDA_C: f32 = 0.05;
-
-/// `upres run-default`: generates the built-in scene and runs `run` on it.
-pub fn run_default(a: &RunDefaultArgs, quiet: bool) -> Result<(), CliError> {
-    let t = Instant::now();
-    let lc = DEFAULT_SCENE_LAMBDA_C;
-    let fps = 24.0;
-    let out = &a.out;
-    let coarse_dir = out.join("coarse");
-    let surface_dir = out.join("surface");
-    let state_dir = out.join("state");
-    let coarse_pat = coarse_dir.join("coarse.$F4.ply");
-    let surface_pat = surface_dir.join("surface.$F4.ply");
-    let frames = upres::scene::pool_and_drop(lc, a.frames as usize, fps);
-    if !quiet {
-        eprintln!(
-            "upres: generating the built-in scene (a pool with a falling drop, λc = {lc}, {} \
-             particles, {} frames at {fps} fps) into {}",
-            frames.first().map_or(0, |f| f.len()),
-            frames.len(),
-            coarse_dir.display()
-        );
-    }
-    for (k, f) in frames.iter().enumerate() {
-        let path = coarse_dir.join(format!("coarse.{:04}.ply", k + 1));
-        set_doing(format!("generating {}", path.display()));
-        write_coarse_ply(&path, f).map_err(CliError::write)?;
-    }
-    // The pool's floor and walls are a domain box (its top far above the drop).
-    let size = 24.0 * lc;
-    let mut params = Params::with_lambda_c(lc);
-    params.fps = fps;
-    params.upres_factor = a.upres_factor;
-    params.obstacles = vec![upres::surface::obstacles::ObstacleSpec::Domain {
-        min: [0.0, 0.0, 0.0],
-        max: [size, size, size],
-    }];
-    let params_file = out.join("params.json");
-    write_params_file(&params_file, &params)?;
-
-    let run_args = RunArgs {
-        input: coarse_pat.to_string_lossy().into_owned(),
-        points_out: Some(surface_pat.to_string_lossy().into_owned()),
-        frames: None,
-        mask_attr: None,
-        state: Some(state_dir.clone()),
-        keep_checkpoints: None,
-        resume: false,
-        threads: a.threads,
-        vdb: Default::default(),
-        params: ParamArgs {
-            params_file: Some(params_file.clone()),
-            ..Default::default()
-        },
-    };
-    let s = run(&run_args, quiet)?;
-    if !quiet {
-        eprintln!(
-            "upres: done in {:.1} s: coarse frames {}, surface points {} ({} points in the last \
-             frame), parameters {}, checkpoints {}",
-            t.elapsed().as_secs_f64(),
-            coarse_pat.display(),
-            surface_pat.display(),
-            s.last_surface_points,
-            params_file.display(),
-            state_dir.display()
-        );
-        eprintln!(
-            "upres: the same run by hand: upres run '{}' --points-out '{}' --params '{}'",
-            coarse_pat.display(),
-            surface_pat.display(),
-            params_file.display()
-        );
-    }
-    Ok(())
 }
 
 #[cfg(test)]

@@ -564,6 +564,7 @@ pub fn run(a: &RunArgs, quiet: bool) -> Result<RunSummary, CliError> {
 }
 
 /// Writes `params` as pretty JSON to `path` (atomically), for `upres run --params`.
+#[cfg(feature = "vdb")]
 pub fn write_params_file(path: &std::path::Path, params: &Params) -> Result<(), CliError> {
     let json =
         serde_json::to_string_pretty(params).map_err(|e| CliError::new(Exit::Software, e))?;

@@ -4,7 +4,7 @@
  * Link with -lupres (libupres.so from `cargo build --release`, in target/release/).
  * Every fallible call returns an upres_status; on failure, out-parameters are untouched and
  * upres_last_error_message() explains why (thread-local). No panic crosses this ABI.
- * See README.md ("C ABI") for an example.
+ * See docs/c-abi.md for ownership, threading and error rules, README.md for an example.
  */
 
 #ifndef UPRES_H
@@ -14,10 +14,6 @@
 
 #include <stddef.h>
 #include <stdint.h>
-
-/** Environment variable of the test-only panic hook (see UPRES_PANIC); never set it in production. */
-#define UPRES_TEST_PANIC_ENV "UPRES_TEST_PANIC_IN_STEP"
-
 
 /**
  * Major version of the library (matches Cargo.toml; checked at compile time).

@@ -219,9 +219,10 @@ pub struct upres_engine {
     surface: SurfaceFrame,
 }
 
-/// Environment variable of the test-only panic hook: when it is set to `1` at the time of
-/// an `upres_engine_step`, the step panics inside the engine's thread pool. It exists to
-/// prove that panics come back as `UPRES_PANIC`; never set it in production.
+/// Environment variable of the test-only panic hook (cargo feature `test-hooks`): when it is
+/// set to `1` at the time of an `upres_engine_step`, the step panics inside the engine's
+/// thread pool, to prove that panics come back as `UPRES_PANIC`.
+#[cfg(feature = "test-hooks")]
 pub const UPRES_TEST_PANIC_ENV: &str = "UPRES_TEST_PANIC_IN_STEP";
 
 // ----------------------------------------------------------------------------------------
@@ -645,6 +646,7 @@ pub unsafe extern "C" fn upres_engine_set_colliders(
     })
 }
 
+#[cfg(feature = "test-hooks")]
 fn test_panic_hook() {
     if std::env::var_os(UPRES_TEST_PANIC_ENV).is_some_and(|v| v == "1") {
         use rayon::prelude::*;
@@ -698,6 +700,7 @@ pub unsafe extern "C" fn upres_engine_step(
             dt
         };
         reset = engine;
+        #[cfg(feature = "test-hooks")]
         test_panic_hook();
         match e.engine.step_owned(frame, dt) {
             Ok(s) => {

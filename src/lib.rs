@@ -23,9 +23,11 @@ pub mod surface;
 pub mod upres;
 pub mod waves;
 
+// `crate::`: the tests' dev-dependency on this crate (feature `test-hooks`) also names an
+// extern crate `upres`, whose `#[no_mangle]` symbols would clash with the unit tests' own.
+pub use crate::upres::{Engine, FrameStats, State};
 pub use error::{Result, UpresError};
 pub use params::Params;
-pub use upres::{Engine, FrameStats, State};
 
 /// `v` cut into consecutive pieces of the given lengths, from its start (their sum must not
 /// exceed `v.len()`): disjoint parts for parallel writers.

@@ -36,16 +36,13 @@ fn header_is_up_to_date() {
     );
 }
 
+/// The panic hook is a test-only feature (`test-hooks`): the public header does not name it.
 #[test]
-fn header_has_the_test_panic_variable() {
+fn header_leaves_out_the_test_panic_hook() {
     let header = std::fs::read_to_string(root().join("include/upres.h")).unwrap();
-    let define = format!(
-        "#define UPRES_TEST_PANIC_ENV \"{}\"",
-        upres::capi::UPRES_TEST_PANIC_ENV
-    );
     assert!(
-        header.contains(&define),
-        "include/upres.h lacks `{define}` (cbindgen.toml)"
+        !header.contains(upres::capi::UPRES_TEST_PANIC_ENV) && !header.contains("UPRES_TEST_"),
+        "include/upres.h mentions the test-only panic hook"
     );
 }
 
@@ -118,9 +115,16 @@ fn library() -> &'static Path {
         }
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = std::process::Command::new(cargo);
-        cmd.args(["build", "--lib", "--manifest-path"])
-            .arg(root().join("Cargo.toml"))
-            .env("CARGO_TARGET_DIR", profile_dir.parent().unwrap());
+        // The panic tests need the test hook, which `cargo test` turns on.
+        cmd.args([
+            "build",
+            "--lib",
+            "--features",
+            "test-hooks",
+            "--manifest-path",
+        ])
+        .arg(root().join("Cargo.toml"))
+        .env("CARGO_TARGET_DIR", profile_dir.parent().unwrap());
         if profile_dir.file_name().is_some_and(|n| n == "release") {
             cmd.arg("--release");
         }
@@ -293,8 +297,12 @@ fn compile_c_test(dir: &Path) -> PathBuf {
             "-Werror",
             "-pedantic",
             "-O1",
-            "-I",
         ])
+        .arg(format!(
+            "-DUPRES_TEST_PANIC_ENV=\"{}\"",
+            upres::capi::UPRES_TEST_PANIC_ENV
+        ))
+        .arg("-I")
         .arg(root().join("include"))
         .arg(root().join("tests/c/capi_test.c"))
         .arg("-o")

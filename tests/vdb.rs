@@ -1,7 +1,7 @@
 //! The OpenVDB bridge end to end through the `upres` binary: VDB points in and out, level
 //! sets read back by OpenVDB's own Python bindings, meshes, previews, colliders, `upres info`
 //! and damaged files. Fixtures are written by the binary's hidden `__vdb-fixture` command
-//! (through the same shim as every other output).
+//! (feature `test-hooks`, which the tests turn on; through the same shim as every other output).
 
 #![cfg(feature = "vdb")]
 
@@ -96,7 +96,7 @@ fn particles_ply(dir: &Path) -> (PathBuf, CoarseFrame) {
     (p, c)
 }
 
-/// `__vdb-fixture houdini-points`: see `upres::cli::vdb::fixture` for how it mirrors
+/// `__vdb-fixture houdini-points`: see `src/cli/vdb_fixture.rs` for how it mirrors
 /// Houdini's "Convert VDB Points" output (grid `points`, P fxpt16, v vec3s, id int32,
 /// pscale float, here voxel size 0.05 and a transform translated by (0.3, -1.7, 12.5)).
 fn houdini_points(dir: &Path, from: &Path, name: &str, codec: &str) -> PathBuf {

@@ -15,6 +15,8 @@ pub mod params;
 pub mod run;
 #[cfg(feature = "vdb")]
 pub mod vdb;
+#[cfg(all(feature = "vdb", feature = "test-hooks"))]
+pub mod vdb_fixture;
 
 use clap::{ArgAction, Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
@@ -110,10 +112,10 @@ pub enum Command {
         /// The job (JSON).
         job: String,
     },
-    /// Internal: writes VDB test fixtures.
-    #[cfg(feature = "vdb")]
+    /// Internal (feature `test-hooks`): writes VDB test fixtures.
+    #[cfg(all(feature = "vdb", feature = "test-hooks"))]
     #[command(name = "__vdb-fixture", hide = true)]
-    VdbFixture(vdb::FixtureArgs),
+    VdbFixture(vdb_fixture::FixtureArgs),
 }
 
 const RUN_HELP: &str = "\
@@ -436,8 +438,8 @@ pub fn main() -> ExitCode {
         Command::Convert(a) => vdb::convert(a, cli.quiet),
         #[cfg(feature = "vdb")]
         Command::VdbWorker { .. } => Ok(()), // dispatched above
-        #[cfg(feature = "vdb")]
-        Command::VdbFixture(a) => vdb::fixture(a),
+        #[cfg(all(feature = "vdb", feature = "test-hooks"))]
+        Command::VdbFixture(a) => vdb_fixture::fixture(a),
     });
     logging::clear_progress();
     match result {

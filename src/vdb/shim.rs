@@ -387,6 +387,7 @@ pub fn write_points(path: &Path, d: &PointsOut<'_>) -> Result<f64, VdbError> {
 
 /// Test fixtures: copies the first point grid of `src` to `dst` with attribute `name` renamed
 /// to `new_name`.
+#[cfg(any(test, feature = "test-hooks"))]
 pub fn rename_attribute(
     src: &Path,
     name: &str,
@@ -406,6 +407,7 @@ pub fn rename_attribute(
 }
 
 /// Test fixtures: copies the first point grid of `src` to `dst` with a vec3i attribute `name`.
+#[cfg(any(test, feature = "test-hooks"))]
 pub fn add_vec3i_attribute(src: &Path, name: &str, dst: &Path) -> Result<(), VdbError> {
     let (s, n, d) = (cpath(src)?, cstring(name, "name")?, cpath(dst)?);
     // SAFETY: valid C strings.

@@ -17,6 +17,12 @@
 #include <stdlib.h>
 #include <string.h>
 
+/* The panic hook's variable exists only in test builds (cargo feature `test-hooks`), so it is
+ * not in upres.h: tests/capi.rs passes it with -D. */
+#ifndef UPRES_TEST_PANIC_ENV
+#error "compile with -DUPRES_TEST_PANIC_ENV='\"UPRES_TEST_PANIC_IN_STEP\"'"
+#endif
+
 static int failures = 0;
 
 #define CHECK(cond, ...)                                                                       \

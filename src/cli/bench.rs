@@ -338,9 +338,8 @@ fn step(engine: &mut Engine, frame: CoarseFrame, k: usize, tmp: &TempDir) -> Res
     })
 }
 
-/// Default up-res factor per size, calibrated on the double-drop scene so that medium gives
-/// ~66k and large ~350k surface points (measured: 59.8k points at factor 4.5 for medium; the
-/// count grows with the square of the factor).
+/// Default up-res factor per size: on the double-drop scene medium gives ~66k and large
+/// ~350k surface points (the count grows with the square of the factor).
 pub fn default_factor(size: Size) -> f32 {
     match size {
         Size::Small => 4.0,
@@ -372,8 +371,7 @@ fn median_on_every_thread<T: Send + std::iter::Sum>(work: fn(u32) -> T) -> f64 {
 
 /// Seconds of a fixed workload run on every thread of the pool at once (the median of
 /// three): dependent pseudo-random reads and writes over 4 MiB per thread, the engine's kind
-/// of memory traffic. The same build gives the same figure on a quiet machine; a shared
-/// machine's slower minutes show as a larger one, so runs can be compared across them.
+/// of memory traffic. A larger figure than usual means a busy machine.
 fn machine_reference() -> f64 {
     fn work(seed: u32) -> f32 {
         const N: usize = 1 << 20;
@@ -396,9 +394,8 @@ fn machine_reference() -> f64 {
 
 /// Seconds of a fixed compute-bound workload run on every thread of the pool at once (the
 /// median of three): four chains of dependent multiplications and additions per thread, no
-/// memory traffic. Beside the machine reference (memory-bound) it tells how much of the cores'
-/// own throughput a shared machine's host leaves: the engine is compute-bound, and its frames
-/// slow by more than this and less than the machine reference.
+/// memory traffic: beside the memory-bound machine reference, it tells whether the cores'
+/// own throughput was taken (the engine is compute-bound).
 fn compute_reference() -> f64 {
     fn work(seed: u32) -> f64 {
         let mut c = [1.0f64 + seed as f64 * 1e-9, 0.5, 0.25, 0.125];
@@ -493,7 +490,7 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
         runs.push((rows, mean));
         if r == 0 {
             // The first run's peak is the engine's: later runs start from a heap the earlier
-            // ones fragmented (medium, five runs: 54.4 MB above startup against 41–45).
+            // ones fragmented.
             first_peak = peak_mb();
         }
     }
@@ -532,13 +529,13 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
     let compute_after = compute_reference();
     let before = reference_before.map_or("n/a".to_string(), |t| format!("{:.1} ms", t * 1e3));
     println!(
-        "machine reference: {before} before the frames, {:.1} ms after (a fixed workload on each \
-         thread, see `upres bench --help`; larger in a shared machine's slower minutes)",
+        "machine reference: {before} before the frames, {:.1} ms after (a fixed memory-bound \
+         workload on each thread, see `upres bench --help`; larger on a busy machine)",
         reference_after * 1e3
     );
     println!(
         "compute reference: {:.1} ms before the frames, {:.1} ms after (multiply and add chains on each \
-         thread, no memory traffic; larger while the host takes the cores' throughput)",
+         thread, no memory traffic; larger on a busy machine)",
         compute_before * 1e3,
         compute_after * 1e3
     );

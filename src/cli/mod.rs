@@ -84,13 +84,9 @@ pub enum Command {
     /// Time the engine on synthetic scenes (per-stage seconds in the layout of the paper's
     /// Table 1, surface points, peak memory).
     ///
-    /// Before and after the frames a fixed workload runs on every thread (dependent
-    /// pseudo-random reads and writes over 4 MiB each, the median of three runs): the
-    /// "machine reference". On a quiet machine it is the same for the same build; on a shared
-    /// machine (a VM) its slower minutes show as a larger figure, so that frame times taken
-    /// minutes or days apart can be compared. A second one, the "compute reference", runs
-    /// chains of dependent multiplications and additions (no memory traffic): it slows when
-    /// the host takes the cores' own throughput, not only their caches and memory.
+    /// Before and after the frames two fixed workloads run on every thread, the "machine
+    /// reference" (memory-bound) and the "compute reference" (compute-bound): the same build
+    /// gives the same figures on an idle machine, so they show how busy the machine was.
     Bench(BenchArgs),
     /// Turn up-resed surface point frames (PLY or VDB points with normals) into level sets
     /// and/or meshes, each frame independently.
@@ -318,8 +314,7 @@ pub struct BenchArgs {
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
     pub threads: Option<u16>,
     /// Run the frames N times, each time with a new engine (the same output), and report
-    /// every run's mean beside the lowest and the median: on a shared machine the host's load
-    /// changes from minute to minute, and the lowest mean is the nearest to a quiet machine's.
+    /// every run's mean beside the lowest and the median.
     #[arg(long, value_name = "N", default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=100))]
     pub repeat: u32,
 }
@@ -340,30 +335,19 @@ pub fn init_threads(threads: Option<u16>) -> Result<(), CliError> {
     Ok(())
 }
 
-/// Makes glibc's malloc give large freed blocks back to the system.
+/// Makes glibc's malloc give large freed blocks back to the system, with one arena.
 ///
 /// Every frame allocates and frees arrays of tens of megabytes. glibc raises its mmap
-/// threshold each time such a block is freed, after which big arrays come from the heap
-/// arena and stay resident when freed: the process then keeps the worst frame's transient
-/// memory forever. A fixed threshold keeps big arrays mmapped, so the resident size follows
-/// what is actually live. Lower thresholds map more of the per-frame buffers too and lower
-/// the small bench scene's peak (14k points, whose per-point arrays are 56–168 KB: 9.0–10.0
-/// MB above startup at 256 KiB, 8.45–9.05 at 128 KiB, 8.3–8.5 at 32 KiB), but every mapped
-/// buffer is faulted in page by page again: at 32 KiB the medium scene took ~450 more
-/// mappings and ~6k more page faults per frame and ran 3–13% slower (both thresholds at
-/// once, two threads each). At 128 KiB (the threshold here) the medium scene takes ~2k more
-/// page faults per frame than at 256 KiB and ran within 1–3% of it in paired runs (both at
-/// once: 0.4% and 1% slower, 3% faster; the large scene 1% slower, the same peak), while the
-/// small scene's peak drops to about its budget (9.0 MB; 22 of 25 runs within).
+/// threshold each time such a block is freed, after which big arrays come from the arena and
+/// stay resident when freed, so the process would keep the worst frame's transient memory. A
+/// fixed 128 KiB threshold keeps big arrays mapped and the resident size follows what is
+/// live; lower thresholds fault more per-frame buffers in page by page and run slower.
 ///
-/// One arena for all threads: with one per worker, a block freed by one thread is only
-/// reused by allocations of the thread that made it, and which thread runs which part of a
-/// parallel loop changes from run to run, so the arenas fragment differently every time
-/// (small bench scene: 10.3–15.4 MB above startup over five runs of the same build, against
-/// 9.0–9.9 MB with one arena). The engine's parallel loops allocate per task, not per
-/// element (about 11k allocations per medium frame), so the shared arena's lock is not
-/// contended: medium and large scenes ran as fast or faster with it, their peaks 2–10 MB
-/// lower.
+/// One arena for all threads: with one per worker, a freed block is reused only by the
+/// thread that made it, and which thread runs which part of a parallel loop changes between
+/// runs, and so did the peak (small bench scene: 10.3–15.4 MB above startup, 9.0–9.9 MB with
+/// one arena). The engine allocates per task, not per element, so the
+/// shared arena's lock is not contended.
 fn tune_allocator() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only sets allocator tunables; it is called before any thread starts.
@@ -376,16 +360,11 @@ fn tune_allocator() {
 
 /// Raises the allocator's thresholds for frames of `particles` coarse particles, once the
 /// first frame is known: blocks below `2 B × particles` (128 KiB to 4 MiB) come from the
-/// arena, and up to `16 B × particles` (1 to 64 MiB) of free memory stays at its top. The
-/// 128 KiB threshold of [`tune_allocator`] is for small scenes, whose memory budget it keeps
-/// (the small bench scene, 53k particles, stays at it); on larger ones every buffer between
-/// it and a few MiB was mapped afresh and faulted in page by page each time it was made, and
-/// unmapped (a cross-core TLB flush) when freed. On the medium bench scene (777 KiB and
-/// 6.1 MiB) page faults go from ~285k to ~94k per 6-frame run; six interleaved pairs ran
-/// 0.654 s per frame against 0.805 and 0.682 against 0.711 (three each), at 39.7–44.9 MB above
-/// startup against 38.4 (budget 52.4); large 3.03 against 3.34 s at 180–197 MB against 160
-/// (budget 232.5). Larger ones (1.9 MiB, 7.6 MiB) were no faster (0.671 against 0.682 s)
-/// at 45–48 MB. The extra memory is the arena's holes.
+/// arena, and up to `16 B × particles` (1 to 64 MiB) of free memory stays at its top. Small
+/// scenes keep the start settings of [`tune_allocator`], which hold their memory budget; on
+/// larger ones every buffer between 128 KiB and a few MiB would otherwise be mapped, faulted
+/// in page by page and unmapped (a cross-core TLB flush) each frame (medium bench scene: page
+/// faults per 6-frame run ~285k → ~94k). The price is the arena's holes, within the budget.
 pub fn tune_allocator_for(particles: usize) {
     let mmap = (2 * particles).clamp(128 << 10, 4 << 20);
     let trim = (16 * particles).clamp(1 << 20, 64 << 20);

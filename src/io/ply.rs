@@ -7,10 +7,9 @@
 //! rejects duplicate element / property names that the crate would silently merge, and checks
 //! the numbers the crate would otherwise panic on). The payload is decoded here rather than
 //! through the crate's element-wise reader, which clones a `String` key per property of every
-//! vertex: for 1M vertices with 8 properties (release build) the crate took 1.5-4 s with
-//! `DefaultElement` and ~150 ms with a custom `PropertyAccess` struct, against ~20 ms for the
-//! bulk record decoder below. Decoding ourselves also lets us check the declared sizes against
-//! the file size before allocating anything. Elements other than `vertex` are skipped;
+//! vertex (about 7× slower than the bulk record decoder below for 1M vertices with a custom
+//! `PropertyAccess`). Decoding here also checks the declared sizes against the file size
+//! before allocating anything. Elements other than `vertex` are skipped;
 //! elements after it are not read at all.
 //!
 //! Every malformed input — truncated at any byte, garbage, wrong types, a header that claims

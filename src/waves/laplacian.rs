@@ -13,8 +13,8 @@
 //! 4.6% low at a wavelength of 8λf with the paper's 2λf radius, which slows short waves).
 //! Since `L² ≈ k⁴`, `L − γ L²` cancels that term while keeping every eigenvalue real and
 //! negative where `L`'s are, so the scheme stays stable up to the Nyquist limit (a quadratic
-//! moment correction was tried and is not: it brings back the instability of quadratic fits
-//! the paper shows in Figure 7).
+//! moment correction would not: it brings back the instability of quadratic fits that the
+//! paper shows in Figure 7).
 
 use super::super::surface::{tangent_frame, Cloud};
 use crate::kernel::WeightSet;
@@ -168,7 +168,7 @@ impl Laplacian {
     /// Rows whose total weight exceeds `OUTLIER_FACTOR` × the median are scaled down to it.
     /// Such rows come from momentarily crowded points (an impact, before thinning); left
     /// alone, their few huge coefficients set the stability bound of the whole surface and
-    /// multiply the substep count (seen: 101 substeps instead of ~10 on an impact frame).
+    /// multiply the substep count (an impact frame can need ten times the usual substeps).
     /// Scaling a row down only slows waves at that point for that frame and keeps the scheme
     /// stable.
     fn limit_outliers(&mut self) {

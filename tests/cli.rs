@@ -769,9 +769,29 @@ fn bench_writes_its_report() {
         "-q",
         "--json",
         &s(&json),
+        "--markdown",
     ]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     let doc: serde_json::Value = serde_json::from_str(&fs::read_to_string(&json).unwrap()).unwrap();
+    // --markdown: a header, its separator and the lowest run's row, with as many cells.
+    let out = String::from_utf8_lossy(&o.stdout);
+    let table: Vec<&str> = out.lines().filter(|l| l.starts_with('|')).collect();
+    assert_eq!(table.len(), 3, "{out}");
+    let cells = |l: &str| l.split(" | ").count();
+    assert!(table.iter().all(|l| cells(l) == cells(table[0])), "{out}");
+    let row: Vec<&str> = table[2]
+        .trim_matches('|')
+        .split('|')
+        .map(str::trim)
+        .collect();
+    assert_eq!(&row[..2], ["ball", "small"], "{out}");
+    let lowest = &doc["repeats"]["lowest"];
+    assert_eq!(row[4], lowest["surface_points"].to_string(), "{out}");
+    assert_eq!(
+        row[11],
+        format!("{:.3}", lowest["total"].as_f64().unwrap()),
+        "{out}"
+    );
     // Two runs of the same frames: the same surfaces, the lowest mean one of theirs.
     let rep = &doc["repeats"];
     let means = rep["means"].as_array().unwrap();

@@ -560,6 +560,18 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
             all_peak - startup_mb
         );
     }
+    if a.markdown {
+        // The lowest run's mean (the only one without --repeat); the first frame with one.
+        let m = means
+            .iter()
+            .copied()
+            .min_by(|x, y| x.total.total_cmp(&y.total))
+            .unwrap_or(&init);
+        println!(
+            "{}",
+            markdown_table(scene.name, &size, m, engine_mb, budget_mb)
+        );
+    }
     // After the memory report: the comparison runs have more points.
     let mut compare = Value::Null;
     if a.compare_lambda {
@@ -599,6 +611,30 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
     }
     set_doing("");
     Ok(())
+}
+
+/// `--markdown`: a header and the row of `r`, the columns of docs/benchmarks.md.
+fn markdown_table(scene: &str, size: &str, r: &Row, engine_mb: f64, budget_mb: f64) -> String {
+    format!(
+        "| scene | size | threads | coarse particles | surface points | advection | \
+         regularization (it.) | curvature | Laplacian | waves | I/O | s/frame | MB above startup \
+         | budget MB |\n\
+         | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: \
+         | ---: |\n\
+         | {scene} | {size} | {} | {} | {} | {:.3} | {:.3} ({}) | {:.3} | {:.3} | {:.3} | {:.3} \
+         | {:.3} | {engine_mb:.1} | {budget_mb:.1} |",
+        rayon::current_num_threads(),
+        r.coarse,
+        r.surface,
+        r.advection,
+        r.regularization,
+        r.iterations,
+        r.curvature,
+        r.laplacian,
+        r.waves,
+        r.io,
+        r.total,
+    )
 }
 
 /// The first two frames at λf and at λf/√2: the second (maintenance) frame's cost ratio.

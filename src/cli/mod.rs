@@ -303,6 +303,10 @@ pub struct BenchArgs {
     /// Also write the results as JSON to FILE.
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
+    /// Also print the result as a Markdown table (header and one row: the mean of the frames
+    /// after the first, the lowest run's with --repeat), as in docs/benchmarks.md.
+    #[arg(long)]
+    pub markdown: bool,
     /// Also run the first frame at λf and λf/√2 (twice the surface points) and print the
     /// cost ratio.
     #[arg(long)]

@@ -648,9 +648,9 @@ fn unwritable_output_exits_73() {
     assert!(stderr(&o).contains("frame 1"), "{}", stderr(&o));
 }
 
-// ------------------------------------------------------------------ README parameter table
+// ------------------------------------------------------------------ the parameter table
 
-/// The unit column of the README table, from a field's type and doc comment.
+/// The unit column of the parameter table, from a field's type and doc comment.
 fn unit_of(ty: &str, doc: &str) -> &'static str {
     if ty == "bool" {
         "true/false"
@@ -719,37 +719,38 @@ fn parameter_table() -> String {
     out
 }
 
-/// README.md's parameter table must match src/params.rs. To regenerate it:
-/// `UPRES_UPDATE_README=1 cargo test --test cli readme_parameter_table`.
+/// docs/parameters.md's table must match src/params.rs. To regenerate it:
+/// `UPRES_UPDATE_PARAMS=1 cargo test --test cli parameter_table`.
 #[test]
-fn readme_parameter_table_is_current() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md");
-    let readme = fs::read_to_string(&path).unwrap();
+fn parameter_table_is_current() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/parameters.md");
+    let doc = fs::read_to_string(&path).unwrap();
     let (begin, end) = ("<!-- params:begin -->\n", "<!-- params:end -->");
-    let a = readme
+    let a = doc
         .find(begin)
-        .expect("README.md lacks the params:begin marker")
+        .expect("docs/parameters.md lacks the params:begin marker")
         + begin.len();
-    let b = readme
+    let b = doc
         .find(end)
-        .expect("README.md lacks the params:end marker");
+        .expect("docs/parameters.md lacks the params:end marker");
     let want = parameter_table();
-    if readme[a..b] != want {
-        if std::env::var_os("UPRES_UPDATE_README").is_some() {
-            let new = format!("{}{want}{}", &readme[..a], &readme[b..]);
+    if doc[a..b] != want {
+        if std::env::var_os("UPRES_UPDATE_PARAMS").is_some() {
+            let new = format!("{}{want}{}", &doc[..a], &doc[b..]);
             fs::write(&path, new).unwrap();
         } else {
             panic!(
-                "README.md's parameter table is out of date with src/params.rs; regenerate it \
-                 with: UPRES_UPDATE_README=1 cargo test --test cli readme_parameter_table"
+                "docs/parameters.md's table is out of date with src/params.rs; regenerate it \
+                 with: UPRES_UPDATE_PARAMS=1 cargo test --test cli parameter_table"
             );
         }
     }
 }
 
 /// `upres bench` runs a scene (twice, `--repeat 2`) and writes its report: per-frame stage
-/// seconds, every run's mean with the lowest and the median, memory against the budget, and
-/// the machine and compute references before and after the frames (no timing asserted).
+/// seconds, every run's mean with the lowest and the median, memory against the budget, the
+/// machine and compute references before and after the frames, and the Markdown table
+/// (no timing asserted).
 #[test]
 fn bench_writes_its_report() {
     let dir = tempfile::tempdir().unwrap();

@@ -263,7 +263,8 @@ pub enum AttrData<'a> {
     F32(&'a [f32]),
     /// vec3s.
     Vec3(&'a [Vec3]),
-    /// int32.
+    /// int32 (the tests' fixtures).
+    #[cfg(any(test, feature = "test-hooks"))]
     I32(&'a [i32]),
     /// int64.
     I64(&'a [i64]),
@@ -274,6 +275,7 @@ impl AttrData<'_> {
         match self {
             AttrData::F32(v) => v.len(),
             AttrData::Vec3(v) => v.len(),
+            #[cfg(any(test, feature = "test-hooks"))]
             AttrData::I32(v) => v.len(),
             AttrData::I64(v) => v.len(),
         }
@@ -285,9 +287,11 @@ impl AttrData<'_> {
 pub enum PosCodec {
     /// 16-bit fixed point (Houdini's default).
     Fxpt16,
-    /// Full float.
+    /// Full float (the tests' fixtures).
+    #[cfg(any(test, feature = "test-hooks"))]
     Null,
-    /// 8-bit fixed point.
+    /// 8-bit fixed point (the tests' fixtures).
+    #[cfg(any(test, feature = "test-hooks"))]
     Fxpt8,
 }
 
@@ -339,6 +343,7 @@ pub fn write_points(path: &Path, d: &PointsOut<'_>) -> Result<f64, VdbError> {
             let (kind, data) = match a {
                 AttrData::F32(v) => (ffi::UvAttrKind::UV_ATTR_FLOAT, v.as_ptr() as *const _),
                 AttrData::Vec3(v) => (ffi::UvAttrKind::UV_ATTR_VEC3F, v.as_ptr() as *const _),
+                #[cfg(any(test, feature = "test-hooks"))]
                 AttrData::I32(v) => (ffi::UvAttrKind::UV_ATTR_INT32, v.as_ptr() as *const _),
                 AttrData::I64(v) => (ffi::UvAttrKind::UV_ATTR_INT64, v.as_ptr() as *const _),
             };
@@ -367,7 +372,9 @@ pub fn write_points(path: &Path, d: &PointsOut<'_>) -> Result<f64, VdbError> {
         positions: flat(d.positions).as_ptr(),
         codec: match d.codec {
             PosCodec::Fxpt16 => ffi::UvPosCodec::UV_POS_FXPT16,
+            #[cfg(any(test, feature = "test-hooks"))]
             PosCodec::Null => ffi::UvPosCodec::UV_POS_NULL,
+            #[cfg(any(test, feature = "test-hooks"))]
             PosCodec::Fxpt8 => ffi::UvPosCodec::UV_POS_FXPT8,
         },
         voxel_size: d.voxel_size.unwrap_or(0.0),

@@ -567,9 +567,10 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
             .copied()
             .min_by(|x, y| x.total.total_cmp(&y.total))
             .unwrap_or(&init);
+        let reference_ms = reference_after * 1e3;
         println!(
             "{}",
-            markdown_table(scene.name, &size, m, engine_mb, budget_mb)
+            markdown_table(scene.name, &size, m, engine_mb, budget_mb, reference_ms)
         );
     }
     // After the memory report: the comparison runs have more points.
@@ -613,16 +614,24 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
     Ok(())
 }
 
-/// `--markdown`: a header and the row of `r`, the columns of docs/benchmarks.md.
-fn markdown_table(scene: &str, size: &str, r: &Row, engine_mb: f64, budget_mb: f64) -> String {
+/// `--markdown`: a header and the row of `r`, the columns of docs/benchmarks.md (the machine
+/// reference is the one taken after the frames).
+fn markdown_table(
+    scene: &str,
+    size: &str,
+    r: &Row,
+    engine_mb: f64,
+    budget_mb: f64,
+    reference_ms: f64,
+) -> String {
     format!(
         "| scene | size | threads | coarse particles | surface points | advection | \
          regularization (it.) | curvature | Laplacian | waves | I/O | s/frame | MB above startup \
-         | budget MB |\n\
+         | budget MB | machine reference ms |\n\
          | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: \
-         | ---: |\n\
+         | ---: | ---: |\n\
          | {scene} | {size} | {} | {} | {} | {:.3} | {:.3} ({}) | {:.3} | {:.3} | {:.3} | {:.3} \
-         | {:.3} | {engine_mb:.1} | {budget_mb:.1} |",
+         | {:.3} | {engine_mb:.1} | {budget_mb:.1} | {reference_ms:.0} |",
         rayon::current_num_threads(),
         r.coarse,
         r.surface,

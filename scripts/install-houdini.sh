@@ -5,7 +5,7 @@
 #   DEST/python/upres/lib/libupres.so
 #   DEST/otls/                   the HDA, once built with `hython DEST/tools/make_hda.py`
 #   DEST/tools/make_hda.py
-# Then point Houdini at it:  export HOUDINI_PACKAGE_DIR=DEST   (see the README, "Houdini").
+# Then point Houdini at it:  export HOUDINI_PACKAGE_DIR=DEST   (see docs/houdini.md).
 #
 # usage: scripts/install-houdini.sh DEST [--lib PATH/TO/libupres.so]
 # Without --lib, builds the library with `cargo build --release` first.

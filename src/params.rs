@@ -28,7 +28,7 @@ fn perr(name: &str, reason: impl Into<String>) -> ParamError {
     }
 }
 
-/// User-facing parameters (file / command line). See the README for a table.
+/// User-facing parameters (file / command line). See docs/parameters.md for a table.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Params {

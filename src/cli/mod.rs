@@ -137,7 +137,7 @@ Exit codes: 0 ok, 2 usage, 64 bad parameter, 65 bad input data, 66 missing input
 /// Engine parameters: a file, generic `--set key=value` patches and dedicated flags.
 #[derive(Args, Debug, Clone, Default)]
 pub struct ParamArgs {
-    /// Parameter file (.json or .toml; keys as in the README's parameter table).
+    /// Parameter file (.json or .toml; keys as in docs/parameters.md).
     #[arg(long = "params", value_name = "FILE", help_heading = PARAMS)]
     pub params_file: Option<PathBuf>,
     /// Set any parameter, e.g. --set wave_speed=4 --set octaves=3 (values are JSON;

@@ -241,7 +241,7 @@ def lib():
                 raise OSError(
                     f"libupres.so not found at {path}: set UPRES_LIBRARY to the library "
                     "built by `cargo build --release` (target/release/libupres.so), or copy "
-                    "it there (see the README, 'Houdini')"
+                    "it there (see docs/houdini.md)"
                 )
             cdll = ctypes.CDLL(path)
             try:

@@ -648,9 +648,9 @@ fn unwritable_output_exits_73() {
     assert!(stderr(&o).contains("frame 1"), "{}", stderr(&o));
 }
 
-// ------------------------------------------------------------------ README parameter table
+// ------------------------------------------------------------------ the parameter table
 
-/// The unit column of the README table, from a field's type and doc comment.
+/// The unit column of the parameter table, from a field's type and doc comment.
 fn unit_of(ty: &str, doc: &str) -> &'static str {
     if ty == "bool" {
         "true/false"
@@ -719,37 +719,38 @@ fn parameter_table() -> String {
     out
 }
 
-/// README.md's parameter table must match src/params.rs. To regenerate it:
-/// `UPRES_UPDATE_README=1 cargo test --test cli readme_parameter_table`.
+/// docs/parameters.md's table must match src/params.rs. To regenerate it:
+/// `UPRES_UPDATE_PARAMS=1 cargo test --test cli parameter_table`.
 #[test]
-fn readme_parameter_table_is_current() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md");
-    let readme = fs::read_to_string(&path).unwrap();
+fn parameter_table_is_current() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/parameters.md");
+    let doc = fs::read_to_string(&path).unwrap();
     let (begin, end) = ("<!-- params:begin -->\n", "<!-- params:end -->");
-    let a = readme
+    let a = doc
         .find(begin)
-        .expect("README.md lacks the params:begin marker")
+        .expect("docs/parameters.md lacks the params:begin marker")
         + begin.len();
-    let b = readme
+    let b = doc
         .find(end)
-        .expect("README.md lacks the params:end marker");
+        .expect("docs/parameters.md lacks the params:end marker");
     let want = parameter_table();
-    if readme[a..b] != want {
-        if std::env::var_os("UPRES_UPDATE_README").is_some() {
-            let new = format!("{}{want}{}", &readme[..a], &readme[b..]);
+    if doc[a..b] != want {
+        if std::env::var_os("UPRES_UPDATE_PARAMS").is_some() {
+            let new = format!("{}{want}{}", &doc[..a], &doc[b..]);
             fs::write(&path, new).unwrap();
         } else {
             panic!(
-                "README.md's parameter table is out of date with src/params.rs; regenerate it \
-                 with: UPRES_UPDATE_README=1 cargo test --test cli readme_parameter_table"
+                "docs/parameters.md's table is out of date with src/params.rs; regenerate it \
+                 with: UPRES_UPDATE_PARAMS=1 cargo test --test cli parameter_table"
             );
         }
     }
 }
 
 /// `upres bench` runs a scene (twice, `--repeat 2`) and writes its report: per-frame stage
-/// seconds, every run's mean with the lowest and the median, memory against the budget, and
-/// the machine and compute references before and after the frames (no timing asserted).
+/// seconds, every run's mean with the lowest and the median, memory against the budget, the
+/// machine and compute references before and after the frames, and the Markdown table
+/// (no timing asserted).
 #[test]
 fn bench_writes_its_report() {
     let dir = tempfile::tempdir().unwrap();
@@ -769,9 +770,29 @@ fn bench_writes_its_report() {
         "-q",
         "--json",
         &s(&json),
+        "--markdown",
     ]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     let doc: serde_json::Value = serde_json::from_str(&fs::read_to_string(&json).unwrap()).unwrap();
+    // --markdown: a header, its separator and the lowest run's row, with as many cells.
+    let out = String::from_utf8_lossy(&o.stdout);
+    let table: Vec<&str> = out.lines().filter(|l| l.starts_with('|')).collect();
+    assert_eq!(table.len(), 3, "{out}");
+    let cells = |l: &str| l.split(" | ").count();
+    assert!(table.iter().all(|l| cells(l) == cells(table[0])), "{out}");
+    let row: Vec<&str> = table[2]
+        .trim_matches('|')
+        .split('|')
+        .map(str::trim)
+        .collect();
+    assert_eq!(&row[..2], ["ball", "small"], "{out}");
+    let lowest = &doc["repeats"]["lowest"];
+    assert_eq!(row[4], lowest["surface_points"].to_string(), "{out}");
+    assert_eq!(
+        row[11],
+        format!("{:.3}", lowest["total"].as_f64().unwrap()),
+        "{out}"
+    );
     // Two runs of the same frames: the same surfaces, the lowest mean one of theirs.
     let rep = &doc["repeats"];
     let means = rep["means"].as_array().unwrap();

@@ -1,5 +1,5 @@
 //! The `upres` command-line program: argument parsing, logging, exit codes and the
-//! subcommands `run`, `run-default` and `bench`.
+//! subcommands.
 //!
 //! The binary (`src/main.rs`) only calls [`main`]; everything else lives here so it can be
 //! tested and reused.
@@ -16,6 +16,8 @@ pub mod report;
 pub mod run;
 #[cfg(feature = "vdb")]
 pub mod vdb;
+#[cfg(all(feature = "vdb", feature = "test-hooks"))]
+pub mod vdb_fixture;
 
 use clap::{ArgAction, Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
@@ -80,18 +82,12 @@ pub enum Command {
     /// points, level sets and side-by-side previews (coarse left, up-resed right).
     #[cfg(feature = "vdb")]
     Demo(demo::DemoArgs),
-    /// Generate the built-in synthetic scene (a pool with a falling drop) and up-res it.
-    RunDefault(RunDefaultArgs),
     /// Time the engine on synthetic scenes (per-stage seconds in the layout of the paper's
     /// Table 1, surface points, peak memory).
     ///
-    /// Before and after the frames a fixed workload runs on every thread (dependent
-    /// pseudo-random reads and writes over 4 MiB each, the median of three runs): the
-    /// "machine reference". On a quiet machine it is the same for the same build; on a shared
-    /// machine (a VM) its slower minutes show as a larger figure, so that frame times taken
-    /// minutes or days apart can be compared. A second one, the "compute reference", runs
-    /// chains of dependent multiplications and additions (no memory traffic): it slows when
-    /// the host takes the cores' own throughput, not only their caches and memory.
+    /// Before and after the frames two fixed workloads run on every thread, the "machine
+    /// reference" (memory-bound) and the "compute reference" (compute-bound): the same build
+    /// gives the same figures on an idle machine, so they show how busy the machine was.
     Bench(BenchArgs),
     /// Turn up-resed surface point frames (PLY or VDB points with normals) into level sets
     /// and/or meshes, each frame independently.
@@ -113,10 +109,10 @@ pub enum Command {
         /// The job (JSON).
         job: String,
     },
-    /// Internal: writes VDB test fixtures.
-    #[cfg(feature = "vdb")]
+    /// Internal (feature `test-hooks`): writes VDB test fixtures.
+    #[cfg(all(feature = "vdb", feature = "test-hooks"))]
     #[command(name = "__vdb-fixture", hide = true)]
-    VdbFixture(vdb::FixtureArgs),
+    VdbFixture(vdb_fixture::FixtureArgs),
 }
 
 const RUN_HELP: &str = "\
@@ -142,7 +138,7 @@ Exit codes: 0 ok, 2 usage, 64 bad parameter, 65 bad input data, 66 missing input
 /// Engine parameters: a file, generic `--set key=value` patches and dedicated flags.
 #[derive(Args, Debug, Clone, Default)]
 pub struct ParamArgs {
-    /// Parameter file (.json or .toml; keys as in the README's parameter table).
+    /// Parameter file (.json or .toml; keys as in docs/parameters.md).
     #[arg(long = "params", value_name = "FILE", help_heading = PARAMS)]
     pub params_file: Option<PathBuf>,
     /// Set any parameter, e.g. --set wave_speed=4 --set octaves=3 (values are JSON;
@@ -272,23 +268,6 @@ pub struct RunArgs {
     pub params: ParamArgs,
 }
 
-/// Arguments of `upres run-default`.
-#[derive(Args, Debug, Clone)]
-pub struct RunDefaultArgs {
-    /// Output directory (coarse/ and surface/ frames, params.json, state/).
-    #[arg(long, value_name = "DIR", default_value = "out")]
-    pub out: PathBuf,
-    /// Number of frames to generate and up-res.
-    #[arg(long, value_name = "N", default_value_t = 24, value_parser = clap::value_parser!(u32).range(1..=10000))]
-    pub frames: u32,
-    /// Up-res factor λc/λf (default 4).
-    #[arg(long, value_name = "K")]
-    pub upres_factor: Option<f32>,
-    /// Worker threads (default: RAYON_NUM_THREADS, else one per core).
-    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
-    pub threads: Option<u16>,
-}
-
 /// Benchmark scene sizes.
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Size {
@@ -305,7 +284,7 @@ pub enum Size {
 pub enum Scene {
     /// A tank (walls as obstacles) with two balls falling into it; sized by --size.
     DoubleDrop,
-    /// The built-in default scene of `run-default` (fixed size, ~19k particles).
+    /// A kinematic pool with a falling drop (fixed size, ~19k particles).
     PoolAndDrop,
     /// A resting ball of liquid sized by --size (no obstacles).
     Ball,
@@ -330,6 +309,10 @@ pub struct BenchArgs {
     /// Also write the results as JSON to FILE.
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
+    /// Also print the result as a Markdown table (header and one row: the mean of the frames
+    /// after the first, the lowest run's with --repeat), as in docs/benchmarks.md.
+    #[arg(long)]
+    pub markdown: bool,
     /// Also run the first frame at λf and λf/√2 (twice the surface points) and print the
     /// cost ratio.
     #[arg(long)]
@@ -341,8 +324,7 @@ pub struct BenchArgs {
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
     pub threads: Option<u16>,
     /// Run the frames N times, each time with a new engine (the same output), and report
-    /// every run's mean beside the lowest and the median: on a shared machine the host's load
-    /// changes from minute to minute, and the lowest mean is the nearest to a quiet machine's.
+    /// every run's mean beside the lowest and the median.
     #[arg(long, value_name = "N", default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=100))]
     pub repeat: u32,
 }
@@ -355,7 +337,7 @@ pub fn init_threads(threads: Option<u16>) -> Result<(), CliError> {
             .num_threads(n as usize)
             .build_global()
         {
-            // Only fails when the pool already exists (e.g. run-default calling run).
+            // Only fails when the global pool already exists.
             log::debug!("thread pool already initialized: {e}");
         }
     }
@@ -363,30 +345,19 @@ pub fn init_threads(threads: Option<u16>) -> Result<(), CliError> {
     Ok(())
 }
 
-/// Makes glibc's malloc give large freed blocks back to the system.
+/// Makes glibc's malloc give large freed blocks back to the system, with one arena.
 ///
 /// Every frame allocates and frees arrays of tens of megabytes. glibc raises its mmap
-/// threshold each time such a block is freed, after which big arrays come from the heap
-/// arena and stay resident when freed: the process then keeps the worst frame's transient
-/// memory forever. A fixed threshold keeps big arrays mmapped, so the resident size follows
-/// what is actually live. Lower thresholds map more of the per-frame buffers too and lower
-/// the small bench scene's peak (14k points, whose per-point arrays are 56–168 KB: 9.0–10.0
-/// MB above startup at 256 KiB, 8.45–9.05 at 128 KiB, 8.3–8.5 at 32 KiB), but every mapped
-/// buffer is faulted in page by page again: at 32 KiB the medium scene took ~450 more
-/// mappings and ~6k more page faults per frame and ran 3–13% slower (both thresholds at
-/// once, two threads each). At 128 KiB (the threshold here) the medium scene takes ~2k more
-/// page faults per frame than at 256 KiB and ran within 1–3% of it in paired runs (both at
-/// once: 0.4% and 1% slower, 3% faster; the large scene 1% slower, the same peak), while the
-/// small scene's peak drops to about its budget (9.0 MB; 22 of 25 runs within).
+/// threshold each time such a block is freed, after which big arrays come from the arena and
+/// stay resident when freed, so the process would keep the worst frame's transient memory. A
+/// fixed 128 KiB threshold keeps big arrays mapped and the resident size follows what is
+/// live; lower thresholds fault more per-frame buffers in page by page and run slower.
 ///
-/// One arena for all threads: with one per worker, a block freed by one thread is only
-/// reused by allocations of the thread that made it, and which thread runs which part of a
-/// parallel loop changes from run to run, so the arenas fragment differently every time
-/// (small bench scene: 10.3–15.4 MB above startup over five runs of the same build, against
-/// 9.0–9.9 MB with one arena). The engine's parallel loops allocate per task, not per
-/// element (about 11k allocations per medium frame), so the shared arena's lock is not
-/// contended: medium and large scenes ran as fast or faster with it, their peaks 2–10 MB
-/// lower.
+/// One arena for all threads: with one per worker, a freed block is reused only by the
+/// thread that made it, and which thread runs which part of a parallel loop changes between
+/// runs, and so did the peak (small bench scene: 10.3–15.4 MB above startup, 9.0–9.9 MB with
+/// one arena). The engine allocates per task, not per element, so the
+/// shared arena's lock is not contended.
 fn tune_allocator() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only sets allocator tunables; it is called before any thread starts.
@@ -399,16 +370,11 @@ fn tune_allocator() {
 
 /// Raises the allocator's thresholds for frames of `particles` coarse particles, once the
 /// first frame is known: blocks below `2 B × particles` (128 KiB to 4 MiB) come from the
-/// arena, and up to `16 B × particles` (1 to 64 MiB) of free memory stays at its top. The
-/// 128 KiB threshold of [`tune_allocator`] is for small scenes, whose memory budget it keeps
-/// (the small bench scene, 53k particles, stays at it); on larger ones every buffer between
-/// it and a few MiB was mapped afresh and faulted in page by page each time it was made, and
-/// unmapped (a cross-core TLB flush) when freed. On the medium bench scene (777 KiB and
-/// 6.1 MiB) page faults go from ~285k to ~94k per 6-frame run; six interleaved pairs ran
-/// 0.654 s per frame against 0.805 and 0.682 against 0.711 (three each), at 39.7–44.9 MB above
-/// startup against 38.4 (budget 52.4); large 3.03 against 3.34 s at 180–197 MB against 160
-/// (budget 232.5). Larger ones (1.9 MiB, 7.6 MiB) were no faster (0.671 against 0.682 s)
-/// at 45–48 MB. The extra memory is the arena's holes.
+/// arena, and up to `16 B × particles` (1 to 64 MiB) of free memory stays at its top. Small
+/// scenes keep the start settings of [`tune_allocator`], which hold their memory budget; on
+/// larger ones every buffer between 128 KiB and a few MiB would otherwise be mapped, faulted
+/// in page by page and unmapped (a cross-core TLB flush) each frame (medium bench scene: page
+/// faults per 6-frame run ~285k → ~94k). The price is the arena's holes, within the budget.
 pub fn tune_allocator_for(particles: usize) {
     let mmap = (2 * particles).clamp(128 << 10, 4 << 20);
     let trim = (16 * particles).clamp(1 << 20, 64 << 20);
@@ -448,7 +414,6 @@ pub fn main() -> ExitCode {
     );
     let result = error::catch_internal(|| match &cli.command {
         Command::Run(a) => run::run(a, cli.quiet).map(|_| ()),
-        Command::RunDefault(a) => run::run_default(a, cli.quiet),
         #[cfg(feature = "vdb")]
         Command::Demo(a) => demo::demo(a, cli.quiet).map(|_| ()),
         Command::Bench(a) => bench::bench(a),
@@ -462,8 +427,8 @@ pub fn main() -> ExitCode {
         Command::Convert(a) => vdb::convert(a, cli.quiet),
         #[cfg(feature = "vdb")]
         Command::VdbWorker { .. } => Ok(()), // dispatched above
-        #[cfg(feature = "vdb")]
-        Command::VdbFixture(a) => vdb::fixture(a),
+        #[cfg(all(feature = "vdb", feature = "test-hooks"))]
+        Command::VdbFixture(a) => vdb_fixture::fixture(a),
     });
     logging::clear_progress();
     match result {

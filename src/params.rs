@@ -57,8 +57,8 @@ pub struct Params {
     /// First-order (affine) correction of the advection (exact for rigid and affine coarse
     /// motion); false gives eq 4 exactly.
     pub advection_affine: bool,
-    /// Each advected point keeps its band level φ from the previous frame (moved along the
-    /// band direction), so that the surface does not sink into the liquid over a shot.
+    /// Each point keeps the band level φ it reached in its first frame: after advection it is
+    /// moved back to it along the band direction, so the surface does not sink over a shot.
     pub hold_levels: bool,
     /// Normal fitting / averaging / normal regularization neighbourhood (× λc). Paper: 1.
     pub normal_radius: f32,

@@ -38,7 +38,7 @@ PARMS = (
     ("wave_speed", "Wave Speed", 8.0, "in λc per second"),
     ("seed_amplitude", "Amplitude", 0.125, "maximum seeding amplitude, × λc"),
     ("max_wave", "Max Wave Height", 0.25, "displayed waves are clamped to ± this, × λc"),
-    ("wave_damping", "Wave Damping", 0.5, "1/s"),
+    ("wave_damping", "Wave Damping", 1.0, "1/s"),
     ("octaves", "Octaves", 2, "seeding octaves (1-8)"),
     ("iterations", "Iterations", 5, "surface maintenance iterations per frame"),
     ("iterations_first", "First-frame Iterations", 30, "iterations when a surface starts"),

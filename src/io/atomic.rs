@@ -5,12 +5,19 @@
 //! the target in one step. A reader (or a render farm picking up frames) therefore sees either
 //! the old file or the complete new one. [`ensure_not_input`] guards against an output path that
 //! designates one of the inputs.
+//!
+//! Every temporary file of the process is registered while it exists, so that a signal
+//! handler can remove them all before the process exits ([`remove_all_temporaries`]), and
+//! temporaries left by processes that died (SIGKILL, power loss) can be told apart from those
+//! of live ones ([`remove_stale_temporaries`]).
 
-use std::ffi::OsString;
+use std::collections::{BTreeSet, HashMap, HashSet};
+use std::ffi::{OsStr, OsString};
 use std::fs::{self, File, OpenOptions};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Mutex, MutexGuard};
 
 use super::IoError;
 
@@ -19,6 +26,132 @@ const WRITE_BUFFER_BYTES: usize = 1 << 20;
 
 /// Makes temporary names unique between concurrent writes of one process.
 static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
+
+/// The temporary files of this process that exist now.
+struct Registry {
+    /// Set by [`remove_all_temporaries`]: no new temporary file may be created.
+    closed: bool,
+    live: BTreeSet<PathBuf>,
+}
+
+static REGISTRY: Mutex<Registry> = Mutex::new(Registry {
+    closed: false,
+    live: BTreeSet::new(),
+});
+
+fn registry() -> MutexGuard<'static, Registry> {
+    // The registry holds plain data: a panic elsewhere cannot leave it inconsistent.
+    REGISTRY.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The temporary name of `file_name` for process `pid`: `.<file name>.tmp.<pid>.<counter>`.
+fn temp_name(file_name: &OsStr, pid: u32, counter: u64) -> OsString {
+    let mut name = OsString::from(".");
+    name.push(file_name);
+    name.push(format!(".tmp.{pid}.{counter}"));
+    name
+}
+
+/// Splits a temporary name `.<file name>.tmp.<pid>.<counter>` into file name and pid.
+fn parse_temp_name(name: &str) -> Option<(&str, u32)> {
+    let rest = name.strip_prefix('.')?;
+    let (rest, counter) = rest.rsplit_once('.')?;
+    let (rest, pid) = rest.rsplit_once('.')?;
+    let target = rest.strip_suffix(".tmp")?;
+    let digits = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit());
+    if target.is_empty() || !digits(counter) || !digits(pid) {
+        return None;
+    }
+    Some((target, pid.parse().ok()?))
+}
+
+/// Removes every temporary file this process has open for writing and refuses new ones from
+/// then on (a [`write_atomic`] that has not created its file yet fails). For a process that
+/// is about to exit (a second SIGINT / SIGTERM): no incomplete file is left behind, and none
+/// can appear under a final name, since a temporary file removed here can no longer be
+/// renamed. Returns how many files were removed.
+pub fn remove_all_temporaries() -> usize {
+    let mut r = registry();
+    r.closed = true;
+    let mut n = 0;
+    for p in std::mem::take(&mut r.live) {
+        if fs::remove_file(&p).is_ok() {
+            n += 1;
+        }
+    }
+    n
+}
+
+/// True when a process with this id exists on this machine (including one of another user).
+#[cfg(unix)]
+fn process_alive(pid: u32) -> bool {
+    let Ok(pid) = libc::pid_t::try_from(pid) else {
+        return false;
+    };
+    if pid <= 0 {
+        return false;
+    }
+    // SAFETY: signal 0 only checks that the process exists and may be signalled.
+    let r = unsafe { libc::kill(pid, 0) };
+    r == 0 || std::io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH)
+}
+
+#[cfg(not(unix))]
+fn process_alive(_pid: u32) -> bool {
+    true
+}
+
+/// Removes the temporary files that earlier writers of `targets` left behind when they died
+/// (SIGKILL, power loss): the files `.<name>.tmp.<pid>.<n>` next to each target whose process
+/// `pid` no longer exists. Those of live processes are kept, and so are those of this process
+/// that are in use (a file named with this process's id that is not in use was left by an
+/// earlier process that had the same id, e.g. before a reboot). Returns the removed paths.
+///
+/// The check of liveness is local: two machines must not write the same files at once over a
+/// shared file system (a farm scheduler never runs one task twice at the same time).
+pub fn remove_stale_temporaries<I, P>(targets: I) -> Vec<PathBuf>
+where
+    I: IntoIterator<Item = P>,
+    P: AsRef<Path>,
+{
+    let mut by_dir: HashMap<PathBuf, HashSet<OsString>> = HashMap::new();
+    for t in targets {
+        let t = t.as_ref();
+        let Some(name) = t.file_name() else { continue };
+        let dir = match t.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        by_dir.entry(dir).or_default().insert(name.to_os_string());
+    }
+    let me = std::process::id();
+    let mut removed = Vec::new();
+    for (dir, names) in by_dir {
+        let Ok(entries) = fs::read_dir(&dir) else {
+            continue;
+        };
+        for e in entries.flatten() {
+            let name = e.file_name();
+            let Some((target, pid)) = name.to_str().and_then(parse_temp_name) else {
+                continue;
+            };
+            if !names.contains(OsStr::new(target)) {
+                continue;
+            }
+            let path = dir.join(&name);
+            let stale = if pid == me {
+                !registry().live.contains(&path)
+            } else {
+                !process_alive(pid)
+            };
+            if stale && e.file_type().is_ok_and(|t| t.is_file()) && fs::remove_file(&path).is_ok() {
+                removed.push(path);
+            }
+        }
+    }
+    removed.sort();
+    removed
+}
 
 /// Writes a file atomically.
 ///
@@ -47,23 +180,34 @@ where
         return Err(IoError::data(path, "the output path is a directory").into());
     }
 
-    let mut temp_name = OsString::from(".");
-    temp_name.push(file_name);
-    temp_name.push(format!(
-        ".tmp.{}.{}",
+    let temp_path = dir.join(temp_name(
+        file_name,
         std::process::id(),
-        TEMP_COUNTER.fetch_add(1, Ordering::Relaxed)
+        TEMP_COUNTER.fetch_add(1, Ordering::Relaxed),
     ));
-    let temp = TempFile {
-        path: dir.join(temp_name),
-        keep: false,
+    // Created and registered under the registry's lock, so that remove_all_temporaries sees
+    // every file that exists.
+    let (file, temp) = {
+        let mut r = registry();
+        if r.closed {
+            return Err(
+                IoError::data(path, "the process is stopping: no new file is written").into(),
+            );
+        }
+        let file = OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&temp_path)
+            .map_err(|e| IoError::os(&temp_path, "create a temporary output file", e))?;
+        r.live.insert(temp_path.clone());
+        (
+            file,
+            TempFile {
+                path: temp_path,
+                keep: false,
+            },
+        )
     };
-
-    let file = OpenOptions::new()
-        .write(true)
-        .create_new(true)
-        .open(&temp.path)
-        .map_err(|e| IoError::os(&temp.path, "create a temporary output file", e))?;
     let mut writer = BufWriter::with_capacity(WRITE_BUFFER_BYTES, file);
     write(&mut writer)?;
     writer
@@ -158,6 +302,8 @@ impl TempFile {
 
 impl Drop for TempFile {
     fn drop(&mut self) {
+        let mut r = registry();
+        r.live.remove(&self.path);
         if !self.keep {
             // Nothing sensible can be done if the removal fails; the name shows it is temporary.
             let _ = fs::remove_file(&self.path);
@@ -267,6 +413,98 @@ mod tests {
         let e = write_atomic::<IoError, _>(&sub, |_| Ok(())).unwrap_err();
         assert!(e.to_string().contains("directory"), "{e}");
         assert!(sub.is_dir());
+    }
+
+    #[test]
+    fn temporary_names_parse_back() {
+        let n = temp_name(OsStr::new("ls.0007.vdb"), 25669, 22);
+        assert_eq!(n, ".ls.0007.vdb.tmp.25669.22");
+        assert_eq!(
+            parse_temp_name(".ls.0007.vdb.tmp.25669.22"),
+            Some(("ls.0007.vdb", 25669))
+        );
+        assert_eq!(
+            parse_temp_name(".a.tmp.1.2.tmp.3.4"),
+            Some(("a.tmp.1.2", 3))
+        );
+        for bad in [
+            "ls.0007.vdb.tmp.1.2",
+            ".ls.0007.vdb.tmp.1.",
+            ".ls.0007.vdb.tmp..2",
+            ".ls.0007.vdb.tmp.x.2",
+            ".ls.0007.vdb.1.2",
+            "..tmp.1.2",
+            ".ls.vdb",
+        ] {
+            assert_eq!(parse_temp_name(bad), None, "{bad}");
+        }
+    }
+
+    /// The id of a process that has exited (and been reaped).
+    fn dead_pid() -> u32 {
+        let mut c = std::process::Command::new("true").spawn().unwrap();
+        let pid = c.id();
+        c.wait().unwrap();
+        assert!(!process_alive(pid));
+        pid
+    }
+
+    #[test]
+    fn stale_temporaries_of_dead_processes_are_removed_live_ones_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        let target = d.join("l.0007.vdb");
+        let dead = dead_pid();
+        let me = std::process::id();
+        // A live process other than this one: this process's parent.
+        let live = std::os::unix::process::parent_id();
+        assert!(process_alive(live));
+        let touch = |name: &str| fs::write(d.join(name), b"partial").unwrap();
+        touch(&format!(".l.0007.vdb.tmp.{dead}.3"));
+        touch(&format!(".l.0007.vdb.tmp.{live}.4"));
+        // This process's id but not a file it writes: left by an earlier holder of the id.
+        touch(&format!(".l.0007.vdb.tmp.{me}.999999"));
+        // Temporaries of other outputs and unrelated files are not touched.
+        touch(&format!(".l.0008.vdb.tmp.{dead}.5"));
+        touch("l.0007.vdb");
+        touch(&format!("l.0007.vdb.tmp.{dead}.6"));
+
+        let removed = remove_stale_temporaries([&target]);
+        let mut expect = vec![
+            d.join(format!(".l.0007.vdb.tmp.{dead}.3")),
+            d.join(format!(".l.0007.vdb.tmp.{me}.999999")),
+        ];
+        expect.sort();
+        assert_eq!(removed, expect);
+        let mut left = vec![
+            format!(".l.0007.vdb.tmp.{live}.4"),
+            format!(".l.0008.vdb.tmp.{dead}.5"),
+            "l.0007.vdb".to_string(),
+            format!("l.0007.vdb.tmp.{dead}.6"),
+        ];
+        left.sort();
+        assert_eq!(names_in(d), left);
+        // A missing directory is no error.
+        assert!(remove_stale_temporaries([d.join("no/such/x.ply")]).is_empty());
+    }
+
+    #[test]
+    fn a_temporary_in_use_by_this_process_is_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("out.ply");
+        let mut seen = Vec::new();
+        write_atomic::<IoError, _>(&p, |w| {
+            w.write_all(b"data").unwrap();
+            // Another writer of the same output cleaning up while this one is writing.
+            assert!(remove_stale_temporaries([&p]).is_empty());
+            seen = names_in(dir.path());
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(seen.len(), 1);
+        assert!(seen[0].starts_with(".out.ply.tmp."), "{seen:?}");
+        assert_eq!(fs::read(&p).unwrap(), b"data");
+        assert_eq!(names_in(dir.path()), vec!["out.ply".to_string()]);
     }
 
     #[test]

@@ -22,6 +22,10 @@ pub enum Exit {
     CantCreat = 73,
     /// Another I/O error (EX_IOERR).
     IoErr = 74,
+    /// Stopped by SIGINT (128 + 2, as a shell reports it).
+    Interrupted = 130,
+    /// Stopped by SIGTERM (128 + 15).
+    Terminated = 143,
 }
 
 /// An error with the exit code it maps to.

@@ -5,6 +5,7 @@
 //! tested and reused.
 
 pub mod bench;
+mod complete;
 #[cfg(feature = "vdb")]
 pub mod demo;
 pub mod error;
@@ -13,6 +14,7 @@ pub mod logging;
 pub mod outputs;
 pub mod params;
 pub mod run;
+pub mod signals;
 #[cfg(feature = "vdb")]
 pub mod vdb;
 
@@ -36,7 +38,9 @@ Exit codes:
       parameter file)
   70  internal error (a bug: please report it with the log)
   73  cannot create an output file or directory
-  74  other I/O error (read or write failure)";
+  74  other I/O error (read or write failure)
+  130 stopped by SIGINT (Ctrl-C), 143 stopped by SIGTERM (run and surface: the outputs
+      written are complete; the message says how to resume)";
 
 const IO: &str = "Input/output";
 const PARAMS: &str = "Parameters (file < --set < dedicated flags)";
@@ -462,6 +466,10 @@ pub fn main() -> ExitCode {
     logging::clear_progress();
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        Err(e) if matches!(e.exit, Exit::Interrupted | Exit::Terminated) => {
+            eprintln!("upres: {:#}", e.error);
+            ExitCode::from(e.exit as u8)
+        }
         Err(e) => {
             eprintln!("error: {:#}", e.error);
             if e.exit == Exit::Software {

@@ -214,6 +214,8 @@ impl Outputs {
             t.points = t0.elapsed().as_secs_f64();
         }
         if self.needs_levelset() {
+            // A safe point for SIGINT / SIGTERM (the frame is abandoned).
+            super::signals::check()?;
             #[cfg(feature = "vdb")]
             super::vdb::write_surface_outputs(self, frame, surface, coarse, res, inputs, &mut t)?;
             #[cfg(not(feature = "vdb"))]

@@ -5,7 +5,7 @@ use super::error::{set_doing, CliError, Exit};
 use super::estimate::estimate_lambda_c;
 use super::outputs::{is_vdb, Outputs, SurfaceOpts};
 use super::params::{build, diff, prevalidate, CliParams};
-use super::{init_threads, logging, ParamArgs, RunArgs, RunDefaultArgs};
+use super::{init_threads, logging, signals, ParamArgs, RunArgs, RunDefaultArgs};
 use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -92,7 +92,7 @@ fn read_frame(
 }
 
 /// Compact list of frames, e.g. "3, 7-9, 12".
-fn compact(frames: &[i64]) -> String {
+pub(crate) fn compact(frames: &[i64]) -> String {
     let mut parts = Vec::new();
     let mut i = 0;
     while i < frames.len() {
@@ -282,8 +282,114 @@ pub fn peak_memory_bytes() -> Option<u64> {
     Some(kb * 1024)
 }
 
+/// How far a run got, for the report of a stop by SIGINT / SIGTERM.
+#[derive(Default)]
+struct Progress {
+    /// The last frame whose outputs and checkpoint are complete (by this run or before).
+    last_done: Option<i64>,
+    /// Its checkpoint.
+    checkpoint: Option<PathBuf>,
+    /// Frames completed by this invocation.
+    done_now: Vec<i64>,
+    /// The frame being processed.
+    in_flight: Option<i64>,
+}
+
+/// The command line of this process with `extra` appended (unless already there), quoted for
+/// a POSIX shell: how to continue after a stop.
+pub(crate) fn command_line_with(extra: &str) -> String {
+    let quote = |s: &str| {
+        if !s.is_empty()
+            && s.bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b"-_./=:,@+%".contains(&b))
+        {
+            s.to_string()
+        } else {
+            format!("'{}'", s.replace('\'', "'\\''"))
+        }
+    };
+    let mut args: Vec<String> = std::env::args().collect();
+    if let Some(first) = args.first_mut() {
+        // The program as the user would type it when it is on the PATH.
+        if let Some(name) = Path::new(first.as_str()).file_name() {
+            if name == "upres" {
+                *first = "upres".into();
+            }
+        }
+    }
+    if !args.iter().any(|x| x == extra) {
+        args.push(extra.to_string());
+    }
+    args.iter().map(|x| quote(x)).collect::<Vec<_>>().join(" ")
+}
+
+/// The error that ends a run stopped by `sig`: what is done, what was abandoned, how to go on.
+fn stopped(a: &RunArgs, sig: i32, p: &Progress) -> CliError {
+    let removed = upres::io::atomic::remove_all_temporaries();
+    if removed > 0 {
+        log::debug!("{removed} temporary file(s) removed");
+    }
+    let what = match p.last_done {
+        Some(f) => format!("stopped by {} after frame {f}", signals::name(sig)),
+        None => format!(
+            "stopped by {} before the first frame was done",
+            signals::name(sig)
+        ),
+    };
+    let mut parts = vec![what];
+    if !p.done_now.is_empty() {
+        parts.push(format!("this run did frames {}", compact(&p.done_now)));
+    }
+    if let Some(f) = p.in_flight {
+        parts.push(format!("frame {f} was abandoned (it is redone on resume)"));
+    }
+    let next = match (&a.state, &p.checkpoint) {
+        (Some(_), Some(ck)) => format!(
+            "the last checkpoint is {}; to continue: {}",
+            ck.display(),
+            command_line_with("--resume")
+        ),
+        (Some(_), None) => format!(
+            "no checkpoint yet; to start again: {}",
+            command_line_with("--resume")
+        ),
+        (None, _) => "without --state there is no checkpoint: run the command again (with                       --state DIR to make a run resumable)"
+            .to_string(),
+    };
+    parts.push(next);
+    CliError::new(signals::exit_code(sig), parts.join("; "))
+}
+
+/// Removes the temporaries that dead writers of `targets` left (logged one by one).
+pub(crate) fn clean_stale(targets: Vec<PathBuf>) {
+    for p in upres::io::atomic::remove_stale_temporaries(targets) {
+        log::info!(
+            "removed {}: a temporary file left by an upres process that no longer exists",
+            p.display()
+        );
+    }
+}
+
 /// `upres run`.
+///
+/// SIGINT and SIGTERM stop it at the next safe point: before each frame, after reading it,
+/// after the engine step and between its outputs. A frame that is stopped there is
+/// abandoned; a frame whose outputs are all written is finished (its checkpoint takes
+/// milliseconds). See `signals` for the second signal.
 pub fn run(a: &RunArgs, quiet: bool) -> Result<RunSummary, CliError> {
+    signals::install();
+    let mut progress = Progress::default();
+    let r = run_frames(a, quiet, &mut progress);
+    match (r, signals::stop_requested()) {
+        (Err(_), Some(sig)) => {
+            logging::clear_progress();
+            Err(stopped(a, sig, &progress))
+        }
+        (r, _) => r,
+    }
+}
+
+fn run_frames(a: &RunArgs, quiet: bool, progress: &mut Progress) -> Result<RunSummary, CliError> {
     let t_run = Instant::now();
     init_threads(a.threads)?;
     let mut cp: CliParams = build(&a.params)?;
@@ -360,6 +466,8 @@ pub fn run(a: &RunArgs, quiet: bool) -> Result<RunSummary, CliError> {
                 }
                 start = frames.iter().position(|(f, _)| *f == r.frame).unwrap_or(0) + 1;
                 prev_frame = Some(r.frame);
+                progress.last_done = Some(r.frame);
+                progress.checkpoint = Some(r.path.clone());
                 log::info!(
                     "resuming after frame {} from {} ({} frames done, {} surface points)",
                     r.frame,
@@ -390,6 +498,16 @@ pub fn run(a: &RunArgs, quiet: bool) -> Result<RunSummary, CliError> {
             ..Default::default()
         });
     }
+
+    // Temporaries left by killed runs for the files this run writes.
+    let mut targets = Vec::new();
+    for (f, _) in todo {
+        targets.extend(outputs.patterns().iter().map(|p| p.format(*f)));
+        if let Some(dir) = &a.state {
+            targets.push(checkpoint_path(dir, *f));
+        }
+    }
+    clean_stale(targets);
 
     // λc: given, from the checkpoint, or estimated from the first frame to process.
     let mut first: Option<(CoarseFrame, f64)> = None;
@@ -457,6 +575,8 @@ pub fn run(a: &RunArgs, quiet: bool) -> Result<RunSummary, CliError> {
     };
     for (k, (f, path)) in todo.iter().enumerate() {
         let f = *f;
+        signals::check()?;
+        progress.in_flight = Some(f);
         let t_frame = Instant::now();
         // The first frame may have been read already (for the λc estimate).
         let (coarse, read_secs, pre_read) = match first.take() {
@@ -483,12 +603,14 @@ pub fn run(a: &RunArgs, quiet: bool) -> Result<RunSummary, CliError> {
         if k == 0 {
             super::tune_allocator_for(coarse.len());
         }
+        signals::check()?;
         set_doing(frame_ctx(f, path));
         let gap = prev_frame.map_or(default_gap, |p| f - p);
         let dt = gap as f32 / params.fps;
         let surface = engine
             .step_dt(&coarse, dt)
             .map_err(|e| CliError::engine(e).context(frame_ctx(f, path)))?;
+        signals::check()?;
         let t_io = Instant::now();
         // The coarse particles close the level set where the surface points leave gaps.
         let times = outputs.write(f, &surface, Some(&coarse), engine.resolved(), &all_inputs)?;
@@ -500,7 +622,11 @@ pub fn run(a: &RunArgs, quiet: bool) -> Result<RunSummary, CliError> {
                 CliError::new(Exit::CantCreat, format!("frame {f}: checkpoint: {e}"))
             })?;
             prune_checkpoints(dir, f, a.keep_checkpoints);
+            progress.checkpoint = Some(ck);
         }
+        progress.last_done = Some(f);
+        progress.in_flight = None;
+        progress.done_now.push(f);
         let io = read_secs + t_io.elapsed().as_secs_f64() - surfacing;
         let st = engine.stats();
         let secs = pre_read + t_frame.elapsed().as_secs_f64();

@@ -172,6 +172,8 @@ pub fn write_surface_outputs(
     ls.set_meta("upres_half_width", &half_width.to_string())
         .map_err(|e| ctx(CliError::new(Exit::Software, e)))?;
     t.levelset = t0.elapsed().as_secs_f64();
+    // Safe points for SIGINT / SIGTERM (the frame is abandoned).
+    super::signals::check()?;
     if let Some(p) = &o.levelset {
         let out = p.format(frame);
         let t1 = Instant::now();
@@ -205,6 +207,7 @@ pub fn write_surface_outputs(
         );
     }
     if let Some(p) = &o.mesh {
+        super::signals::check()?;
         let out = p.format(frame);
         let t1 = Instant::now();
         ensure_not_input(&out, inputs.iter().copied()).map_err(|e| ctx(CliError::write(e)))?;
@@ -313,6 +316,11 @@ pub struct SurfaceArgs {
     /// Mesh adaptivity, 0 (uniform) to 1.
     #[arg(long, value_name = "A", default_value_t = 0.0, help_heading = SURF)]
     pub adaptivity: f64,
+    /// Skip the frames whose outputs all exist and are complete (read back: the level set
+    /// by OpenVDB, meshes against their counts), so that a farm chunk re-run after a
+    /// preemption only does what is missing.
+    #[arg(long, help_heading = IO)]
+    pub skip_existing: bool,
     /// Worker threads (default: RAYON_NUM_THREADS, else one per core).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
     pub threads: Option<u16>,
@@ -320,8 +328,52 @@ pub struct SurfaceArgs {
     pub params: ParamArgs,
 }
 
-/// `upres surface`.
+/// `upres surface`. SIGINT / SIGTERM stop it at the next safe point (before a frame, after
+/// reading it, between its outputs); the frame in flight is abandoned.
 pub fn surface(a: &SurfaceArgs, quiet: bool) -> Result<(), CliError> {
+    super::signals::install();
+    let mut done = Vec::new();
+    let mut in_flight = None;
+    let r = surface_frames_loop(a, quiet, &mut done, &mut in_flight);
+    match (r, super::signals::stop_requested()) {
+        (Err(_), Some(sig)) => {
+            logging::clear_progress();
+            upres::io::atomic::remove_all_temporaries();
+            let mut parts = vec![match done.last() {
+                Some(f) => format!("stopped by {} after frame {f}", super::signals::name(sig)),
+                None => format!(
+                    "stopped by {} before the first frame was done",
+                    super::signals::name(sig)
+                ),
+            }];
+            if !done.is_empty() {
+                parts.push(format!(
+                    "this run did frames {}",
+                    super::run::compact(&done)
+                ));
+            }
+            if let Some(f) = in_flight {
+                parts.push(format!("frame {f} was abandoned"));
+            }
+            parts.push(format!(
+                "to do the rest: {}",
+                super::run::command_line_with("--skip-existing")
+            ));
+            Err(CliError::new(
+                super::signals::exit_code(sig),
+                parts.join("; "),
+            ))
+        }
+        (r, _) => r,
+    }
+}
+
+fn surface_frames_loop(
+    a: &SurfaceArgs,
+    quiet: bool,
+    done: &mut Vec<i64>,
+    in_flight: &mut Option<i64>,
+) -> Result<(), CliError> {
     let t_run = Instant::now();
     init_threads(a.threads)?;
     let cp = super::params::build(&a.params)?;
@@ -358,16 +410,56 @@ pub fn surface(a: &SurfaceArgs, quiet: bool) -> Result<(), CliError> {
         super::run::check_outputs(&frames, p)?;
     }
     let inputs: Vec<&Path> = frames.iter().map(|(_, p)| p.as_path()).collect();
+    let mut skipped = Vec::new();
+    let todo: Vec<&(i64, PathBuf)> = frames
+        .iter()
+        .filter(|(f, _)| {
+            if !a.skip_existing {
+                return true;
+            }
+            for p in outputs.patterns() {
+                let out = p.format(*f);
+                if let Err(why) = super::complete::check(&out) {
+                    if out.exists() {
+                        log::warn!(
+                            "frame {f}: {} is not complete ({why}): the frame is redone",
+                            out.display()
+                        );
+                    }
+                    return true;
+                }
+            }
+            skipped.push(*f);
+            false
+        })
+        .collect();
+    if !skipped.is_empty() {
+        log::info!(
+            "skipping {} frames whose outputs are complete: {}",
+            skipped.len(),
+            super::run::compact(&skipped)
+        );
+    }
+    super::run::clean_stale(
+        todo.iter()
+            .flat_map(|(f, _)| outputs.patterns().into_iter().map(move |p| p.format(*f)))
+            .collect(),
+    );
     let (voxel, hw) = outputs.band_size(&res);
     log::info!("level set: voxel size {voxel}, half-width {hw} voxels");
-    let bar = logging::progress(frames.len() as u64, quiet);
-    for (f, path) in &frames {
+    let bar = logging::progress(todo.len() as u64, quiet);
+    for (f, path) in todo.iter().copied() {
+        super::signals::check()?;
+        *in_flight = Some(*f);
         set_doing(format!("frame {f} ({})", path.display()));
         let t = Instant::now();
         let s = read_surface_frame(path, a.points_grid.as_deref())
             .map_err(|e| e.context(format!("frame {f}")))?;
         let read = t.elapsed().as_secs_f64();
+        super::signals::check()?;
         let times = outputs.write(*f, &s, None, &res, &inputs)?;
+        done.push(*f);
+        *in_flight = None;
         log::info!(
             "frame {f}: {} points, read {read:.2} s, level set {:.2} s, mesh {:.2} s, write {:.2} s",
             s.len(),
@@ -380,9 +472,14 @@ pub fn surface(a: &SurfaceArgs, quiet: bool) -> Result<(), CliError> {
     set_doing("");
     logging::clear_progress();
     if !quiet {
+        let skipped = if skipped.is_empty() {
+            String::new()
+        } else {
+            format!(" ({} skipped: their outputs were complete)", skipped.len())
+        };
         eprintln!(
-            "upres: {} frames surfaced in {:.2} s ({})",
-            frames.len(),
+            "upres: {} frames surfaced{skipped} in {:.2} s ({})",
+            todo.len(),
             t_run.elapsed().as_secs_f64(),
             outputs
                 .patterns()

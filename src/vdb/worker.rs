@@ -219,7 +219,8 @@ pub fn supervise(
             Ok(())
         });
     }
-    let mut child = cmd.spawn()?;
+    // Registered, so that SIGINT / SIGTERM kill it (crate::cli::signals).
+    let mut child = crate::cli::signals::spawn_child(&mut cmd)?;
     let out = child.stdout.take().expect("piped stdout");
     let err = child.stderr.take().expect("piped stderr");
     let t_out = std::thread::spawn(move || read_capped(out, stdout_cap));
@@ -227,13 +228,13 @@ pub fn supervise(
     let start = Instant::now();
     let mut timed_out = false;
     let status = loop {
-        if let Some(s) = child.try_wait()? {
+        if let Some(s) = crate::cli::signals::try_wait(&mut child)? {
             break s;
         }
         if start.elapsed() > limit {
             timed_out = true;
             let _ = child.kill();
-            break child.wait()?;
+            break crate::cli::signals::wait(&mut child)?;
         }
         std::thread::sleep(Duration::from_millis(5));
     };

@@ -73,8 +73,124 @@ where
                 e.status,
                 format!("{}: cannot write VDB file: {}", path.display(), e.message),
             ))
-        })
+        })?;
+        set_content_uuid(w.get_ref(), Path::new(&fd_path))
+            .map_err(|e| WriteError::Io(IoError::os(path, "set the VDB file's UUID", e)))
     })
+}
+
+/// Where OpenVDB's file header keeps the archive UUID: after the magic (8 bytes), the file
+/// format version and the library's major and minor versions (4 bytes each) and the
+/// has-grid-offsets flag (1 byte), as 36 ASCII characters.
+const UUID_AT: usize = 21;
+const UUID_LEN: usize = 36;
+
+/// Replaces the random UUID OpenVDB writes into every file with one derived from the file's
+/// other bytes, so that the same grids always give the same file (a resumed or re-run frame is
+/// bit-identical to the first run's). It stays a valid UUID (version 8, RFC 9562) and keeps
+/// its meaning for OpenVDB: files with equal UUIDs hold the same data.
+fn set_content_uuid(file: &std::fs::File, fd_path: &Path) -> std::io::Result<()> {
+    use std::io::Read;
+    use std::os::unix::fs::FileExt;
+    let mut r = std::fs::File::open(fd_path)?;
+    let mut head = [0u8; UUID_AT + UUID_LEN];
+    r.read_exact(&mut head)?;
+    let magic = i64::from_le_bytes(head[..8].try_into().expect("8 bytes"));
+    let ascii_uuid = head[UUID_AT..]
+        .iter()
+        .all(|b| b.is_ascii_hexdigit() || *b == b'-');
+    if magic != 0x5644_4220 || !ascii_uuid {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            "not the header of an OpenVDB file with a UUID",
+        ));
+    }
+    let mut h = ContentHash::new();
+    h.update(&head[..UUID_AT]);
+    let mut buf = vec![0u8; 1 << 20];
+    loop {
+        let n = r.read(&mut buf)?;
+        if n == 0 {
+            break;
+        }
+        h.update(&buf[..n]);
+    }
+    file.write_all_at(format_uuid(h.finish()).as_bytes(), UUID_AT as u64)
+}
+
+/// A 128-bit hash of a byte stream: two 64-bit multiply-rotate lanes over little-endian
+/// words, each finished with the SplitMix64 finalizer. Stable across builds and platforms;
+/// it tells contents apart, it is not cryptographic.
+struct ContentHash {
+    lanes: [u64; 2],
+    pending: Vec<u8>,
+    len: u64,
+}
+
+impl ContentHash {
+    const MUL: [u64; 2] = [0x9e37_79b9_7f4a_7c15, 0xc2b2_ae3d_27d4_eb4f];
+
+    fn new() -> ContentHash {
+        ContentHash {
+            lanes: [0x243f_6a88_85a3_08d3, 0x1319_8a2e_0370_7344],
+            pending: Vec::with_capacity(8),
+            len: 0,
+        }
+    }
+
+    fn word(&mut self, w: u64) {
+        for (lane, m) in self.lanes.iter_mut().zip(Self::MUL) {
+            *lane = (*lane ^ w).wrapping_mul(m).rotate_left(29);
+        }
+    }
+
+    fn update(&mut self, mut data: &[u8]) {
+        self.len += data.len() as u64;
+        if !self.pending.is_empty() {
+            let take = (8 - self.pending.len()).min(data.len());
+            self.pending.extend_from_slice(&data[..take]);
+            data = &data[take..];
+            if self.pending.len() < 8 {
+                return;
+            }
+            let w = u64::from_le_bytes(self.pending[..].try_into().expect("8 bytes"));
+            self.pending.clear();
+            self.word(w);
+        }
+        let mut words = data.chunks_exact(8);
+        for c in &mut words {
+            self.word(u64::from_le_bytes(c.try_into().expect("8 bytes")));
+        }
+        self.pending.extend_from_slice(words.remainder());
+    }
+
+    fn finish(mut self) -> u128 {
+        let mut tail = [0u8; 8];
+        tail[..self.pending.len()].copy_from_slice(&self.pending);
+        let (tail, len) = (u64::from_le_bytes(tail), self.len);
+        self.word(tail);
+        self.word(len);
+        let mix = |mut z: u64| {
+            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+            z ^ (z >> 31)
+        };
+        ((mix(self.lanes[0]) as u128) << 64) | mix(self.lanes[1] ^ self.lanes[0]) as u128
+    }
+}
+
+/// `h` as a version-8 UUID string (8-4-4-4-12 lowercase hex digits).
+fn format_uuid(h: u128) -> String {
+    let v = (h & !(0xf << 76) & !(0x3 << 62)) | (0x8 << 76) | (0x2 << 62);
+    let x = format!("{v:032x}");
+    format!(
+        "{}-{}-{}-{}-{}",
+        &x[..8],
+        &x[8..12],
+        &x[12..16],
+        &x[16..20],
+        &x[20..]
+    )
 }
 
 /// Grid metadata written with every upres output.

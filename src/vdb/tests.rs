@@ -392,3 +392,65 @@ fn bindings_report_the_openvdb_version() {
         shim::openvdb_version()
     );
 }
+
+#[test]
+fn the_same_grids_give_the_same_file_bytes() {
+    let d = tempfile::tempdir().unwrap();
+    let write = |name: &str, r: f32| {
+        let p = d.path().join(name);
+        write_levelsets(&p, &[&sphere(r, 0.1)], &standard_meta(Some(3))).unwrap();
+        std::fs::read(&p).unwrap()
+    };
+    let (a, b, c) = (
+        write("a.vdb", 1.0),
+        write("b.vdb", 1.0),
+        write("c.vdb", 0.9),
+    );
+    assert!(a == b, "two writes of one level set differ");
+    let uuid = |f: &[u8]| String::from_utf8(f[UUID_AT..UUID_AT + UUID_LEN].to_vec()).unwrap();
+    assert_ne!(uuid(&a), uuid(&c));
+    // A version-8, RFC 9562 variant UUID.
+    let u = uuid(&a);
+    let groups: Vec<usize> = u.split('-').map(str::len).collect();
+    assert_eq!(groups, [8, 4, 4, 4, 12], "{u}");
+    assert_eq!(&u[14..15], "8", "{u}");
+    assert!("89ab".contains(&u[19..20]), "{u}");
+    // OpenVDB reads the file (and the points writer goes through the same path).
+    assert_eq!(
+        shim::file_info(&d.path().join("a.vdb"), true)
+            .unwrap()
+            .len(),
+        1
+    );
+    let pts = |name: &str| {
+        let p = d.path().join(name);
+        write_surface_points(&p, &surface_frame(300, Vec3::zeros()), vec![]).unwrap();
+        std::fs::read(&p).unwrap()
+    };
+    assert!(pts("p.vdb") == pts("q.vdb"));
+}
+
+#[test]
+fn the_content_hash_does_not_depend_on_how_the_bytes_arrive() {
+    let data: Vec<u8> = (0..1000u32).map(|i| (i * 7 + i / 13) as u8).collect();
+    let whole = {
+        let mut h = ContentHash::new();
+        h.update(&data);
+        h.finish()
+    };
+    for split in [1, 3, 8, 9, 500, 999] {
+        let mut h = ContentHash::new();
+        for c in data.chunks(split) {
+            h.update(c);
+        }
+        assert_eq!(h.finish(), whole, "chunks of {split}");
+    }
+    let mut h = ContentHash::new();
+    h.update(&data[..999]);
+    assert_ne!(h.finish(), whole);
+    let mut other = data.clone();
+    other[500] ^= 1;
+    let mut h = ContentHash::new();
+    h.update(&other);
+    assert_ne!(h.finish(), whole);
+}

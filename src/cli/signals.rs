@@ -92,6 +92,15 @@ fn on_stop_signal(sig: i32, count: usize) {
     } else {
         let removed = upres::io::atomic::remove_all_temporaries();
         kill_children();
+        // Reaped before the exit, so that none outlives this process even for a moment. The
+        // lock stays held: no other thread reaps (or starts) a reader from now on.
+        let c = children();
+        for &pid in &c.pids {
+            // SAFETY: waitpid(2) on a child killed above and not reaped yet (see `try_wait`).
+            unsafe {
+                libc::waitpid(pid as libc::pid_t, std::ptr::null_mut(), 0);
+            }
+        }
         eprint_now(&format!(
             "\nupres: second {}: exiting at once ({removed} temporary file(s) removed; the \
              outputs under their final names are complete)\n",

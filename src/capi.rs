@@ -342,8 +342,17 @@ fn input<'a, T>(p: *const T, n: usize, name: &str) -> Res<&'a [T]> {
             format!("`{name}` is not aligned for its element type"),
         ));
     }
-    // SAFETY: non-null, aligned, and the caller promises `n` readable elements; the size
-    // fits isize (checked by `elements`).
+    // A count whose size in bytes overflows cannot be a real array (e.g. a wrapped-around
+    // size computation in the caller): refused before any read.
+    let bytes = n.checked_mul(std::mem::size_of::<T>());
+    if bytes.is_none_or(|b| b > isize::MAX as usize) {
+        return Err(fail(
+            UPRES_INVALID_INPUT,
+            format!("`{name}`: {n} elements is beyond any possible array"),
+        ));
+    }
+    // SAFETY: non-null, aligned, and the caller promises `n` readable elements; the size in
+    // bytes fits isize (checked above).
     Ok(unsafe { std::slice::from_raw_parts(p, n) })
 }
 

@@ -282,8 +282,18 @@ fn the_dependency_check_rejects_a_cxx_library() {
 // The C program
 
 fn compile_c_test(dir: &Path) -> PathBuf {
+    compile_c_program(dir, &[])
+}
+
+/// tests/c/capi_test.c built with the system C compiler (and `extra` flags) against this
+/// build's libupres.so.
+fn compile_c_program(dir: &Path, extra: &[&str]) -> PathBuf {
     let lib_dir = library().parent().unwrap();
-    let exe = dir.join("capi_test");
+    let exe = dir.join(if extra.is_empty() {
+        "capi_test"
+    } else {
+        "capi_test_sanitized"
+    });
     let cc = std::env::var("CC").unwrap_or_else(|_| "cc".into());
     let (ok, out, err) = run(std::process::Command::new(&cc)
         .args([
@@ -293,8 +303,10 @@ fn compile_c_test(dir: &Path) -> PathBuf {
             "-Werror",
             "-pedantic",
             "-O1",
-            "-I",
+            "-pthread",
         ])
+        .args(extra)
+        .arg("-I")
         .arg(root().join("include"))
         .arg(root().join("tests/c/capi_test.c"))
         .arg("-o")
@@ -342,6 +354,79 @@ fn c_program_sees_a_panic_as_upres_panic_and_keeps_running() {
     assert!(ok, "C panic test failed:\n{out}\n{err}");
     assert!(out.contains("panic message: internal error (panic) in libupres: test-only panic hook"));
     assert!(out.contains("ok panic"), "{out}");
+}
+
+#[test]
+fn c_program_refuses_damaged_checkpoints_and_frees_after_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let exe = compile_c_test(dir.path());
+    let (ok, out, err) = run(std::process::Command::new(&exe)
+        .arg("states")
+        .arg(dir.path()));
+    println!("{out}");
+    assert!(ok, "C states test failed:\n{out}\n{err}");
+    assert!(
+        out.contains("ok damaged checkpoints (100 truncated, 100 edited, all refused)"),
+        "{out}"
+    );
+    assert!(out.contains("ok checkpoint of other parameters"), "{out}");
+    assert!(out.contains("ok free after errors"), "{out}");
+}
+
+#[test]
+fn c_program_drives_two_engines_from_two_threads() {
+    let dir = tempfile::tempdir().unwrap();
+    let exe = compile_c_test(dir.path());
+    let (ok, out, err) = run(std::process::Command::new(&exe).arg("threads"));
+    println!("{out}");
+    assert!(ok, "C threads test failed:\n{out}\n{err}");
+    assert!(out.contains("ok two engines in two threads"), "{out}");
+}
+
+/// Every mode of the C program built with AddressSanitizer (with its leak checker) and
+/// UndefinedBehaviorSanitizer: any report fails the run.
+#[test]
+fn c_program_is_clean_under_address_and_undefined_sanitizers() {
+    let dir = tempfile::tempdir().unwrap();
+    let exe = compile_c_program(
+        dir.path(),
+        &[
+            "-fsanitize=address,undefined",
+            "-fno-sanitize-recover=all",
+            "-fno-omit-frame-pointer",
+            "-g",
+        ],
+    );
+    let modes: [&[&str]; 4] = [&["scene"], &["panic"], &["states"], &["threads"]];
+    for mode in modes {
+        let mut cmd = std::process::Command::new(&exe);
+        cmd.args(mode)
+            .env(
+                "ASAN_OPTIONS",
+                "detect_leaks=1:abort_on_error=0:exitcode=86",
+            )
+            .env(
+                "UBSAN_OPTIONS",
+                "print_stacktrace=1:halt_on_error=1:exitcode=87",
+            )
+            .env_remove(upres::capi::UPRES_TEST_PANIC_ENV);
+        if mode[0] != "panic" && mode[0] != "threads" {
+            cmd.arg(dir.path());
+        }
+        let (ok, out, err) = run(&mut cmd);
+        println!(
+            "{}: {}",
+            mode[0],
+            out.lines().filter(|l| l.starts_with("ok ")).count()
+        );
+        assert!(
+            ok,
+            "capi_test {} under the sanitizers:\n{out}\n{err}",
+            mode[0]
+        );
+        assert!(!err.contains("Sanitizer"), "{err}");
+        assert!(out.contains("ok "), "{out}");
+    }
 }
 
 #[test]

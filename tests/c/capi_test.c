@@ -5,13 +5,20 @@
  *                            and every error path (NULLs, bad sizes, bad data)
  *   capi_test panic          the test-only panic hook comes back as UPRES_PANIC and the
  *                            process (and the engine) keep working
+ *   capi_test states <dir>   200 checkpoints truncated or edited at random are refused, in
+ *                            memory and from files; a checkpoint restores its own parameters
+ *                            whatever engine the host had; engines are freed after errors
+ *   capi_test threads        two engines stepped from two threads at once give the same
+ *                            surfaces as the same two runs one after the other
  *
+ * tests/capi.rs also builds it with -fsanitize=address,undefined and runs every mode.
  * Prints "ok <what>" lines; exits non-zero on the first failed check.
  */
 #define _POSIX_C_SOURCE 200809L
 #include "upres.h"
 
 #include <math.h>
+#include <pthread.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -284,6 +291,20 @@ static void errors_of_stepping(upres_engine *e, const frame_t *f) {
                   UPRES_INVALID_INPUT, "beyond any possible array");
     EXPECT_STATUS(upres_engine_step(e, f->pos, NULL, NULL, NULL, SIZE_MAX / 12 + 1, 0.0f),
                   UPRES_INVALID_INPUT, "beyond any possible array");
+    EXPECT_STATUS(upres_engine_step(e, f->pos, NULL, NULL, NULL, SIZE_MAX / 3 + 1, 0.0f),
+                  UPRES_INVALID_INPUT, "beyond any possible array");
+    /* Collider counts whose byte size overflows, with valid pointers to one element. */
+    upres_plane one_plane = {{0, 0, 0}, {0, 1, 0}};
+    upres_sphere one_sphere = {{0, 0, 0}, 1.0f};
+    upres_box one_box = {{0, 0, 0}, {1, 1, 1}};
+    EXPECT_STATUS(upres_engine_set_colliders(e, &one_plane, SIZE_MAX / 8, NULL, 0, NULL, 0, NULL),
+                  UPRES_INVALID_INPUT, "beyond any possible array");
+    EXPECT_STATUS(upres_engine_set_colliders(e, NULL, 0, &one_sphere, SIZE_MAX / 16 + 1, NULL, 0,
+                                             NULL),
+                  UPRES_INVALID_INPUT, "beyond any possible array");
+    EXPECT_STATUS(upres_engine_set_colliders(e, NULL, 0, NULL, 0, &one_box, SIZE_MAX / 24 + 1,
+                                             NULL),
+                  UPRES_INVALID_INPUT, "beyond any possible array");
     EXPECT_STATUS(upres_engine_step(e, (const float *)((const char *)f->pos + 1), NULL, NULL,
                                     NULL, f->n - 1, 0.0f),
                   UPRES_INVALID_INPUT, "aligned");
@@ -526,10 +547,204 @@ static int panic_test(void) {
     return 0;
 }
 
+/* xorshift64*: the damaged checkpoints are the same on every run. */
+static uint64_t rng = 0x243f6a8885a308d3ULL;
+static uint64_t rnd(void) {
+    rng ^= rng >> 12;
+    rng ^= rng << 25;
+    rng ^= rng >> 27;
+    return rng * 0x2545f4914f6cdd1dULL;
+}
+
+/* Steps `e` over `frames` frames of a falling ball (from frame `first`). */
+static void step_ball(upres_engine *e, float lc, int first, int frames) {
+    for (int k = first; k < first + frames; k++) {
+        frame_t f = ball(lc, 0.35f, -0.5f * (float)k / 24.0f, -0.5f);
+        OK(upres_engine_step(e, f.pos, f.vel, f.ids, NULL, f.n, 0.0f));
+        free_frame(&f);
+    }
+}
+
+static uint8_t *state_bytes(const upres_engine *e, size_t *size) {
+    OK(upres_engine_state_size(e, size));
+    uint8_t *b = malloc(*size);
+    size_t written = 0;
+    OK(upres_engine_save_bytes(e, b, *size, &written));
+    CHECK(written == *size, "wrote %zu of %zu", written, *size);
+    return b;
+}
+
+static void write_bytes(const char *path, const uint8_t *b, size_t n) {
+    FILE *f = fopen(path, "wb");
+    CHECK(f != NULL, "cannot create %s", path);
+    CHECK(fwrite(b, 1, n, f) == n, "short write to %s", path);
+    CHECK(fclose(f) == 0, "close %s", path);
+}
+
+static void damaged_states(const uint8_t *good, size_t size, const char *dir) {
+    char path[4096];
+    snprintf(path, sizeof path, "%s/damaged.upst", dir);
+    uint8_t *b = malloc(size);
+    int truncated = 0, edited = 0;
+    for (int k = 0; k < 200; k++) {
+        memcpy(b, good, size);
+        size_t len = size;
+        if (k % 2 == 0) {
+            len = (size_t)(rnd() % size); /* 0 .. size - 1 bytes kept */
+            truncated++;
+        } else {
+            /* 1 to 8 bytes changed (each to a different value), anywhere. */
+            int n = 1 + (int)(rnd() % 8);
+            for (int i = 0; i < n; i++) {
+                size_t at = (size_t)(rnd() % size);
+                b[at] ^= (uint8_t)(1 + rnd() % 255);
+            }
+            if (memcmp(b, good, size) == 0) b[size / 3] ^= 0x01;
+            edited++;
+        }
+        /* malloc'ed copies of exactly `len` bytes: a read past the end is an ASan error. */
+        uint8_t *exact = malloc(len ? len : 1);
+        memcpy(exact, b, len);
+        upres_engine *sentinel = (upres_engine *)(uintptr_t)0x1, *e = sentinel;
+        EXPECT_STATUS(upres_engine_load_bytes(exact, len, &e), UPRES_STATE, "");
+        CHECK(e == sentinel, "case %d: out written on failure", k);
+        free(exact);
+        if (k % 10 == 0) {
+            write_bytes(path, b, len);
+            EXPECT_STATUS(upres_engine_load_file(path, &e), UPRES_STATE, "");
+            CHECK(e == sentinel, "case %d: out written on failure", k);
+        }
+        upres_engine_free(NULL);
+    }
+    free(b);
+    printf("ok damaged checkpoints (%d truncated, %d edited, all refused)\n", truncated, edited);
+}
+
+static int states(const char *dir) {
+    const float lc = 0.1f;
+    /* The checkpoint's engine: upres factor 3 (new_engine). */
+    upres_engine *a = new_engine(lc);
+    step_ball(a, lc, 0, 3);
+    size_t size = 0;
+    uint8_t *blob = state_bytes(a, &size);
+    damaged_states(blob, size, dir);
+
+    /* The host had an engine with other parameters (factor 4, other seeding); it loads the
+     * checkpoint in its place: the loaded engine continues like the one that saved it. */
+    upres_params p;
+    OK(upres_params_default(&p));
+    p.lambda_c = lc;
+    p.seed_amplitude = 0.05f;
+    upres_engine *host = NULL;
+    OK(upres_engine_new(&p, &host));
+    step_ball(host, lc, 0, 3);
+    upres_engine *other = host;
+    OK(upres_engine_load_bytes(blob, size, &host));
+    CHECK(host != other, "load_bytes returned the old handle");
+    step_ball(a, lc, 3, 1);
+    step_ball(host, lc, 3, 1);
+    step_ball(other, lc, 3, 1);
+    surface_t sa = copy_surface(a), sh = copy_surface(host), so = copy_surface(other);
+    CHECK(same_surface(&sa, &sh), "the loaded engine does not continue the saved one");
+    CHECK(!same_surface(&sa, &so), "the two parameter sets give the same surface");
+    upres_stats st;
+    OK(upres_engine_stats(host, &st));
+    CHECK(st.frames_done == 4, "frames_done %llu", (unsigned long long)st.frames_done);
+    free_surface(&sa);
+    free_surface(&sh);
+    free_surface(&so);
+    upres_engine_free(other);
+    printf("ok checkpoint of other parameters\n");
+
+    /* Frees after errors: a refused step, refused colliders, a refused copy; a panic is in
+     * `capi_test panic`. */
+    frame_t f = ball(lc, 0.35f, 0.0f, -0.5f);
+    EXPECT_STATUS(upres_engine_step(host, f.pos, NULL, NULL, NULL, f.n, -1.0f),
+                  UPRES_INVALID_INPUT, "frame time");
+    upres_engine_free(host);
+    upres_sphere bad = {{0, 0, 0}, -1.0f};
+    EXPECT_STATUS(upres_engine_set_colliders(a, NULL, 0, &bad, 1, NULL, 0, NULL),
+                  UPRES_INVALID_INPUT, "radius");
+    float one[1];
+    EXPECT_STATUS(upres_engine_copy_attribute(a, UPRES_ATTRIBUTE_POSITION, one, 1),
+                  UPRES_BUFFER_TOO_SMALL, "needed");
+    upres_engine_free(a);
+    upres_engine *fresh = NULL;
+    OK(upres_engine_new_from_json("{\"lambda_c\": 0.1}", &fresh));
+    EXPECT_STATUS(upres_engine_step(fresh, f.pos, NULL, NULL, NULL, 0, 0.0f), UPRES_INVALID_INPUT,
+                  "no particles");
+    upres_engine_free(fresh);
+    free_frame(&f);
+    free(blob);
+    printf("ok free after errors\n");
+    return 0;
+}
+
+/* One engine's run for the two-thread test: its parameters and the surfaces of each frame. */
+typedef struct {
+    float upres_factor;
+    float seed_amplitude;
+    int frames;
+    surface_t *out;
+    int status;
+} job_t;
+
+static void *run_job(void *arg) {
+    job_t *j = arg;
+    const float lc = 0.1f;
+    upres_params p;
+    OK(upres_params_default(&p));
+    p.lambda_c = lc;
+    p.upres_factor = j->upres_factor;
+    p.seed_amplitude = j->seed_amplitude;
+    upres_engine *e = NULL;
+    OK(upres_engine_new(&p, &e));
+    for (int k = 0; k < j->frames; k++) {
+        step_ball(e, lc, k, 1);
+        j->out[k] = copy_surface(e);
+    }
+    upres_engine_free(e);
+    j->status = 0;
+    return NULL;
+}
+
+static int threads(void) {
+    enum { FRAMES = 4 };
+    surface_t par[2][FRAMES], seq[2][FRAMES];
+    job_t jobs[2] = {{3.0f, 0.125f, FRAMES, par[0], 1}, {4.0f, 0.05f, FRAMES, par[1], 1}};
+    pthread_t t[2];
+    for (int i = 0; i < 2; i++) CHECK(pthread_create(&t[i], NULL, run_job, &jobs[i]) == 0, "thread");
+    for (int i = 0; i < 2; i++) CHECK(pthread_join(t[i], NULL) == 0, "join");
+    CHECK(jobs[0].status == 0 && jobs[1].status == 0, "a thread failed");
+    for (int i = 0; i < 2; i++) {
+        job_t j = jobs[i];
+        j.out = seq[i];
+        run_job(&j);
+    }
+    for (int i = 0; i < 2; i++)
+        for (int k = 0; k < FRAMES; k++) {
+            CHECK(par[i][k].n > 100, "engine %d frame %d: %zu points", i, k, par[i][k].n);
+            CHECK(same_surface(&par[i][k], &seq[i][k]),
+                  "engine %d frame %d: two threads at once differ from one after the other", i,
+                  k);
+        }
+    CHECK(!same_surface(&par[0][FRAMES - 1], &par[1][FRAMES - 1]), "the engines are alike");
+    printf("ok two engines in two threads (%d frames each, %zu and %zu points)\n", FRAMES,
+           par[0][FRAMES - 1].n, par[1][FRAMES - 1].n);
+    for (int i = 0; i < 2; i++)
+        for (int k = 0; k < FRAMES; k++) {
+            free_surface(&par[i][k]);
+            free_surface(&seq[i][k]);
+        }
+    return 0;
+}
+
 int main(int argc, char **argv) {
     setvbuf(stdout, NULL, _IONBF, 0);
     if (argc == 3 && strcmp(argv[1], "scene") == 0) return scene(argv[2]);
     if (argc == 2 && strcmp(argv[1], "panic") == 0) return panic_test();
-    fprintf(stderr, "usage: %s scene DIR | panic\n", argv[0]);
+    if (argc == 3 && strcmp(argv[1], "states") == 0) return states(argv[2]);
+    if (argc == 2 && strcmp(argv[1], "threads") == 0) return threads();
+    fprintf(stderr, "usage: %s scene DIR | panic | states DIR | threads\n", argv[0]);
     return 2;
 }

@@ -345,7 +345,11 @@ fn sigint_while_writing_the_mesh() {
 fn second_signal_exits_at_once() {
     // Sent early in the first frame's engine step (its ten iterations take tenths of a second
     // without a safe point), so that the second signal comes before the first stop.
-    stop_and_resume("band densities prepared", 1, &[libc::SIGTERM, libc::SIGTERM]);
+    stop_and_resume(
+        "band densities prepared",
+        1,
+        &[libc::SIGTERM, libc::SIGTERM],
+    );
     stop_and_resume("band densities prepared", 1, &[libc::SIGINT, libc::SIGINT]);
     stop_and_resume("band densities prepared", 1, &[libc::SIGTERM, libc::SIGINT]);
 }

@@ -12,7 +12,8 @@ kept). While it runs, the upres process is sampled at frames 1, 100, 500 and 1,0
 VDB reader processes. At the end it reports the per-frame time trend (mean seconds per block
 of 100 frames and the slope of a straight-line fit), the file descriptors and reader
 processes left, and the temporary files left in the output folders. Exit status 1 when the
-peak memory grows by more than 5% between frame 100 and the last frame, or anything is left.
+peak memory grows by more than 5% between frame 100 and the last frame, more descriptors are
+open in each of the last three samples than at frame 100, or anything is left.
 """
 
 import argparse
@@ -128,7 +129,10 @@ def main():
     if first is not None and last_sample is not None:
         ref = samples[first]
         growth = last_sample["hwm_mb"] / ref["hwm_mb"] - 1
-        fd_growth = last_sample["fds"] - ref["fds"]
+        # A descriptor open for the file being written shows in single samples: a leak shows
+        # in all of the last three.
+        late = [samples[k]["fds"] for k in sorted(samples)[-3:]]
+        fd_growth = min(late) - ref["fds"]
         print(f"peak memory frame {first} -> last: {ref['hwm_mb']:.1f} -> "
               f"{last_sample['hwm_mb']:.1f} MiB ({100 * growth:+.1f}%); fds {ref['fds']} -> "
               f"{last_sample['fds']}")

@@ -30,7 +30,6 @@ pub(crate) fn check(path: &Path) -> Result<(), String> {
     }
 }
 
-#[cfg(feature = "vdb")]
 fn check_vdb(path: &Path) -> Result<(), String> {
     let grids = crate::vdb::worker::read_info(path, false).map_err(|e| e.to_string())?;
     if grids.iter().any(|g| g.name == "surface") {
@@ -38,11 +37,6 @@ fn check_vdb(path: &Path) -> Result<(), String> {
     } else {
         Err("no grid 'surface'".into())
     }
-}
-
-#[cfg(not(feature = "vdb"))]
-fn check_vdb(_path: &Path) -> Result<(), String> {
-    Err("this upres was built without OpenVDB".into())
 }
 
 /// An OBJ written by upres: `# upres V: N vertices, T triangles, Q quads`, then exactly N `v`

@@ -5,6 +5,7 @@
 //! tested and reused.
 
 pub mod bench;
+#[cfg(feature = "vdb")]
 mod complete;
 #[cfg(feature = "vdb")]
 pub mod demo;

@@ -14,6 +14,7 @@ use super::error::{CliError, Exit};
 use signal_hook::consts::{SIGINT, SIGTERM};
 use signal_hook::iterator::Signals;
 use std::io::Write;
+#[cfg(feature = "vdb")]
 use std::process::{Child, Command, ExitStatus};
 use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
 use std::sync::{Mutex, MutexGuard, Once};
@@ -162,6 +163,7 @@ pub(crate) fn check() -> Result<(), CliError> {
     }
 }
 
+#[cfg(feature = "vdb")]
 /// Starts a reader process, registered so that a stop kills it. Fails (Interrupted) once a
 /// stop was asked for.
 pub(crate) fn spawn_child(cmd: &mut Command) -> std::io::Result<Child> {
@@ -177,6 +179,7 @@ pub(crate) fn spawn_child(cmd: &mut Command) -> std::io::Result<Child> {
     Ok(child)
 }
 
+#[cfg(feature = "vdb")]
 /// `child.try_wait()`, reaping under the registry's lock (so that a pid being killed is
 /// never one the system has already given to another process).
 pub(crate) fn try_wait(child: &mut Child) -> std::io::Result<Option<ExitStatus>> {
@@ -189,6 +192,7 @@ pub(crate) fn try_wait(child: &mut Child) -> std::io::Result<Option<ExitStatus>>
     r
 }
 
+#[cfg(feature = "vdb")]
 /// `child.wait()` after a kill, deregistering it.
 pub(crate) fn wait(child: &mut Child) -> std::io::Result<ExitStatus> {
     let mut c = children();

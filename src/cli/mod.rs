@@ -141,7 +141,8 @@ Examples:
       --params shot.toml --set wave_speed=8 --state ckpt/ --resume
 
 Exit codes: 0 ok, 2 usage, 64 bad parameter, 65 bad input data, 66 missing input,
-70 internal error, 73 cannot create output, 74 I/O error (see `upres --help`).";
+70 internal error, 73 cannot create output, 74 I/O error, 130 / 143 stopped by SIGINT /
+SIGTERM (see `upres --help`).";
 
 /// Engine parameters: a file, generic `--set key=value` patches and dedicated flags.
 #[derive(Args, Debug, Clone, Default)]

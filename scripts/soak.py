@@ -4,7 +4,8 @@
     scripts/soak.py [--frames 1000] [--loop 48] [--upres target/release/upres] [--dir DIR]
 
 The built-in scene (`upres run-default`: a pool with a falling drop) gives `--loop` coarse
-frames; they are linked in a loop to `--frames` frames (each pass jumps back to the drop's
+frames, converted to VDB points (each is then read by a reader process); they are linked in a
+loop to `--frames` frames (each pass jumps back to the drop's
 start, which the engine sees as liquid teleporting, as a looped cache does). The run writes
 surface points, a level set and a mesh per frame and a checkpoint per frame (the newest 3
 kept). While it runs, the upres process is sampled at frames 1, 100, 500 and 1,000 (and every
@@ -77,15 +78,21 @@ def main():
     scene = os.path.join(work, "scene")
     subprocess.run([a.upres, "-q", "run-default", "--out", scene, "--frames", str(a.loop)],
                    check=True)
+    # As VDB points, so that every frame is read by a reader process.
+    for f in range(1, a.loop + 1):
+        ply = os.path.join(scene, "coarse", f"coarse.{f:04d}.ply")
+        vdb = ply[:-4] + ".vdb"
+        if not os.path.exists(vdb):
+            subprocess.run([a.upres, "-q", "convert", ply, vdb], check=True)
     looped = os.path.join(work, "looped")
     os.makedirs(looped, exist_ok=True)
     for f in range(1, a.frames + 1):
-        src = os.path.join(scene, "coarse", f"coarse.{(f - 1) % a.loop + 1:04d}.ply")
-        dst = os.path.join(looped, f"coarse.{f:04d}.ply")
+        src = os.path.join(scene, "coarse", f"coarse.{(f - 1) % a.loop + 1:04d}.vdb")
+        dst = os.path.join(looped, f"coarse.{f:04d}.vdb")
         if not os.path.lexists(dst):
             os.symlink(os.path.abspath(src), dst)
     out = os.path.join(work, "out")
-    cmd = [a.upres, "-v", "run", os.path.join(looped, "coarse.$F4.ply"),
+    cmd = [a.upres, "-v", "run", os.path.join(looped, "coarse.$F4.vdb"),
            "--params", os.path.join(scene, "params.json"),
            "--points-out", os.path.join(out, "surf", "s.$F4.ply"),
            "--levelset-out", os.path.join(out, "ls", "l.$F4.vdb"),
@@ -98,7 +105,7 @@ def main():
     for line in p.stderr:
         m = FRAME_LINE.search(line)
         if not m:
-            if "ERROR" in line or "error" in line:
+            if "ERROR" in line or "error" in line or line.startswith("upres:"):
                 print(line, end="", file=sys.stderr)
             continue
         k = len(times) + 1

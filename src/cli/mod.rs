@@ -6,6 +6,8 @@
 
 pub mod bench;
 #[cfg(feature = "vdb")]
+mod complete;
+#[cfg(feature = "vdb")]
 pub mod demo;
 pub mod error;
 pub mod estimate;
@@ -14,6 +16,7 @@ pub mod outputs;
 pub mod params;
 pub mod report;
 pub mod run;
+pub mod signals;
 #[cfg(feature = "vdb")]
 pub mod vdb;
 #[cfg(all(feature = "vdb", feature = "test-hooks"))]
@@ -39,7 +42,9 @@ Exit codes:
       parameter file)
   70  internal error (a bug: please report it with the log)
   73  cannot create an output file or directory
-  74  other I/O error (read or write failure)";
+  74  other I/O error (read or write failure)
+  130 stopped by SIGINT (Ctrl-C), 143 stopped by SIGTERM (run and surface: the outputs
+      written are complete; the message says how to resume)";
 
 const IO: &str = "Input/output";
 const PARAMS: &str = "Parameters (file < --set < dedicated flags)";
@@ -133,7 +138,8 @@ Examples:
       --params shot.toml --set wave_speed=8 --state ckpt/ --resume
 
 Exit codes: 0 ok, 2 usage, 64 bad parameter, 65 bad input data, 66 missing input,
-70 internal error, 73 cannot create output, 74 I/O error (see `upres --help`).";
+70 internal error, 73 cannot create output, 74 I/O error, 130 / 143 stopped by SIGINT /
+SIGTERM (see `upres --help`).";
 
 /// Engine parameters: a file, generic `--set key=value` patches and dedicated flags.
 #[derive(Args, Debug, Clone, Default)]
@@ -433,6 +439,10 @@ pub fn main() -> ExitCode {
     logging::clear_progress();
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        Err(e) if matches!(e.exit, Exit::Interrupted | Exit::Terminated) => {
+            eprintln!("upres: {:#}", e.error);
+            ExitCode::from(e.exit as u8)
+        }
         Err(e) => {
             eprintln!("error: {:#}", e.error);
             if e.exit == Exit::Software {

@@ -3,10 +3,9 @@
 
     scripts/soak.py [--frames 1000] [--loop 48] [--upres target/release/upres] [--dir DIR]
 
-The built-in scene (`upres run-default`: a pool with a falling drop) gives `--loop` coarse
-frames, converted to VDB points (each is then read by a reader process); they are linked in a
-loop to `--frames` frames (each pass jumps back to the drop's
-start, which the engine sees as liquid teleporting, as a looped cache does). The run writes
+The built-in solver's double drop (`upres demo`, 24 cells) gives `--loop` coarse frames as
+VDB points (each is then read by a reader process); they are linked in a loop to `--frames`
+frames (each pass jumps back to the drops' start, which the engine sees as liquid teleporting, as a looped cache does). The run writes
 surface points, a level set and a mesh per frame and a checkpoint per frame (the newest 3
 kept). While it runs, the upres process is sampled at frames 1, 100, 500 and 1,000 (and every
 --every frames): resident memory (VmRSS) and its peak (VmHWM), open file descriptors and live
@@ -76,14 +75,8 @@ def main():
     tmp = None if a.dir else tempfile.TemporaryDirectory(prefix="upres-soak-")
     work = a.dir or tmp.name
     scene = os.path.join(work, "scene")
-    subprocess.run([a.upres, "-q", "run-default", "--out", scene, "--frames", str(a.loop)],
-                   check=True)
-    # As VDB points, so that every frame is read by a reader process.
-    for f in range(1, a.loop + 1):
-        ply = os.path.join(scene, "coarse", f"coarse.{f:04d}.ply")
-        vdb = ply[:-4] + ".vdb"
-        if not os.path.exists(vdb):
-            subprocess.run([a.upres, "-q", "convert", ply, vdb], check=True)
+    subprocess.run([a.upres, "-q", "demo", "--out", scene, "--frames", str(a.loop),
+                    "--resolution", "24"], check=True)
     looped = os.path.join(work, "looped")
     os.makedirs(looped, exist_ok=True)
     for f in range(1, a.frames + 1):

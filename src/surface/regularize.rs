@@ -175,6 +175,54 @@ mod tests {
         }
     }
 
+    /// On a noisy plane with exact normals the circle of eqs 10–11 is the neighbour's plane, so
+    /// the full offset is the weighted mean height difference; the step takes
+    /// `normal_strength` (0.75) of it, 1.5× eq 10's ½ (listed among the method's deviations).
+    /// Every mode shrinks, the point-to-point (checkerboard) one included.
+    #[test]
+    fn normal_step_on_a_noisy_plane_takes_three_quarters_of_the_offset() {
+        let mut p = crate::params::Params::with_lambda_c(1.0).resolve().unwrap();
+        p.tangent_strength = 0.0;
+        assert_eq!(p.normal_strength, 0.75);
+        let h = |i: i32, j: i32, checker: bool| {
+            if checker {
+                0.01 * if (i + j) % 2 == 0 { 1.0 } else { -1.0 }
+            } else {
+                0.01 * (((i * 37 + j * 101) % 17) as f32 / 8.0 - 1.0)
+            }
+        };
+        for checker in [false, true] {
+            let mut x = Vec::new();
+            for i in -15..=15 {
+                for j in -15..=15 {
+                    x.push(Vec3::new(i as f32 * 0.1, h(i, j, checker), j as f32 * 0.1));
+                }
+            }
+            let n = vec![Vec3::y(); x.len()];
+            let obst = Obstacles::default();
+            let nc = Cloud::build(&x, &n, None, &obst, p.normal_radius);
+            let tc = Cloud::build(&x, &n, None, &obst, p.tangent_radius);
+            let (moved, _) = regularize(&x, &n, &nc, &tc, &p);
+            // The interior (a full neighbourhood).
+            let inner: Vec<usize> = (0..x.len())
+                .filter(|&k| x[k].x.abs() < 0.45 && x[k].z.abs() < 0.45)
+                .collect();
+            for &k in &inner {
+                let full = normal_offset(&nc, None, &x[k], &n[k]).y;
+                let step = moved[k].y - x[k].y;
+                assert!((step - 0.75 * full).abs() < 1e-6, "{step} vs 0.75 × {full}");
+            }
+            let rms = |v: &[Vec3]| {
+                (inner.iter().map(|&k| v[k].y * v[k].y).sum::<f32>() / inner.len() as f32).sqrt()
+            };
+            let (before, after) = (rms(&x), rms(&moved));
+            assert!(
+                after < 0.8 * before,
+                "checker {checker}: RMS {before} -> {after}"
+            );
+        }
+    }
+
     #[test]
     fn bump_is_smoothed_toward_the_plane() {
         let mut x = Vec::new();

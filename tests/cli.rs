@@ -151,6 +151,44 @@ fn normal_run_writes_readable_frames_with_stable_ids() {
     assert_eq!(names.len(), 6, "{names:?}");
 }
 
+/// `--report` writes one entry per frame with the QA measures, and the summary to stderr.
+#[test]
+fn report_lists_every_frame_and_summarizes_it() {
+    let d = tempfile::tempdir().unwrap();
+    write_frames(d.path(), &[1, 2, 3]);
+    let report = d.path().join("qa.json");
+    let o = run(
+        &d.path().join("in.$F4.ply"),
+        &d.path().join("out.$F4.ply"),
+        &["--report", &s(&report)],
+    );
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let doc: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(&report).unwrap()).unwrap();
+    let frames = doc["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 3);
+    for (k, f) in frames.iter().enumerate() {
+        assert_eq!(f["frame"], k as i64 + 1);
+        assert!(f["points"].as_u64().unwrap() > 0, "{f}");
+        // The resting ball's points sit in the band, off the particles.
+        let median = f["coarse_distance"]["p50"].as_f64().unwrap();
+        assert!(
+            median > 0.4 && median < 1.5,
+            "frame {}: median {median}",
+            k + 1
+        );
+        for key in ["phi", "wave_rms", "at_wave_clamp", "spacing_cv", "seeded"] {
+            assert!(f.get(key).is_some(), "{key} missing in {f}");
+        }
+    }
+    let err = stderr(&o);
+    assert!(
+        err.contains("QA: distance to the coarse particles: median")
+            && err.contains("QA: waves: RMS |d|"),
+        "{err}"
+    );
+}
+
 #[test]
 fn frame_patterns_and_subranges() {
     let d = tempfile::tempdir().unwrap();

@@ -4,7 +4,7 @@
 
 use crate::grid::Grid;
 use crate::params::Resolved;
-use crate::surface::band::CoarseField;
+use crate::surface::band::{levels, CoarseField};
 use crate::surface::SurfacePoints;
 use crate::{CoarseFrame, Vec3};
 use rayon::prelude::*;
@@ -111,9 +111,7 @@ pub(crate) fn measure(
         .collect();
     let closer = dist.iter().filter(|&&d| d < 0.4).count();
     let farther = dist.iter().filter(|&&d| d > 1.5).count();
-    let field = CoarseField::new(&frame.positions, p);
-    let phi: Vec<f32> = pts.x.par_iter().map(|x| field.eval(x).phi).collect();
-    drop(field);
+    let phi = levels(&pts.x, &CoarseField::new(&frame.positions, p));
     let (spacing_mean_lf, spacing_cv) = spacing(&pts.x, p.lambda_f);
     let wave_rms = if n == 0 {
         0.0

@@ -1,6 +1,6 @@
 //! `upres run --report`: the per-frame quality report (JSON) and its summary on stderr.
 
-use super::error::{CliError, Exit};
+use super::error::CliError;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use upres::qa::FrameQa;
@@ -52,15 +52,7 @@ impl Report {
             lambda_f: self.lambda_f,
             frames: &self.frames,
         };
-        let json =
-            serde_json::to_string_pretty(&doc).map_err(|e| CliError::new(Exit::Software, e))?;
-        let path = &self.path;
-        upres::io::atomic::write_atomic(path, |w| {
-            use std::io::Write;
-            w.write_all(json.as_bytes())
-                .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", path.display()))
-        })
-        .map_err(|e: anyhow::Error| CliError::new(Exit::CantCreat, format!("report: {e:#}")))
+        super::run::write_json_file(&self.path, &doc).map_err(|e| e.context("report"))
     }
 
     /// The lines of the stderr summary: each measure's worst frame.

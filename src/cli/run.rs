@@ -700,11 +700,13 @@ fn run_frames(a: &RunArgs, quiet: bool, progress: &mut Progress) -> Result<RunSu
     Ok(summary)
 }
 
-/// Writes `params` as pretty JSON to `path` (atomically), for `upres run --params`.
-#[cfg(feature = "vdb")]
-pub fn write_params_file(path: &std::path::Path, params: &Params) -> Result<(), CliError> {
-    let json =
-        serde_json::to_string_pretty(params).map_err(|e| CliError::new(Exit::Software, e))?;
+/// Writes `value` as pretty JSON to `path` (atomically): the demo's parameter file, the QA
+/// report.
+pub fn write_json_file<T: serde::Serialize>(
+    path: &std::path::Path,
+    value: &T,
+) -> Result<(), CliError> {
+    let json = serde_json::to_string_pretty(value).map_err(|e| CliError::new(Exit::Software, e))?;
     upres::io::atomic::write_atomic(path, |w| {
         use std::io::Write;
         w.write_all(json.as_bytes())

@@ -1,0 +1,160 @@
+#!/usr/bin/python3
+"""Smoothness of a level set at its zero crossing, read back with pyopenvdb.
+
+For every zero-crossing voxel (an active voxel with a 6-neighbour of the other sign) the
+gradient g = ∇φ is taken by central differences (in voxel units: a distance field has
+|g| = 1). The normal turn is half the angle between the gradients one voxel inside and one
+voxel outside along n = g/|g| (trilinear samples of the central-difference gradient): a
+distance field keeps its gradient along normal lines, so a turn is a kink or a terrace.
+
+Prints the count, the mean / p50 / p90 / p99 turn in degrees and the share of voxels with
+|g| in [0.9, 1.1]; `--json` prints the same as JSON. With `--max-mean`, `--max-p90` or
+`--min-unit` it exits with status 1 when a limit is not met (for tests). `--box` restricts
+the measure to zero-crossing voxels inside a world box.
+
+    /usr/bin/python3 scripts/levelset_quality.py demo/levelset/levelset.0040.vdb --grid surface
+"""
+
+import argparse
+import json
+import sys
+
+import numpy as np
+import pyopenvdb as vdb
+
+
+def read_dense(path, grid):
+    """The grid's active bounding box (plus 3 voxels) as a dense array, its origin index and
+    the grid (voxel size, background)."""
+    g = vdb.read(path, grid) if grid else vdb.readAll(path)[0][0]
+    lo, hi = g.evalActiveVoxelBoundingBox()
+    pad = 3
+    lo = tuple(int(v) - pad for v in lo)
+    hi = tuple(int(v) + pad for v in hi)
+    dims = tuple(h - l + 1 for l, h in zip(lo, hi))
+    a = np.empty(dims, dtype=np.float32)
+    g.copyToArray(a, ijk=lo)
+    return g, a, np.array(lo)
+
+
+def trilinear(field, p):
+    """Trilinear samples of `field` (shape X×Y×Z×C) at index positions p (N×3)."""
+    b = np.floor(p).astype(np.int64)
+    t = p - b
+    out = np.zeros((p.shape[0], field.shape[-1]), dtype=np.float64)
+    for c in range(8):
+        o = np.array([(c >> 2) & 1, (c >> 1) & 1, c & 1])
+        w = np.prod(np.where(o == 1, t, 1.0 - t), axis=1)
+        i = b + o
+        out += w[:, None] * field[i[:, 0], i[:, 1], i[:, 2]]
+    return out
+
+
+def measure(a, background, box_index=None):
+    """Returns the measures of the dense level set `a` (world-unit values, voxel size 1 after
+    scaling by the caller)."""
+    active = np.abs(a) < background * (1.0 - 1e-6)
+    neg = a < 0.0
+    cross = np.zeros_like(active)
+    for axis in range(3):
+        for s in (1, -1):
+            nb_neg = np.roll(neg, s, axis=axis)
+            nb_act = np.roll(active, s, axis=axis)
+            cross |= active & nb_act & (nb_neg != neg)
+    # Keep away from the array's border (the samples reach 2.5 voxels).
+    border = 3
+    cross[:border, :, :] = cross[-border:, :, :] = False
+    cross[:, :border, :] = cross[:, -border:, :] = False
+    cross[:, :, :border] = cross[:, :, -border:] = False
+    idx = np.argwhere(cross)
+    if box_index is not None:
+        lo, hi = box_index
+        keep = np.all((idx >= lo) & (idx <= hi), axis=1)
+        idx = idx[keep]
+    if len(idx) == 0:
+        return {"crossing_voxels": 0}
+    grad = np.stack(np.gradient(a.astype(np.float64)), axis=-1)
+    g0 = grad[idx[:, 0], idx[:, 1], idx[:, 2]]
+    mag = np.linalg.norm(g0, axis=1)
+    ok = mag > 1e-6
+    n = np.zeros_like(g0)
+    n[ok] = g0[ok] / mag[ok, None]
+    p = idx.astype(np.float64)
+    g_in = trilinear(grad, p - n)
+    g_out = trilinear(grad, p + n)
+    cos = np.sum(g_in * g_out, axis=1) / np.maximum(
+        np.linalg.norm(g_in, axis=1) * np.linalg.norm(g_out, axis=1), 1e-30
+    )
+    turn = 0.5 * np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    turn = turn[ok]
+    unit = np.mean((mag >= 0.9) & (mag <= 1.1))
+    return {
+        "crossing_voxels": int(len(idx)),
+        "turn_mean_deg": float(np.mean(turn)),
+        "turn_p50_deg": float(np.percentile(turn, 50)),
+        "turn_p90_deg": float(np.percentile(turn, 90)),
+        "turn_p99_deg": float(np.percentile(turn, 99)),
+        "unit_gradient_percent": float(100.0 * unit),
+        "gradient_p1": float(np.percentile(mag, 1)),
+        "gradient_p99": float(np.percentile(mag, 99)),
+    }
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("file")
+    ap.add_argument("--grid", default=None, help="grid name (default: the first grid)")
+    ap.add_argument("--box", default=None, help="world box x0,y0,z0,x1,y1,z1 to measure in")
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--max-mean", type=float, default=None)
+    ap.add_argument("--max-p90", type=float, default=None)
+    ap.add_argument("--min-unit", type=float, default=None, help="percent")
+    args = ap.parse_args()
+    try:
+        g, a, lo = read_dense(args.file, args.grid)
+    except Exception as e:  # pyopenvdb raises plain errors (missing file, grid, bad file)
+        print(f"levelset_quality: {args.file}: {e}", file=sys.stderr)
+        return 2
+    h = g.transform.voxelSize()[0]
+    box = None
+    if args.box:
+        v = [float(x) for x in args.box.split(",")]
+        if len(v) != 6:
+            print("levelset_quality: --box needs six numbers", file=sys.stderr)
+            return 2
+        # Voxel (i, j, k) is centred at (i, j, k)·h (upres's cell-centred transform).
+        box = (np.floor(np.array(v[:3]) / h) - lo, np.ceil(np.array(v[3:]) / h) - lo)
+    r = measure(a / h, g.background / h, box)
+    r["file"] = args.file
+    r["grid"] = g.name
+    r["voxel_size"] = h
+    if args.json:
+        print(json.dumps(r))
+    elif r["crossing_voxels"] == 0:
+        print(f"{args.file} [{g.name}]: no zero-crossing voxels")
+    else:
+        print(
+            f"{args.file} [{g.name}]: {r['crossing_voxels']} zero-crossing voxels, normal turn "
+            f"mean {r['turn_mean_deg']:.3f}° p50 {r['turn_p50_deg']:.3f}° "
+            f"p90 {r['turn_p90_deg']:.3f}° p99 {r['turn_p99_deg']:.3f}°, "
+            f"|∇φ| in [0.9, 1.1]: {r['unit_gradient_percent']:.2f}%"
+        )
+    fails = []
+    if r["crossing_voxels"] == 0 and any(
+        x is not None for x in (args.max_mean, args.max_p90, args.min_unit)
+    ):
+        fails.append("no zero crossing")
+    elif r["crossing_voxels"] > 0:
+        if args.max_mean is not None and r["turn_mean_deg"] > args.max_mean:
+            fails.append(f"mean turn {r['turn_mean_deg']:.3f}° > {args.max_mean}°")
+        if args.max_p90 is not None and r["turn_p90_deg"] > args.max_p90:
+            fails.append(f"p90 turn {r['turn_p90_deg']:.3f}° > {args.max_p90}°")
+        if args.min_unit is not None and r["unit_gradient_percent"] < args.min_unit:
+            fails.append(f"unit gradient {r['unit_gradient_percent']:.2f}% < {args.min_unit}%")
+    for f in fails:
+        print(f"levelset_quality: FAIL: {f}", file=sys.stderr)
+    return 1 if fails else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

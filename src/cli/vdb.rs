@@ -307,6 +307,11 @@ pub struct SurfaceArgs {
     /// Point grid of .vdb inputs (default: the first PointDataGrid).
     #[arg(long, value_name = "NAME", help_heading = IO)]
     pub points_grid: Option<String>,
+    /// The coarse particles of the same frames (PLY or VDB points, e.g.
+    /// 'flip/flip.$F4.vdb'): they close the surface where it has no points (at obstacles),
+    /// as `upres run` does. Without them the surface points must enclose the liquid.
+    #[arg(long, value_name = "PATTERN", help_heading = IO)]
+    pub coarse: Option<String>,
     /// Voxel size of the level set (default λf/2).
     #[arg(long, value_name = "LEN", help_heading = SURF)]
     pub voxel_size: Option<f32>,
@@ -406,10 +411,31 @@ fn surface_frames_loop(
         )));
     }
     let frames = surface_frames(&in_pat, a.frames.as_deref())?;
+    let coarse_pat = a
+        .coarse
+        .as_deref()
+        .map(|c| {
+            let p = FramePattern::parse(c).map_err(CliError::read)?;
+            if !p.has_token() {
+                return Err(CliError::usage(format!(
+                    "the --coarse pattern '{p}' has no frame token ($F, $F4, ####, %04d)"
+                )));
+            }
+            Ok(p)
+        })
+        .transpose()?;
     for p in outputs.patterns() {
         super::run::check_outputs(&frames, p)?;
     }
-    let inputs: Vec<&Path> = frames.iter().map(|(_, p)| p.as_path()).collect();
+    let coarse_paths: Vec<PathBuf> = coarse_pat
+        .iter()
+        .flat_map(|p| frames.iter().map(|(f, _)| p.format(*f)))
+        .collect();
+    let inputs: Vec<&Path> = frames
+        .iter()
+        .map(|(_, p)| p.as_path())
+        .chain(coarse_paths.iter().map(|p| p.as_path()))
+        .collect();
     let mut skipped = Vec::new();
     let todo: Vec<&(i64, PathBuf)> = frames
         .iter()
@@ -455,9 +481,17 @@ fn surface_frames_loop(
         let t = Instant::now();
         let s = read_surface_frame(path, a.points_grid.as_deref())
             .map_err(|e| e.context(format!("frame {f}")))?;
+        let coarse = coarse_pat
+            .as_ref()
+            .map(|p| {
+                let cp = p.format(*f);
+                read_coarse_frame(&cp, None, None)
+                    .map_err(|e| e.context(format!("frame {f}: coarse particles {}", cp.display())))
+            })
+            .transpose()?;
         let read = t.elapsed().as_secs_f64();
         super::signals::check()?;
-        let times = outputs.write(*f, &s, None, &res, &inputs)?;
+        let times = outputs.write(*f, &s, coarse.as_ref(), &res, &inputs)?;
         done.push(*f);
         *in_flight = None;
         log::info!(

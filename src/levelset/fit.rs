@@ -2,20 +2,15 @@
 
 use super::{LevelSetSettings, BRICK};
 use crate::grid::Grid;
-use crate::kernel::exp_neg;
+use crate::lanes::{Lanes, Portable};
 use crate::Vec3;
 
 /// Neighbours count up to this many σ beyond the nearest point (weight ≥ e^−6.25 ≈ 0.002).
 const KERNEL_CUTOFF: f32 = 2.5;
 const SQRT_3: f32 = 1.732_050_8;
 const VOXELS: usize = (BRICK * BRICK * BRICK) as usize;
-/// Edge in voxels of the blocks sharing one fit (at the block centre): the algebraic sphere
-/// is exact on planes and spheres and second-order elsewhere, so a fit serves its neighbours
-/// (measured with 4³ blocks: twice the error on a wave crest, and on two droplets one voxel
-/// apart).
-const FIT: i32 = 2;
-/// The same where only coarse samples are near: the coarse surface is smooth at the scale λc.
-const FIT_COARSE: i32 = 4;
+/// Edge in voxels of the sub-bricks sharing a neighbour list (divides BRICK).
+const SUB: i32 = 4;
 /// Fits whose gradient misses the normals by more than this (mean squared; 0.25 ≈ a 30°
 /// RMS angle) are not trusted.
 const MAX_RESIDUAL: f32 = 0.25;
@@ -166,11 +161,9 @@ impl Local {
     }
 }
 
-/// Per-block buffers (one entry per point of the sub-brick list, padded).
+/// Per-voxel buffers (one entry per point of the sub-brick list, padded).
 #[derive(Default)]
 pub(crate) struct Buffers {
-    /// The points that can be nearest to a voxel of the block, or reach it.
-    near: Local,
     d2: Vec<f32>,
     /// Weight on the nearest point's side (normals agreeing with its normal).
     wa: Vec<f32>,
@@ -204,8 +197,28 @@ fn min_of(v: &[f32; LANES]) -> f32 {
 }
 
 impl Context<'_> {
-    /// Evaluates every voxel of brick `key`; `None` when none is active.
+    /// Evaluates every voxel of brick `key`; `None` when none is active. With AVX2 the
+    /// per-voxel loops run eight lanes per instruction; each lane keeps its own partial sums
+    /// and no multiply-add is fused, so both builds give the same bits.
     pub fn eval_brick(&self, key: [i32; 3], s: &mut Scratch) -> Option<Brick> {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2, checked just above.
+                return unsafe { self.eval_brick_avx2(key, s) };
+            }
+        }
+        self.eval_brick_impl::<Portable>(key, s)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn eval_brick_avx2(&self, key: [i32; 3], s: &mut Scratch) -> Option<Brick> {
+        self.eval_brick_impl::<crate::lanes::Avx>(key, s)
+    }
+
+    #[inline(always)]
+    fn eval_brick_impl<L: Lanes>(&self, key: [i32; 3], s: &mut Scratch) -> Option<Brick> {
         let h = self.h;
         let geo = self.geo;
         let origin = Vec3::new(
@@ -236,11 +249,13 @@ impl Context<'_> {
             );
         }
         let mut vals = [f32::NAN; VOXELS];
-        let half = BRICK / 2;
-        let sub_span = (half - 1) as f32 * 0.5 * h;
+        // Sub-bricks of SUB³ voxels share a list of the points near them (the shorter the
+        // list, the fewer zero-weight entries each voxel's sums run over).
+        let per = BRICK / SUB;
+        let sub_span = (SUB - 1) as f32 * 0.5 * h;
         let reach = sub_span * SQRT_3 + geo.r_gather;
-        for sb in 0..8 {
-            let o = [(sb >> 2 & 1) * half, (sb >> 1 & 1) * half, (sb & 1) * half];
+        for sb in 0..per * per * per {
+            let o = [sb / (per * per) * SUB, sb / per % per * SUB, sb % per * SUB];
             let c = [
                 o[0] as f32 * h + sub_span,
                 o[1] as f32 * h + sub_span,
@@ -267,36 +282,13 @@ impl Context<'_> {
                 continue;
             }
             s.sub.pad();
-            let n = s.sub.len();
-            s.buf.d2.resize(n, 0.0);
-            s.buf.wa.resize(n, 0.0);
-            s.buf.wb.resize(n, 0.0);
-            // Blocks of fit³ voxels: one fit at the block centre serves the block's voxels;
-            // larger blocks where only the (smooth) coarse surface is near.
-            let fit = if s.sub.any_real { FIT } else { FIT_COARSE };
-            let per = half / fit;
-            for bl in 0..per * per * per {
-                let b = [
-                    o[0] + bl / (per * per) * fit,
-                    o[1] + bl / per % per * fit,
-                    o[2] + bl % per * fit,
-                ];
-                let mid = (fit - 1) as f32 * 0.5;
-                let c = [
-                    (b[0] as f32 + mid) * h,
-                    (b[1] as f32 + mid) * h,
-                    (b[2] as f32 + mid) * h,
-                ];
-                let Some(block) = self.block_fit(&s.sub, &mut s.buf, c, fit) else {
-                    continue;
-                };
-                for v in 0..fit * fit * fit {
-                    let (li, lj, lk) =
-                        (b[0] + v / (fit * fit), b[1] + v / fit % fit, b[2] + v % fit);
-                    let x = [li as f32 * h, lj as f32 * h, lk as f32 * h];
-                    if let Some(val) = self.voxel::<false>(&s.sub, &s.buf, &block, c, x) {
-                        vals[((li * BRICK + lj) * BRICK + lk) as usize] = val;
-                    }
+            // Every voxel gets its own fit: the field is as smooth as the weights (one fit
+            // shared by a block of voxels steps at the block faces, which renders as terraces).
+            for v in 0..SUB * SUB * SUB {
+                let (li, lj, lk) = (o[0] + v / (SUB * SUB), o[1] + v / SUB % SUB, o[2] + v % SUB);
+                let x = [li as f32 * h, lj as f32 * h, lk as f32 * h];
+                if let Some(val) = self.voxel::<L, false>(&s.sub, &mut s.buf, x) {
+                    vals[((li * BRICK + lj) * BRICK + lk) as usize] = val;
                 }
             }
         }
@@ -324,294 +316,141 @@ impl Context<'_> {
         })
     }
 
-    /// Verbose evaluation of one voxel (tests): its own block's fit, printed.
+    /// Verbose evaluation of one voxel (tests): its fit, printed.
     #[cfg(test)]
     pub fn debug_voxel(&self, ijk: [i32; 3]) -> Option<f32> {
-        let h = self.h;
-        let x = Vec3::new(ijk[0] as f32, ijk[1] as f32, ijk[2] as f32) * h;
-        let real = self.grid.scan(&x, self.geo.r_gather + 4.0 * h, |j, _| {
-            (j as usize) < self.coarse_from
-        });
-        let edge = if real { FIT } else { FIT_COARSE };
-        let base = ijk.map(|v| v.div_euclid(edge) * edge);
-        let mid = (edge - 1) as f32 * 0.5;
-        let c = Vec3::new(
-            (base[0] as f32 + mid) * h,
-            (base[1] as f32 + mid) * h,
-            (base[2] as f32 + mid) * h,
-        );
+        let x = Vec3::new(ijk[0] as f32, ijk[1] as f32, ijk[2] as f32) * self.h;
         let mut l = Local::default();
-        self.grid
-            .for_each_within(&c, self.geo.r_gather + 3.0 * h, |j, _| {
-                let p = self.pos[j as usize] - c;
-                let n = self.nrm[j as usize];
-                let coarse = j as usize >= self.coarse_from;
-                let r = self.geo.r_eval[coarse as usize];
-                l.push([p.x, p.y, p.z], [n.x, n.y, n.z], r * r, coarse);
-            });
+        self.grid.for_each_within(&x, self.geo.r_gather, |j, _| {
+            let p = self.pos[j as usize] - x;
+            let n = self.nrm[j as usize];
+            let coarse = j as usize >= self.coarse_from;
+            let r = self.geo.r_eval[coarse as usize];
+            l.push([p.x, p.y, p.z], [n.x, n.y, n.z], r * r, coarse);
+        });
         l.pad();
         let mut buf = Buffers::default();
-        buf.d2.resize(l.len(), 0.0);
-        buf.wa.resize(l.len(), 0.0);
-        buf.wb.resize(l.len(), 0.0);
-        let fit = self.block_fit(&l, &mut buf, [0.0; 3], edge)?;
-        let o = x - c;
-        self.voxel::<true>(&l, &buf, &fit, [0.0; 3], [o.x, o.y, o.z])
+        self.voxel::<Portable, true>(&l, &mut buf, [0.0; 3])
     }
 
-    /// The fits at a block centre `c` (local coordinates) from the points of `l` (padded to
-    /// whole lanes); leaves the side weights in `buf`. `None` when no voxel of the block can
-    /// be in the band.
-    fn block_fit(&self, l: &Local, buf: &mut Buffers, c: [f32; 3], edge: i32) -> Option<BlockFit> {
-        let half_diagonal = (edge - 1) as f32 * 0.5 * SQRT_3 * self.h;
-        let geo = self.geo;
-        let chunks = l.len() / LANES;
-        let n = chunks * LANES;
-        let (px, py, pz) = (&l.px[..n], &l.py[..n], &l.pz[..n]);
-        let (nx, ny, nz) = (&l.nx[..n], &l.ny[..n], &l.nz[..n]);
-        let (d2, wa, wb) = (&mut buf.d2[..n], &mut buf.wa[..n], &mut buf.wb[..n]);
-        // Squared distances from the centre and their minimum.
-        let mut lanes = [f32::INFINITY; LANES];
-        for ch in 0..chunks {
-            let (ax, ay, az) = (lane(px, ch), lane(py, ch), lane(pz, ch));
-            let out = lane_mut(d2, ch);
-            for k in 0..LANES {
-                let (dx, dy, dz) = (ax[k] - c[0], ay[k] - c[1], az[k] - c[2]);
-                let d = dx * dx + dy * dy + dz * dz;
-                out[k] = d;
-                lanes[k] = if d < lanes[k] { d } else { lanes[k] };
-            }
-        }
-        let dmin = min_of(&lanes);
-        // The voxels are within half a block diagonal (√3/2 voxel) of the centre.
-        let reach = geo.r_eval_max + half_diagonal;
-        if dmin >= reach * reach {
-            return None;
-        }
-        // First index at the minimum: a deterministic tie-break.
-        let imin = d2.iter().position(|&d| d == dmin).unwrap_or(0);
-        let r = [nx[imin], ny[imin], nz[imin]];
-        // A voxel of the block (within the half-diagonal of the centre) has its nearest point
-        // within √dmin plus twice that of the centre; a point reaching it from farther has a
-        // larger reach, by at most the difference of the reaches.
-        let bound = dmin.sqrt()
-            + 2.0 * half_diagonal
-            + if l.mixed {
-                geo.r_eval_max - geo.r_eval[0].min(geo.r_eval[1])
-            } else {
-                0.0
-            };
-        let near = &mut buf.near;
-        near.clear();
-        for i in 0..n {
-            if d2[i] <= bound * bound {
-                near.push(
-                    [px[i], py[i], pz[i]],
-                    [nx[i], ny[i], nz[i]],
-                    l.reach2[i],
-                    l.coarse[i],
-                );
-            }
-        }
-        near.pad();
-        let lim = dmin + geo.cut2;
-        // Gaussian weights relative to the nearest point, truncated at the kernel cutoff
-        // beyond it, split by side: the nearest point's side (normals agreeing with its
-        // normal) and the other one.
-        let mut any_b = [0.0f32; LANES];
-        for ch in 0..chunks {
-            let (dd, ax, ay, az) = (lane(d2, ch), lane(nx, ch), lane(ny, ch), lane(nz, ch));
-            let (oa, ob) = (lane_mut(wa, ch), lane_mut(wb, ch));
-            for k in 0..LANES {
-                let w = exp_neg(-(dd[k] - dmin) * geo.inv_s2);
-                let w = if dd[k] < lim { w } else { 0.0 };
-                let other = ax[k] * r[0] + ay[k] * r[1] + az[k] * r[2] <= 0.0;
-                oa[k] = if other { 0.0 } else { w };
-                ob[k] = if other { w } else { 0.0 };
-                any_b[k] += ob[k];
-            }
-        }
-        let sums = |w: &[f32]| {
-            // Rows: w, wq (3), wn (3), w q·n, w |q|².
-            let mut s = [[0.0f32; LANES]; 9];
-            for ch in 0..chunks {
-                let (ww, dd) = (lane(w, ch), lane(d2, ch));
-                let (ax, ay, az) = (lane(px, ch), lane(py, ch), lane(pz, ch));
-                let (bx, by, bz) = (lane(nx, ch), lane(ny, ch), lane(nz, ch));
-                for k in 0..LANES {
-                    let wi = ww[k];
-                    let (qx, qy, qz) = (ax[k] - c[0], ay[k] - c[1], az[k] - c[2]);
-                    s[0][k] += wi;
-                    s[1][k] += wi * qx;
-                    s[2][k] += wi * qy;
-                    s[3][k] += wi * qz;
-                    s[4][k] += wi * bx[k];
-                    s[5][k] += wi * by[k];
-                    s[6][k] += wi * bz[k];
-                    s[7][k] += wi * (qx * bx[k] + qy * by[k] + qz * bz[k]);
-                    s[8][k] += wi * dd[k];
-                }
-            }
-            let t = |row: usize| s[row].iter().sum::<f32>();
-            Acc {
-                w: t(0),
-                q: [t(1), t(2), t(3)],
-                m: [t(4), t(5), t(6)],
-                qn: t(7),
-                qq: t(8),
-            }
-        };
-        let a = sums(wa);
-        let sa = a.solve(geo);
-        let b = any_b
-            .iter()
-            .any(|&v| v > 0.0)
-            .then(|| sums(wb))
-            .and_then(|b| {
-                let f = b.solve(geo)?;
-                // Back to back (the other side behind the nearest side, a sheet thinner than
-                // the kernel) or face to face (two droplets, a gap).
-                let ahead = (0..3)
-                    .map(|k| (b.q[k] / b.w - a.q[k] / a.w) * r[k])
-                    .sum::<f32>();
-                (f.residual < MAX_RESIDUAL).then_some((f, ahead >= 0.0))
-            });
-        // Implicit moving least squares with a kernel of half the radius (weights w⁴), over
-        // all neighbours: Σ w⁴ (c − p)·n, Σ w⁴ n, Σ w⁴ (linear in the voxel position).
-        let (mut num, mut nsum, mut den) = ([0.0f32; LANES], [[0.0f32; LANES]; 3], [0.0f32; LANES]);
-        for ch in 0..chunks {
-            let (w1, w2) = (lane(wa, ch), lane(wb, ch));
-            let (ax, ay, az) = (lane(px, ch), lane(py, ch), lane(pz, ch));
-            let (bx, by, bz) = (lane(nx, ch), lane(ny, ch), lane(nz, ch));
-            for k in 0..LANES {
-                let w = w1[k] + w2[k];
-                let w4 = (w * w) * (w * w);
-                let (qx, qy, qz) = (ax[k] - c[0], ay[k] - c[1], az[k] - c[2]);
-                num[k] -= w4 * (qx * bx[k] + qy * by[k] + qz * bz[k]);
-                nsum[0][k] += w4 * bx[k];
-                nsum[1][k] += w4 * by[k];
-                nsum[2][k] += w4 * bz[k];
-                den[k] += w4;
-            }
-        }
-        let den = den.iter().sum::<f32>();
-        let sharp = (
-            num.iter().sum::<f32>() / den,
-            Vec3::new(
-                nsum[0].iter().sum::<f32>(),
-                nsum[1].iter().sum::<f32>(),
-                nsum[2].iter().sum::<f32>(),
-            ) / den,
-        );
-        Some(BlockFit {
-            a: sa.filter(|f| f.residual < MAX_RESIDUAL),
-            b,
-            sharp,
-        })
-    }
-
-    /// The signed distance at voxel `x` (local coordinates) from its block's fit at `c`,
-    /// `None` when the voxel is not in the band.
-    #[inline]
+    /// The signed distance at voxel `x` (local coordinates) from the points of `l` (padded to
+    /// whole lanes), `None` when the voxel is not in the band.
     // Index loops over the structure-of-arrays scratch (several arrays per index).
     #[allow(clippy::needless_range_loop)]
-    fn voxel<const V: bool>(
+    #[inline(always)]
+    fn voxel<L: Lanes, const V: bool>(
         &self,
         l: &Local,
-        buf: &Buffers,
-        fit: &BlockFit,
-        c: [f32; 3],
+        buf: &mut Buffers,
         x: [f32; 3],
     ) -> Option<f32> {
         let geo = self.geo;
         let chunks = l.len() / LANES;
         let n = chunks * LANES;
+        buf.d2.resize(n, 0.0);
+        buf.wa.resize(n, 0.0);
+        buf.wb.resize(n, 0.0);
         let (px, py, pz) = (&l.px[..n], &l.py[..n], &l.pz[..n]);
-        let wb = &buf.wb[..n];
-        let near = &buf.near;
-        let chunks1 = near.len() / LANES;
-        let n1 = chunks1 * LANES;
-        let (qx, qy, qz) = (&near.px[..n1], &near.py[..n1], &near.pz[..n1]);
-        let reach2 = &near.reach2[..n1];
-        // Nearest point of this voxel; with both kinds of points in the list, whether one
-        // reaches the voxel.
-        let mut all = [f32::INFINITY; LANES];
-        if near.mixed {
-            let mut inside = [f32::INFINITY; LANES];
-            for ch in 0..chunks1 {
-                let (ax, ay, az, rr) = (lane(qx, ch), lane(qy, ch), lane(qz, ch), lane(reach2, ch));
-                for k in 0..LANES {
-                    let (dx, dy, dz) = (ax[k] - x[0], ay[k] - x[1], az[k] - x[2]);
-                    let d = dx * dx + dy * dy + dz * dz;
-                    all[k] = if d < all[k] { d } else { all[k] };
-                    let e = d - rr[k];
-                    inside[k] = if e < inside[k] { e } else { inside[k] };
-                }
-            }
-            if min_of(&inside) >= 0.0 {
-                return None;
-            }
-        } else {
-            for ch in 0..chunks1 {
-                let (ax, ay, az) = (lane(qx, ch), lane(qy, ch), lane(qz, ch));
-                for k in 0..LANES {
-                    let (dx, dy, dz) = (ax[k] - x[0], ay[k] - x[1], az[k] - x[2]);
-                    let d = dx * dx + dy * dy + dz * dz;
-                    all[k] = if d < all[k] { d } else { all[k] };
-                }
-            }
-            if min_of(&all) >= reach2[0] {
-                return None;
-            }
+        let (nx, ny, nz) = (&l.nx[..n], &l.ny[..n], &l.nz[..n]);
+        let xs = [L::splat(x[0]), L::splat(x[1]), L::splat(x[2])];
+        // Squared distances, their minimum and, with both kinds of points in the list,
+        // whether one reaches the voxel.
+        let mut lanes = L::splat(f32::INFINITY);
+        let mut inside = L::splat(f32::INFINITY);
+        for ch in 0..chunks {
+            let i = ch * LANES;
+            let dx = L::load(px, i).sub(xs[0]);
+            let dy = L::load(py, i).sub(xs[1]);
+            let dz = L::load(pz, i).sub(xs[2]);
+            let d = dx.mul(dx).add(dy.mul(dy)).add(dz.mul(dz));
+            lane_mut(&mut buf.d2, ch).copy_from_slice(&d.to_array());
+            lanes = d.min(lanes);
+            inside = d.sub(L::load(&l.reach2, i)).min(inside);
         }
-        let dmin = min_of(&all);
+        let dmin = min_of(&lanes.to_array());
+        if min_of(&inside.to_array()) >= 0.0 {
+            return None;
+        }
+        let d2 = &buf.d2[..n];
+        // First index at the minimum: a deterministic tie-break.
+        let imin = d2.iter().position(|&d| d == dmin).unwrap_or(0);
+        let rn = [nx[imin], ny[imin], nz[imin]];
+        let r = rn.map(L::splat);
+        let (lim, dminv, inv_s2) = (
+            L::splat(dmin + geo.cut2),
+            L::splat(dmin),
+            L::splat(geo.inv_s2),
+        );
+        // Gaussian weights relative to the nearest point, truncated at the kernel cutoff
+        // beyond it, split by side: the nearest point's side (normals agreeing with its
+        // normal) and the other one.
+        let mut any_b = L::splat(0.0);
+        for ch in 0..chunks {
+            let i = ch * LANES;
+            let dd = L::load(d2, i);
+            let w = dd.lt(lim).and(dminv.sub(dd).mul(inv_s2).exp_neg());
+            let dot = L::load(nx, i)
+                .mul(r[0])
+                .add(L::load(ny, i).mul(r[1]))
+                .add(L::load(nz, i).mul(r[2]));
+            let same = L::splat(0.0).lt(dot);
+            let wb = same.andnot(w);
+            lane_mut(&mut buf.wa, ch).copy_from_slice(&same.and(w).to_array());
+            lane_mut(&mut buf.wb, ch).copy_from_slice(&wb.to_array());
+            any_b = any_b.add(wb);
+        }
+        let (wa, wb) = (&buf.wa[..n], &buf.wb[..n]);
+        // (Not a closure: the sums must inline into the caller's instruction set.)
+        let a = side_sums::<L>(l, wa, d2, xs, chunks);
+        let fa = a.solve(geo).filter(|f| f.residual < MAX_RESIDUAL);
         let dn = dmin.sqrt();
-        let o = Vec3::new(x[0] - c[0], x[1] - c[1], x[2] - c[2]);
         // No sphere explains the normals (a rim sharper than a voxel, features closer than
         // the point spacing): the sharp-kernel implicit moving least squares value.
-        let mut d = fit
-            .a
-            .map(|f| f.at(&o).0)
+        let mut d = fa
+            .map(|f| f.at(&Vec3::zeros()).0)
             .filter(|v| v.is_finite())
-            .unwrap_or(fit.sharp.0 + o.dot(&fit.sharp.1))
+            .unwrap_or_else(|| sharp_imls(l, wa, wb, x, chunks))
             .clamp(-dn, dn);
-        // The other side counts where its foot point lies among its points (not on the
-        // extension of a face beyond its rim). Back to back with the nearest side (a sheet
-        // thinner than the kernel) the two surfaces bound the liquid from both sides: the
-        // inside is the intersection, `max`; face to face (two droplets, a gap) the union,
-        // `min`.
-        if let Some((f, ahead)) = &fit.b {
-            let mut other = [f32::INFINITY; LANES];
+        // The other side counts where its fit is trusted and its foot point lies among its
+        // points (not on the extension of a face beyond its rim). Back to back with the
+        // nearest side (a sheet thinner than the kernel) the two surfaces bound the liquid
+        // from both sides: the inside is the intersection, `max`; face to face (two
+        // droplets, a gap) the union, `min`.
+        let fb = if L::splat(0.0).lt(any_b).any() {
+            Some(side_sums::<L>(l, wb, d2, xs, chunks))
+        } else {
+            None
+        };
+        if let Some((b, f)) = fb.and_then(|b| b.solve(geo).map(|f| (b, f))) {
+            let ahead = (0..3)
+                .map(|k| (b.q[k] / b.w - a.q[k] / a.w) * rn[k])
+                .sum::<f32>()
+                >= 0.0;
+            let (zero, far) = (L::splat(0.0), L::splat(f32::INFINITY));
+            let mut other = far;
             for ch in 0..chunks {
-                let (ax, ay, az, bb) = (lane(px, ch), lane(py, ch), lane(pz, ch), lane(wb, ch));
-                for k in 0..LANES {
-                    let (dx, dy, dz) = (ax[k] - x[0], ay[k] - x[1], az[k] - x[2]);
-                    let d = dx * dx + dy * dy + dz * dz;
-                    let e = if bb[k] > 0.0 { d } else { f32::INFINITY };
-                    other[k] = if e < other[k] { e } else { other[k] };
-                }
+                let i = ch * LANES;
+                let on_b = zero.lt(L::load(wb, i));
+                other = on_b.and(L::load(d2, i)).or(on_b.andnot(far)).min(other);
             }
-            let dn1 = min_of(&other).sqrt();
-            let (e, dir) = f.at(&o);
+            let dn1 = min_of(&other.to_array()).sqrt();
+            let (e, dir) = f.at(&Vec3::zeros());
             let e = e.clamp(-dn1, dn1);
-            let foot = o - dir * e;
+            let foot = -dir * e;
             let covered = (0..n).any(|i| {
                 let (qx, qy, qz) = (
-                    px[i] - c[0] - foot.x,
-                    py[i] - c[1] - foot.y,
-                    pz[i] - c[2] - foot.z,
+                    px[i] - x[0] - foot.x,
+                    py[i] - x[1] - foot.y,
+                    pz[i] - x[2] - foot.z,
                 );
                 wb[i] > 0.0 && qx * qx + qy * qy + qz * qz < geo.cover2
             });
-            if covered && e.is_finite() {
-                d = if *ahead { d.min(e) } else { d.max(e) };
+            if f.residual < MAX_RESIDUAL && covered && e.is_finite() {
+                d = if ahead { d.min(e) } else { d.max(e) };
             }
         }
         if V {
-            eprintln!(
-                "nearest {dn}; side A {:?}; side B {:?} -> {d}",
-                fit.a, fit.b
-            );
+            eprintln!("nearest {dn}; side A {fa:?} -> {d}");
         }
         if d.is_finite() && d.abs() < self.bg {
             Some(d)
@@ -621,15 +460,61 @@ impl Context<'_> {
     }
 }
 
-/// The fits of one block.
-struct BlockFit {
-    /// The nearest point's side, when a sphere explains its normals.
-    a: Option<Fit>,
-    /// The other side, when a sphere explains its normals, and whether it lies ahead of the
-    /// nearest side (face to face) rather than behind it (back to back).
-    b: Option<(Fit, bool)>,
-    /// Sharp-kernel implicit moving least squares: value at the centre and its gradient.
-    sharp: (f32, Vec3),
+/// The weighted sums of one side's neighbours around `x` (`xs` in every lane): rows w, wq
+/// (3), wn (3), w q·n, w |q|² with q = p − x.
+#[inline(always)]
+fn side_sums<L: Lanes>(l: &Local, w: &[f32], d2: &[f32], xs: [L; 3], chunks: usize) -> Acc {
+    let mut s = [L::splat(0.0); 9];
+    for ch in 0..chunks {
+        let i = ch * LANES;
+        let wi = L::load(w, i);
+        let q = [
+            L::load(&l.px, i).sub(xs[0]),
+            L::load(&l.py, i).sub(xs[1]),
+            L::load(&l.pz, i).sub(xs[2]),
+        ];
+        let m = [L::load(&l.nx, i), L::load(&l.ny, i), L::load(&l.nz, i)];
+        s[0] = s[0].add(wi);
+        s[1] = s[1].add(wi.mul(q[0]));
+        s[2] = s[2].add(wi.mul(q[1]));
+        s[3] = s[3].add(wi.mul(q[2]));
+        s[4] = s[4].add(wi.mul(m[0]));
+        s[5] = s[5].add(wi.mul(m[1]));
+        s[6] = s[6].add(wi.mul(m[2]));
+        let qn = q[0].mul(m[0]).add(q[1].mul(m[1])).add(q[2].mul(m[2]));
+        s[7] = s[7].add(wi.mul(qn));
+        s[8] = s[8].add(wi.mul(L::load(d2, i)));
+    }
+    Acc {
+        w: s[0].sum(),
+        q: [s[1].sum(), s[2].sum(), s[3].sum()],
+        m: [s[4].sum(), s[5].sum(), s[6].sum()],
+        qn: s[7].sum(),
+        qq: s[8].sum(),
+    }
+}
+
+/// Implicit moving least squares with a kernel of half the radius (weights w⁴) over both
+/// sides' neighbours, at `x`: `Σ w⁴ (x − p)·n / Σ w⁴`.
+#[inline(always)]
+fn sharp_imls(l: &Local, wa: &[f32], wb: &[f32], x: [f32; 3], chunks: usize) -> f32 {
+    let n = chunks * LANES;
+    let (px, py, pz) = (&l.px[..n], &l.py[..n], &l.pz[..n]);
+    let (nx, ny, nz) = (&l.nx[..n], &l.ny[..n], &l.nz[..n]);
+    let (mut num, mut den) = ([0.0f32; LANES], [0.0f32; LANES]);
+    for ch in 0..chunks {
+        let (w1, w2) = (lane(wa, ch), lane(wb, ch));
+        let (ax, ay, az) = (lane(px, ch), lane(py, ch), lane(pz, ch));
+        let (bx, by, bz) = (lane(nx, ch), lane(ny, ch), lane(nz, ch));
+        for k in 0..LANES {
+            let w = w1[k] + w2[k];
+            let w4 = (w * w) * (w * w);
+            let (qx, qy, qz) = (ax[k] - x[0], ay[k] - x[1], az[k] - x[2]);
+            num[k] -= w4 * (qx * bx[k] + qy * by[k] + qz * bz[k]);
+            den[k] += w4;
+        }
+    }
+    num.iter().sum::<f32>() / den.iter().sum::<f32>()
 }
 
 /// Weighted sums of one side's neighbours (coordinates centred on the block centre).

@@ -17,8 +17,8 @@
 //!   of Kolluri 2005). The value is the Euclidean distance to the sphere, clamped to the
 //!   distance of the nearest point (the surface passes through the points). The fit is exact
 //!   on planes and spheres: no curvature bias shrinks droplets (measured error on a sampled
-//!   sphere: 2·10⁻⁶ voxel). One fit, at the centre of a 2³ block of voxels, serves the
-//!   block's eight voxels (4³ where only the smooth coarse surface is near).
+//!   sphere: 2·10⁻⁶ voxel). Every voxel gets its own fit, so the field is as smooth as the
+//!   weights (a fit shared by a block of voxels steps at the block faces: terraces).
 //! - **Thin features.** The other side counts where its fit is trusted and its foot point
 //!   lies among its points: back to back with the nearest side (a sheet thinner than the
 //!   kernel) the liquid is the intersection (`max`), face to face (two droplets, a gap) the

@@ -127,7 +127,7 @@ fn main() {
         read_surface_ply(&cache).unwrap()
     };
     let res = params.resolve().unwrap();
-    let settings = LevelSetSettings::from_resolved(&res);
+    let settings = LevelSetSettings::from_params(&params).unwrap();
     println!(
         "{size}: {} surface points, {} coarse particles, λf {:.4}, voxel {:.4}, threads {}",
         surface.len(),

@@ -10,7 +10,9 @@ distance field keeps its gradient along normal lines, so a turn is a kink or a t
 Prints the count, the mean / p50 / p90 / p99 turn in degrees and the share of voxels with
 |g| in [0.9, 1.1]; `--json` prints the same as JSON. With `--max-mean`, `--max-p90` or
 `--min-unit` it exits with status 1 when a limit is not met (for tests). `--box` restricts
-the measure to zero-crossing voxels inside a world box.
+the measure to zero-crossing voxels inside a world box. `--params FILE` (upres's parameter file)
+leaves out the voxels within `--solid-margin` voxels (default 4) of its obstacles: there the
+surface is cut by the solid on purpose (inside the solid, hidden by it).
 
     /usr/bin/python3 scripts/levelset_quality.py demo/levelset/levelset.0040.vdb --grid surface
 """
@@ -50,7 +52,33 @@ def trilinear(field, p):
     return out
 
 
-def measure(a, background, box_index=None):
+def solid_distance(obstacles, w):
+    """Smallest signed distance (positive in free space) of world points w (N×3) to the
+    obstacles of a parameter file (plane, sphere, box, domain)."""
+    s = np.full(len(w), np.inf)
+    for o in obstacles:
+        t = o["type"]
+        if t == "plane":
+            n = np.array(o["normal"], dtype=float)
+            n /= np.linalg.norm(n)
+            d = (w - np.array(o["point"])) @ n
+        elif t == "sphere":
+            d = np.linalg.norm(w - np.array(o["center"]), axis=1) - o["radius"]
+        elif t in ("box", "domain"):
+            lo, hi = np.array(o["min"]), np.array(o["max"])
+            if t == "domain":
+                d = np.min(np.minimum(w - lo, hi - w), axis=1)
+            else:
+                q = np.maximum(lo - w, w - hi)
+                outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
+                d = np.where(np.all(q <= 0.0, axis=1), np.max(q, axis=1), outside)
+        else:
+            raise ValueError(f"unknown obstacle type {t}")
+        s = np.minimum(s, d)
+    return s
+
+
+def measure(a, background, box_index=None, keep_fn=None):
     """Returns the measures of the dense level set `a` (world-unit values, voxel size 1 after
     scaling by the caller)."""
     active = np.abs(a) < background * (1.0 - 1e-6)
@@ -71,6 +99,8 @@ def measure(a, background, box_index=None):
         lo, hi = box_index
         keep = np.all((idx >= lo) & (idx <= hi), axis=1)
         idx = idx[keep]
+    if keep_fn is not None:
+        idx = idx[keep_fn(idx)]
     if len(idx) == 0:
         return {"crossing_voxels": 0}
     grad = np.stack(np.gradient(a.astype(np.float64)), axis=-1)
@@ -105,6 +135,8 @@ def main():
     ap.add_argument("file")
     ap.add_argument("--grid", default=None, help="grid name (default: the first grid)")
     ap.add_argument("--box", default=None, help="world box x0,y0,z0,x1,y1,z1 to measure in")
+    ap.add_argument("--params", default=None, help="upres parameter file (its obstacles)")
+    ap.add_argument("--solid-margin", type=float, default=4.0, help="voxels (with --params)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--max-mean", type=float, default=None)
     ap.add_argument("--max-p90", type=float, default=None)
@@ -124,7 +156,20 @@ def main():
             return 2
         # Voxel (i, j, k) is centred at (i, j, k)·h (upres's cell-centred transform).
         box = (np.floor(np.array(v[:3]) / h) - lo, np.ceil(np.array(v[3:]) / h) - lo)
-    r = measure(a / h, g.background / h, box)
+    keep_fn = None
+    if args.params:
+        try:
+            with open(args.params) as f:
+                obstacles = json.load(f).get("obstacles", [])
+        except (OSError, ValueError) as e:
+            print(f"levelset_quality: {args.params}: {e}", file=sys.stderr)
+            return 2
+        margin = args.solid_margin * h
+
+        def keep_fn(idx):
+            return solid_distance(obstacles, (idx + lo) * h) > margin
+
+    r = measure(a / h, g.background / h, box, keep_fn)
     r["file"] = args.file
     r["grid"] = g.name
     r["voxel_size"] = h

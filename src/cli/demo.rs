@@ -173,7 +173,14 @@ pub fn demo(a: &DemoArgs, quiet: bool) -> Result<DemoSummary, CliError> {
             upres::io::ply::write_surface_ply(&name(1, "surface", "ply"), &surface)
                 .map_err(CliError::write)?;
         }
-        let band = build_band(&surface, Some(&coarse), &res, voxel, half_width)?;
+        let band = build_band(
+            &surface,
+            Some(&coarse),
+            &res,
+            &params.obstacles,
+            voxel,
+            half_width,
+        )?;
         let up = LevelSet::from_band(voxel as f64, band.background, &band.coords, &band.values)
             .map_err(|e| vdb_err("level set", e))?;
         drop(band);

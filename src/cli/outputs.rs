@@ -41,6 +41,9 @@ pub struct SurfaceOpts {
     pub adaptivity: f64,
     /// Add the coarse particles' level set as grid `coarse`.
     pub coarse_grid: bool,
+    /// The run's analytic obstacles: the level set continues into them a little and is cut
+    /// there (a clean contact line).
+    pub obstacles: Vec<upres::surface::obstacles::ObstacleSpec>,
 }
 
 impl SurfaceOpts {

@@ -401,7 +401,7 @@ fn run_frames(a: &RunArgs, quiet: bool, progress: &mut Progress) -> Result<RunSu
             "the input pattern '{in_pat}' has no frame token ($F, $F4, ####, %04d)"
         )));
     }
-    let outputs = Outputs::new(
+    let mut outputs = Outputs::new(
         a.points_out.as_deref(),
         a.vdb.levelset_out.as_deref(),
         a.vdb.mesh_out.as_deref(),
@@ -410,6 +410,7 @@ fn run_frames(a: &RunArgs, quiet: bool, progress: &mut Progress) -> Result<RunSu
             half_width: a.vdb.half_width,
             adaptivity: a.vdb.adaptivity.unwrap_or(0.0),
             coarse_grid: a.vdb.coarse_grid,
+            obstacles: Vec::new(),
         },
     )?;
     #[cfg(not(feature = "vdb"))]
@@ -540,6 +541,7 @@ fn run_frames(a: &RunArgs, quiet: bool, progress: &mut Progress) -> Result<RunSu
         first = Some((c, secs));
     }
     let params = cp.params.clone();
+    outputs.opts.obstacles = params.obstacles.clone();
     let resolved = params.resolve().map_err(|e| {
         CliError::usage(format!(
             "{e} (set it with --set {}=VALUE or in the --params file)",

@@ -160,7 +160,8 @@ pub fn write_surface_outputs(
     let ctx = |e: CliError| e.context(format!("frame {frame}"));
     let t0 = Instant::now();
     let (voxel, half_width) = o.band_size(res);
-    let band = build_band(surface, coarse, res, voxel, half_width).map_err(ctx)?;
+    let band =
+        build_band(surface, coarse, res, &o.opts.obstacles, voxel, half_width).map_err(ctx)?;
     let t_grid = Instant::now();
     let mut ls = LevelSet::from_band(voxel as f64, band.background, &band.coords, &band.values)
         .map_err(|e| ctx(CliError::new(Exit::Software, format!("level set: {e}"))))?;
@@ -257,10 +258,12 @@ pub fn build_band(
     surface: &SurfaceFrame,
     coarse: Option<&CoarseFrame>,
     res: &Resolved,
+    obstacles: &[upres::surface::obstacles::ObstacleSpec],
     voxel: f32,
     half_width: f32,
 ) -> Result<Band, CliError> {
     let mut settings = upres::levelset::LevelSetSettings::from_resolved(res);
+    settings.obstacles = obstacles.to_vec();
     settings.voxel_size = voxel;
     settings.half_width = half_width;
     if surface.rest.len() != surface.len() {
@@ -402,6 +405,7 @@ fn surface_frames_loop(
             half_width: a.half_width,
             adaptivity: a.adaptivity,
             coarse_grid: false,
+            obstacles: cp.params.obstacles.clone(),
         },
     )?;
     let in_pat = FramePattern::parse(&a.input).map_err(CliError::read)?;

@@ -3,6 +3,7 @@
 use super::{LevelSetSettings, BRICK};
 use crate::grid::Grid;
 use crate::lanes::{Lanes, Portable};
+use crate::surface::obstacles::Obstacles;
 use crate::Vec3;
 
 /// Neighbours count up to this many σ beyond the nearest point (weight ≥ e^−6.25 ≈ 0.002).
@@ -76,6 +77,21 @@ pub(crate) struct Context<'a> {
     pub geo: &'a Geometry,
     pub h: f32,
     pub bg: f32,
+    /// Where the liquid meets solids (see [`Contact`]); `None` without obstacles.
+    pub contact: Option<&'a Contact<'a>>,
+}
+
+/// The liquid's contact with solids: the surface continues `depth` into them and is cut
+/// there by the solid's offset surface, `φ = max(φ_points, −s(x) − depth)` (`s` the solid's
+/// signed distance, positive in free space). `marks` are points on that offset surface below
+/// the coarse liquid: voxels within `reach` of one are in the band even with no surface point
+/// near (under the liquid, far from its free surface, the points' value counts as inside).
+pub(crate) struct Contact<'a> {
+    pub obstacles: &'a Obstacles,
+    pub depth: f32,
+    pub marks: &'a [Vec3],
+    pub grid: Grid,
+    pub reach: f32,
 }
 
 /// The active voxels of one brick.
@@ -175,6 +191,9 @@ pub(crate) struct Buffers {
 #[derive(Default)]
 pub(crate) struct Scratch {
     idx: Vec<u32>,
+    /// Contact marks near the brick, and near the sub-brick (brick-local coordinates).
+    marks: Vec<Vec3>,
+    sub_marks: Vec<Vec3>,
     brick: Local,
     sub: Local,
     buf: Buffers,
@@ -232,7 +251,19 @@ impl Context<'_> {
         let idx = &mut s.idx;
         self.grid
             .for_each_within(&centre, span * SQRT_3 + geo.r_gather, |j, _| idx.push(j));
-        if s.idx.is_empty() {
+        // With a solid within reach of the brick: its cut, and the contact marks near.
+        s.marks.clear();
+        let contact = self
+            .contact
+            .filter(|c| c.obstacles.min_distance(&centre) < span * SQRT_3 + c.depth + self.bg);
+        if let Some(c) = contact {
+            let marks = &mut s.marks;
+            c.grid
+                .for_each_within(&centre, span * SQRT_3 + c.reach, |j, _| {
+                    marks.push(c.marks[j as usize] - origin)
+                });
+        }
+        if s.idx.is_empty() && s.marks.is_empty() {
             return None;
         }
         s.brick.clear();
@@ -277,8 +308,16 @@ impl Context<'_> {
                     );
                 }
             }
-            // No voxel of the sub-brick is within r_eval of a point.
-            if s.sub.len() == 0 || nearest.sqrt() >= sub_span * SQRT_3 + geo.r_eval_max {
+            s.sub_marks.clear();
+            if let Some(ct) = contact {
+                let cv = Vec3::new(c[0], c[1], c[2]);
+                let r = sub_span * SQRT_3 + ct.reach;
+                s.sub_marks
+                    .extend(s.marks.iter().filter(|m| (*m - cv).norm_squared() < r * r));
+            }
+            // No voxel of the sub-brick is within r_eval of a point, nor near a mark.
+            let reached = s.sub.len() > 0 && nearest.sqrt() < sub_span * SQRT_3 + geo.r_eval_max;
+            if !reached && s.sub_marks.is_empty() {
                 continue;
             }
             s.sub.pad();
@@ -287,7 +326,30 @@ impl Context<'_> {
             for v in 0..SUB * SUB * SUB {
                 let (li, lj, lk) = (o[0] + v / (SUB * SUB), o[1] + v / SUB % SUB, o[2] + v % SUB);
                 let x = [li as f32 * h, lj as f32 * h, lk as f32 * h];
-                if let Some(val) = self.voxel::<L, false>(&s.sub, &mut s.buf, x) {
+                let xv = Vec3::new(x[0], x[1], x[2]);
+                let marked = contact.is_some_and(|c| {
+                    s.sub_marks
+                        .iter()
+                        .any(|m| (m - xv).norm_squared() < c.reach * c.reach)
+                });
+                let fit = if s.sub.len() > 0 {
+                    self.voxel::<L, false>(&s.sub, &mut s.buf, x, marked)
+                } else {
+                    None
+                };
+                let val = match (fit, contact) {
+                    (None, _) if !marked => continue,
+                    // Marked with no surface point near: under the liquid.
+                    (None, Some(c)) => -c.obstacles.min_distance(&(origin + xv)) - c.depth,
+                    // A NaN value (no neighbour weighs: only when marked) counts as inside:
+                    // `max` gives the cut.
+                    (Some(f), Some(c)) => {
+                        f.max(-c.obstacles.min_distance(&(origin + xv)) - c.depth)
+                    }
+                    (Some(f), None) => f,
+                    (None, None) => continue,
+                };
+                if val.is_finite() && val.abs() < self.bg {
                     vals[((li * BRICK + lj) * BRICK + lk) as usize] = val;
                 }
             }
@@ -330,11 +392,11 @@ impl Context<'_> {
         });
         l.pad();
         let mut buf = Buffers::default();
-        self.voxel::<Portable, true>(&l, &mut buf, [0.0; 3])
+        self.voxel::<Portable, true>(&l, &mut buf, [0.0; 3], false)
     }
 
     /// The signed distance at voxel `x` (local coordinates) from the points of `l` (padded to
-    /// whole lanes), `None` when the voxel is not in the band.
+    /// whole lanes), `None` when no point reaches the voxel (unless `force`).
     // Index loops over the structure-of-arrays scratch (several arrays per index).
     #[allow(clippy::needless_range_loop)]
     #[inline(always)]
@@ -343,6 +405,7 @@ impl Context<'_> {
         l: &Local,
         buf: &mut Buffers,
         x: [f32; 3],
+        force: bool,
     ) -> Option<f32> {
         let geo = self.geo;
         let chunks = l.len() / LANES;
@@ -368,7 +431,7 @@ impl Context<'_> {
             inside = d.sub(L::load(&l.reach2, i)).min(inside);
         }
         let dmin = min_of(&lanes.to_array());
-        if min_of(&inside.to_array()) >= 0.0 {
+        if !force && min_of(&inside.to_array()) >= 0.0 {
             return None;
         }
         let d2 = &buf.d2[..n];
@@ -452,11 +515,9 @@ impl Context<'_> {
         if V {
             eprintln!("nearest {dn}; side A {fa:?} -> {d}");
         }
-        if d.is_finite() && d.abs() < self.bg {
-            Some(d)
-        } else {
-            None
-        }
+        // The raw value (NaN where no neighbour weighs): the caller cuts it at solids and
+        // keeps it within the band.
+        Some(d)
     }
 }
 

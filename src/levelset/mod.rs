@@ -40,6 +40,14 @@
 //!   surface are skipped early. The point set surface then runs over both sets, bridging
 //!   hole edges. Without coarse particles the surface points must be closed (what
 //!   `upres surface` gets: points and normals only).
+//! - **Contact with solids** (`obstacles`): the coarse particles next to a solid get their
+//!   mirror images behind it, so the coarse liquid continues into the solid instead of
+//!   wrapping round along it; the surface then goes on into the solid and is cut by the
+//!   solid's surface moved `contact_depth` voxels into it: `φ = max(φ_points, −s(x) − depth)`.
+//!   Under the liquid that cut is the wall itself, exact and flat; the contact line is a
+//!   crease inside the solid, so a boolean with the container (or the container rendered
+//!   over it) shows the liquid meeting the wall with no seam. Points on the cut below the
+//!   coarse particles near a solid put its voxels in the band where no surface point is near.
 //! - **Band.** A voxel is evaluated when a point lies within `√(bg² + g²)` of it (`bg` the
 //!   background, `g` the largest gap between points expected: 1.5 spacings, or half the guard
 //!   gap at a hole's edge), kept when its value is within `±bg`.
@@ -65,6 +73,7 @@ use crate::grid::Grid;
 use crate::kernel::floor_i32;
 use crate::params::{ParamError, Params, Resolved};
 use crate::surface::band::CoarseField;
+use crate::surface::obstacles::{mirror_point, ObstacleSpec, Obstacles};
 use crate::Vec3;
 use rayon::prelude::*;
 use std::time::Instant;
@@ -115,6 +124,12 @@ pub struct LevelSetSettings {
     /// Band-constraint parameters of the coarse particles (R, r, falloff, λc), for the coarse
     /// field that closes the surface where it has no points.
     pub band: Resolved,
+    /// Solids the liquid meets (the run's obstacles): the surface continues into them by
+    /// `contact_depth` and is cut there by their offset surface, so a boolean with the
+    /// container gives a clean contact line (default none).
+    pub obstacles: Vec<ObstacleSpec>,
+    /// How far the surface continues into solids, in voxels (default 1.5).
+    pub contact_depth: f32,
 }
 
 impl LevelSetSettings {
@@ -130,12 +145,18 @@ impl LevelSetSettings {
             displaced_normals: true,
             max_voxels: 100_000_000,
             band: res.clone(),
+            obstacles: Vec::new(),
+            contact_depth: 1.5,
         }
     }
 
-    /// [`LevelSetSettings::from_resolved`] of the given (validated) parameters.
+    /// [`LevelSetSettings::from_resolved`] of the given (validated) parameters, with their
+    /// obstacles.
     pub fn from_params(params: &Params) -> Result<LevelSetSettings> {
-        Ok(LevelSetSettings::from_resolved(&params.resolve()?))
+        Ok(LevelSetSettings {
+            obstacles: params.obstacles.clone(),
+            ..LevelSetSettings::from_resolved(&params.resolve()?)
+        })
     }
 
     /// Background value `half_width · voxel_size`.
@@ -170,6 +191,18 @@ impl LevelSetSettings {
         }
         if self.max_voxels == 0 {
             return bad("max_voxels", "must be ≥ 1".into());
+        }
+        let cd = self.contact_depth;
+        if !(cd.is_finite() && (0.0..=hw).contains(&cd)) {
+            return bad(
+                "contact_depth",
+                format!("must be between 0 and half_width ({hw}) voxels, got {cd}"),
+            );
+        }
+        for (k, o) in self.obstacles.iter().enumerate() {
+            if let Err(e) = o.validate() {
+                return bad("obstacles", format!("obstacle {k}: {e}"));
+            }
         }
         // Relative scales: far outside these the band is either empty-handed or gigantic.
         let h = self.voxel_size;
@@ -270,7 +303,10 @@ pub fn build_level_set_with_stats(
     } else {
         normals
     };
+    let obstacles = Obstacles::from_specs(&settings.obstacles);
+    let depth = settings.contact_depth * h;
     let mut guard = 0.0f32;
+    let mut marks = Vec::new();
     if let Some(c) = coarse {
         let t = Instant::now();
         // The band sums truncated at 1.5 R instead of the engine's 2 R (the terms beyond
@@ -278,8 +314,42 @@ pub fn build_level_set_with_stats(
         // is calibrated on this same field.
         let mut band = settings.band.clone();
         band.band_cutoff = band.band_cutoff.min(1.5 * band.outer);
-        let field = CoarseField::new(&c.positions, &band);
-        let cs = coarse::samples(surface, &field, settings);
+        // Near solids the particles' mirror images continue the coarse liquid into them (no
+        // sheet along the wall; the cut at `depth` closes it), and marks on the cut surface
+        // below the particles next to a solid put the cut's voxels in the band.
+        let mut particles = c.positions.clone();
+        if !obstacles.is_empty() {
+            for (i, s, g) in obstacles.mirrors(&c.positions, 2.0 * band.outer) {
+                particles.push(mirror_point(&c.positions[i as usize], s, &g));
+            }
+            let m: Vec<Vec3> = obstacles
+                .mirrors(&c.positions, band.outer)
+                .into_iter()
+                .map(|(i, s, g)| c.positions[i as usize] - g * (s + depth))
+                .collect();
+            let ids: Vec<u64> = (0..m.len() as u64).collect();
+            let keep = crate::surface::resample::thin(&m, &ids, 0.75 * settings.coarse_spacing);
+            marks = m
+                .into_iter()
+                .zip(keep)
+                .filter(|(_, k)| *k)
+                .map(|(m, _)| m)
+                .collect();
+        }
+        let field = CoarseField::new(&particles, &band);
+        let mut cs = coarse::samples(surface, &field, settings);
+        if !obstacles.is_empty() {
+            // Deeper in a solid than the cut's band: cut away anyway.
+            let (p, n): (Vec<Vec3>, Vec<Vec3>) = cs
+                .pos
+                .iter()
+                .zip(&cs.nrm)
+                .filter(|(p, _)| obstacles.min_distance(p) > -(depth + bg))
+                .map(|(p, n)| (*p, *n))
+                .unzip();
+            cs.pos = p;
+            cs.nrm = n;
+        }
         stats.coarse_samples = cs.pos.len();
         stats.coarse_level = cs.level;
         stats.guard_distance = cs.guard;
@@ -295,7 +365,7 @@ pub fn build_level_set_with_stats(
         coords: Vec::new(),
         values: Vec::new(),
     };
-    if pos.is_empty() {
+    if pos.is_empty() && marks.is_empty() {
         stats.seconds_total = t0.elapsed().as_secs_f64();
         return Ok((empty, stats));
     }
@@ -304,7 +374,8 @@ pub fn build_level_set_with_stats(
     // far exceed the cap, before enumerating bricks.
     let thickness = 2.0 * bg as f64;
     let estimate = (coarse_from as f64 * (settings.point_spacing as f64).powi(2)
-        + (pos.len() - coarse_from) as f64 * (settings.coarse_spacing as f64).powi(2))
+        + (pos.len() - coarse_from + marks.len()) as f64
+            * (settings.coarse_spacing as f64).powi(2))
         * thickness
         / (h as f64).powi(3);
     if estimate > 2.0 * settings.max_voxels as f64 {
@@ -313,7 +384,23 @@ pub fn build_level_set_with_stats(
     let t = Instant::now();
     let geo = fit::Geometry::new(settings, guard);
     let grid = Grid::build(&pos, geo.r_gather);
-    let keys = touched_bricks(&pos, h, |i| geo.r_eval[(i >= coarse_from) as usize]);
+    let mut keys = touched_bricks(&pos, h, |i| geo.r_eval[(i >= coarse_from) as usize]);
+    // Voxels within bg of the cut, up to a coarse cell beyond a mark (the gap between marks).
+    let contact = (!obstacles.is_empty()).then(|| {
+        let reach = (bg * bg + settings.band.lambda_c * settings.band.lambda_c).sqrt();
+        fit::Contact {
+            obstacles: &obstacles,
+            depth,
+            marks: &marks,
+            grid: Grid::build(&marks, reach),
+            reach,
+        }
+    });
+    if let Some(c) = &contact {
+        keys.extend(touched_bricks(&marks, h, |_| c.reach));
+        keys.par_sort_unstable();
+        keys.dedup();
+    }
     stats.bricks = keys.len();
     let ctx = fit::Context {
         pos: &pos,
@@ -323,6 +410,7 @@ pub fn build_level_set_with_stats(
         geo: &geo,
         h,
         bg,
+        contact: contact.as_ref(),
     };
     // Chunks bound the memory of a band that turns out too large: the build stops with an
     // error as soon as the count passes the cap (the outcome does not depend on where).

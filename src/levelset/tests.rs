@@ -343,6 +343,7 @@ fn debug(surf: &SurfaceFrame, s: &LevelSetSettings, ijk: [i32; 3]) {
         geo: &geo,
         h: s.voxel_size,
         bg: s.background(),
+        contact: None,
     };
     eprintln!("voxel {ijk:?}: {:?}", ctx.debug_voxel(ijk));
 }
@@ -459,4 +460,99 @@ fn empty_surface_gives_an_empty_band() {
     assert!(b.is_empty());
     assert_eq!(b.value_at([0, 0, 0]), b.background);
     b.check().unwrap();
+}
+
+/// A pool at rest in a box (λc = 1): coarse particles fill the box up to half a cell below
+/// the free surface, surface points cover the free surface up to `gap` from the walls.
+fn pool(gap: f32) -> (SurfaceFrame, CoarseFrame, LevelSetSettings) {
+    let (l, h) = (6.0f32, 3.0f32);
+    let mut coarse = CoarseFrame::default();
+    let n = (l / 0.5) as i32;
+    for i in 0..n {
+        for j in 0..n {
+            for k in 0..((h - 0.25) / 0.5) as i32 {
+                let p = Vec3::new(
+                    0.25 + 0.5 * i as f32,
+                    0.25 + 0.5 * j as f32,
+                    0.25 + 0.5 * k as f32,
+                );
+                coarse.positions.push(p);
+            }
+        }
+    }
+    let sp = 0.25;
+    let mut pos = Vec::new();
+    let m = ((l - 2.0 * gap) / sp) as i32;
+    for a in 0..=m {
+        for b in 0..=m {
+            pos.push(Vec3::new(
+                gap + a as f32 * sp + 0.013,
+                gap + b as f32 * sp + 0.031,
+                h,
+            ));
+        }
+    }
+    let nrm = vec![Vec3::z(); pos.len()];
+    let mut s = settings();
+    s.obstacles = vec![ObstacleSpec::Domain {
+        min: [0.0, 0.0, 0.0],
+        max: [l, l, 2.0 * l],
+    }];
+    (frame(pos, nrm), coarse, s)
+}
+
+#[test]
+fn a_pool_meets_its_walls_without_a_seam_and_is_cut_inside_them() {
+    let (surf, coarse, s) = pool(0.1);
+    let b = build_level_set(&surf, Some(&coarse), &s).unwrap();
+    b.check().unwrap();
+    let (lo, hi) = b.bounds().unwrap();
+    let ff = b
+        .flood_fill(
+            [lo[0] - 2, lo[1] - 2, lo[2] - 2],
+            [hi[0] + 2, hi[1] + 2, hi[2] + 2],
+            20_000_000,
+        )
+        .unwrap();
+    assert_eq!(
+        (ff.leaks, ff.open_to_outside),
+        (0, 0),
+        "open band near {:?}",
+        ff.example
+    );
+    // The free surface stays flat up to the wall and into it (no step, no roll-off), on a
+    // side and in a corner.
+    for (x, y) in [
+        (0.05, 3.0),
+        (0.15, 3.0),
+        (0.3, 3.0),
+        (0.6, 3.0),
+        (1.5, 3.0),
+        (0.1, 0.1),
+        (-0.1, 3.0),
+    ] {
+        let z = crossing(&b, x, y, 2.5, 3.5);
+        assert!(
+            (z - 3.0).abs() < 0.1,
+            "free surface at ({x}, {y}) is at {z}, not 3"
+        );
+    }
+    // Under the liquid the surface is the wall moved into the solid by the contact depth.
+    let depth = s.contact_depth * s.voxel_size;
+    for p in [
+        Vec3::new(-depth, 3.0, 1.5),
+        Vec3::new(3.0, 3.0, -depth),
+        Vec3::new(3.0, 6.0 + depth, 1.0),
+    ] {
+        let v = b.sample(&p);
+        assert!(v.abs() < 0.2 * s.voxel_size, "cut at {p:?}: value {v}");
+    }
+    assert!(b.sample(&Vec3::new(0.2, 3.0, 1.5)) < 0.0);
+    assert!(b.sample(&Vec3::new(-depth - 2.0 * s.voxel_size, 3.0, 1.5)) > 0.0);
+    // Without the obstacle the coarse closure wraps the particles wherever their band ends.
+    let mut open = s.clone();
+    open.obstacles.clear();
+    let c = build_level_set(&surf, Some(&coarse), &open).unwrap();
+    let v = c.sample(&Vec3::new(-depth, 3.0, 1.5));
+    assert!(v.abs() > 0.2 * s.voxel_size, "{v}");
 }

@@ -178,6 +178,7 @@ pub fn demo(a: &DemoArgs, quiet: bool) -> Result<DemoSummary, CliError> {
             Some(&coarse),
             &res,
             &params.obstacles,
+            false,
             voxel,
             half_width,
         )?;

@@ -210,6 +210,10 @@ pub struct VdbRunArgs {
     /// `coarse`) into the --levelset-out files, e.g. to compare in `upres preview`.
     #[arg(long, help_heading = VDB)]
     pub coarse_grid: bool,
+    /// Keep the level set's specks: inside components smaller than half a coarse particle
+    /// (a ball of radius λc/2), which are removed by default.
+    #[arg(long, help_heading = VDB)]
+    pub keep_specks: bool,
 }
 
 impl VdbRunArgs {
@@ -224,6 +228,7 @@ impl VdbRunArgs {
             || self.half_width.is_some()
             || self.adaptivity.is_some()
             || self.coarse_grid
+            || self.keep_specks
     }
 }
 

@@ -44,6 +44,8 @@ pub struct SurfaceOpts {
     /// The run's analytic obstacles: the level set continues into them a little and is cut
     /// there (a clean contact line).
     pub obstacles: Vec<upres::surface::obstacles::ObstacleSpec>,
+    /// Keep the level set's specks (inside components under half a coarse particle).
+    pub keep_specks: bool,
 }
 
 impl SurfaceOpts {

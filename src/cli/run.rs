@@ -411,6 +411,7 @@ fn run_frames(a: &RunArgs, quiet: bool, progress: &mut Progress) -> Result<RunSu
             adaptivity: a.vdb.adaptivity.unwrap_or(0.0),
             coarse_grid: a.vdb.coarse_grid,
             obstacles: Vec::new(),
+            keep_specks: a.vdb.keep_specks,
         },
     )?;
     #[cfg(not(feature = "vdb"))]

@@ -160,8 +160,16 @@ pub fn write_surface_outputs(
     let ctx = |e: CliError| e.context(format!("frame {frame}"));
     let t0 = Instant::now();
     let (voxel, half_width) = o.band_size(res);
-    let band =
-        build_band(surface, coarse, res, &o.opts.obstacles, voxel, half_width).map_err(ctx)?;
+    let band = build_band(
+        surface,
+        coarse,
+        res,
+        &o.opts.obstacles,
+        o.opts.keep_specks,
+        voxel,
+        half_width,
+    )
+    .map_err(ctx)?;
     let t_grid = Instant::now();
     let mut ls = LevelSet::from_band(voxel as f64, band.background, &band.coords, &band.values)
         .map_err(|e| ctx(CliError::new(Exit::Software, format!("level set: {e}"))))?;
@@ -259,11 +267,13 @@ pub fn build_band(
     coarse: Option<&CoarseFrame>,
     res: &Resolved,
     obstacles: &[upres::surface::obstacles::ObstacleSpec],
+    keep_specks: bool,
     voxel: f32,
     half_width: f32,
 ) -> Result<Band, CliError> {
     let mut settings = upres::levelset::LevelSetSettings::from_resolved(res);
     settings.obstacles = obstacles.to_vec();
+    settings.keep_specks = keep_specks;
     settings.voxel_size = voxel;
     settings.half_width = half_width;
     if surface.rest.len() != surface.len() {
@@ -278,6 +288,13 @@ pub fn build_band(
         stats.coarse_samples,
         stats.seconds_total
     );
+    if stats.specks_removed > 0 {
+        log::info!(
+            "level set: removed {} specks (inside components under half a coarse particle; \
+             --keep-specks keeps them)",
+            stats.specks_removed
+        );
+    }
     Ok(Band {
         background: band.background,
         coords: band.coords,
@@ -324,6 +341,10 @@ pub struct SurfaceArgs {
     /// Mesh adaptivity, 0 (uniform) to 1.
     #[arg(long, value_name = "A", default_value_t = 0.0, help_heading = SURF)]
     pub adaptivity: f64,
+    /// Keep the level set's specks: inside components smaller than half a coarse particle
+    /// (a ball of radius λc/2), which are removed by default.
+    #[arg(long, help_heading = SURF)]
+    pub keep_specks: bool,
     /// Skip the frames whose outputs all exist and are complete (read back: the level set
     /// by OpenVDB, meshes against their counts), so that a farm chunk re-run after a
     /// preemption only does what is missing.
@@ -406,6 +427,7 @@ fn surface_frames_loop(
             adaptivity: a.adaptivity,
             coarse_grid: false,
             obstacles: cp.params.obstacles.clone(),
+            keep_specks: a.keep_specks,
         },
     )?;
     let in_pat = FramePattern::parse(&a.input).map_err(CliError::read)?;

@@ -48,6 +48,8 @@
 //!   crease inside the solid, so a boolean with the container (or the container rendered
 //!   over it) shows the liquid meeting the wall with no seam. Points on the cut below the
 //!   coarse particles near a solid put its voxels in the band where no surface point is near.
+//! - **Specks**: inside components smaller than half a coarse particle (a ball of radius
+//!   λc/2) are removed (`keep_specks` keeps them): the coarse simulation holds nothing smaller.
 //! - **Band.** A voxel is evaluated when a point lies within `√(bg² + g²)` of it (`bg` the
 //!   background, `g` the largest gap between points expected: 1.5 spacings, or half the guard
 //!   gap at a hole's edge), kept when its value is within `±bg`.
@@ -130,6 +132,9 @@ pub struct LevelSetSettings {
     pub obstacles: Vec<ObstacleSpec>,
     /// How far the surface continues into solids, in voxels (default 1.5).
     pub contact_depth: f32,
+    /// Keep inside components smaller than half a coarse particle (a ball of radius λc/2),
+    /// which the coarse simulation cannot hold (default false: they are removed).
+    pub keep_specks: bool,
 }
 
 impl LevelSetSettings {
@@ -147,6 +152,7 @@ impl LevelSetSettings {
             band: res.clone(),
             obstacles: Vec::new(),
             contact_depth: 1.5,
+            keep_specks: false,
         }
     }
 
@@ -257,6 +263,8 @@ pub struct LevelSetStats {
     pub bricks: usize,
     /// Active voxels.
     pub voxels: usize,
+    /// Inside components removed as specks (smaller than half a coarse particle).
+    pub specks_removed: usize,
     /// Seconds spent on the coarse samples.
     pub seconds_coarse: f64,
     /// Seconds spent evaluating the voxels.
@@ -430,8 +438,15 @@ pub fn build_level_set_with_stats(
         }
     }
     drop(grid);
-    let (coords, values) = assemble(&bricks);
+    let (mut coords, mut values) = assemble(&bricks);
     drop(bricks);
+    if !settings.keep_specks {
+        // Half the volume of a ball of radius λc/2, in voxels (a component's inside voxels
+        // are all in the band when it is that small).
+        let lc = settings.band.lambda_c;
+        let min = 0.5 * std::f32::consts::PI / 6.0 * lc * lc * lc / (h * h * h);
+        stats.specks_removed = remove_specks(&mut coords, &mut values, min.ceil() as usize);
+    }
     stats.voxels = coords.len();
     stats.seconds_voxels = t.elapsed().as_secs_f64();
     stats.seconds_total = t0.elapsed().as_secs_f64();
@@ -443,6 +458,84 @@ pub fn build_level_set_with_stats(
         },
         stats,
     ))
+}
+
+/// Removes the inside components (6-connected active voxels with negative values) of fewer
+/// than `min` voxels; returns how many were removed. Their voxels go inactive, so the flood
+/// fill sees the outside there.
+fn remove_specks(coords: &mut Vec<[i32; 3]>, values: &mut Vec<f32>, min: usize) -> usize {
+    let n = coords.len();
+    // Union-find over the negative voxels, in coordinate order (deterministic).
+    let mut parent: Vec<u32> = vec![u32::MAX; n];
+    for i in 0..n {
+        if values[i] < 0.0 {
+            parent[i] = i as u32;
+        }
+    }
+    fn root(parent: &mut [u32], mut i: u32) -> u32 {
+        while parent[i as usize] != i {
+            let p = parent[i as usize];
+            parent[i as usize] = parent[p as usize];
+            i = p;
+        }
+        i
+    }
+    for i in 0..n {
+        if parent[i] == u32::MAX {
+            continue;
+        }
+        let c = coords[i];
+        // The +k neighbour is the next entry when present; +j and +i by binary search.
+        let mut nbs = [usize::MAX; 3];
+        if i + 1 < n && coords[i + 1] == [c[0], c[1], c[2] + 1] {
+            nbs[0] = i + 1;
+        }
+        for (a, t) in [[c[0], c[1] + 1, c[2]], [c[0] + 1, c[1], c[2]]]
+            .into_iter()
+            .enumerate()
+        {
+            if let Ok(j) = coords[i..].binary_search(&t) {
+                nbs[a + 1] = i + j;
+            }
+        }
+        for j in nbs {
+            if j != usize::MAX && parent[j] != u32::MAX {
+                let (a, b) = (root(&mut parent, i as u32), root(&mut parent, j as u32));
+                if a != b {
+                    parent[a.max(b) as usize] = a.min(b);
+                }
+            }
+        }
+    }
+    let mut size = vec![0u32; n];
+    for i in 0..n {
+        if parent[i] != u32::MAX {
+            let r = root(&mut parent, i as u32);
+            size[r as usize] += 1;
+        }
+    }
+    let removed = (0..n)
+        .filter(|&i| parent[i] == i as u32 && (size[i] as usize) < min)
+        .count();
+    if removed == 0 {
+        return 0;
+    }
+    let keep: Vec<bool> = (0..n)
+        .map(|i| {
+            parent[i] == u32::MAX || size[root(&mut parent, i as u32) as usize] as usize >= min
+        })
+        .collect();
+    let mut w = 0;
+    for i in 0..n {
+        if keep[i] {
+            coords[w] = coords[i];
+            values[w] = values[i];
+            w += 1;
+        }
+    }
+    coords.truncate(w);
+    values.truncate(w);
+    removed
 }
 
 /// The error for a band beyond `max_voxels` (with the estimate when refused early).

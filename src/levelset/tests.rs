@@ -252,7 +252,11 @@ fn tilted_normals_sharpen_the_bump() {
 
 #[test]
 fn droplets_smaller_than_the_band_have_closed_negative_cores() {
-    let s = settings();
+    // (Droplets of 0.3 λc: kept here, specks by default.)
+    let s = LevelSetSettings {
+        keep_specks: true,
+        ..settings()
+    };
     let h = s.voxel_size;
     let rho = 2.4 * h; // smaller than the 3-voxel band
     let c1 = Vec3::new(0.01, 0.02, -0.03);
@@ -555,4 +559,36 @@ fn a_pool_meets_its_walls_without_a_seam_and_is_cut_inside_them() {
     let c = build_level_set(&surf, Some(&coarse), &open).unwrap();
     let v = c.sample(&Vec3::new(-depth, 3.0, 1.5));
     assert!(v.abs() > 0.2 * s.voxel_size, "{v}");
+}
+
+#[test]
+fn specks_below_half_a_coarse_particle_go_and_droplets_stay() {
+    let s = settings();
+    let (c0, c1, c2) = (
+        Vec3::new(0.0, 0.0, 0.0),
+        Vec3::new(3.0, 0.0, 0.0),
+        Vec3::new(0.0, 3.0, 0.0),
+    );
+    // A body, a speck of 0.3 λc (0.11 λc³, under half the 0.52 λc³ of a ball of radius
+    // λc/2) and a droplet of 0.55 λc (0.70 λc³, more than a particle's worth).
+    let surf = merge(
+        &merge(
+            &sphere(c0, 1.5, s.point_spacing, 0.0),
+            &sphere(c1, 0.3, s.point_spacing, 0.4),
+        ),
+        &sphere(c2, 0.55, s.point_spacing, 0.9),
+    );
+    let (b, st) = build_level_set_with_stats(&surf, None, &s).unwrap();
+    assert_eq!(st.specks_removed, 1);
+    assert!(b.sample(&c0) < 0.0 && b.sample(&c2) < 0.0);
+    assert!(b.sample(&c1) > 0.0, "speck kept: {}", b.sample(&c1));
+    let dist = |x: &Vec3| ((x - c0).norm() - 1.5).min((x - c2).norm() - 0.55);
+    closed_and_signed(&b, dist, 0.5 * s.voxel_size);
+    let keep = LevelSetSettings {
+        keep_specks: true,
+        ..s
+    };
+    let (k, st) = build_level_set_with_stats(&surf, None, &keep).unwrap();
+    assert_eq!(st.specks_removed, 0);
+    assert!(k.sample(&c1) < 0.0);
 }

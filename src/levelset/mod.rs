@@ -305,7 +305,6 @@ pub fn build_level_set_with_stats(
         ..Default::default()
     };
     let mut pos = surface.positions.clone();
-    let coarse_from = pos.len();
     let mut nrm = if settings.displaced_normals {
         displaced::displaced_normals(surface, normals, 1.5 * settings.point_spacing)
     } else {
@@ -313,6 +312,31 @@ pub fn build_level_set_with_stats(
     };
     let obstacles = Obstacles::from_specs(&settings.obstacles);
     let depth = settings.contact_depth * h;
+    // Points next to a solid whose normal faces into it describe the liquid's face against
+    // the solid, which the cut replaces (kept, they would open a sheet of outside between
+    // the liquid and the cut).
+    let facing = |pos: &[Vec3], nrm: &[Vec3]| -> Vec<bool> {
+        let mut drop = vec![false; pos.len()];
+        for (i, _, g) in obstacles.mirrors(pos, depth + 2.0 * h) {
+            if nrm[i as usize].dot(&g) < -0.5 {
+                drop[i as usize] = true;
+            }
+        }
+        drop
+    };
+    if !obstacles.is_empty() {
+        let drop = facing(&pos, &nrm);
+        let keep = |v: Vec<Vec3>| -> Vec<Vec3> {
+            v.into_iter()
+                .zip(&drop)
+                .filter(|(_, d)| !**d)
+                .map(|(p, _)| p)
+                .collect()
+        };
+        pos = keep(pos);
+        nrm = keep(nrm);
+    }
+    let coarse_from = pos.len();
     let mut guard = 0.0f32;
     let mut marks = Vec::new();
     if let Some(c) = coarse {
@@ -347,13 +371,15 @@ pub fn build_level_set_with_stats(
         let field = CoarseField::new(&particles, &band);
         let mut cs = coarse::samples(surface, &field, settings);
         if !obstacles.is_empty() {
-            // Deeper in a solid than the cut's band: cut away anyway.
+            // Deeper in a solid than the cut's band (cut away anyway), or facing a solid.
+            let drop = facing(&cs.pos, &cs.nrm);
             let (p, n): (Vec<Vec3>, Vec<Vec3>) = cs
                 .pos
                 .iter()
                 .zip(&cs.nrm)
-                .filter(|(p, _)| obstacles.min_distance(p) > -(depth + bg))
-                .map(|(p, n)| (*p, *n))
+                .zip(&drop)
+                .filter(|((p, _), d)| !**d && obstacles.min_distance(p) > -(depth + bg))
+                .map(|((p, n), _)| (*p, *n))
                 .unzip();
             cs.pos = p;
             cs.nrm = n;

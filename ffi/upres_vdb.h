@@ -10,6 +10,9 @@
  * - Handles are opaque and owned by the caller; free them with the matching *_free function
  *   (NULL is accepted). A handle may be used from one thread at a time.
  * - Files are always opened with delayed loading off (no memory mapping).
+ * - Point attributes of a type or codec OpenVDB does not know never make a file unreadable:
+ *   their bytes are read past and they are reported as UV_ATTR_SKIPPED. Blender's particle
+ *   flag codec (int32 "trnc") is registered, so Blender's liquid caches read in full.
  * - Arrays are structure of arrays: positions are xyz triples of float, n points = 3n floats.
  * - Index space of level sets: voxel (i,j,k) has its centre at world (i,j,k)*voxel_size
  *   (OpenVDB's createLinearTransform(voxel_size)), unless a file says otherwise.
@@ -56,7 +59,11 @@ typedef enum UvAttrKind {
     /** int64. */
     UV_ATTR_INT64 = 4,
     /** Any other type (strings, groups, matrices, ...): cannot be read through this API. */
-    UV_ATTR_OTHER = 5
+    UV_ATTR_OTHER = 5,
+    /** A type or codec this OpenVDB has no factory for (not registered, e.g. written by an
+     *  application with its own codecs): its bytes were read past, its values are unknown;
+     *  the rest of the grid reads normally. */
+    UV_ATTR_SKIPPED = 6
 } UvAttrKind;
 
 /** Position codecs for writing point grids. */
@@ -153,6 +160,13 @@ const char *uv_points_grid_name(const UvPoints *points);
 uint64_t uv_points_count(const UvPoints *points);
 /** Kind of an attribute; `type_name` (may be NULL) receives its value type ("" if absent). */
 UvAttrKind uv_points_attr_kind(const UvPoints *points, const char *name, const char **type_name);
+/** Voxel size of the grid's transform along x (world units). */
+double uv_points_voxel_size(const UvPoints *points);
+/** Number of attributes of the grid (0 without leaves). */
+size_t uv_points_attr_count(const UvPoints *points);
+/** Description of attribute `attr` (0 .. count-1, descriptor order); the strings live as long
+ *  as the handle. */
+UvStatus uv_points_attr_info(const UvPoints *points, size_t attr, UvAttrInfo *out);
 /** World positions (transform applied): 3n floats. */
 UvStatus uv_points_positions(const UvPoints *points, float *xyz, uint64_t n);
 /** A float (comps = 1) or vec3 (comps = 3) attribute: comps*n floats. */
@@ -200,6 +214,13 @@ UvStatus uv_points_rename_attribute(const char *path, const char *name, const ch
 /** Test fixtures only: adds an int32 vector attribute (vec3i, a type this API cannot read)
  *  named `name` to the first PointDataGrid of `path`, writes to `out_path`. */
 UvStatus uv_points_add_vec3i_attribute(const char *path, const char *name, const char *out_path);
+
+/** Test fixtures only: adds a float attribute `name` (value 0.5) of type "float_fxpt16"
+ *  (FixedPointCodec<false, PositionRange> on a float), a valid OpenVDB type that OpenVDB does
+ *  not register by default (this process registers it), to the first PointDataGrid of `path`,
+ *  writes to `out_path`. Other processes read it as an attribute of an unknown type. */
+UvStatus uv_points_add_unregistered_attribute(const char *path, const char *name,
+                                              const char *out_path);
 
 /* ------------------------------------------------------------------------------------------ */
 /* Level sets (FloatGrid, class level set)                                                     */

@@ -4,6 +4,7 @@
 #include "upres_vdb.h"
 
 #include <openvdb/openvdb.h>
+#include <openvdb/points/AttributeArray.h>
 
 #include <new>
 #include <stdexcept>
@@ -72,6 +73,27 @@ UvStatus guard(F&& f) noexcept
     } while (0)
 
 inline std::string sq(const std::string& s) { return "'" + s + "'"; }
+
+/// Registers a skip factory for the attribute type named by an OpenVDB "unregistered type"
+/// message (see upres_vdb_points.cpp); false when there is nothing to register.
+bool register_skipped_type(const std::string& what);
+
+/// True when `array` is of a type OpenVDB does not know, read past (not decoded).
+bool is_skipped(const openvdb::points::AttributeArray& array);
+
+/// Runs a read `f`, and when it fails on a point attribute of a type OpenVDB does not know,
+/// registers a skip factory for that type and reads again (a few types per file at most).
+template <typename F>
+auto read_tolerant(F&& f) -> decltype(f())
+{
+    for (int attempt = 0;; ++attempt) {
+        try {
+            return f();
+        } catch (const openvdb::LookupError& e) {
+            if (attempt >= 32 || !register_skipped_type(e.what())) throw;
+        }
+    }
+}
 
 /// Opens `path` for reading with delayed loading off.
 void open_file(openvdb::io::File& f, const char* path);

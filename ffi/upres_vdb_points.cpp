@@ -10,6 +10,9 @@
 #include <openvdb/tools/PointIndexGrid.h>
 
 #include <algorithm>
+#include <array>
+#include <memory>
+#include <utility>
 #include <cmath>
 #include <cstring>
 #include <mutex>
@@ -35,9 +38,239 @@ void init()
 {
     std::call_once(g_init, [] {
         openvdb::initialize();
+        // Blender (mantaflow) stores its particle flags as int32 with the truncate codec
+        // (16-bit storage), a combination OpenVDB supports but does not register itself.
+        using BlenderFlags = points::TypedAttributeArray<int32_t, points::TruncateCodec>;
+        if (!BlenderFlags::isRegistered()) BlenderFlags::registerType();
         // OpenVDB logs to stderr through log4cplus when built with it; keep it to errors.
         openvdb::logging::setLevel(openvdb::logging::Level::Error);
     });
+}
+
+namespace {
+
+static_assert(OPENVDB_ABI_VERSION_NUMBER >= 10, "SkippedArray implements the ABI 10 interface");
+
+/// An attribute array of a type OpenVDB does not know: it keeps the declared type name and the
+/// stored bytes without decoding them. Every attribute serializes as TypedAttributeArray does
+/// (a byte count, flags, the size and stride, then that many bytes, paged or not), whatever
+/// its value type and codec, so reading past it is exact and the rest of the grid reads
+/// normally. Its values cannot be read (no accessor) and it cannot be written.
+class SkippedArray final : public points::AttributeArray {
+public:
+    SkippedArray(const NamePair& type, Index n, Index stride, bool constant_stride)
+        : mType(type), mSize(n), mStrideOrTotalSize(stride)
+    {
+        this->setConstantStride(constant_stride);
+    }
+
+    AttributeArray::Ptr copy() const override
+    {
+        auto c = std::make_shared<SkippedArray>(mType, mSize, mStrideOrTotalSize,
+                                                this->hasConstantStride());
+        c->mIsUniform = mIsUniform;
+        c->mFlags = mFlags;
+        c->mBytes = mBytes;
+        if (mData) {
+            c->mData.reset(new char[mBytes]);
+            std::memcpy(c->mData.get(), mData.get(), mBytes);
+        }
+        return c;
+    }
+    Index size() const override { return mSize; }
+    Index stride() const override { return this->hasConstantStride() ? mStrideOrTotalSize : 0; }
+    Index dataSize() const override
+    {
+        if (mIsUniform) return 1;
+        return this->hasConstantStride() ? mSize * mStrideOrTotalSize : mStrideOrTotalSize;
+    }
+    Name valueType() const override { return mType.first; }
+    Name codecType() const override { return mType.second; }
+    Index valueTypeSize() const override { return 0; }
+    Index storageTypeSize() const override { return 0; }
+    bool valueTypeIsFloatingPoint() const override { return false; }
+    bool valueTypeIsClass() const override { return false; }
+    bool valueTypeIsVector() const override { return false; }
+    bool valueTypeIsQuaternion() const override { return false; }
+    bool valueTypeIsMatrix() const override { return false; }
+    size_t memUsage() const override { return sizeof(*this) + (mData ? mBytes : 0); }
+    size_t memUsageIfLoaded() const override { return sizeof(*this) + mBytes; }
+    const NamePair& type() const override { return mType; }
+    bool isUniform() const override { return mIsUniform; }
+    void expand(bool) override { unsupported("expanded"); }
+    void collapse() override { unsupported("collapsed"); }
+    bool compact() override { return false; }
+
+    void read(std::istream& is) override
+    {
+        this->readMetadata(is);
+        this->readBuffers(is);
+    }
+    void write(std::ostream&, bool) const override { unsupported("written"); }
+    void write(std::ostream&) const override { unsupported("written"); }
+
+    void readMetadata(std::istream& is) override
+    {
+        Index64 bytes = 0;
+        is.read(reinterpret_cast<char*>(&bytes), sizeof(Index64));
+        uint8_t flags = 0, serialization = 0;
+        is.read(reinterpret_cast<char*>(&flags), sizeof(uint8_t));
+        is.read(reinterpret_cast<char*>(&serialization), sizeof(uint8_t));
+        Index size = 0;
+        is.read(reinterpret_cast<char*>(&size), sizeof(Index));
+        UV_REQUIRE(is.good(), UV_ERR_CORRUPT, "truncated attribute " + mType.first + "_" + mType.second);
+        // The layout flags TypedAttributeArray knows; others would change the layout.
+        UV_REQUIRE(serialization <= (WRITESTRIDED | WRITEUNIFORM | WRITEMEMCOMPRESS | WRITEPAGED),
+                UV_ERR_CORRUPT,
+                "attribute of type " + mType.first + "_" + mType.second +
+                    ": unknown serialization flags");
+        // The count includes the flags (2 bytes) and the size (4 bytes).
+        UV_REQUIRE(bytes >= 6, UV_ERR_CORRUPT, "attribute of type " + mType.first + "_" +
+                mType.second + ": bad byte count");
+        mBytes = size_t(bytes - 6);
+        mFlags = uint8_t(flags & ~PARTIALREAD);
+        mSize = size;
+        mIsUniform = serialization & WRITEUNIFORM;
+        mUsePagedRead = serialization & WRITEPAGED;
+        if (serialization & WRITESTRIDED) {
+            Index stride = 0;
+            is.read(reinterpret_cast<char*>(&stride), sizeof(Index));
+            mStrideOrTotalSize = stride;
+        } else {
+            mStrideOrTotalSize = 1;
+        }
+    }
+    void writeMetadata(std::ostream&, bool, bool) const override { unsupported("written"); }
+
+    void readBuffers(std::istream& is) override
+    {
+        UV_REQUIRE(!mUsePagedRead, UV_ERR_CORRUPT, "paged attribute read without pages");
+        // A Blosc flag byte precedes non-uniform data; compressed or not, the bytes are kept
+        // as stored (they are never decoded).
+        if (!mIsUniform) {
+            uint8_t blosc = 0;
+            is.read(reinterpret_cast<char*>(&blosc), sizeof(uint8_t));
+        }
+        mData.reset(new char[mBytes]);
+        is.read(mData.get(), std::streamsize(mBytes));
+    }
+    void writeBuffers(std::ostream&, bool) const override { unsupported("written"); }
+
+    void readPagedBuffers(compression::PagedInputStream& is) override
+    {
+        if (!mUsePagedRead) {
+            if (!is.sizeOnly()) this->readBuffers(is.getInputStream());
+            return;
+        }
+        if (is.sizeOnly()) {
+            mPageHandle = is.createHandle(std::streamsize(mBytes));
+            return;
+        }
+        UV_REQUIRE(mPageHandle != nullptr, UV_ERR_CORRUPT, "attribute pages out of order");
+        is.read(mPageHandle, std::streamsize(mPageHandle->size()), /*delayed=*/false);
+        mData = mPageHandle->read();
+        mPageHandle.reset();
+        mUsePagedRead = 0;
+    }
+    void writePagedBuffers(compression::PagedOutputStream&, bool) const override
+    {
+        unsupported("written");
+    }
+    void loadData() const override {}
+    bool isDataLoaded() const override { return true; }
+
+protected:
+    AccessorBasePtr getAccessor() const override
+    {
+        unsupported("read");
+        return {};
+    }
+
+private:
+    bool isEqual(const AttributeArray& other) const override
+    {
+        const auto* o = dynamic_cast<const SkippedArray*>(&other);
+        return o && o->mType == mType && o->mSize == mSize && o->mBytes == mBytes &&
+               (mBytes == 0 || (mData && o->mData && !std::memcmp(mData.get(), o->mData.get(), mBytes)));
+    }
+    char* dataAsByteArray() override { return mData.get(); }
+    const char* dataAsByteArray() const override { return mData.get(); }
+
+    [[noreturn]] void unsupported(const char* what) const
+    {
+        throw Error(UV_ERR_TYPE, "attribute of type " + mType.first + "_" + mType.second +
+                                     ", which this OpenVDB does not know, cannot be " + what);
+    }
+
+    NamePair mType;
+    Index mSize;
+    Index mStrideOrTotalSize;
+    size_t mBytes = 0;
+    std::unique_ptr<char[]> mData;
+};
+
+/// AttributeArray::registerType is protected (for TypedAttributeArray::registerType); a
+/// never-instantiated subclass reaches it to register a factory under any name.
+struct Registrar : points::AttributeArray {
+    static void add(const NamePair& type, FactoryMethod factory)
+    {
+        points::AttributeArray::registerType(type, factory);
+    }
+};
+
+/// Factories take no type name, and the registry checks that what a factory creates has the
+/// type it was registered for: one factory per registered unknown type, from a fixed table.
+constexpr size_t kSkipSlots = 32;
+NamePair g_skip_types[kSkipSlots];
+size_t g_skip_used = 0;
+
+template <size_t K>
+points::AttributeArray::Ptr skip_factory(Index n, Index stride, bool constant_stride,
+                                         const Metadata*)
+{
+    return std::make_shared<SkippedArray>(g_skip_types[K], n, stride, constant_stride);
+}
+
+template <size_t... K>
+constexpr std::array<points::AttributeArray::FactoryMethod, sizeof...(K)>
+skip_factories(std::index_sequence<K...>)
+{
+    return {&skip_factory<K>...};
+}
+
+}  // namespace
+
+/// Registers a skip factory for the type named in OpenVDB's "Cannot create attribute of
+/// unregistered type VALUE_CODEC" message. The message joins the two names with '_', which
+/// names may contain too: every split is registered (only unregistered pairs). Returns false
+/// when the message is not that one or nothing new could be registered.
+bool register_skipped_type(const std::string& what)
+{
+    static std::mutex m;
+    static const auto factories = skip_factories(std::make_index_sequence<kSkipSlots>{});
+    static const std::string key = "Cannot create attribute of unregistered type ";
+    const size_t at = what.find(key);
+    if (at == std::string::npos) return false;
+    std::string t = what.substr(at + key.size());
+    while (!t.empty() && std::isspace(static_cast<unsigned char>(t.back()))) t.pop_back();
+    std::lock_guard<std::mutex> lock(m);
+    bool added = false;
+    for (size_t i = t.find('_'); i != std::string::npos; i = t.find('_', i + 1)) {
+        const NamePair pair(t.substr(0, i), t.substr(i + 1));
+        if (pair.first.empty() || pair.second.empty()) continue;
+        if (points::AttributeArray::isRegistered(pair)) continue;
+        if (g_skip_used == kSkipSlots) break;
+        g_skip_types[g_skip_used] = pair;
+        Registrar::add(pair, factories[g_skip_used]);
+        ++g_skip_used;
+        added = true;
+    }
+    return added;
+}
+
+bool is_skipped(const points::AttributeArray& array)
+{
+    return dynamic_cast<const SkippedArray*>(&array) != nullptr;
 }
 
 void open_file(io::File& f, const char* path)
@@ -84,8 +317,9 @@ const char* class_name(GridClass c)
     }
 }
 
-UvAttrKind kind_of(const std::string& value_type, Index stride)
+UvAttrKind kind_of(const std::string& value_type, Index stride, bool skipped)
 {
+    if (skipped) return UV_ATTR_SKIPPED;
     if (stride != 1) return UV_ATTR_OTHER;
     if (value_type == "float" || value_type == "double") return UV_ATTR_FLOAT;
     if (value_type == "vec3s" || value_type == "vec3d") return UV_ATTR_VEC3F;
@@ -157,10 +391,13 @@ extern "C" UvStatus uv_file_open(const char* path, UvFile** out)
     return uvshim::guard([&] {
         UV_REQUIRE(out != nullptr, UV_ERR_VALUE, "null output handle");
         *out = nullptr;
-        io::File f(path ? path : "");
-        uvshim::open_file(f, path);
-        auto grids = f.getGrids();
-        f.close();
+        auto grids = uvshim::read_tolerant([&] {
+            io::File f(path ? path : "");
+            uvshim::open_file(f, path);
+            auto g = f.getGrids();
+            f.close();
+            return g;
+        });
         auto* h = new UvFile;
         h->grids = *grids;
         *out = h;
@@ -230,14 +467,18 @@ extern "C" UvStatus uv_file_attr_info(const UvFile* cfile, size_t index, size_t 
         }
         const NamePair& t = d->type(attr);
         Index stride = 1;
-        if (auto leaf = pg->tree().cbeginLeaf()) stride = leaf->constAttributeArray(attr).stride();
+        bool skipped = false;
+        if (auto leaf = pg->tree().cbeginLeaf()) {
+            stride = leaf->constAttributeArray(attr).stride();
+            skipped = uvshim::is_skipped(leaf->constAttributeArray(attr));
+        }
         file->attr_strings.emplace_back();
         auto& keep = file->attr_strings.back();
         keep = {name, t.first, t.second};
         out->name = keep[0].c_str();
         out->value_type = keep[1].c_str();
         out->codec = keep[2].c_str();
-        out->kind = kind_of(t.first, stride);
+        out->kind = kind_of(t.first, stride, skipped);
     });
 }
 
@@ -250,6 +491,7 @@ struct UvPoints {
     std::string path;
     uint64_t count = 0;
     std::string type_tmp;
+    std::vector<std::vector<std::string>> attr_strings;  // keeps uv_points_attr_info's alive
 };
 
 extern "C" UvStatus uv_points_read(const char* path, const char* grid, UvPoints** out)
@@ -288,8 +530,14 @@ extern "C" UvStatus uv_points_read(const char* path, const char* grid, UvPoints*
             UV_REQUIRE(any, UV_ERR_KEY,
                     "the file has no point data grid (grids: " + grid_list(*meta) + ")");
         }
-        auto base = f.readGrid(name);
         f.close();
+        auto base = uvshim::read_tolerant([&] {
+            io::File g(path ? path : "");
+            uvshim::open_file(g, path);
+            auto grid = g.readGrid(name);
+            g.close();
+            return grid;
+        });
         auto pg = gridPtrCast<PointDataGrid>(base);
         UV_REQUIRE(pg != nullptr, UV_ERR_TYPE, "grid " + sq(name) + " is not a point data grid");
         const uint64_t count = validate_points(*pg);
@@ -299,6 +547,10 @@ extern "C" UvStatus uv_points_read(const char* path, const char* grid, UvPoints*
             UV_REQUIRE(p != points::AttributeSet::INVALID_POS, UV_ERR_KEY,
                     "grid " + sq(name) + " has no position attribute 'P'");
             const std::string t = d->valueType(p);
+            UV_REQUIRE(!uvshim::is_skipped(pg->tree().cbeginLeaf()->constAttributeArray(p)),
+                    UV_ERR_TYPE,
+                    "grid " + sq(name) + ": attribute 'P' has the type " + d->type(p).first + "_" +
+                        d->type(p).second + ", which this OpenVDB does not know");
             UV_REQUIRE(t == "vec3s", UV_ERR_TYPE,
                     "grid " + sq(name) + ": attribute 'P' has type " + t + ", expected vec3s");
         }
@@ -330,7 +582,42 @@ extern "C" UvAttrKind uv_points_attr_kind(const UvPoints* cp, const char* name,
     if (pos == points::AttributeSet::INVALID_POS) return UV_ATTR_NONE;
     p->type_tmp = d.valueType(pos);
     if (type_name) *type_name = p->type_tmp.c_str();
-    return kind_of(p->type_tmp, leaf->constAttributeArray(pos).stride());
+    const auto& array = leaf->constAttributeArray(pos);
+    return kind_of(p->type_tmp, array.stride(), uvshim::is_skipped(array));
+}
+
+extern "C" double uv_points_voxel_size(const UvPoints* p)
+{
+    return p ? p->grid->transform().voxelSize()[0] : 0.0;
+}
+
+extern "C" size_t uv_points_attr_count(const UvPoints* p)
+{
+    if (!p) return 0;
+    const auto* d = descriptor(*p->grid);
+    return d ? d->size() : 0;
+}
+
+extern "C" UvStatus uv_points_attr_info(const UvPoints* cp, size_t attr, UvAttrInfo* out)
+{
+    return uvshim::guard([&] {
+        UV_REQUIRE(cp && out, UV_ERR_VALUE, "null argument");
+        auto* p = const_cast<UvPoints*>(cp);
+        const auto* d = descriptor(*p->grid);
+        UV_REQUIRE(d && attr < d->size(), UV_ERR_VALUE, "attribute index out of range");
+        std::string name;
+        for (const auto& kv : d->map()) {
+            if (kv.second == attr) name = kv.first;
+        }
+        const NamePair& t = d->type(attr);
+        const auto& array = p->grid->tree().cbeginLeaf()->constAttributeArray(attr);
+        p->attr_strings.push_back({name, t.first, t.second});
+        const auto& keep = p->attr_strings.back();
+        out->name = keep[0].c_str();
+        out->value_type = keep[1].c_str();
+        out->codec = keep[2].c_str();
+        out->kind = kind_of(t.first, array.stride(), uvshim::is_skipped(array));
+    });
 }
 
 namespace {
@@ -400,6 +687,9 @@ extern "C" UvStatus uv_points_attr_float(const UvPoints* p, const char* name, ui
         UV_REQUIRE(k != UV_ATTR_NONE || p->count == 0, UV_ERR_KEY,
                 "grid " + sq(p->name) + " has no attribute " + sq(name));
         if (p->count == 0) return;
+        UV_REQUIRE(k != UV_ATTR_SKIPPED, UV_ERR_TYPE,
+                "grid " + sq(p->name) + ": attribute " + sq(name) +
+                    " has a type or codec this OpenVDB does not know");
         const std::string t = tn;
         if (comps == 1) {
             UV_REQUIRE(k == UV_ATTR_FLOAT, UV_ERR_TYPE,
@@ -429,6 +719,9 @@ extern "C" UvStatus uv_points_attr_int(const UvPoints* p, const char* name, int6
         UV_REQUIRE(k != UV_ATTR_NONE || p->count == 0, UV_ERR_KEY,
                 "grid " + sq(p->name) + " has no attribute " + sq(name));
         if (p->count == 0) return;
+        UV_REQUIRE(k != UV_ATTR_SKIPPED, UV_ERR_TYPE,
+                "grid " + sq(p->name) + ": attribute " + sq(name) +
+                    " has a type or codec this OpenVDB does not know");
         UV_REQUIRE(k == UV_ATTR_INT32 || k == UV_ATTR_INT64, UV_ERR_TYPE,
                 "grid " + sq(p->name) + ": attribute " + sq(name) + " has type " +
                     std::string(tn) + ", expected int32 or int64");
@@ -554,6 +847,23 @@ extern "C" UvStatus uv_points_add_vec3i_attribute(const char* path, const char* 
         UV_REQUIRE(name != nullptr, UV_ERR_VALUE, "null name");
         auto g = read_first_points(path);
         points::appendAttribute<Vec3i>(g->tree(), name, Vec3i(1, 2, 3));
+        uvshim::write_file(out_path, GridCPtrVec{g}, MetaMap());
+    });
+}
+
+extern "C" UvStatus uv_points_add_unregistered_attribute(const char* path, const char* name,
+                                                         const char* out_path)
+{
+    return uvshim::guard([&] {
+        UV_REQUIRE(name != nullptr, UV_ERR_VALUE, "null name");
+        using Fxpt16 = points::TypedAttributeArray<float, points::FixedPointCodec<false, points::PositionRange>>;
+        if (!Fxpt16::isRegistered()) Fxpt16::registerType();
+        auto g = read_first_points(path);
+        points::appendAttribute(g->tree(), name, Fxpt16::attributeType());
+        for (auto leaf = g->tree().beginLeaf(); leaf; ++leaf) {
+            points::AttributeWriteHandle<float> h(leaf->attributeArray(name));
+            for (auto it = leaf->beginIndexAll(); it; ++it) h.set(*it, 0.5f);
+        }
         uvshim::write_file(out_path, GridCPtrVec{g}, MetaMap());
     });
 }

@@ -191,6 +191,112 @@ fn houdini_style_points_are_read_with_their_transform() {
     );
 }
 
+#[test]
+fn attributes_of_unknown_codecs_are_skipped_and_named() {
+    let d = tempfile::tempdir().unwrap();
+    let (ply, truth) = particles_ply(d.path());
+    let vdb = houdini_points(d.path(), &ply, "h.vdb", "fxpt16");
+    // Two float attributes of type float_fxpt16, which OpenVDB supports but does not
+    // register (the fixture process registers it; readers do not).
+    let one = d.path().join("one.vdb");
+    let two = d.path().join("two.vdb");
+    for (out, from, name) in [(&one, &vdb, "weird"), (&two, &one, "odd")] {
+        ok(&upres(&[
+            "__vdb-fixture",
+            "add-unregistered",
+            &s(out),
+            "--from",
+            &s(from),
+            "--attr",
+            name,
+        ]));
+    }
+    // Plain OpenVDB cannot read the file at all (vdb_print reports on stdout, exit 0).
+    let o = Command::new("/usr/bin/vdb_print")
+        .arg(&two)
+        .output()
+        .unwrap();
+    let t = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        t.contains("ERROR") && t.contains("unregistered type float_fxpt16"),
+        "{t}"
+    );
+    // upres reads everything else, and says what it skipped.
+    let back = d.path().join("back.ply");
+    let o = upres(&["convert", &s(&two), &s(&back)]);
+    ok(&o);
+    let e = stderr(&o);
+    assert!(
+        e.contains("two.vdb")
+            && e.contains("skipped attributes")
+            && e.contains("'weird' (float_fxpt16)")
+            && e.contains("'odd' (float_fxpt16)"),
+        "{e}"
+    );
+    assert_same_particles(
+        &truth,
+        &read_coarse_ply(&back, None).unwrap(),
+        0.05,
+        1.0 / 65535.0,
+    );
+    let info = upres(&["info", &s(&two)]);
+    ok(&info);
+    let text = stdout(&info);
+    for want in [
+        "attribute weird        float    codec fxpt16 (skipped",
+        "attribute odd          float    codec fxpt16 (skipped",
+        "attribute pscale       float    codec null\n",
+    ] {
+        assert!(text.contains(want), "missing '{want}' in:\n{text}");
+    }
+    let j: serde_json::Value =
+        serde_json::from_str(&stdout(&upres(&["info", "--json", &s(&two)]))).unwrap();
+    let kinds: Vec<(String, String)> = j["grids"][0]["attributes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| {
+            (
+                a["name"].as_str().unwrap().to_string(),
+                a["kind"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect();
+    assert!(
+        kinds.contains(&("weird".into(), "Skipped".into())),
+        "{kinds:?}"
+    );
+    assert!(kinds.contains(&("v".into(), "Vec3".into())), "{kinds:?}");
+    // An unknown type where upres needs the values is a clear error.
+    let no_p = d.path().join("nop.vdb");
+    let bad_p = d.path().join("badp.vdb");
+    ok(&upres(&[
+        "__vdb-fixture",
+        "rename-attr",
+        &s(&no_p),
+        "--from",
+        &s(&vdb),
+        "--attr",
+        "P",
+    ]));
+    ok(&upres(&[
+        "__vdb-fixture",
+        "add-unregistered",
+        &s(&bad_p),
+        "--from",
+        &s(&no_p),
+        "--attr",
+        "P",
+    ]));
+    let o = upres(&["convert", &s(&bad_p), &s(&back)]);
+    let e = stderr(&o);
+    assert_eq!(code(&o), 65, "{e}");
+    assert!(
+        e.contains("badp.vdb") && e.contains("'P'") && e.contains("float_fxpt16"),
+        "{e}"
+    );
+}
+
 /// `vdb_print -l` (libopenvdb-tools) on a point file: checks grid `points`, its type and the
 /// Blosc compression, returns the listing.
 fn vdb_print(vdb: &Path) -> String {

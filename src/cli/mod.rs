@@ -246,6 +246,9 @@ pub struct RunArgs {
     /// Per-particle vertex property scaling the wave seeding (0 = no waves).
     #[arg(long, value_name = "NAME", help_heading = IO)]
     pub mask_attr: Option<String>,
+    /// Multiplies the input velocities (default 1), e.g. by the Time Scale of a Blender bake.
+    #[arg(long, value_name = "S", value_parser = positive_f32, help_heading = IO)]
+    pub velocity_scale: Option<f32>,
     /// Save a checkpoint DIR/state.<frame>.upst after every frame (all are kept, one per
     /// frame, unless --keep-checkpoints).
     #[arg(long, value_name = "DIR", help_heading = EXEC)]
@@ -272,6 +275,14 @@ pub struct RunArgs {
     pub vdb: VdbRunArgs,
     #[command(flatten)]
     pub params: ParamArgs,
+}
+
+/// A finite number > 0.
+fn positive_f32(s: &str) -> Result<f32, String> {
+    match s.trim().parse::<f32>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!("'{s}' is not a number > 0")),
+    }
 }
 
 /// Benchmark scene sizes.

@@ -73,22 +73,26 @@ fn frame_ctx(frame: i64, path: &Path) -> String {
 
 /// Reads one coarse frame (PLY, or VDB points from grid `points_grid`); errors name the frame
 /// and the file.
-fn read_frame(
-    frame: i64,
-    path: &Path,
-    mask: Option<&str>,
-    points_grid: Option<&str>,
-) -> Result<CoarseFrame, CliError> {
+fn read_frame(frame: i64, path: &Path, a: &RunArgs) -> Result<CoarseFrame, CliError> {
     set_doing(frame_ctx(frame, path));
-    if is_vdb(path) {
+    let (mask, points_grid) = (a.mask_attr.as_deref(), a.vdb.points_grid.as_deref());
+    let mut c = if is_vdb(path) {
         #[cfg(feature = "vdb")]
-        return super::vdb::read_coarse_frame(path, points_grid, mask)
-            .map_err(|e| e.context(format!("frame {frame}")));
+        {
+            super::vdb::read_coarse_frame(path, points_grid, mask)
+                .map_err(|e| e.context(format!("frame {frame}")))?
+        }
         #[cfg(not(feature = "vdb"))]
         return Err(super::outputs::without_vdb());
+    } else {
+        let _ = points_grid;
+        read_coarse_ply(path, mask)
+            .map_err(|e| CliError::read(e).context(format!("frame {frame}")))?
+    };
+    if let (Some(k), Some(v)) = (a.velocity_scale, c.velocities.as_mut()) {
+        v.iter_mut().for_each(|x| *x *= k);
     }
-    let _ = points_grid;
-    read_coarse_ply(path, mask).map_err(|e| CliError::read(e).context(format!("frame {frame}")))
+    Ok(c)
 }
 
 /// Compact list of frames, e.g. "3, 7-9, 12".
@@ -514,12 +518,7 @@ fn run_frames(a: &RunArgs, quiet: bool, progress: &mut Progress) -> Result<RunSu
     if !cp.lambda_c_given {
         let (f, path) = &todo[0];
         let t = Instant::now();
-        let c = read_frame(
-            *f,
-            path,
-            a.mask_attr.as_deref(),
-            a.vdb.points_grid.as_deref(),
-        )?;
+        let c = read_frame(*f, path, a)?;
         let secs = t.elapsed().as_secs_f64();
         let e = estimate_lambda_c(&c.positions).map_err(|m| {
             let m = if c.is_empty() {
@@ -586,12 +585,7 @@ fn run_frames(a: &RunArgs, quiet: bool, progress: &mut Progress) -> Result<RunSu
             Some((c, secs)) if k == 0 => (c, secs, secs),
             _ => {
                 let t = Instant::now();
-                let c = read_frame(
-                    f,
-                    path,
-                    a.mask_attr.as_deref(),
-                    a.vdb.points_grid.as_deref(),
-                )?;
+                let c = read_frame(f, path, a)?;
                 (c, t.elapsed().as_secs_f64(), 0.0)
             }
         };

@@ -620,10 +620,12 @@ pub fn info_text(path: &Path, grids: &[shim::GridInfo]) -> String {
                     a.name,
                     a.value_type,
                     a.codec,
-                    if a.kind == shim::AttrKind::Other {
-                        " (not readable by upres)"
-                    } else {
-                        ""
+                    match a.kind {
+                        shim::AttrKind::Other => " (not readable by upres)",
+                        shim::AttrKind::Skipped => {
+                            " (skipped: a codec OpenVDB does not know, not read)"
+                        }
+                        _ => "",
                     }
                 );
             }

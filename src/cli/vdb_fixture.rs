@@ -20,6 +20,9 @@ pub enum FixtureKind {
     RenameAttr,
     /// The first point grid of --from plus a vec3i attribute --attr.
     AddVec3i,
+    /// The first point grid of --from plus a float attribute --attr of a codec OpenVDB does
+    /// not register by default ("float_fxpt16").
+    AddUnregistered,
     /// A narrow-band sphere level set (grid `surface`) computed analytically.
     Sphere,
 }
@@ -149,6 +152,9 @@ pub fn fixture(a: &FixtureArgs) -> Result<(), CliError> {
         }
         FixtureKind::AddVec3i => {
             shim::add_vec3i_attribute(&from()?, &attr()?, &a.out).map_err(fail)
+        }
+        FixtureKind::AddUnregistered => {
+            shim::add_unregistered_attribute(&from()?, &attr()?, &a.out).map_err(fail)
         }
         FixtureKind::Sphere => {
             let c: Vec<f32> = a

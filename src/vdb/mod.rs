@@ -291,8 +291,19 @@ pub fn write_coarse_points(
     Ok(voxel)
 }
 
+/// Mantaflow time units per second of animation in Blender (its frame length is
+/// 0.1 · 25/fps · time scale units), at time scale 1.
+pub const BLENDER_TIME_UNITS_PER_SECOND: f64 = 2.5;
+
 /// Reads coarse particles (`P`, `v`, `id`, and the float attribute `mask_attr` when given)
 /// from a point grid of a VDB file, in a child process, validated.
+///
+/// A Blender liquid cache (grid `particles`, no `v`) has its velocities in
+/// [`worker::BLENDER_VELOCITY`], in mantaflow's units: grid cells per mantaflow time unit.
+/// They are converted to world units per second of animation, `v · voxel · 2.5` (for a bake
+/// with Blender's Time Scale s, multiply by s: `upres run --velocity-scale s`), so that
+/// `v/fps` is the motion over one frame. Blender stores no ids. Attributes of unknown types
+/// are skipped with one warning per grid layout.
 pub fn read_coarse_points(
     path: &Path,
     grid: Option<&str>,
@@ -300,13 +311,45 @@ pub fn read_coarse_points(
 ) -> Result<CoarseFrame, ReadError> {
     let floats: Vec<&str> = mask_attr.into_iter().collect();
     let d = worker::read_points(path, grid, &floats, &[], &[])?;
+    warn_skipped(path, &d.grid, &d.skipped);
     let mask = d.floats.into_iter().next().map(|(_, v)| v);
+    let mut velocities = d.velocities;
+    if d.velocity_attr.as_deref() == Some(worker::BLENDER_VELOCITY) {
+        let k = (d.voxel_size * BLENDER_TIME_UNITS_PER_SECOND) as f32;
+        for v in velocities.iter_mut().flatten() {
+            *v *= k;
+        }
+    }
     Ok(CoarseFrame {
         positions: d.positions,
-        velocities: d.velocities,
+        velocities,
         ids: d.ids,
         mask,
     })
+}
+
+/// Warns once per run and grid layout about attributes read past.
+fn warn_skipped(path: &Path, grid: &str, skipped: &[shim::AttrInfo]) {
+    use std::collections::HashSet;
+    use std::sync::Mutex;
+    static SEEN: Mutex<Option<HashSet<String>>> = Mutex::new(None);
+    if skipped.is_empty() {
+        return;
+    }
+    let list = skipped
+        .iter()
+        .map(|a| a.label())
+        .collect::<Vec<_>>()
+        .join(", ");
+    let key = format!("{grid}: {list}");
+    let mut seen = SEEN.lock().unwrap_or_else(|e| e.into_inner());
+    if seen.get_or_insert_with(HashSet::new).insert(key) {
+        log::warn!(
+            "{}: grid '{grid}': skipped attributes of a type or codec OpenVDB does not know: \
+             {list} (the rest of the grid was read)",
+            path.display()
+        );
+    }
 }
 
 /// Reads surface points from a VDB point grid: `P` and `N` required; `rest` (default: `P`),
@@ -320,6 +363,7 @@ pub fn read_surface_points(path: &Path, grid: Option<&str>) -> Result<SurfaceFra
         &["N", "rest"],
         &["wave", "curvature", "amp", "rest"],
     )?;
+    warn_skipped(path, &d.grid, &d.skipped);
     let n = d.positions.len();
     let take_f = |name: &str| {
         d.floats

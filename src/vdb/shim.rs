@@ -149,6 +149,8 @@ pub enum AttrKind {
     Int64,
     /// Anything this bridge cannot read.
     Other,
+    /// A type or codec OpenVDB does not know (not registered): read past, values unknown.
+    Skipped,
 }
 
 impl AttrKind {
@@ -159,6 +161,7 @@ impl AttrKind {
             ffi::UvAttrKind::UV_ATTR_VEC3F => AttrKind::Vec3,
             ffi::UvAttrKind::UV_ATTR_INT32 => AttrKind::Int32,
             ffi::UvAttrKind::UV_ATTR_INT64 => AttrKind::Int64,
+            ffi::UvAttrKind::UV_ATTR_SKIPPED => AttrKind::Skipped,
             _ => AttrKind::Other,
         }
     }
@@ -208,6 +211,27 @@ impl Points {
         // SAFETY: live handle, valid C string, out pointer.
         let k = unsafe { ffi::uv_points_attr_kind(self.0.as_ptr(), c.as_ptr(), &mut t) };
         (AttrKind::from_ffi(k), str_of(t))
+    }
+
+    /// Voxel size of the grid's transform (x axis).
+    pub fn voxel_size(&self) -> f64 {
+        // SAFETY: live handle.
+        unsafe { ffi::uv_points_voxel_size(self.0.as_ptr()) }
+    }
+
+    /// The grid's attributes, in the descriptor's order.
+    pub fn attributes(&self) -> Result<Vec<AttrInfo>, VdbError> {
+        // SAFETY: live handle.
+        let n = unsafe { ffi::uv_points_attr_count(self.0.as_ptr()) };
+        (0..n)
+            .map(|i| {
+                let mut ai = ffi::UvAttrInfo::default();
+                // SAFETY: live handle, index in range, out struct; the strings live as long
+                // as the handle and are copied at once.
+                check(unsafe { ffi::uv_points_attr_info(self.0.as_ptr(), i, &mut ai) })?;
+                Ok(AttrInfo::from_ffi(&ai))
+            })
+            .collect()
     }
 
     /// World positions.
@@ -421,6 +445,15 @@ pub fn add_vec3i_attribute(src: &Path, name: &str, dst: &Path) -> Result<(), Vdb
     check(unsafe { ffi::uv_points_add_vec3i_attribute(s.as_ptr(), n.as_ptr(), d.as_ptr()) })
 }
 
+/// Test fixtures: copies the first point grid of `src` to `dst` with a float attribute `name`
+/// of a codec OpenVDB does not register by default (so other processes cannot decode it).
+#[cfg(any(test, feature = "test-hooks"))]
+pub fn add_unregistered_attribute(src: &Path, name: &str, dst: &Path) -> Result<(), VdbError> {
+    let (s, n, d) = (cpath(src)?, cstring(name, "name")?, cpath(dst)?);
+    // SAFETY: valid C strings.
+    check(unsafe { ffi::uv_points_add_unregistered_attribute(s.as_ptr(), n.as_ptr(), d.as_ptr()) })
+}
+
 // ---------------------------------------------------------------------------------------------
 // File inventory
 
@@ -435,6 +468,22 @@ pub struct AttrInfo {
     pub codec: String,
     /// How this bridge reads it.
     pub kind: AttrKind,
+}
+
+impl AttrInfo {
+    fn from_ffi(ai: &ffi::UvAttrInfo) -> AttrInfo {
+        AttrInfo {
+            name: str_of(ai.name),
+            value_type: str_of(ai.value_type),
+            codec: str_of(ai.codec),
+            kind: AttrKind::from_ffi(ai.kind),
+        }
+    }
+
+    /// "name (value_codec)", as OpenVDB names the type.
+    pub fn label(&self) -> String {
+        format!("'{}' ({}_{})", self.name, self.value_type, self.codec)
+    }
 }
 
 /// One grid of a file.
@@ -497,12 +546,7 @@ pub fn file_info(path: &Path, check_levelsets: bool) -> Result<Vec<GridInfo>, Vd
             let mut ai = ffi::UvAttrInfo::default();
             // SAFETY: live handle, indices in range.
             check(unsafe { ffi::uv_file_attr_info(f.0, i, a, &mut ai) })?;
-            attributes.push(AttrInfo {
-                name: str_of(ai.name),
-                value_type: str_of(ai.value_type),
-                codec: str_of(ai.codec),
-                kind: AttrKind::from_ffi(ai.kind),
-            });
+            attributes.push(AttrInfo::from_ffi(&ai));
         }
         let class = str_of(g.grid_class);
         let levelset_check = if check_levelsets && g.is_float != 0 && class == "level set" {

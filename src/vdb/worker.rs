@@ -23,6 +23,10 @@ use std::process::{Command, ExitCode, Stdio};
 use std::time::{Duration, Instant};
 use upres::Vec3;
 
+/// The particle velocity attribute of Blender's liquid caches (mantaflow's `pVel`), read
+/// when a grid has no `v`; in mantaflow's units (see [`crate::vdb::read_coarse_points`]).
+pub const BLENDER_VELOCITY: &str = "particles_velocity";
+
 /// Name of the hidden subcommand.
 pub const WORKER_COMMAND: &str = "__vdb-worker";
 const MAGIC: &[u8; 4] = b"UPVW";
@@ -479,8 +483,14 @@ pub struct PointsData {
     pub grid: String,
     /// World positions (finite).
     pub positions: Vec<Vec3>,
-    /// `v` when the grid has it (finite).
+    /// `v` when the grid has it, else Blender's [`BLENDER_VELOCITY`] (finite), as stored.
     pub velocities: Option<Vec<Vec3>>,
+    /// The attribute the velocities were read from.
+    pub velocity_attr: Option<String>,
+    /// Voxel size of the point grid's transform.
+    pub voxel_size: f64,
+    /// Attributes of a type or codec OpenVDB does not know, read past.
+    pub skipped: Vec<shim::AttrInfo>,
     /// `id` when the grid has it (unique).
     pub ids: Option<Vec<i64>>,
     /// The requested float attributes (finite).
@@ -601,10 +611,33 @@ fn decode_points(r: &Reply) -> Result<PointsData, String> {
             ));
         }
     }
+    let velocity_attr = match (r.get(b"VATR"), &velocities) {
+        (Some(a), Some(_)) => Some(String::from_utf8_lossy(a).into_owned()),
+        (None, None) => None,
+        _ => {
+            return Err(format!(
+                "{g}: velocities without their attribute name, or the reverse"
+            ))
+        }
+    };
+    let voxel_size = r.get(b"VOXL").and_then(|b| f64_at(b, 0)).unwrap_or(0.0);
+    if velocity_attr.as_deref() == Some(BLENDER_VELOCITY)
+        && !(voxel_size.is_finite() && voxel_size > 0.0)
+    {
+        return Err(format!("{g}: invalid voxel size {voxel_size}"));
+    }
+    let skipped = match r.get(b"SKIP") {
+        None => Vec::new(),
+        Some(j) => serde_json::from_slice(j)
+            .map_err(|e| format!("{g}: bad list of skipped attributes: {e}"))?,
+    };
     Ok(PointsData {
         grid,
         positions,
         velocities,
+        velocity_attr,
+        voxel_size,
+        skipped,
         ids,
         floats: floats_out,
         vec3s: vec3s_out,
@@ -779,17 +812,35 @@ fn job_points<W: Write>(
         .map_err(io_err)?;
     out.record(b"P   ", &bytes_vec3(&p.positions()?))
         .map_err(io_err)?;
-    match p.attr_kind("v") {
-        (AttrKind::None, _) => {}
-        (AttrKind::Vec3, _) => out
-            .record(b"V   ", &bytes_vec3(&p.attr_vec3("v")?))
-            .map_err(io_err)?,
+    let vel_attr = match p.attr_kind("v") {
+        (AttrKind::None, _) if p.attr_kind(BLENDER_VELOCITY).0 == AttrKind::Vec3 => {
+            Some(BLENDER_VELOCITY)
+        }
+        (AttrKind::None, _) => None,
+        (AttrKind::Vec3, _) => Some("v"),
         (_, t) => {
             return Err(VdbError::new(
                 Status::Type,
                 format!("grid '{name}': velocity attribute 'v' has type {t}, expected vec3s"),
             ))
         }
+    };
+    if let Some(a) = vel_attr {
+        out.record(b"V   ", &bytes_vec3(&p.attr_vec3(a)?))
+            .map_err(io_err)?;
+        out.record(b"VATR", a.as_bytes()).map_err(io_err)?;
+    }
+    out.record(b"VOXL", &p.voxel_size().to_le_bytes())
+        .map_err(io_err)?;
+    let skipped: Vec<shim::AttrInfo> = p
+        .attributes()?
+        .into_iter()
+        .filter(|a| a.kind == AttrKind::Skipped)
+        .collect();
+    if !skipped.is_empty() {
+        let j = serde_json::to_vec(&skipped)
+            .map_err(|e| VdbError::new(Status::Other, e.to_string()))?;
+        out.record(b"SKIP", &j).map_err(io_err)?;
     }
     match p.attr_kind("id") {
         (AttrKind::None, _) => {}

@@ -8,7 +8,9 @@
 # and for the OpenVDB bridge (cargo feature `vdb`, on by default) Debian's OpenVDB 10 with the
 # headers it needs but does not pull in (Boost), libclang for bindgen, and the tools the tests
 # check outputs with (pyopenvdb + numpy under /usr/bin/python3, vdb_print). Set UPRES_NO_VDB=1
-# to skip the OpenVDB packages (then build with `cargo test --no-default-features`).
+# to skip the OpenVDB packages (then build with `cargo test --no-default-features`). Blender
+# (Debian's 3.4, linked against the same OpenVDB 10) runs the tests of Blender's liquid caches
+# and of the add-on (tests/blender.rs; skipped without it); UPRES_NO_BLENDER=1 leaves it out.
 set -euo pipefail
 
 MIN_RUST="1.85"
@@ -17,6 +19,9 @@ APT_PACKAGES=(build-essential pkg-config)
 APT_PACKAGES+=(python3 python3-numpy)
 VDB_PACKAGES=(g++ libopenvdb-dev libboost-dev libclang-dev python3-openvdb python3-numpy
     libopenvdb-tools)
+if [ "${UPRES_NO_BLENDER:-0}" != "1" ]; then
+    VDB_PACKAGES+=(blender)
+fi
 
 log() { echo "setup-debian: $*" >&2; }
 

@@ -209,3 +209,75 @@ fn blender_liquid_caches_are_read_with_velocities_in_world_units() {
         assert!(out.join(format!("mesh.{n:04}.obj")).is_file());
     }
 }
+
+#[test]
+fn the_blender_add_on_upreses_a_bake_and_renders_it() {
+    let Some(b) = blender("the_blender_add_on_upreses_a_bake_and_renders_it") else {
+        return;
+    };
+    let d = tempfile::tempdir().unwrap();
+    let blend = d.path().join("scene.blend");
+    // A dam break against an obstacle, in a moved, rotated and scaled domain, with Blender's
+    // own liquid mesh to compare with.
+    run_blender(
+        &b,
+        &script("bake_liquid.py"),
+        &[
+            &s(d.path()),
+            "--resolution",
+            RES,
+            "--frames",
+            "1",
+            "5",
+            "--obstacle",
+            "--mesh",
+            "--domain-scale",
+            "1.5",
+            "--blend",
+            &s(&blend),
+        ],
+        &[],
+    );
+    let zip = d.path().join("upres_blender.zip");
+    let o = Command::new("/usr/bin/python3")
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("blender_addon/make_zip.py"))
+        .arg(&zip)
+        .output()
+        .unwrap();
+    ok(&o);
+    // Blender's user folders in the test's directory: the add-on installs there.
+    let (scripts, config) = (d.path().join("scripts"), d.path().join("config"));
+    let png = d.path().join("render.png");
+    let mut c = Command::new(&b);
+    c.args(["-b", "--factory-startup"])
+        .arg(&blend)
+        .args(["--python-exit-code", "1", "--python"])
+        .arg(script("addon_test.py"))
+        .arg("--")
+        .arg(&zip)
+        .arg(env!("CARGO_BIN_EXE_upres"))
+        .arg(&png)
+        .env("BLENDER_USER_SCRIPTS", &scripts)
+        .env("BLENDER_USER_CONFIG", &config)
+        .stdin(Stdio::null());
+    let o = c.output().unwrap();
+    let out = text(&o.stdout);
+    assert!(
+        o.status.success(),
+        "the add-on test failed ({:?}):\n{out}\n{}",
+        o.status,
+        text(&o.stderr)
+    );
+    let line = out
+        .lines()
+        .find_map(|l| l.strip_prefix("UPRES_ADDON_RESULT "))
+        .unwrap_or_else(|| panic!("no result line:\n{out}"));
+    eprintln!("add-on result: {line}");
+    let r: serde_json::Value = serde_json::from_str(line).unwrap();
+    for k in ["error_program", "error_no_bake", "error_format"] {
+        let e = r[k].as_str().unwrap();
+        assert!(!e.contains("Traceback"), "{k}: {e}");
+    }
+    assert!(png.is_file());
+    assert!(std::fs::metadata(&png).unwrap().len() > 1000);
+}

@@ -61,6 +61,9 @@ def main():
     d.cache_frame_start, d.cache_frame_end = a.frames
     d.cache_data_format = "OPENVDB"
     d.use_mesh = a.mesh
+    # FLIP particles in the whole liquid, not only near its surface (Blender's default band
+    # of 3 cells leaves the inside of thick liquid empty: upres would see a hollow shell).
+    d.particle_band_width = 1000.0
 
     if a.scene == "dam":
         flow = cube("Liquid", (-0.55, 0.0, 0.9), (0.4, 0.9, 0.85))

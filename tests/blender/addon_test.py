@@ -6,7 +6,7 @@
 Installs and enables the add-on from its zip, checks its error reports (missing program, no
 bake), up-reses the bake with the operator, checks that the result object's geometry changes
 from frame to frame and lies on the liquid (Blender's own liquid mesh, baked too), renders a
-frame with Cycles on the CPU, and prints one line `UPRES_ADDON_RESULT {json}`. Any failed
+frame with Cycles on the CPU and with EEVEE, and prints one line `UPRES_ADDON_RESULT {json}`. Any failed
 check raises (exit code 1).
 """
 
@@ -115,7 +115,7 @@ check(frames[2]["bbox"] != frames[4]["bbox"] and frames[2]["vertices"] != frames
 result["frames"] = frames
 result["lambda_c"] = lam
 
-# Render frame 4 with Cycles on the CPU (Debian's Blender has no OpenImageDenoise).
+# Render frame 4 with Cycles on the CPU (Debian's Blender has no OpenImageDenoise) and EEVEE.
 scene.frame_set(4)
 for o in scene.objects:
     if o.name in ("Domain", "Liquid"):
@@ -129,31 +129,36 @@ scene.camera = cam
 sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
 sun.rotation_euler = (0.7, 0.2, 0.5)
 scene.collection.objects.link(sun)
-scene.render.engine = "CYCLES"
 scene.cycles.device = "CPU"
 scene.cycles.samples = 8
 scene.cycles.use_denoising = False
 scene.render.resolution_x, scene.render.resolution_y = 160, 120
 scene.render.resolution_percentage = 100
 scene.render.image_settings.file_format = "PNG"
-scene.render.filepath = PNG
-t = time.time()
-bpy.ops.render.render(write_still=True)
-result["render_s"] = time.time() - t
-check(os.path.isfile(PNG), "no render written")
-img = bpy.data.images.load(PNG)
-px = list(img.pixels)
-lum = [0.3 * px[i] + 0.6 * px[i + 1] + 0.1 * px[i + 2] for i in range(0, len(px), 4)]
-result["render_luminance_range"] = [min(lum), max(lum)]
-check(max(lum) - min(lum) > 0.1, "the render is flat")
-# The same frame without the up-resed object: it is what changed the picture.
-ob.hide_render = True
-scene.render.filepath = PNG + ".without.png"
-bpy.ops.render.render(write_still=True)
-other = list(bpy.data.images.load(scene.render.filepath).pixels)
-changed = sum(1 for i in range(0, len(px), 4) if abs(px[i] - other[i]) > 0.05) / (len(px) // 4)
-result["render_pixels_changed_by_object"] = changed
-check(changed > 0.02, "the up-resed object does not show in the render (%.3f)" % changed)
+
+
+def render(engine, path):
+    scene.render.engine = engine
+    scene.render.filepath = path
+    t = time.time()
+    bpy.ops.render.render(write_still=True)
+    check(os.path.isfile(path), "no %s render written" % engine)
+    return list(bpy.data.images.load(path).pixels), time.time() - t
+
+
+# Each renderer with and without the up-resed object: the object is what changes the picture.
+for engine, path in (("CYCLES", PNG), ("BLENDER_EEVEE", PNG + ".eevee.png")):
+    ob.hide_render = False
+    px, secs = render(engine, path)
+    lum = [0.3 * px[i] + 0.6 * px[i + 1] + 0.1 * px[i + 2] for i in range(0, len(px), 4)]
+    check(max(lum) - min(lum) > 0.1, "the %s render is flat" % engine)
+    ob.hide_render = True
+    other, _ = render(engine, path + ".without.png")
+    changed = sum(1 for i in range(0, len(px), 4) if abs(px[i] - other[i]) > 0.05) / (len(px) // 4)
+    check(changed > 0.02, "the up-resed object does not show in the %s render (%.3f)"
+          % (engine, changed))
+    result[engine.lower() + "_render_s"] = secs
+    result[engine.lower() + "_pixels_changed_by_object"] = changed
 ob.hide_render = False
 
 # The wrong cache format is a report too (last: it changes the domain).

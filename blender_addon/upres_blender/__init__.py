@@ -90,6 +90,30 @@ def cache_to_domain(ob):
     return Matrix.Translation(lo) @ Matrix.Diagonal((1.0 / s[0], 1.0 / s[1], 1.0 / s[2], 1.0))
 
 
+#: Blender's domain borders: (setting, axis, side) in the domain's own axes.
+BORDERS = (
+    ("use_collision_border_left", 0, 0), ("use_collision_border_right", 0, 1),
+    ("use_collision_border_front", 1, 0), ("use_collision_border_back", 1, 1),
+    ("use_collision_border_bottom", 2, 0), ("use_collision_border_top", 2, 1),
+)
+
+
+def border_walls(ob, d):
+    """upres obstacles for the domain's closed borders, in the cache's frame: planes one cell
+    inside the box (mantaflow's outer cells are the walls), normals into the liquid."""
+    size = domain_box(ob)[1]
+    dx = lambda_c(ob, d)
+    walls = []
+    for prop, axis, side in BORDERS:
+        if getattr(d, prop):
+            point = [0.0, 0.0, 0.0]
+            normal = [0.0, 0.0, 0.0]
+            point[axis] = size[axis] - dx if side else dx
+            normal[axis] = -1.0 if side else 1.0
+            walls.append({"type": "plane", "point": point, "normal": normal})
+    return walls
+
+
 def frame_range(ob, d):
     s = ob.upres
     if s.use_cache_range:
@@ -310,7 +334,8 @@ class UPRES_OT_upres(bpy.types.Operator):
         s = ob.upres
         fps = context.scene.render.fps / context.scene.render.fps_base
         cmd = runner.command(program, cdir, out_dir(d), first, last, lambda_c(ob, d),
-                             s.upres_factor, s.amplitude, s.wave_speed, fps, d.time_scale)
+                             s.upres_factor, s.amplitude, s.wave_speed, fps, d.time_scale,
+                             border_walls(ob, d))
         os.makedirs(out_dir(d), exist_ok=True)
         warning = hollow_warning(d)
         if warning:

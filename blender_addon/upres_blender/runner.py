@@ -9,6 +9,7 @@ The add-on runs upres as a subprocess rather than loading ``libupres.so`` into B
   signal: upres stops at a safe point and every frame it wrote is complete.
 """
 
+import json
 import os
 import queue
 import re
@@ -78,10 +79,13 @@ def outputs(out_dir):
 
 
 def command(program, cache_dir, out_dir, first, last, lambda_c, upres_factor, amplitude,
-            wave_speed, fps, time_scale):
+            wave_speed, fps, time_scale, obstacles=()):
+    """The ``upres run`` command line; `obstacles` are upres obstacle objects (the domain's
+    walls), in the cache's frame."""
     o = outputs(out_dir)
+    extra = ["--set", "obstacles=" + json.dumps(list(obstacles))] if obstacles else []
     return [
-        program, "run", os.path.join(cache_dir, CACHE_PATTERN),
+        program, "run", os.path.join(cache_dir, CACHE_PATTERN), *extra,
         "--frames", "%d-%d" % (first, last),
         "--lambda-c", repr(float(lambda_c)),
         "--upres-factor", repr(float(upres_factor)),

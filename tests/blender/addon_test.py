@@ -78,6 +78,31 @@ for f in range(FIRST, LAST + 1):
     for name in ("points.%04d.ply", "surface.%04d.vdb", "mesh.%04d.ply"):
         check(os.path.isfile(os.path.join(out, name % f)), "missing output " + name % f)
 
+# Cancelling (what Esc does in the UI): upres stops at a safe point, the frames done are
+# complete and kept.
+import upres_blender  # noqa: E402  (the installed add-on)
+
+runner = upres_blender.runner
+cdir = os.path.dirname(out)
+cancel_dir = os.path.join(cdir, "upres_cancelled")
+cmd = runner.command(UPRES, cdir, cancel_dir, FIRST, LAST, lam_c := upres_blender.lambda_c(
+    domain(), domain().modifiers["Fluid"].domain_settings), 3.0, 0.125, 8.0, 24.0, 1.0)
+job = runner.Job(cmd, FIRST, LAST)
+job.start()
+while job.poll() and not job.done:
+    time.sleep(0.02)
+job.cancel()
+while job.poll():
+    time.sleep(0.02)
+check(job.returncode == 143, "cancelled upres exited with %s: %s" % (job.returncode, job.lines[-3:]))
+check(len(job.done) < LAST - FIRST + 1, "the job ended before it was cancelled")
+for f in job.done:
+    check(os.path.isfile(os.path.join(cancel_dir, "mesh.%04d.ply" % f)), "frame %d lost" % f)
+left = [n for n in os.listdir(cancel_dir) if "tmp" in n.lower()]
+check(not left, "temporary files left: %s" % left)
+result["cancel"] = {"frames_done": job.done, "returncode": job.returncode,
+                    "message": [l for l in job.lines if "stopped" in l][-1:]}
+
 # The geometry follows the timeline and lies on the liquid.
 scene = bpy.context.scene
 # The domain's world size: its original mesh (2 m cube) times its scale.

@@ -140,6 +140,8 @@ fn blender_liquid_caches_are_read_with_velocities_in_world_units() {
         "attribute particles_velocity vec3s    codec trnc",
         "grid 'velocity'",
         &format!("voxel size: {voxel}"),
+        "Blender liquid cache: velocities 'particles_velocity' in mantaflow units",
+        &format!("λc = the voxel size {voxel}"),
     ] {
         assert!(t.contains(want), "missing '{want}' in:\n{t}");
     }

@@ -67,7 +67,7 @@ def hollow_warning(d):
     liquid thicker than twice the band is hollow for upres, which then sees inner surfaces."""
     if d.particle_band_width * 2.0 < d.resolution_max:
         return ("Narrow Band Width %g: thick liquid has no particles inside; set Physics > "
-                "Fluid > Settings > Narrow Band Width to %d or more and bake again"
+                "Fluid > Liquid > Narrow Band Width to %d or more and bake again"
                 % (d.particle_band_width, (d.resolution_max + 1) // 2))
     return None
 

@@ -59,7 +59,7 @@ def check_bake(cache_dir, first, last):
     if len(missing) == last - first + 1:
         raise UpresError(
             "no bake: no cache file for frames %d-%d in %s (e.g. %s): bake the liquid first "
-            "(Physics > Fluid > Cache > Bake Data)"
+            "(Physics > Fluid > Cache: Bake All, or Bake Data)"
             % (first, last, os.path.join(cache_dir, "data"), os.path.basename(cache_file(cache_dir, first)))
         )
     if missing:

@@ -680,11 +680,23 @@ pub fn info_text(path: &Path, grids: &[shim::GridInfo]) -> String {
                     a.name,
                     a.value_type,
                     a.codec,
-                    if a.kind == shim::AttrKind::Other {
-                        " (not readable by upres)"
-                    } else {
-                        ""
+                    match a.kind {
+                        shim::AttrKind::Other => " (not readable by upres)",
+                        shim::AttrKind::Skipped => {
+                            " (skipped: a codec OpenVDB does not know, not read)"
+                        }
+                        _ => "",
                     }
+                );
+            }
+            let has = |n: &str| g.attributes.iter().any(|a| a.name == n);
+            if !has("v") && has(crate::vdb::worker::BLENDER_VELOCITY) {
+                let _ = writeln!(
+                    s,
+                    "  Blender liquid cache: velocities '{}' in mantaflow units, read as \
+                     world units per second (x voxel size x 2.5); λc = the voxel size {}",
+                    crate::vdb::worker::BLENDER_VELOCITY,
+                    num(g.voxel_size[0])
                 );
             }
         }

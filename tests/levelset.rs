@@ -243,3 +243,62 @@ fn coarse_particles_alone_give_a_closed_level_set() {
         }
     }
 }
+
+/// The level set of a bumpy ball written by `upres surface` and read back with OpenVDB's
+/// Python bindings (scripts/levelset_quality.py) is smooth across voxels: the normal turns by
+/// at most 0.3° on average (0.6° at the 90th percentile) across the zero crossing, and |∇φ|
+/// is within [0.9, 1.1] at 99.5% of the crossing voxels (the targets of issue 23).
+#[cfg(feature = "vdb")]
+#[test]
+fn a_level_set_written_by_upres_surface_is_smooth_across_voxels() {
+    use std::process::Command;
+    let dir = tempfile::tempdir().unwrap();
+    // λc = 0.25, λf = 0.0625: a ball of radius 1 with bumps of 0.05 (1.6 voxels high, about 30
+    // voxels long), its points at spacing λf with the exact normals.
+    let dirs = upres::surface::init::fibonacci_sphere(4000, 0.3);
+    let bump = |d: &Vec3| 0.05 * (6.0 * d.x).sin() * (5.0 * d.y).cos();
+    let mut s = SurfaceFrame::default();
+    for d in &dirs {
+        // Normal of r(d) = 1 + b(d) by finite differences on the sphere.
+        let r = 1.0 + bump(d);
+        let t1 = d.cross(&Vec3::new(0.3, 0.5, 0.8)).normalize();
+        let t2 = d.cross(&t1);
+        let e = 1e-3;
+        let p = |u: f32, v: f32| {
+            let q = (d + t1 * u + t2 * v).normalize();
+            q * (1.0 + bump(&q))
+        };
+        let n = (p(e, 0.0) - p(-e, 0.0))
+            .cross(&(p(0.0, e) - p(0.0, -e)))
+            .normalize();
+        let n = if n.dot(d) < 0.0 { -n } else { n };
+        s.positions.push(d * r);
+        s.rest.push(d * r);
+        s.normals.push(n);
+    }
+    let n = s.positions.len();
+    (s.wave, s.curvature, s.amp) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+    s.ids = (0..n as u64).collect();
+    let input = dir.path().join("ball.0001.ply");
+    upres::io::ply::write_surface_ply(&input, &s).unwrap();
+    let pattern = dir.path().join("ball.$F4.ply");
+    let out = dir.path().join("ls.$F4.vdb");
+    let o = Command::new(env!("CARGO_BIN_EXE_upres"))
+        .args(["surface", "-q", "--lambda-c", "0.25", "--levelset-out"])
+        .arg(&out)
+        .arg(&pattern)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/levelset_quality.py");
+    let q = Command::new("/usr/bin/python3")
+        .arg(script)
+        .arg(dir.path().join("ls.0001.vdb"))
+        .args(["--grid", "surface", "--max-mean", "0.3", "--max-p90", "0.6"])
+        .args(["--min-unit", "99.5"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&q.stdout).to_string() + &String::from_utf8_lossy(&q.stderr);
+    eprintln!("{text}");
+    assert!(q.status.success(), "{text}");
+}

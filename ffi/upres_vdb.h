@@ -227,10 +227,14 @@ typedef struct UvLevelSetInfo {
  *  signed flood fill (inside = -background) and pruning. */
 UvStatus uv_levelset_from_band(double voxel_size, float background, const int32_t *ijk,
                                const float *values, uint64_t n, UvLevelSet **out);
-/** A level set of the union of spheres of radius `radius` around n points (3n floats), at
- *  `voxel_size` with a narrow band of `half_width` voxels (tools::ParticlesToLevelSet). */
-UvStatus uv_levelset_from_particles(const float *xyz, uint64_t n, float radius,
-                                    double voxel_size, float half_width, UvLevelSet **out);
+/** A smoothed particle surface, the way an artist makes one from a particle cache (VDB from
+ *  Particles, then dilate, erode, smooth): spheres of radius `radius + dilation` around the n
+ *  points (tools::ParticlesToLevelSet), redistanced (tools::sdfToSdf), eroded by `dilation`
+ *  into a narrow band of `half_width` voxels, then `passes` Gaussian passes (width 1) of
+ *  tools::LevelSetFilter. Named "coarse". */
+UvStatus uv_levelset_from_particles_smooth(const float *xyz, uint64_t n, float radius,
+                                           float dilation, uint32_t passes, double voxel_size,
+                                           float half_width, UvLevelSet **out);
 /** Reads the FloatGrid `grid` (NULL or "": the first level set FloatGrid, else the first
  *  FloatGrid) of a file. */
 UvStatus uv_levelset_read(const char *path, const char *grid, UvLevelSet **out);
@@ -263,19 +267,34 @@ void uv_mesh_free(UvMesh *mesh);
 void uv_mesh_counts(const UvMesh *mesh, uint64_t *points, uint64_t *tris, uint64_t *quads);
 /** 3*points floats. */
 const float *uv_mesh_points(const UvMesh *mesh);
+/** 3*points floats: unit normals along the level set's gradient (outward), trilinearly
+ *  interpolated from OpenVDB's central differences; (0, 0, 0) where the gradient vanishes. */
+const float *uv_mesh_normals(const UvMesh *mesh);
 /** 3*tris vertex indices. */
 const uint32_t *uv_mesh_tris(const UvMesh *mesh);
 /** 4*quads vertex indices. */
 const uint32_t *uv_mesh_quads(const UvMesh *mesh);
 
-/** Renders a level set with OpenVDB's level set ray tracer: a perspective camera framed on
- *  the active bounding box, diffuse shading. `rgb` receives width*height*3 bytes, rows from
- *  the top. */
-UvStatus uv_levelset_render(const UvLevelSet *ls, uint32_t width, uint32_t height, uint8_t *rgb);
-/* Like uv_levelset_render, with the camera framed on the world box [box_lo, box_hi] (three
- * doubles each) instead of the grid's own active bounding box; NULL boxes mean the grid's. */
-UvStatus uv_levelset_render_box(const UvLevelSet *ls, uint32_t width, uint32_t height,
-                                const double *box_lo, const double *box_hi, uint8_t *rgb);
+/** A camera for uv_levelset_render_view; every part has a default. */
+typedef struct UvCamera {
+    /** 1: the camera sits at `eye`; 0: the framing camera's position (front right, above, at
+     *  the distance that shows the whole framing box). */
+    int32_t has_eye;
+    double eye[3];
+    /** 1: the camera looks at `look_at`; 0: at the centre of the framing box. */
+    int32_t has_look_at;
+    double look_at[3];
+    /** Horizontal field of view in degrees, in (1, 170); 0: 44.8 (Houdini's 50 mm lens). */
+    double fov_deg;
+} UvCamera;
+/** Renders a level set with OpenVDB's level set ray tracer, diffuse shading, into `rgb`
+ *  (width*height*3 bytes, rows from the top). The camera's defaults frame the world box
+ *  [box_lo, box_hi] (three doubles each; NULL: the grid's active bounding box); `camera` NULL
+ *  takes every default; world +y is up. Fails with UV_ERR_VALUE on a non-finite eye or
+ *  look-at point, when they coincide, or on a field of view outside (1, 170). */
+UvStatus uv_levelset_render_view(const UvLevelSet *ls, uint32_t width, uint32_t height,
+                                 const double *box_lo, const double *box_hi,
+                                 const UvCamera *camera, uint8_t *rgb);
 
 #ifdef __cplusplus
 }

@@ -4,13 +4,20 @@
 #include "upres_vdb_common.hpp"
 
 #include <openvdb/tools/Diagnostics.h>
+#include <openvdb/math/Operators.h>
+#include <openvdb/tools/ChangeBackground.h>
+#include <openvdb/tools/FastSweeping.h>
 #include <openvdb/tools/Interpolation.h>
+#include <openvdb/tools/LevelSetFilter.h>
 #include <openvdb/tools/LevelSetUtil.h>
 #include <openvdb/tools/ParticlesToLevelSet.h>
 #include <openvdb/tools/Prune.h>
 #include <openvdb/tools/RayTracer.h>
 #include <openvdb/tools/SignedFloodFill.h>
 #include <openvdb/tools/VolumeToMesh.h>
+
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
 
 #include <algorithm>
 #include <cmath>
@@ -114,9 +121,10 @@ extern "C" UvStatus uv_levelset_from_band(double voxel_size, float background, c
     });
 }
 
-extern "C" UvStatus uv_levelset_from_particles(const float* xyz, uint64_t n, float radius,
-                                               double voxel_size, float half_width,
-                                               UvLevelSet** out)
+extern "C" UvStatus uv_levelset_from_particles_smooth(const float* xyz, uint64_t n, float radius,
+                                                      float dilation, uint32_t passes,
+                                                      double voxel_size, float half_width,
+                                                      UvLevelSet** out)
 {
     return uvshim::guard([&] {
         UV_REQUIRE(out != nullptr, UV_ERR_VALUE, "null output handle");
@@ -126,20 +134,53 @@ extern "C" UvStatus uv_levelset_from_particles(const float* xyz, uint64_t n, flo
                 "voxel size must be finite and > 0");
         UV_REQUIRE(std::isfinite(half_width) && half_width >= 1.0f, UV_ERR_VALUE,
                 "half width must be >= 1 voxel");
-        // ParticlesToLevelSet ignores particles smaller than 1.5 voxels.
-        UV_REQUIRE(std::isfinite(radius) && radius >= 1.5 * voxel_size, UV_ERR_VALUE,
-                "particle radius " + std::to_string(radius) + " is below 1.5 voxels (" +
+        UV_REQUIRE(std::isfinite(dilation) && dilation >= 0.0f, UV_ERR_VALUE,
+                "dilation must be finite and >= 0");
+        UV_REQUIRE(passes <= 100, UV_ERR_VALUE, "at most 100 smoothing passes");
+        UV_REQUIRE(std::isfinite(radius) && radius + dilation >= 1.5 * voxel_size, UV_ERR_VALUE,
+                "particle radius " + std::to_string(radius + dilation) + " is below 1.5 voxels (" +
                     std::to_string(1.5 * voxel_size) + ")");
         for (uint64_t i = 0; i < 3 * n; ++i) {
             UV_REQUIRE(std::isfinite(xyz[i]), UV_ERR_VALUE, "a particle position is not finite");
         }
-        FloatGrid::Ptr grid = createLevelSet<FloatGrid>(voxel_size, half_width);
-        tools::ParticlesToLevelSet<FloatGrid> raster(*grid);
-        const ParticleArray list{xyz, size_t(n)};
-        raster.rasterizeSpheres(list, radius);
-        raster.finalize(/*prune=*/true);
-        grid->setName("coarse");
-        *out = wrap(grid);
+        // Dilated spheres, with a band wide enough inside to erode by `dilation` afterwards.
+        const float grow = float(std::ceil(dilation / voxel_size)) + 1.0f;
+        FloatGrid::Ptr grid = createLevelSet<FloatGrid>(voxel_size, half_width + grow);
+        {
+            tools::ParticlesToLevelSet<FloatGrid> raster(*grid);
+            const ParticleArray list{xyz, size_t(n)};
+            raster.rasterizeSpheres(list, radius + dilation);
+            raster.finalize(/*prune=*/true);
+        }
+        const float bg = float(half_width * voxel_size);
+        if (grid->activeVoxelCount() > 0) {
+            // Inside, the rasterizer's values are distances to the nearest sphere, not to the
+            // union's surface: redistance (fast sweeping) before the erosion, or it would give
+            // the undilated spheres back.
+            grid = tools::sdfToSdf(*grid, 0.0f, 1);
+            // Erosion: the surface moves in by `dilation`; then the band is trimmed to
+            // `half_width` voxels.
+            for (auto leaf = grid->tree().beginLeaf(); leaf; ++leaf) {
+                for (auto it = leaf->beginValueOn(); it; ++it) {
+                    const float v = *it + dilation;
+                    if (std::abs(v) >= bg) {
+                        leaf->setValueOff(it.pos(), v < 0.0f ? -bg : bg);
+                    } else {
+                        it.setValue(v);
+                    }
+                }
+            }
+        }
+        tools::changeLevelSetBackground(grid->tree(), bg);
+        tools::pruneLevelSet(grid->tree());
+        if (passes > 0 && grid->activeVoxelCount() > 0) {
+            tools::LevelSetFilter<FloatGrid> filter(*grid);
+            for (uint32_t k = 0; k < passes; ++k) filter.gaussian(1);
+        }
+        FloatGrid::Ptr eroded = grid;
+        eroded->setGridClass(GRID_LEVEL_SET);
+        eroded->setName("coarse");
+        *out = wrap(eroded);
     });
 }
 
@@ -315,9 +356,44 @@ extern "C" UvStatus uv_levelset_dense(const UvLevelSet* ls, const int32_t min[3]
 
 struct UvMesh {
     std::vector<Vec3s> points;
+    std::vector<Vec3s> normals;
     std::vector<Vec3I> tris;
     std::vector<Vec4I> quads;
 };
+
+namespace {
+
+/// Unit normals along +grad(phi) (outward, inside is negative) at the mesh points: OpenVDB's
+/// central-difference gradient at the eight voxels around a point, interpolated trilinearly.
+/// (0, 0, 0) where the gradient vanishes.
+void vertex_normals(const FloatGrid& g, const std::vector<Vec3s>& points, std::vector<Vec3s>& out)
+{
+    out.assign(points.size(), Vec3s(0.0f));
+    const math::Transform& xf = g.transform();
+    tbb::parallel_for(tbb::blocked_range<size_t>(0, points.size(), 1024),
+                      [&](const tbb::blocked_range<size_t>& r) {
+        FloatGrid::ConstAccessor acc = g.getConstAccessor();
+        for (size_t i = r.begin(); i != r.end(); ++i) {
+            const Vec3d w(points[i]);
+            const Vec3d x = xf.worldToIndex(w);
+            const Coord c0(int(std::floor(x[0])), int(std::floor(x[1])), int(std::floor(x[2])));
+            const Vec3d f = x - c0.asVec3d();
+            Vec3d grad(0.0);
+            for (int c = 0; c < 8; ++c) {
+                const Coord ijk = c0.offsetBy(c & 1, (c >> 1) & 1, (c >> 2) & 1);
+                const double wt = ((c & 1) ? f[0] : 1.0 - f[0]) * (((c >> 1) & 1) ? f[1] : 1.0 - f[1]) *
+                                  (((c >> 2) & 1) ? f[2] : 1.0 - f[2]);
+                grad += wt * Vec3d(math::ISGradient<math::CD_2ND>::result(acc, ijk));
+            }
+            // Index-space gradient to world space (the inverse transpose of the Jacobian).
+            const Vec3d gw = xf.baseMap()->applyIJT(grad, w);
+            const double len = gw.length();
+            if (std::isfinite(len) && len > 1e-12) out[i] = Vec3s(gw / len);
+        }
+    });
+}
+
+}  // namespace
 
 extern "C" UvStatus uv_levelset_mesh(const UvLevelSet* ls, double isovalue, double adaptivity,
                                      UvMesh** out)
@@ -330,6 +406,7 @@ extern "C" UvStatus uv_levelset_mesh(const UvLevelSet* ls, double isovalue, doub
         auto* m = new UvMesh;
         try {
             tools::volumeToMesh(*ls->grid, m->points, m->tris, m->quads, isovalue, adaptivity);
+            vertex_normals(*ls->grid, m->points, m->normals);
         } catch (...) {
             delete m;
             throw;
@@ -352,6 +429,11 @@ extern "C" const float* uv_mesh_points(const UvMesh* m)
     return m && !m->points.empty() ? m->points[0].asPointer() : nullptr;
 }
 
+extern "C" const float* uv_mesh_normals(const UvMesh* m)
+{
+    return m && !m->normals.empty() ? m->normals[0].asPointer() : nullptr;
+}
+
 extern "C" const uint32_t* uv_mesh_tris(const UvMesh* m)
 {
     return m && !m->tris.empty() ? m->tris[0].asPointer() : nullptr;
@@ -362,15 +444,25 @@ extern "C" const uint32_t* uv_mesh_quads(const UvMesh* m)
     return m && !m->quads.empty() ? m->quads[0].asPointer() : nullptr;
 }
 
-extern "C" UvStatus uv_levelset_render(const UvLevelSet* ls, uint32_t width, uint32_t height,
-                                       uint8_t* rgb)
+namespace {
+
+bool finite3(const double* v)
 {
-    return uv_levelset_render_box(ls, width, height, nullptr, nullptr, rgb);
+    return std::isfinite(v[0]) && std::isfinite(v[1]) && std::isfinite(v[2]);
 }
 
-extern "C" UvStatus uv_levelset_render_box(const UvLevelSet* ls, uint32_t width, uint32_t height,
-                                           const double* box_lo, const double* box_hi,
-                                           uint8_t* rgb)
+std::string v3(const Vec3d& v)
+{
+    char b[96];
+    std::snprintf(b, sizeof b, "%g,%g,%g", v[0], v[1], v[2]);
+    return b;
+}
+
+}  // namespace
+
+extern "C" UvStatus uv_levelset_render_view(const UvLevelSet* ls, uint32_t width, uint32_t height,
+                                            const double* box_lo, const double* box_hi,
+                                            const UvCamera* camera, uint8_t* rgb)
 {
     return uvshim::guard([&] {
         UV_REQUIRE(ls && rgb, UV_ERR_VALUE, "null argument");
@@ -391,6 +483,7 @@ extern "C" UvStatus uv_levelset_render_box(const UvLevelSet* ls, uint32_t width,
             lo = math::minComponent(lo, w);
             hi = math::maxComponent(hi, w);
         }
+        const Vec3d grid_lo = lo, grid_hi = hi;
         if (box_lo && box_hi) {
             // The caller frames the camera (e.g. two grids side by side, same view).
             lo = Vec3d(box_lo[0], box_lo[1], box_lo[2]);
@@ -399,15 +492,23 @@ extern "C" UvStatus uv_levelset_render_box(const UvLevelSet* ls, uint32_t width,
                         lo[1] <= hi[1] && lo[2] <= hi[2],
                     UV_ERR_VALUE, "bad framing box");
         }
+        double fov = 2.0 * std::atan(0.5 * 41.2136 / 50.0) * 180.0 / M_PI;  // Houdini's 50 mm
+        if (camera && camera->fov_deg != 0.0) {
+            fov = camera->fov_deg;
+            UV_REQUIRE(std::isfinite(fov) && fov > 1.0 && fov < 170.0, UV_ERR_VALUE,
+                    "the field of view must be between 1 and 170 degrees (exclusive), got " +
+                        std::to_string(fov));
+        }
         const Vec3d center = 0.5 * (lo + hi);
         const double radius = std::max(0.5 * (hi - lo).length(), 1e-12);
-        const double focal = 50.0, aperture = 41.2136;  // 35 mm film back, 50 mm lens
-        const double tan_h = 0.5 * aperture / focal;
+        const double aperture = 41.2136;  // 35 mm film back, the lens set by the field of view
+        const double tan_h = std::tan(0.5 * fov * M_PI / 180.0);
+        const double focal = 0.5 * aperture / tan_h;
         const double tan_v = tan_h * double(height) / double(width);
         const Vec3d dir = Vec3d(0.9, 0.75, 1.3).unit();  // from the front right, above
-        // The nearest camera on that line that sees all eight corners of the box (with a 6%
-        // margin): a corner at c (relative to the centre) projects inside the frame when the
-        // distance is at least |c·right| / tan_h − c·forward, and likewise vertically.
+        // The framing camera: the nearest on that line that sees all eight corners of the box
+        // (with a 6% margin): a corner at c (relative to the centre) projects inside the frame
+        // when the distance is at least |c·right| / tan_h − c·forward, and likewise vertically.
         const Vec3d fwd = -dir;
         const Vec3d right = fwd.cross(Vec3d(0.0, 1.0, 0.0)).unit();
         const Vec3d up = right.cross(fwd);
@@ -418,11 +519,32 @@ extern "C" UvStatus uv_levelset_render_box(const UvLevelSet* ls, uint32_t width,
             const double need = std::max(std::abs(rel.dot(right)) / tan_h, std::abs(rel.dot(up)) / tan_v);
             dist = std::max(dist, 1.06 * need - rel.dot(fwd));
         }
-        const Vec3d eye = center + dist * dir;
+        Vec3d eye = center + dist * dir, target = center;
+        if (camera && camera->has_eye) {
+            UV_REQUIRE(finite3(camera->eye), UV_ERR_VALUE, "the camera's eye is not finite");
+            eye = Vec3d(camera->eye[0], camera->eye[1], camera->eye[2]);
+        }
+        if (camera && camera->has_look_at) {
+            UV_REQUIRE(finite3(camera->look_at), UV_ERR_VALUE, "the camera's look-at point is not finite");
+            target = Vec3d(camera->look_at[0], camera->look_at[1], camera->look_at[2]);
+        }
+        const Vec3d view = target - eye;
+        const double view_len = view.length();
+        const double scale = std::max({eye.length(), target.length(), radius});
+        UV_REQUIRE(view_len > 1e-9 * scale, UV_ERR_VALUE,
+                "the camera's eye (" + v3(eye) + ") and look-at point (" + v3(target) +
+                    ") coincide");
+        // World +y is up, unless the camera looks (almost) straight up or down.
+        const Vec3d up_hint = std::abs(view.unit()[1]) > 0.999 ? Vec3d(0.0, 0.0, -1.0)
+                                                             : Vec3d(0.0, 1.0, 0.0);
+        // Clipping: from just in front of the eye to beyond the far side of the grid.
+        const Vec3d grid_c = 0.5 * (grid_lo + grid_hi);
+        const double far = 2.0 * ((grid_c - eye).length() + 0.5 * (grid_hi - grid_lo).length()) +
+                           view_len;
+        const double near = std::max(1e-9, 1e-5 * far);
         tools::Film film(width, height, tools::Film::RGBA(0.13f, 0.13f, 0.15f, 1.0f));
-        tools::PerspectiveCamera cam(film, Vec3R(0.0), eye, focal, aperture,
-                                     std::max(1e-6, 1e-4 * dist), 4.0 * dist);
-        cam.lookAt(center, Vec3R(0.0, 1.0, 0.0));
+        tools::PerspectiveCamera cam(film, Vec3R(0.0), eye, focal, aperture, near, far);
+        cam.lookAt(target, up_hint);
         PreviewShader shader;
         tools::rayTrace(g, shader, cam, /*pixelSamples=*/1, /*seed=*/0, /*threaded=*/true);
         auto buf = film.convertToBitBuffer<unsigned char>(/*alpha=*/false);

@@ -565,16 +565,27 @@ print(f"voxel={h} background={g.background} points={n} worst={worst} "
       f"center={sample(cx, cy, cz)} far={sample(cx + 50, cy, cz)}")
 "#;
 
-/// Vertex count, faces, and closedness / components of a mesh.
+/// Vertex count, faces, closedness / components of a mesh, and how its vertex normals agree
+/// with the faces' winding.
 struct MeshStats {
     vertices: usize,
     faces: usize,
     open_edges: usize,
     components: usize,
     volume: f64,
+    /// Vertex normals read (0 or `vertices`).
+    normals: usize,
+    /// Largest | |n| − 1 | over the normals.
+    unit_error: f64,
+    /// Fraction of the vertices whose normal has a positive dot product with the normal of
+    /// every face around them (the face normal from the winding, counter-clockwise outward).
+    agree: f64,
+    /// Fraction of the vertices whose normal points away from the mesh's centroid (> 0.5 as
+    /// cosine).
+    radial: f64,
 }
 
-fn mesh_stats(verts: &[[f32; 3]], faces: &[Vec<usize>]) -> MeshStats {
+fn mesh_stats(verts: &[[f32; 3]], normals: &[[f32; 3]], faces: &[Vec<usize>]) -> MeshStats {
     let mut edges: HashMap<(usize, usize), (i32, i32)> = HashMap::new();
     let mut parent: Vec<usize> = (0..verts.len()).collect();
     fn find(p: &mut [usize], mut x: usize) -> usize {
@@ -585,6 +596,7 @@ fn mesh_stats(verts: &[[f32; 3]], faces: &[Vec<usize>]) -> MeshStats {
         x
     }
     let mut volume = 0.0;
+    let mut disagree = vec![false; verts.len()];
     for f in faces {
         for k in 0..f.len() {
             let (a, b) = (f[k], f[(k + 1) % f.len()]);
@@ -598,11 +610,27 @@ fn mesh_stats(verts: &[[f32; 3]], faces: &[Vec<usize>]) -> MeshStats {
             parent[ra] = rb;
         }
         let p = |i: usize| verts[i].map(|c| c as f64);
+        let mut area = [0.0f64; 3];
         for k in 1..f.len() - 1 {
             let (a, b, c) = (p(f[0]), p(f[k]), p(f[k + 1]));
             volume += (a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0])
                 + a[2] * (b[0] * c[1] - b[1] * c[0]))
                 / 6.0;
+            let (u, v) = (
+                [b[0] - a[0], b[1] - a[1], b[2] - a[2]],
+                [c[0] - a[0], c[1] - a[1], c[2] - a[2]],
+            );
+            area[0] += u[1] * v[2] - u[2] * v[1];
+            area[1] += u[2] * v[0] - u[0] * v[2];
+            area[2] += u[0] * v[1] - u[1] * v[0];
+        }
+        if !normals.is_empty() {
+            for &i in f {
+                let n = normals[i].map(|c| c as f64);
+                if n[0] * area[0] + n[1] * area[1] + n[2] * area[2] <= 0.0 {
+                    disagree[i] = true;
+                }
+            }
         }
     }
     // Closed and consistently oriented: each edge used once in each direction.
@@ -610,35 +638,64 @@ fn mesh_stats(verts: &[[f32; 3]], faces: &[Vec<usize>]) -> MeshStats {
     let used: std::collections::HashSet<usize> = faces.iter().flatten().copied().collect();
     let roots: std::collections::HashSet<usize> =
         used.iter().map(|&v| find(&mut parent, v)).collect();
+    let n = verts.len().max(1) as f64;
+    let centroid: [f64; 3] =
+        std::array::from_fn(|k| verts.iter().map(|v| v[k] as f64).sum::<f64>() / n);
+    let radial = normals
+        .iter()
+        .zip(verts)
+        .filter(|(nv, v)| {
+            let r: [f64; 3] = std::array::from_fn(|k| v[k] as f64 - centroid[k]);
+            let len = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
+            (0..3).map(|k| nv[k] as f64 * r[k]).sum::<f64>() > 0.5 * len
+        })
+        .count() as f64
+        / n;
     MeshStats {
         vertices: verts.len(),
         faces: faces.len(),
         open_edges,
         components: roots.len(),
         volume,
+        normals: normals.len(),
+        unit_error: normals
+            .iter()
+            .map(|v| ((v[0] as f64).hypot(v[1] as f64).hypot(v[2] as f64) - 1.0).abs())
+            .fold(0.0, f64::max),
+        agree: disagree.iter().filter(|&&d| !d).count() as f64 / n,
+        radial,
     }
 }
 
+/// An OBJ with `v`, `vn` and faces `f a b c` or `f a//a b//b c//c` (vertex k has normal k).
 fn read_obj(p: &Path) -> MeshStats {
     let t = fs::read_to_string(p).unwrap();
     let mut v = Vec::new();
+    let mut n = Vec::new();
     let mut f = Vec::new();
     for l in t.lines() {
         let w: Vec<&str> = l.split_whitespace().collect();
+        let xyz = |w: &[&str]| [w[1], w[2], w[3]].map(|x| x.parse::<f32>().unwrap());
         match w.first() {
-            Some(&"v") => v.push([w[1], w[2], w[3]].map(|x| x.parse::<f32>().unwrap())),
+            Some(&"v") => v.push(xyz(&w)),
+            Some(&"vn") => n.push(xyz(&w)),
             Some(&"f") => f.push(
                 w[1..]
                     .iter()
-                    .map(|x| x.parse::<usize>().unwrap() - 1)
+                    .map(|x| {
+                        let (vi, ni) = x.split_once("//").unwrap_or((x, x));
+                        assert_eq!(vi, ni, "vertex k has normal k: {l}");
+                        vi.parse::<usize>().unwrap() - 1
+                    })
                     .collect(),
             ),
             _ => {}
         }
     }
-    mesh_stats(&v, &f)
+    mesh_stats(&v, &n, &f)
 }
 
+/// A binary little-endian PLY mesh with float vertex properties x y z [nx ny nz].
 fn read_mesh_ply(p: &Path) -> MeshStats {
     let b = fs::read(p).unwrap();
     let end = b.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
@@ -655,13 +712,30 @@ fn read_mesh_ply(p: &Path) -> MeshStats {
             .parse()
             .unwrap()
     };
+    let vertex_props: Vec<&str> = header
+        .split("element ")
+        .find(|e| e.starts_with("vertex "))
+        .unwrap()
+        .lines()
+        .filter_map(|l| l.strip_prefix("property float "))
+        .collect();
+    let with_n = match vertex_props[..] {
+        ["x", "y", "z"] => false,
+        ["x", "y", "z", "nx", "ny", "nz"] => true,
+        _ => panic!("vertex properties {vertex_props:?}"),
+    };
     let (nv, nf) = (count("vertex"), count("face"));
     let mut at = end;
     let f32_at = |at: usize| f32::from_le_bytes(b[at..at + 4].try_into().unwrap());
     let mut v = Vec::with_capacity(nv);
+    let mut n = Vec::new();
     for _ in 0..nv {
         v.push([f32_at(at), f32_at(at + 4), f32_at(at + 8)]);
         at += 12;
+        if with_n {
+            n.push([f32_at(at), f32_at(at + 4), f32_at(at + 8)]);
+            at += 12;
+        }
     }
     let mut f = Vec::with_capacity(nf);
     for _ in 0..nf {
@@ -674,7 +748,28 @@ fn read_mesh_ply(p: &Path) -> MeshStats {
         f.push(face);
     }
     assert_eq!(at, b.len(), "trailing bytes in {}", p.display());
-    mesh_stats(&v, &f)
+    mesh_stats(&v, &n, &f)
+}
+
+/// The vertex normals of a mesh of a ball: one per vertex, unit, agreeing with the winding
+/// and pointing outward.
+fn assert_ball_normals(m: &MeshStats, what: &str) {
+    println!(
+        "{what}: {} normals, unit error {:.2e}, agree {:.4}, radial {:.4}",
+        m.normals, m.unit_error, m.agree, m.radial
+    );
+    assert_eq!(m.normals, m.vertices, "{what}: one normal per vertex");
+    assert!(
+        m.unit_error < 1e-4,
+        "{what}: unit normals: {}",
+        m.unit_error
+    );
+    assert!(
+        m.agree > 0.99,
+        "{what}: normals agree with the faces' winding at {:.4} of the vertices",
+        m.agree
+    );
+    assert!(m.radial > 0.99, "{what}: outward at {:.4}", m.radial);
 }
 
 #[test]
@@ -762,6 +857,7 @@ fn run_writes_level_sets_and_closed_meshes() {
     );
     assert_eq!(m.open_edges, 0, "closed, consistently oriented mesh");
     assert_eq!(m.components, 1);
+    assert_ball_normals(&m, "PLY mesh");
     assert!(
         m.faces > 0 && m.volume > 0.0,
         "outward faces: volume {}",
@@ -799,6 +895,7 @@ fn run_writes_level_sets_and_closed_meshes() {
         "mesh differs on rerun"
     );
     assert_eq!((m2.open_edges, m2.components), (0, 1));
+    assert_ball_normals(&m2, "OBJ mesh");
     let rel = m2.vertices as f64 / m.vertices as f64;
     assert!(
         (0.8..1.25).contains(&rel),
@@ -914,6 +1011,124 @@ fn preview_renders_a_lit_disc() {
     assert_eq!(code(&o), 65, "{}", stderr(&o));
     assert!(stderr(&o).contains("no float grid"), "{}", stderr(&o));
     assert!(!d.path().join("q.png").exists());
+}
+
+/// RGB8 pixels of a PNG.
+fn read_png(path: &Path) -> (u32, u32, Vec<u8>) {
+    let dec = png::Decoder::new(std::io::BufReader::new(fs::File::open(path).unwrap()));
+    let mut r = dec.read_info().unwrap();
+    let mut buf = vec![0; r.output_buffer_size().unwrap()];
+    let info = r.next_frame(&mut buf).unwrap();
+    assert_eq!(info.color_type, png::ColorType::Rgb);
+    (info.width, info.height, buf)
+}
+
+#[test]
+fn preview_camera_places_the_disc_where_the_lens_says() {
+    let d = tempfile::tempdir().unwrap();
+    let ls = d.path().join("sphere.vdb");
+    ok(&upres(&[
+        "__vdb-fixture",
+        "sphere",
+        &s(&ls),
+        "--radius",
+        "1",
+        "--voxel",
+        "0.05",
+    ]));
+    let (w, h) = (160u32, 120u32);
+    let size = format!("{w}x{h}");
+    let png_path = d.path().join("p.png");
+    // A pinhole at (0, 0, 8) with a 30° horizontal field of view, looking at `look_x` on the
+    // x axis: the sphere's silhouette is (nearly) a disc of angular radius asin(1/8) around
+    // the direction of the origin, which projects at f·tan(angle) from the image centre.
+    let f_px = 0.5 * w as f64 / (15f64.to_radians()).tan();
+    for look_x in [0.0f64, 0.8] {
+        let look = format!("{look_x},0,0");
+        ok(&upres(&[
+            "preview",
+            &s(&ls),
+            "-o",
+            &s(&png_path),
+            "--size",
+            &size,
+            "--eye",
+            "0,0,8",
+            "--look-at",
+            &look,
+            "--fov",
+            "30",
+        ]));
+        let (_, _, buf) = read_png(&png_path);
+        let px = |x: u32, y: u32| {
+            let i = ((y * w + x) * 3) as usize;
+            [buf[i], buf[i + 1], buf[i + 2]]
+        };
+        let bg = [33, 33, 38];
+        let lit: Vec<(u32, u32)> = (0..w * h)
+            .map(|i| (i % w, i / w))
+            .filter(|&(x, y)| px(x, y) != bg)
+            .collect();
+        let n = lit.len() as f64;
+        let mx = lit.iter().map(|p| p.0 as f64 + 0.5).sum::<f64>() / n;
+        let my = lit.iter().map(|p| p.1 as f64 + 0.5).sum::<f64>() / n;
+        // The origin seen from the camera: at angle atan(look_x / 8) to the left of the axis.
+        let want_x = 0.5 * w as f64 - f_px * (look_x / 8.0).atan().tan();
+        let rho = f_px * (1f64 / 8.0).asin().tan();
+        println!("look-at x {look_x}: {n} lit pixels, centroid ({mx:.1}, {my:.1}), want x {want_x:.1}, radius {rho:.1}");
+        assert!(
+            (mx - want_x).abs() < 0.03 * w as f64,
+            "centroid x {mx} vs {want_x}"
+        );
+        assert!(
+            (my - 0.5 * h as f64).abs() < 0.03 * h as f64,
+            "centroid y {my}"
+        );
+        let disc = std::f64::consts::PI * rho * rho;
+        assert!((n / disc - 1.0).abs() < 0.1, "{n} lit pixels, disc {disc}");
+    }
+    // The light comes from above: the top of the disc is brighter than its bottom.
+    let (_, _, buf) = read_png(&png_path);
+    let blue = |x: u32, y: u32| buf[((y * w + x) * 3 + 2) as usize] as i32;
+    let cx = (0.5 * w as f64 - f_px * (0.8f64 / 8.0).atan().tan()) as u32;
+    let r = (f_px * 0.125f64.asin().tan()) as u32;
+    assert!(
+        blue(cx, h / 2 - r / 2) > blue(cx, h / 2 + r / 2),
+        "{} vs {}",
+        blue(cx, h / 2 - r / 2),
+        blue(cx, h / 2 + r / 2)
+    );
+
+    // Bad camera values are usage errors that name the option.
+    for (flag, value, says) in [
+        ("--eye", "1,2", "three finite numbers"),
+        ("--eye", "1,2,inf", "three finite numbers"),
+        ("--look-at", "a,b,c", "three finite numbers"),
+        ("--fov", "1", "between 1 and 170"),
+        ("--fov", "170", "between 1 and 170"),
+        ("--fov", "nan", "between 1 and 170"),
+    ] {
+        let o = upres(&["preview", &s(&ls), "-o", &s(&png_path), flag, value]);
+        let e = stderr(&o);
+        assert_eq!(code(&o), 2, "{flag} {value}: {e}");
+        assert!(e.contains(flag) && e.contains(says), "{flag} {value}: {e}");
+    }
+    let o = upres(&[
+        "preview",
+        &s(&ls),
+        "-o",
+        &s(&png_path),
+        "--eye",
+        "1,1,1",
+        "--look-at",
+        "1,1,1",
+    ]);
+    assert_eq!(code(&o), 64, "{}", stderr(&o));
+    assert!(stderr(&o).contains("same point"), "{}", stderr(&o));
+    // An eye at the default look-at point (the centre of the sphere's box).
+    let o = upres(&["preview", &s(&ls), "-o", &s(&png_path), "--eye", "0,0,0"]);
+    assert_eq!(code(&o), 65, "{}", stderr(&o));
+    assert!(stderr(&o).contains("coincide"), "{}", stderr(&o));
 }
 
 #[test]

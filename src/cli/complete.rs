@@ -75,7 +75,7 @@ fn check_obj(data: &[u8]) -> Result<(), String> {
     Ok(())
 }
 
-/// A binary little-endian PLY mesh: vertices of 3 floats, faces as uchar-counted int lists,
+/// A binary little-endian PLY mesh: vertices of 3 or 6 floats, faces as uchar-counted int lists,
 /// ending exactly after the last face.
 fn check_mesh_ply(data: &[u8]) -> Result<(), String> {
     let end = b"end_header\n";
@@ -95,7 +95,20 @@ fn check_mesh_ply(data: &[u8]) -> Result<(), String> {
             .ok_or_else(|| format!("no element {elem}"))
     };
     let (nv, nf) = (count("vertex")?, count("face")?);
-    let mut at = (h + end.len()) as u64 + nv.checked_mul(12).ok_or("bad vertex count")?;
+    // Vertices of 3 floats (x y z) or 6 (with nx ny nz): the float properties of the vertex
+    // element.
+    let stride = 4 * header
+        .split("element ")
+        .find(|e| e.starts_with("vertex "))
+        .map_or(0, |e| {
+            e.lines()
+                .filter(|l| l.starts_with("property float "))
+                .count()
+        }) as u64;
+    if stride != 12 && stride != 24 {
+        return Err(format!("vertices of {} floats", stride / 4));
+    }
+    let mut at = (h + end.len()) as u64 + nv.checked_mul(stride).ok_or("bad vertex count")?;
     for _ in 0..nf {
         let k = *data.get(at as usize).ok_or("cut inside the faces")? as u64;
         at += 1 + 4 * k;
@@ -137,5 +150,19 @@ mod tests {
         let mut longer = ply.clone();
         longer.push(0);
         assert!(check_mesh_ply(&longer).is_err());
+
+        // With vertex normals: 6 floats a vertex.
+        let mut with_n = b"ply\nformat binary_little_endian 1.0\nelement vertex 3\n\
+                           property float x\nproperty float y\nproperty float z\n\
+                           property float nx\nproperty float ny\nproperty float nz\n\
+                           element face 1\nproperty list uchar int vertex_indices\nend_header\n"
+            .to_vec();
+        with_n.extend_from_slice(&[0u8; 72]);
+        with_n.push(3);
+        for i in 0..3i32 {
+            with_n.extend_from_slice(&i.to_le_bytes());
+        }
+        assert_eq!(check_mesh_ply(&with_n), Ok(()));
+        assert!(check_mesh_ply(&with_n[..with_n.len() - 37]).is_err());
     }
 }

@@ -4,13 +4,14 @@
 //! Per frame it writes the coarse cache as VDB points (`coarse/coarse.NNNN.vdb`: `P`, `v`,
 //! `id`, the kind of cache a studio brings), the up-resed surface points
 //! (`surface/surface.NNNN.vdb`), a level-set file with the up-resed surface (grid `surface`)
-//! and the coarse surface (grid `coarse`, the particles' own level set) in
-//! `levelset/levelset.NNNN.vdb`, and a PNG (`preview/preview.NNNN.png`) with the coarse
-//! surface on the left and the up-resed one on the right, seen from the same camera.
+//! and the coarse surface (grid `coarse`: a smoothed particle surface, see
+//! [`super::vdb::coarse_surface`]) in `levelset/levelset.NNNN.vdb`, and a PNG
+//! (`preview/preview.NNNN.png`) with the coarse surface on the left and the up-resed one on
+//! the right, seen from the same camera (`--eye`, `--look-at`, `--fov`).
 
 use super::error::{set_doing, CliError, Exit};
 use super::logging;
-use super::vdb::{build_band, write_png};
+use super::vdb::{build_band, coarse_surface, write_png, CameraArgs};
 use crate::vdb::shim::LevelSet;
 use crate::vdb::{self as bridge};
 use clap::{Args, ValueEnum};
@@ -61,6 +62,8 @@ pub struct DemoArgs {
     /// Size of each half of the preview images.
     #[arg(long, value_name = "WxH", default_value = "480x360")]
     pub size: String,
+    #[command(flatten)]
+    pub camera: CameraArgs,
     /// Also write the surface points as PLY (`surface/surface.NNNN.ply`, the layout of
     /// `upres run`), for tools without VDB support.
     #[arg(long)]
@@ -99,6 +102,7 @@ pub fn demo(a: &DemoArgs, quiet: bool) -> Result<DemoSummary, CliError> {
     let t_all = Instant::now();
     super::init_threads(a.threads)?;
     let (w, h) = super::vdb::parse_size(&a.size)?;
+    let camera = a.camera.camera()?;
     if !(a.upres_factor.is_finite() && a.upres_factor > 1.0) {
         return Err(CliError::usage(format!(
             "--upres-factor {}: must be a number above 1",
@@ -138,10 +142,6 @@ pub fn demo(a: &DemoArgs, quiet: bool) -> Result<DemoSummary, CliError> {
 
     let voxel = 0.5 * res.lambda_f;
     let half_width = 3.0f32;
-    // The coarse surface of the previews: the particles' spheres at the middle of the band
-    // the surface points live in (between r and R), so left and right differ by detail, not
-    // by size.
-    let coarse_radius = 0.5 * (res.inner + res.outer);
     let mut summary = DemoSummary::default();
     let bar = logging::progress(a.frames as u64, quiet);
     let mut view: Option<crate::vdb::shim::WorldBox> = None;
@@ -178,9 +178,8 @@ pub fn demo(a: &DemoArgs, quiet: bool) -> Result<DemoSummary, CliError> {
             .map_err(|e| vdb_err("level set", e))?;
         drop(band);
         // Named `coarse` by the bridge.
-        let co =
-            LevelSet::from_particles(&coarse.positions, coarse_radius, voxel as f64, half_width)
-                .map_err(|e| vdb_err("coarse level set", e))?;
+        let co = coarse_surface(&coarse.positions, &res, voxel, half_width)
+            .map_err(|e| vdb_err("coarse level set", e))?;
         bridge::write_levelsets(&name(2, "levelset", "vdb"), &[&up, &co], &meta)
             .map_err(super::vdb::write_err)?;
         // One camera for the whole sequence, framed on the first frame's coarse surface
@@ -196,10 +195,10 @@ pub fn demo(a: &DemoArgs, quiet: bool) -> Result<DemoSummary, CliError> {
         }
         if let Some((lo, hi)) = view {
             let left = co
-                .render_framed(w, h, lo, hi)
+                .render(w, h, Some((lo, hi)), &camera)
                 .map_err(|e| vdb_err("preview", e))?;
             let right = up
-                .render_framed(w, h, lo, hi)
+                .render(w, h, Some((lo, hi)), &camera)
                 .map_err(|e| vdb_err("preview", e))?;
             let png = name(3, "preview", "png");
             write_png(&png, 2 * w, h, &side_by_side(&left, &right, w, h))?;

@@ -85,6 +85,13 @@ pub enum Command {
     Run(Box<RunArgs>),
     /// Simulate a coarse liquid with the built-in FLIP solver, up-res it, and write VDB
     /// points, level sets and side-by-side previews (coarse left, up-resed right).
+    ///
+    /// The "before" (left half, grid `coarse`) is a smoothed particle surface as an artist
+    /// makes one from the FLIP cache: OpenVDB's particle rasterization (spheres of radius
+    /// λc), eroded by λc/4 to the up-resed surface's radius (0.75 λc), then two Gaussian
+    /// passes of its LevelSetFilter.
+    /// The "after" (right half, grid `surface`) is the up-resed surface. --eye, --look-at
+    /// and --fov set the previews' camera (default: framed on the first frame).
     #[cfg(feature = "vdb")]
     Demo(demo::DemoArgs),
     /// Time the engine on synthetic scenes (per-stage seconds in the layout of the paper's
@@ -206,8 +213,9 @@ pub struct VdbRunArgs {
     /// Mesh adaptivity, 0 (uniform) to 1 (default 0).
     #[arg(long, value_name = "A", help_heading = VDB)]
     pub adaptivity: Option<f64>,
-    /// Also write the coarse particles' own level set (spheres of radius λc/2, grid
-    /// `coarse`) into the --levelset-out files, e.g. to compare in `upres preview`.
+    /// Also write the coarse particles' surface (grid `coarse`, smoothed as an artist
+    /// would: particle spheres of radius (r + R)/2 + λc/4, eroded by λc/4, two Gaussian
+    /// passes) into the --levelset-out files, e.g. to compare in `upres preview`.
     #[arg(long, help_heading = VDB)]
     pub coarse_grid: bool,
 }

@@ -179,19 +179,14 @@ pub fn write_surface_outputs(
         let t1 = Instant::now();
         ensure_not_input(&out, inputs.iter().copied()).map_err(|e| ctx(CliError::write(e)))?;
         let coarse_ls = match coarse.filter(|_| o.opts.coarse_grid) {
-            Some(c) if !c.is_empty() => {
-                // Spheres of half a coarse cell (FLIP: 2 particles per cell and axis).
-                let radius = (0.5 * res.lambda_c).max(1.5 * voxel);
-                Some(
-                    LevelSet::from_particles(&c.positions, radius, voxel as f64, half_width)
-                        .map_err(|e| {
-                            ctx(CliError::new(
-                                Exit::Software,
-                                format!("coarse level set: {e}"),
-                            ))
-                        })?,
-                )
-            }
+            Some(c) if !c.is_empty() => Some(
+                coarse_surface(&c.positions, res, voxel, half_width).map_err(|e| {
+                    ctx(CliError::new(
+                        Exit::Software,
+                        format!("coarse level set: {e}"),
+                    ))
+                })?,
+            ),
             _ => None,
         };
         let mut grids = vec![&ls];
@@ -229,15 +224,47 @@ pub fn write_surface_outputs(
     Ok(())
 }
 
-/// Meshes a level set with outward-facing (counter-clockwise seen from outside) faces.
+/// Spheres of the coarse surface: the middle of the band the up-resed surface lives in
+/// (between the inner and outer radii r and R), so before and after differ by detail, not
+/// by size.
+pub fn coarse_radius(res: &Resolved) -> f32 {
+    0.5 * (res.inner + res.outer)
+}
+
+/// Gaussian passes of [`coarse_surface`].
+pub const COARSE_SMOOTH_PASSES: u32 = 2;
+
+/// The coarse particles' surface (grid `coarse`, the demo's "before"), made as an artist makes
+/// one from a FLIP cache (VDB from Particles, dilate, erode, smooth): OpenVDB's particle
+/// rasterization with spheres of [`coarse_radius`] + λc/4 (λc at the default radii),
+/// redistanced and eroded by λc/4 back to the radius (a closing: the dents between particles
+/// fill), then two Gaussian passes of its LevelSetFilter.
+pub fn coarse_surface(
+    positions: &[upres::Vec3],
+    res: &Resolved,
+    voxel: f32,
+    half_width: f32,
+) -> Result<LevelSet, shim::VdbError> {
+    let dilation = 0.25 * res.lambda_c;
+    let radius = coarse_radius(res).max(1.5 * voxel - dilation);
+    LevelSet::from_particles_smooth(
+        positions,
+        radius,
+        dilation,
+        COARSE_SMOOTH_PASSES,
+        voxel as f64,
+        half_width,
+    )
+}
+
+/// Meshes a level set with outward-facing (counter-clockwise seen from outside) faces and
+/// outward unit vertex normals.
 pub fn mesh_of(ls: &LevelSet, adaptivity: f64) -> Result<Mesh, CliError> {
     let mut m = ls
         .mesh(adaptivity)
         .map_err(|e| CliError::new(Exit::Software, format!("mesh: {e}")))?;
     // OpenVDB's faces wind clockwise seen from outside the level set (inside negative).
-    if mesh::signed_volume(&m) < 0.0 {
-        mesh::flip(&mut m);
-    }
+    mesh::orient_outward(&mut m);
     Ok(m)
 }
 
@@ -659,6 +686,69 @@ pub fn info(a: &InfoArgs) -> Result<(), CliError> {
 // ---------------------------------------------------------------------------------------------
 // upres preview
 
+const CAMERA: &str = "Camera";
+
+/// The camera options of `upres preview` and `upres demo`.
+#[derive(Args, Debug, Clone, Default)]
+pub struct CameraArgs {
+    /// Camera position, world units (default: in front, to the right and above, far enough
+    /// to show the whole surface).
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse_point, allow_hyphen_values = true,
+          help_heading = CAMERA)]
+    pub eye: Option<[f64; 3]>,
+    /// The point the camera looks at (default: the centre of the surface's bounding box).
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse_point, allow_hyphen_values = true,
+          help_heading = CAMERA)]
+    pub look_at: Option<[f64; 3]>,
+    /// Horizontal field of view in degrees, between 1 and 170 (default 44.8, a 50 mm lens on
+    /// a 35 mm back).
+    #[arg(long, value_name = "DEG", value_parser = parse_fov, help_heading = CAMERA)]
+    pub fov: Option<f64>,
+}
+
+impl CameraArgs {
+    /// The camera, checked: the eye and the look-at point must differ.
+    pub fn camera(&self) -> Result<shim::Camera, CliError> {
+        if let (Some(e), Some(l)) = (self.eye, self.look_at) {
+            if e == l {
+                return Err(CliError::usage(format!(
+                    "--eye and --look-at are the same point ({},{},{}): the camera needs a \
+                     direction to look in",
+                    e[0], e[1], e[2]
+                )));
+            }
+        }
+        Ok(shim::Camera {
+            eye: self.eye,
+            look_at: self.look_at,
+            fov: self.fov,
+        })
+    }
+}
+
+/// Parses "X,Y,Z" (three finite numbers).
+fn parse_point(s: &str) -> Result<[f64; 3], String> {
+    let bad = || format!("expected three finite numbers X,Y,Z (e.g. 0.5,0.2,-1), got '{s}'");
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|c| c.trim().parse::<f64>().map_err(|_| bad()))
+        .collect::<Result<_, _>>()?;
+    match v[..] {
+        [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok([x, y, z]),
+        _ => Err(bad()),
+    }
+}
+
+/// Parses a field of view in degrees, within (1, 170).
+fn parse_fov(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(f) if f.is_finite() && f > 1.0 && f < 170.0 => Ok(f),
+        _ => Err(format!(
+            "expected a field of view in degrees between 1 and 170 (exclusive), got '{s}'"
+        )),
+    }
+}
+
 /// Arguments of `upres preview`.
 #[derive(Args, Debug, Clone)]
 pub struct PreviewArgs {
@@ -674,6 +764,8 @@ pub struct PreviewArgs {
     /// Image size.
     #[arg(long, value_name = "WxH", default_value = "640x480")]
     pub size: String,
+    #[command(flatten)]
+    pub camera: CameraArgs,
 }
 
 /// Parses "WxH".
@@ -717,6 +809,7 @@ impl From<upres::io::IoError> for CliError {
 /// `upres preview`.
 pub fn preview(a: &PreviewArgs, quiet: bool) -> Result<(), CliError> {
     let (w, h) = parse_size(&a.size)?;
+    let camera = a.camera.camera()?;
     require_vdb(&a.file, "upres preview")?;
     let ext = a.out.extension().and_then(|e| e.to_str()).unwrap_or("");
     if !ext.eq_ignore_ascii_case("png") {
@@ -728,7 +821,7 @@ pub fn preview(a: &PreviewArgs, quiet: bool) -> Result<(), CliError> {
     ensure_not_input(&a.out, [&a.file]).map_err(CliError::write)?;
     let t = Instant::now();
     let (grid, rgb) =
-        crate::vdb::worker::render(&a.file, a.grid.as_deref(), w, h).map_err(read_err)?;
+        crate::vdb::worker::render(&a.file, a.grid.as_deref(), w, h, &camera).map_err(read_err)?;
     write_png(&a.out, w, h, &rgb)?;
     if !quiet {
         eprintln!(

@@ -559,6 +559,30 @@ pub struct LevelSetInfo {
 /// A world-space box (min corner, max corner).
 pub type WorldBox = ([f64; 3], [f64; 3]);
 
+/// The camera of a rendered preview; `None` parts take the defaults of the framing camera
+/// (front right, above, far enough to show the framing box; looking at its centre; 44.8°).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Camera {
+    /// Position of the camera (world).
+    pub eye: Option<[f64; 3]>,
+    /// The point the camera looks at (world).
+    pub look_at: Option<[f64; 3]>,
+    /// Horizontal field of view in degrees, in (1, 170).
+    pub fov: Option<f64>,
+}
+
+impl Camera {
+    fn to_ffi(self) -> ffi::UvCamera {
+        ffi::UvCamera {
+            has_eye: self.eye.is_some() as i32,
+            eye: self.eye.unwrap_or_default(),
+            has_look_at: self.look_at.is_some() as i32,
+            look_at: self.look_at.unwrap_or_default(),
+            fov_deg: self.fov.unwrap_or(0.0),
+        }
+    }
+}
+
 /// A FloatGrid level set.
 pub struct LevelSet(NonNull<ffi::UvLevelSet>);
 
@@ -584,6 +608,8 @@ fn wrap_ls(h: *mut ffi::UvLevelSet) -> Result<LevelSet, VdbError> {
 pub struct Mesh {
     /// Vertex positions (world).
     pub positions: Vec<[f32; 3]>,
+    /// Unit vertex normals, outward (empty, or one per position).
+    pub normals: Vec<[f32; 3]>,
     /// Triangles (vertex indices).
     pub tris: Vec<[u32; 3]>,
     /// Quads (vertex indices).
@@ -624,21 +650,26 @@ impl LevelSet {
         wrap_ls(h)
     }
 
-    /// The level set of spheres of `radius` around `points` (OpenVDB's particle rasterizer),
-    /// named "coarse".
-    pub fn from_particles(
+    /// A smoothed particle surface (named "coarse"): spheres of `radius + dilation`,
+    /// redistanced, eroded by `dilation`, then `passes` Gaussian passes of OpenVDB's
+    /// LevelSetFilter.
+    pub fn from_particles_smooth(
         points: &[Vec3],
         radius: f32,
+        dilation: f32,
+        passes: u32,
         voxel_size: f64,
         half_width: f32,
     ) -> Result<LevelSet, VdbError> {
         let mut h = std::ptr::null_mut();
         // SAFETY: 3n contiguous floats.
         check(unsafe {
-            ffi::uv_levelset_from_particles(
+            ffi::uv_levelset_from_particles_smooth(
                 flat(points).as_ptr(),
                 points.len() as u64,
                 radius,
+                dilation,
+                passes,
                 voxel_size,
                 half_width,
                 &mut h,
@@ -776,10 +807,15 @@ impl LevelSet {
                 }
             };
             let pts = copy(ffi::uv_mesh_points(m.0), 3 * np as usize);
+            let normals = copy(ffi::uv_mesh_normals(m.0), 3 * np as usize);
             let tris = copy_u(ffi::uv_mesh_tris(m.0), 3 * nt as usize);
             let quads = copy_u(ffi::uv_mesh_quads(m.0), 4 * nq as usize);
             Ok(Mesh {
                 positions: pts.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+                normals: normals
+                    .chunks_exact(3)
+                    .map(|c| [c[0], c[1], c[2]])
+                    .collect(),
                 tris: tris.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
                 quads: quads
                     .chunks_exact(4)
@@ -789,34 +825,32 @@ impl LevelSet {
         }
     }
 
-    /// Renders the level set (ray traced, framed on its bounding box): RGB8 rows from the top.
-    pub fn render(&self, width: u32, height: u32) -> Result<Vec<u8>, VdbError> {
-        let mut rgb = vec![0u8; width as usize * height as usize * 3];
-        // SAFETY: the buffer holds width*height*3 bytes.
-        check(unsafe {
-            ffi::uv_levelset_render(self.0.as_ptr(), width, height, rgb.as_mut_ptr())
-        })?;
-        Ok(rgb)
-    }
-
-    /// [`LevelSet::render`] with the camera framed on the world box `lo..hi` (so several
-    /// grids can be shown from the same view).
-    pub fn render_framed(
+    /// Renders the level set (ray traced): RGB8 rows from the top. The default camera parts
+    /// frame the world box `frame` (default: the grid's active bounding box), so several grids
+    /// can be shown from the same view.
+    pub fn render(
         &self,
         width: u32,
         height: u32,
-        lo: [f64; 3],
-        hi: [f64; 3],
+        frame: Option<WorldBox>,
+        camera: &Camera,
     ) -> Result<Vec<u8>, VdbError> {
         let mut rgb = vec![0u8; width as usize * height as usize * 3];
-        // SAFETY: the buffer holds width*height*3 bytes; the boxes are three doubles each.
+        let (lo, hi) = match &frame {
+            Some((lo, hi)) => (lo.as_ptr(), hi.as_ptr()),
+            None => (std::ptr::null(), std::ptr::null()),
+        };
+        let cam = camera.to_ffi();
+        // SAFETY: the buffer holds width*height*3 bytes; the boxes are three doubles each (or
+        // null), the camera lives for the call.
         check(unsafe {
-            ffi::uv_levelset_render_box(
+            ffi::uv_levelset_render_view(
                 self.0.as_ptr(),
                 width,
                 height,
-                lo.as_ptr(),
-                hi.as_ptr(),
+                lo,
+                hi,
+                &cam,
                 rgb.as_mut_ptr(),
             )
         })?;

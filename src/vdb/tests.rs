@@ -298,7 +298,7 @@ fn sphere_level_set_is_valid_meshes_closed_and_renders() {
     assert!((signed_volume(&m) - want).abs() < 0.01 * want);
 
     let (w, h) = (64u32, 48u32);
-    let img = ls.render(w, h).unwrap();
+    let img = ls.render(w, h, None, &shim::Camera::default()).unwrap();
     assert_eq!(img.len(), (w * h * 3) as usize);
     let px = |x: u32, y: u32| {
         let i = ((y * w + x) * 3) as usize;
@@ -316,20 +316,38 @@ fn sphere_level_set_is_valid_meshes_closed_and_renders() {
 }
 
 #[test]
-fn particles_rasterize_to_a_closed_coarse_level_set() {
+fn particles_rasterize_dilated_smoothed_and_eroded_to_a_closed_coarse_level_set() {
+    // A 5×5×5 block of particles 0.1 apart.
     let pts: Vec<Vec3> = (0..125)
         .map(|i| Vec3::new((i % 5) as f32, ((i / 5) % 5) as f32, (i / 25) as f32) * 0.1)
         .collect();
-    let e = LevelSet::from_particles(&pts, 0.01, 0.01, 3.0)
+    let e = LevelSet::from_particles_smooth(&pts, 0.01, 0.0, 0, 0.01, 3.0)
         .err()
         .unwrap();
     assert_eq!(e.status, Status::Value);
-    let mut ls = LevelSet::from_particles(&pts, 0.1, 0.025, 3.0).unwrap();
+    assert!(e.message.contains("below 1.5 voxels"), "{}", e.message);
+    let mut ls = LevelSet::from_particles_smooth(&pts, 0.1, 0.05, 2, 0.025, 3.0).unwrap();
     assert_eq!(ls.name(), "coarse");
+    assert_eq!(ls.check().unwrap(), None, "OpenVDB's checkLevelSet");
+    let info = ls.info().unwrap();
+    assert!((info.background - 0.075).abs() < 1e-6, "3 voxels: {info:?}");
+    // Rasterized at 0.15, eroded back to 0.1: 0.07 below the bottom layer is inside, 0.13
+    // below outside (it would be inside the dilated spheres).
     let s = ls
-        .sample(&[Vec3::new(0.2, 0.2, 0.2), Vec3::new(2.0, 2.0, 2.0)])
+        .sample(&[
+            Vec3::new(0.2, 0.2, 0.2),
+            Vec3::new(0.2, 0.2, -0.07),
+            Vec3::new(0.2, 0.2, -0.13),
+            Vec3::new(2.0, 2.0, 2.0),
+        ])
         .unwrap();
-    assert!(s[0] < 0.0 && s[1] > 0.0, "{s:?}");
+    assert!(
+        s[0] < 0.0 && s[1] < 0.0 && s[2] > 0.0 && s[3] > 0.0,
+        "{s:?}"
+    );
+    // The flat face sits at the radius, 0.1 below the bottom layer, within a voxel.
+    let face = ls.sample(&[Vec3::new(0.2, 0.2, -0.1)]).unwrap()[0];
+    assert!(face.abs() < 0.025, "{face}");
     ls.set_name("c2").unwrap();
     assert_eq!(ls.name(), "c2");
     closed_edges(&ls.mesh(0.0).unwrap()).unwrap();

@@ -63,6 +63,8 @@ pub enum Job {
         grid: Option<String>,
         width: u32,
         height: u32,
+        #[serde(default)]
+        camera: shim::Camera,
     },
 }
 
@@ -706,18 +708,21 @@ pub fn read_info(path: &Path, check: bool) -> Result<Vec<shim::GridInfo>, ReadEr
     serde_json::from_slice(j).map_err(|e| corrupt(path, format!("bad grid list: {e}")))
 }
 
-/// Renders a level set of a file (in a child process): (width, height, RGB8 rows).
+/// Renders a level set of a file (in a child process) with `camera` (its defaults framed on
+/// the grid): (grid name, RGB8 rows).
 pub fn render(
     path: &Path,
     grid: Option<&str>,
     width: u32,
     height: u32,
+    camera: &shim::Camera,
 ) -> Result<(String, Vec<u8>), ReadError> {
     let r = run(&Job::Render {
         path: path.to_path_buf(),
         grid: grid.map(str::to_string),
         width,
         height,
+        camera: *camera,
     })?;
     let name = String::from_utf8_lossy(
         r.get(b"NAME")
@@ -923,9 +928,10 @@ fn job_render<W: Write>(
     grid: Option<&str>,
     width: u32,
     height: u32,
+    camera: &shim::Camera,
 ) -> Result<(), VdbError> {
     let (ls, _) = read_levelset(path, grid)?;
-    let rgb = ls.render(width, height)?;
+    let rgb = ls.render(width, height, None, camera)?;
     let mut img = Vec::with_capacity(8 + rgb.len());
     img.extend_from_slice(&width.to_le_bytes());
     img.extend_from_slice(&height.to_le_bytes());
@@ -963,7 +969,8 @@ fn execute<W: Write>(job: &Job, w: W) -> Result<(), VdbError> {
             grid,
             width,
             height,
-        } => job_render(&mut out, path, grid.as_deref(), *width, *height)?,
+            camera,
+        } => job_render(&mut out, path, grid.as_deref(), *width, *height, camera)?,
     }
     out.record(b"END!", &[]).map_err(io_err)?;
     out.w.flush().map_err(io_err)

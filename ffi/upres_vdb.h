@@ -229,9 +229,10 @@ UvStatus uv_levelset_from_band(double voxel_size, float background, const int32_
                                const float *values, uint64_t n, UvLevelSet **out);
 /** A smoothed particle surface, the way an artist makes one from a particle cache (VDB from
  *  Particles, then dilate, erode, smooth): spheres of radius `radius + dilation` around the n
- *  points (tools::ParticlesToLevelSet), redistanced (tools::sdfToSdf), eroded by `dilation`
- *  into a narrow band of `half_width` voxels, then `passes` Gaussian passes (width 1) of
- *  tools::LevelSetFilter. Named "coarse". */
+ *  points (tools::ParticlesToLevelSet), redistanced and widened inwards by fast sweeping
+ *  (tools::sdfToSdf, tools::dilateSdf), eroded by `dilation` into a narrow band of
+ *  `half_width` voxels, then `passes` Gaussian passes (width 1, first-order
+ *  renormalization) of tools::LevelSetFilter. Named "coarse". */
 UvStatus uv_levelset_from_particles_smooth(const float *xyz, uint64_t n, float radius,
                                            float dilation, uint32_t passes, double voxel_size,
                                            float half_width, UvLevelSet **out);

@@ -143,9 +143,9 @@ extern "C" UvStatus uv_levelset_from_particles_smooth(const float* xyz, uint64_t
         for (uint64_t i = 0; i < 3 * n; ++i) {
             UV_REQUIRE(std::isfinite(xyz[i]), UV_ERR_VALUE, "a particle position is not finite");
         }
-        // Dilated spheres, with a band wide enough inside to erode by `dilation` afterwards.
-        const float grow = float(std::ceil(dilation / voxel_size)) + 1.0f;
-        FloatGrid::Ptr grid = createLevelSet<FloatGrid>(voxel_size, half_width + grow);
+        // The dilated spheres in a thin band (the rasterizer's cost grows with its width).
+        const float raster_width = 2.0f;
+        FloatGrid::Ptr grid = createLevelSet<FloatGrid>(voxel_size, raster_width);
         {
             tools::ParticlesToLevelSet<FloatGrid> raster(*grid);
             const ParticleArray list{xyz, size_t(n)};
@@ -154,11 +154,16 @@ extern "C" UvStatus uv_levelset_from_particles_smooth(const float* xyz, uint64_t
         }
         const float bg = float(half_width * voxel_size);
         if (grid->activeVoxelCount() > 0) {
-            // Inside, the rasterizer's values are distances to the nearest sphere, not to the
-            // union's surface: redistance (fast sweeping) before the erosion, or it would give
-            // the undilated spheres back.
+            // Inside, the rasterizer's values are depths into the nearest sphere, not into the
+            // union: redistance (fast sweeping) and widen the band inwards by fast sweeping,
+            // so that it still holds `half_width` voxels once eroded.
             grid = tools::sdfToSdf(*grid, 0.0f, 1);
-            // Erosion: the surface moves in by `dilation`; then the band is trimmed to
+            const int inwards = int(std::ceil(half_width + dilation / voxel_size - raster_width));
+            if (inwards > 0) {
+                grid = tools::dilateSdf(*grid, inwards, tools::NN_FACE, 1,
+                                        tools::FastSweepingDomain::SWEEP_LESS_THAN_ISOVALUE);
+            }
+            // Erosion: the surface moves in by `dilation`; the band is trimmed to
             // `half_width` voxels.
             for (auto leaf = grid->tree().beginLeaf(); leaf; ++leaf) {
                 for (auto it = leaf->beginValueOn(); it; ++it) {
@@ -175,12 +180,15 @@ extern "C" UvStatus uv_levelset_from_particles_smooth(const float* xyz, uint64_t
         tools::pruneLevelSet(grid->tree());
         if (passes > 0 && grid->activeVoxelCount() > 0) {
             tools::LevelSetFilter<FloatGrid> filter(*grid);
+            // First-order renormalization after each pass: a third of the cost of the default
+            // fifth-order one (HJWENO5, TVD_RK2), enough for a light smoothing.
+            filter.setSpatialScheme(math::FIRST_BIAS);
+            filter.setTemporalScheme(math::TVD_RK1);
             for (uint32_t k = 0; k < passes; ++k) filter.gaussian(1);
         }
-        FloatGrid::Ptr eroded = grid;
-        eroded->setGridClass(GRID_LEVEL_SET);
-        eroded->setName("coarse");
-        *out = wrap(eroded);
+        grid->setGridClass(GRID_LEVEL_SET);
+        grid->setName("coarse");
+        *out = wrap(grid);
     });
 }
 

@@ -173,13 +173,16 @@ pub fn demo(a: &DemoArgs, quiet: bool) -> Result<DemoSummary, CliError> {
             upres::io::ply::write_surface_ply(&name(1, "surface", "ply"), &surface)
                 .map_err(CliError::write)?;
         }
+        let t_ls = Instant::now();
         let band = build_band(&surface, Some(&coarse), &res, voxel, half_width)?;
         let up = LevelSet::from_band(voxel as f64, band.background, &band.coords, &band.values)
             .map_err(|e| vdb_err("level set", e))?;
         drop(band);
         // Named `coarse` by the bridge.
+        let t_co = Instant::now();
         let co = coarse_surface(&coarse.positions, &res, voxel, half_width)
             .map_err(|e| vdb_err("coarse level set", e))?;
+        let t_render = Instant::now();
         bridge::write_levelsets(&name(2, "levelset", "vdb"), &[&up, &co], &meta)
             .map_err(super::vdb::write_err)?;
         // One camera for the whole sequence, framed on the first frame's coarse surface
@@ -204,6 +207,13 @@ pub fn demo(a: &DemoArgs, quiet: bool) -> Result<DemoSummary, CliError> {
             write_png(&png, 2 * w, h, &side_by_side(&left, &right, w, h))?;
         }
         let t3 = Instant::now();
+        log::debug!(
+            "frame {k}: up-resed level set {:.2} s, coarse surface {:.2} s, files and previews \
+             {:.2} s",
+            (t_co - t_ls).as_secs_f64(),
+            (t_render - t_co).as_secs_f64(),
+            (t3 - t_render).as_secs_f64()
+        );
         summary.output_seconds += (t3 - t2).as_secs_f64();
         summary.frames += 1;
         summary.coarse_particles = coarse.len();

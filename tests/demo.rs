@@ -146,3 +146,27 @@ print(json.dumps({{
     println!("mean |d|: curved {mh:.3e} over {nh} points, flat {ml:.3e} over {nl}");
     assert!(nh > 0 && nl > 0 && mh > ml, "curved {mh} vs flat {ml}");
 }
+
+#[test]
+fn demo_camera_values_are_checked_before_simulating() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let o = out.to_str().unwrap();
+    for (args, code, says) in [
+        (vec!["--fov", "200"], 2, "between 1 and 170"),
+        (vec!["--eye", "0,0"], 2, "three finite numbers"),
+        (
+            vec!["--eye", "0.5,0.5,0.5", "--look-at", "0.5,0.5,0.5"],
+            64,
+            "same point",
+        ),
+    ] {
+        let mut a = vec!["demo", "--frames", "1", "--out", o];
+        a.extend_from_slice(&args);
+        let r = upres(&a);
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(code), "{args:?}: {err}");
+        assert!(err.contains(says), "{args:?}: {err}");
+        assert!(!out.join("preview").exists(), "{args:?}: nothing written");
+    }
+}

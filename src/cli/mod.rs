@@ -88,8 +88,8 @@ pub enum Command {
     ///
     /// The "before" (left half, grid `coarse`) is a smoothed particle surface as an artist
     /// makes one from the FLIP cache: OpenVDB's particle rasterization (spheres of radius
-    /// λc), eroded by λc/4 to the up-resed surface's radius (0.75 λc), then two Gaussian
-    /// passes of its LevelSetFilter.
+    /// λc), eroded by λc/4 to the up-resed surface's radius (0.75 λc), then one Gaussian
+    /// pass of its LevelSetFilter.
     /// The "after" (right half, grid `surface`) is the up-resed surface. --eye, --look-at
     /// and --fov set the previews' camera (default: framed on the first frame).
     #[cfg(feature = "vdb")]
@@ -214,8 +214,8 @@ pub struct VdbRunArgs {
     #[arg(long, value_name = "A", help_heading = VDB)]
     pub adaptivity: Option<f64>,
     /// Also write the coarse particles' surface (grid `coarse`, smoothed as an artist
-    /// would: particle spheres of radius (r + R)/2 + λc/4, eroded by λc/4, two Gaussian
-    /// passes) into the --levelset-out files, e.g. to compare in `upres preview`.
+    /// would: particle spheres of radius (r + R)/2 + λc/4, eroded by λc/4, one Gaussian
+    /// pass) into the --levelset-out files, e.g. to compare in `upres preview`.
     #[arg(long, help_heading = VDB)]
     pub coarse_grid: bool,
     /// Keep the level set's specks: inside components smaller than half a coarse particle

@@ -241,13 +241,13 @@ pub fn coarse_radius(res: &Resolved) -> f32 {
 }
 
 /// Gaussian passes of [`coarse_surface`].
-pub const COARSE_SMOOTH_PASSES: u32 = 2;
+pub const COARSE_SMOOTH_PASSES: u32 = 1;
 
 /// The coarse particles' surface (grid `coarse`, the demo's "before"), made as an artist makes
 /// one from a FLIP cache (VDB from Particles, dilate, erode, smooth): OpenVDB's particle
 /// rasterization with spheres of [`coarse_radius`] + λc/4 (λc at the default radii),
 /// redistanced and eroded by λc/4 back to the radius (a closing: the dents between particles
-/// fill), then two Gaussian passes of its LevelSetFilter.
+/// fill), then one Gaussian pass of its LevelSetFilter.
 pub fn coarse_surface(
     positions: &[upres::Vec3],
     res: &Resolved,

@@ -92,10 +92,13 @@ fn newest_source() -> std::time::SystemTime {
     newest
 }
 
-/// `libupres.so` of this build: the cdylib that cargo built together with the rlib this test
-/// links (same target directory, same profile). `cargo test` leaves it in `deps/` (only
-/// `cargo build` copies it up to `target/<profile>/`). When neither copy is at least as new as
-/// the sources, `cargo build --lib` brings one up to date.
+/// `libupres.so` of this build with the test hook (feature `test-hooks`, which the panic tests
+/// need): the cdylib that cargo built together with the rlib this test links (same target
+/// directory, same profile). `cargo test` leaves it in `deps/` (only `cargo build` copies it
+/// up to `target/<profile>/`); a plain `cargo build` writes the same file names without the
+/// hook. When no copy is at least as new as the sources and has the hook, `cargo build --lib
+/// --features test-hooks` builds one in a target directory of its own, so it never
+/// overwrites (or is overwritten by) a plain build.
 fn library() -> &'static Path {
     static LIB: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
     LIB.get_or_init(|| {
@@ -109,8 +112,21 @@ fn library() -> &'static Path {
                 .and_then(|m| m.modified())
                 .is_ok_and(|t| t >= newest)
         };
-        let candidates = [deps.join("libupres.so"), profile_dir.join("libupres.so")];
-        if let Some(lib) = candidates.iter().find(|p| fresh(p)) {
+        // The hook reads this variable: its name is in the library only with the feature.
+        let hooked = |p: &Path| {
+            std::fs::read(p).is_ok_and(|b| {
+                b.windows(b"UPRES_TEST_PANIC_IN_STEP".len())
+                    .any(|w| w == b"UPRES_TEST_PANIC_IN_STEP")
+            })
+        };
+        let hooks_dir = profile_dir.parent().unwrap().join("capi-test-hooks");
+        let hooks_profile = hooks_dir.join(profile_dir.file_name().unwrap());
+        let candidates = [
+            deps.join("libupres.so"),
+            profile_dir.join("libupres.so"),
+            hooks_profile.join("libupres.so"),
+        ];
+        if let Some(lib) = candidates.iter().find(|p| fresh(p) && hooked(p)) {
             return lib.clone();
         }
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
@@ -124,14 +140,18 @@ fn library() -> &'static Path {
             "--manifest-path",
         ])
         .arg(root().join("Cargo.toml"))
-        .env("CARGO_TARGET_DIR", profile_dir.parent().unwrap());
+        .env("CARGO_TARGET_DIR", &hooks_dir);
         if profile_dir.file_name().is_some_and(|n| n == "release") {
             cmd.arg("--release");
         }
         let st = cmd.status().expect("run cargo build --lib");
         assert!(st.success(), "cargo build --lib failed");
-        let lib = profile_dir.join("libupres.so");
-        assert!(fresh(&lib), "{} was not built", lib.display());
+        let lib = hooks_profile.join("libupres.so");
+        assert!(
+            fresh(&lib) && hooked(&lib),
+            "{} was not built",
+            lib.display()
+        );
         lib
     })
 }
@@ -322,6 +342,10 @@ fn compile_c_program(dir: &Path, extra: &[&str]) -> PathBuf {
         .arg("-L")
         .arg(lib_dir)
         .arg(format!("-Wl,-rpath,{}", lib_dir.display()))
+        // DT_RPATH, which the loader searches before LD_LIBRARY_PATH: cargo test's
+        // LD_LIBRARY_PATH holds target/<profile>, where a plain `cargo build` leaves a
+        // libupres.so without the test hook.
+        .arg("-Wl,--disable-new-dtags")
         .args(["-lupres", "-lm"]));
     assert!(ok, "{cc} failed:\n{out}\n{err}");
     exe

@@ -867,3 +867,51 @@ fn bench_writes_its_report() {
         }
     }
 }
+
+/// `upres bench --surfacing` times each frame's level set with the walls and from the points
+/// alone, in the frame lines, the JSON and two more Markdown columns (no timing asserted).
+#[test]
+fn bench_surfacing_adds_the_level_set_columns() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("bench.json");
+    let o = upres(&[
+        "bench",
+        "--scene",
+        "pool-and-drop",
+        "--frames",
+        "2",
+        "--set",
+        "iterations_first=4",
+        "--set",
+        "iterations=2",
+        "--surfacing",
+        "-q",
+        "--json",
+        &s(&json),
+        "--markdown",
+    ]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    let table: Vec<&str> = out.lines().filter(|l| l.starts_with('|')).collect();
+    assert_eq!(table.len(), 3, "{out}");
+    assert!(
+        table[0].ends_with("| level set with walls | level set of the points |"),
+        "{out}"
+    );
+    let row: Vec<f64> = table[2]
+        .trim_matches('|')
+        .split('|')
+        .rev()
+        .take(2)
+        .map(|c| c.trim().parse().unwrap())
+        .collect();
+    assert!(row.iter().all(|&t| t > 0.0), "{out}");
+    let doc: serde_json::Value = serde_json::from_str(&fs::read_to_string(&json).unwrap()).unwrap();
+    let frames = doc["frames"].as_array().expect("frames");
+    assert!(
+        frames
+            .iter()
+            .all(|f| f["levelset_with_walls"].as_f64().unwrap() > 0.0),
+        "{doc}"
+    );
+}

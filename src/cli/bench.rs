@@ -9,6 +9,7 @@ use serde_json::{json, Value};
 use std::path::PathBuf;
 use std::time::Instant;
 use upres::io::ply::write_surface_ply;
+use upres::levelset::{build_level_set, LevelSetSettings};
 use upres::scene;
 use upres::surface::obstacles::ObstacleSpec;
 use upres::{CoarseFrame, Engine, Params, Vec3};
@@ -149,6 +150,10 @@ struct Row {
     io: f64,
     total: f64,
     peak_mb: f64,
+    /// Level set with the coarse closure and the walls, and from the points alone
+    /// (`--surfacing`; seconds, 0 when not measured).
+    surf_walls: f64,
+    surf_points: f64,
 }
 
 impl Row {
@@ -160,6 +165,7 @@ impl Row {
             "regularization": self.regularization, "curvature": self.curvature,
             "laplacian": self.laplacian, "waves": self.waves, "io": self.io,
             "total": self.total, "peak_memory_mb": self.peak_mb,
+            "levelset_with_walls": self.surf_walls, "levelset_points_only": self.surf_points,
         })
     }
 
@@ -180,6 +186,8 @@ impl Row {
             io: s(|r| r.io),
             total: s(|r| r.total),
             peak_mb: rows.iter().map(|r| r.peak_mb).fold(0.0, f64::max),
+            surf_walls: s(|r| r.surf_walls),
+            surf_points: s(|r| r.surf_points),
         }
     }
 
@@ -197,7 +205,11 @@ impl Row {
             self.io,
             self.total,
             self.peak_mb
-        )
+        ) + &if self.surf_walls > 0.0 || self.surf_points > 0.0 {
+            format!(" {:>9.3} {:>9.3}", self.surf_walls, self.surf_points)
+        } else {
+            String::new()
+        }
     }
 }
 
@@ -299,9 +311,17 @@ impl Drop for TempDir {
     }
 }
 
-/// Runs one engine step on `frame` and collects its row (I/O: writing the output PLY).
-fn step(engine: &mut Engine, frame: CoarseFrame, k: usize, tmp: &TempDir) -> Result<Row, CliError> {
+/// Runs one engine step on `frame` and collects its row (I/O: writing the output PLY); with
+/// `surfacing`, also times the frame's level sets (see `--surfacing`).
+fn step(
+    engine: &mut Engine,
+    frame: CoarseFrame,
+    k: usize,
+    tmp: &TempDir,
+    surfacing: Option<&LevelSetSettings>,
+) -> Result<Row, CliError> {
     set_doing(format!("bench frame {}", k + 1));
+    let coarse = surfacing.map(|_| frame.clone());
     let t = Instant::now();
     let dt = 1.0 / engine.params().fps;
     let s = engine
@@ -321,6 +341,21 @@ fn step(engine: &mut Engine, frame: CoarseFrame, k: usize, tmp: &TempDir) -> Res
         st.laplacian_nnz,
         st.correspondence
     );
+    let peak = peak_mb();
+    let (mut surf_walls, mut surf_points) = (0.0, 0.0);
+    if let (Some(ls), Some(c)) = (surfacing, &coarse) {
+        let err = |e| CliError::engine(e).context(format!("bench frame {} level set", k + 1));
+        let t = Instant::now();
+        drop(build_level_set(&s, Some(c), ls).map_err(err)?);
+        surf_walls = t.elapsed().as_secs_f64();
+        let points_only = LevelSetSettings {
+            obstacles: Vec::new(),
+            ..ls.clone()
+        };
+        let t = Instant::now();
+        drop(build_level_set(&s, None, &points_only).map_err(err)?);
+        surf_points = t.elapsed().as_secs_f64();
+    }
     Ok(Row {
         frame: k + 1,
         coarse: st.coarse_particles,
@@ -334,7 +369,9 @@ fn step(engine: &mut Engine, frame: CoarseFrame, k: usize, tmp: &TempDir) -> Res
         waves: st.waves,
         io,
         total,
-        peak_mb: peak_mb(),
+        peak_mb: peak,
+        surf_walls,
+        surf_points,
     })
 }
 
@@ -457,7 +494,16 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
         t
     });
     let compute_before = compute_reference();
-    println!("{HEADER}");
+    let surfacing = if a.surfacing {
+        Some(LevelSetSettings::from_params(&params).map_err(CliError::engine)?)
+    } else {
+        None
+    };
+    if surfacing.is_some() {
+        println!("{HEADER} LS walls LS points");
+    } else {
+        println!("{HEADER}");
+    }
     // Each repeat runs the same frames with a new engine; the first one's rows are the report's
     // frames (the others' means are listed beside them).
     // Each run's rows and its mean over the frames after the first (none with one frame).
@@ -474,7 +520,7 @@ pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
                 Some(f) => f,
                 None => scene.frame(k),
             };
-            let row = step(&mut engine, f, k, &tmp)?;
+            let row = step(&mut engine, f, k, &tmp, surfacing.as_ref())?;
             let label = if k == 0 {
                 "1 (init)".to_string()
             } else {
@@ -624,7 +670,7 @@ fn markdown_table(
     budget_mb: f64,
     reference_ms: f64,
 ) -> String {
-    format!(
+    let t = format!(
         "| scene | size | threads | coarse particles | surface points | advection | \
          regularization (it.) | curvature | Laplacian | waves | I/O | s/frame | MB above startup \
          | budget MB | machine reference ms |\n\
@@ -643,7 +689,16 @@ fn markdown_table(
         r.waves,
         r.io,
         r.total,
-    )
+    );
+    if r.surf_walls > 0.0 || r.surf_points > 0.0 {
+        // The level-set columns of --surfacing, after the table's own.
+        let mut lines: Vec<String> = t.lines().map(str::to_string).collect();
+        lines[0].push_str(" level set with walls | level set of the points |");
+        lines[1].push_str(" ---: | ---: |");
+        lines[2].push_str(&format!(" {:.3} | {:.3} |", r.surf_walls, r.surf_points));
+        return lines.join("\n");
+    }
+    t
 }
 
 /// The first two frames at λf and at λf/√2: the second (maintenance) frame's cost ratio.
@@ -661,8 +716,8 @@ fn compare_lambda(
         p.upres_factor = Some(k);
         p.lambda_f = None;
         let mut e = Engine::new(p).map_err(CliError::engine)?;
-        let init = step(&mut e, f0.clone(), 0, tmp)?;
-        let row = step(&mut e, f1.clone(), 1, tmp)?;
+        let init = step(&mut e, f0.clone(), 0, tmp, None)?;
+        let row = step(&mut e, f1.clone(), 1, tmp, None)?;
         out.push((k, init, row));
     }
     let (k0, i0, r0) = &out[0];

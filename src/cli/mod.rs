@@ -343,6 +343,12 @@ pub struct BenchArgs {
     /// after the first, the lowest run's with --repeat), as in docs/benchmarks.md.
     #[arg(long)]
     pub markdown: bool,
+    /// Also time the level set of every frame: with the coarse particles closing it and the
+    /// scene's walls cutting it, as `upres run --levelset-out` builds it, and from the surface
+    /// points alone (columns "LS walls" and "LS points"; the peak memory then includes the
+    /// level sets).
+    #[arg(long)]
+    pub surfacing: bool,
     /// Also run the first frame at λf and λf/√2 (twice the surface points) and print the
     /// cost ratio.
     #[arg(long)]

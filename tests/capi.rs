@@ -97,8 +97,7 @@ fn newest_source() -> std::time::SystemTime {
 /// directory, same profile). `cargo test` leaves it in `deps/` (only `cargo build` copies it
 /// up to `target/<profile>/`); a plain `cargo build` writes the same file names without the
 /// hook. When no copy is at least as new as the sources and has the hook, `cargo build --lib
-/// --features test-hooks` builds one in a target directory of its own, so it never
-/// overwrites (or is overwritten by) a plain build.
+/// --features test-hooks` brings one up to date.
 fn library() -> &'static Path {
     static LIB: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
     LIB.get_or_init(|| {
@@ -119,13 +118,7 @@ fn library() -> &'static Path {
                     .any(|w| w == b"UPRES_TEST_PANIC_IN_STEP")
             })
         };
-        let hooks_dir = profile_dir.parent().unwrap().join("capi-test-hooks");
-        let hooks_profile = hooks_dir.join(profile_dir.file_name().unwrap());
-        let candidates = [
-            deps.join("libupres.so"),
-            profile_dir.join("libupres.so"),
-            hooks_profile.join("libupres.so"),
-        ];
+        let candidates = [deps.join("libupres.so"), profile_dir.join("libupres.so")];
         if let Some(lib) = candidates.iter().find(|p| fresh(p) && hooked(p)) {
             return lib.clone();
         }
@@ -140,13 +133,13 @@ fn library() -> &'static Path {
             "--manifest-path",
         ])
         .arg(root().join("Cargo.toml"))
-        .env("CARGO_TARGET_DIR", &hooks_dir);
+        .env("CARGO_TARGET_DIR", profile_dir.parent().unwrap());
         if profile_dir.file_name().is_some_and(|n| n == "release") {
             cmd.arg("--release");
         }
         let st = cmd.status().expect("run cargo build --lib");
         assert!(st.success(), "cargo build --lib failed");
-        let lib = hooks_profile.join("libupres.so");
+        let lib = profile_dir.join("libupres.so");
         assert!(
             fresh(&lib) && hooked(&lib),
             "{} was not built",

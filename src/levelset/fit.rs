@@ -122,22 +122,13 @@ pub(crate) struct Local {
     nx: Vec<f32>,
     ny: Vec<f32>,
     nz: Vec<f32>,
-    /// Squared evaluation reach of each point.
+    /// Squared evaluation reach of each point (surface points and coarse samples differ).
     reach2: Vec<f32>,
-    /// Whether each point is a coarse sample.
-    coarse: Vec<bool>,
-    /// Both kinds of points (different reaches) are in the list.
-    mixed: bool,
-    /// Some surface point (not only coarse samples) is in the list.
-    any_real: bool,
 }
 
 impl Local {
     fn clear(&mut self) {
         self.reach2.clear();
-        self.coarse.clear();
-        self.mixed = false;
-        self.any_real = false;
         self.px.clear();
         self.py.clear();
         self.pz.clear();
@@ -146,12 +137,7 @@ impl Local {
         self.nz.clear();
     }
 
-    fn push(&mut self, p: [f32; 3], n: [f32; 3], reach2: f32, coarse: bool) {
-        if self.reach2.first().is_some_and(|&r| r != reach2) {
-            self.mixed = true;
-        }
-        self.any_real |= !coarse;
-        self.coarse.push(coarse);
+    fn push(&mut self, p: [f32; 3], n: [f32; 3], reach2: f32) {
         self.reach2.push(reach2);
         self.px.push(p[0]);
         self.py.push(p[1]);
@@ -167,13 +153,10 @@ impl Local {
 
     /// Pads to a whole number of lanes with far-away points without normal.
     fn pad(&mut self) {
-        let (mixed, real) = (self.mixed, self.any_real);
         let r = self.reach2.first().copied().unwrap_or(0.0);
         while self.len() % LANES != 0 {
-            self.push([FAR; 3], [0.0; 3], r, true);
+            self.push([FAR; 3], [0.0; 3], r);
         }
-        self.mixed = mixed;
-        self.any_real = real;
     }
 }
 
@@ -272,12 +255,8 @@ impl Context<'_> {
             let p = self.pos[j as usize] - origin;
             let n = self.nrm[j as usize];
             let coarse = j as usize >= self.coarse_from;
-            s.brick.push(
-                [p.x, p.y, p.z],
-                [n.x, n.y, n.z],
-                reach2[coarse as usize],
-                coarse,
-            );
+            s.brick
+                .push([p.x, p.y, p.z], [n.x, n.y, n.z], reach2[coarse as usize]);
         }
         let mut vals = [f32::NAN; VOXELS];
         // Sub-bricks of SUB³ voxels share a list of the points near them (the shorter the
@@ -304,7 +283,6 @@ impl Context<'_> {
                         [b.px[i], b.py[i], b.pz[i]],
                         [b.nx[i], b.ny[i], b.nz[i]],
                         b.reach2[i],
-                        b.coarse[i],
                     );
                 }
             }
@@ -337,17 +315,15 @@ impl Context<'_> {
                 } else {
                     None
                 };
+                let cut = |c: &Contact| -c.obstacles.min_distance(&(origin + xv)) - c.depth;
                 let val = match (fit, contact) {
-                    (None, _) if !marked => continue,
-                    // Marked with no surface point near: under the liquid.
-                    (None, Some(c)) => -c.obstacles.min_distance(&(origin + xv)) - c.depth,
                     // A NaN value (no neighbour weighs: only when marked) counts as inside:
                     // `max` gives the cut.
-                    (Some(f), Some(c)) => {
-                        f.max(-c.obstacles.min_distance(&(origin + xv)) - c.depth)
-                    }
+                    (Some(f), Some(c)) => f.max(cut(c)),
                     (Some(f), None) => f,
-                    (None, None) => continue,
+                    // Marked with no surface point near: under the liquid.
+                    (None, Some(c)) if marked => cut(c),
+                    _ => continue,
                 };
                 if val.is_finite() && val.abs() < self.bg {
                     vals[((li * BRICK + lj) * BRICK + lk) as usize] = val;
@@ -388,7 +364,7 @@ impl Context<'_> {
             let n = self.nrm[j as usize];
             let coarse = j as usize >= self.coarse_from;
             let r = self.geo.r_eval[coarse as usize];
-            l.push([p.x, p.y, p.z], [n.x, n.y, n.z], r * r, coarse);
+            l.push([p.x, p.y, p.z], [n.x, n.y, n.z], r * r);
         });
         l.pad();
         let mut buf = Buffers::default();

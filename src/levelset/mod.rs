@@ -314,27 +314,20 @@ pub fn build_level_set_with_stats(
     let depth = settings.contact_depth * h;
     // Points next to a solid whose normal faces into it describe the liquid's face against
     // the solid, which the cut replaces (kept, they would open a sheet of outside between
-    // the liquid and the cut).
-    let facing = |pos: &[Vec3], nrm: &[Vec3]| -> Vec<bool> {
-        let mut drop = vec![false; pos.len()];
+    // the liquid and the cut): false for those.
+    let not_facing = |pos: &[Vec3], nrm: &[Vec3]| -> Vec<bool> {
+        let mut keep = vec![true; pos.len()];
         for (i, _, g) in obstacles.mirrors(pos, depth + 2.0 * h) {
             if nrm[i as usize].dot(&g) < -0.5 {
-                drop[i as usize] = true;
+                keep[i as usize] = false;
             }
         }
-        drop
+        keep
     };
     if !obstacles.is_empty() {
-        let drop = facing(&pos, &nrm);
-        let keep = |v: Vec<Vec3>| -> Vec<Vec3> {
-            v.into_iter()
-                .zip(&drop)
-                .filter(|(_, d)| !**d)
-                .map(|(p, _)| p)
-                .collect()
-        };
-        pos = keep(pos);
-        nrm = keep(nrm);
+        let keep = not_facing(&pos, &nrm);
+        retain_flagged(&mut pos, &keep);
+        retain_flagged(&mut nrm, &keep);
     }
     let coarse_from = pos.len();
     let mut guard = 0.0f32;
@@ -351,38 +344,27 @@ pub fn build_level_set_with_stats(
         // below the particles next to a solid put the cut's voxels in the band.
         let mut particles = c.positions.clone();
         if !obstacles.is_empty() {
-            for (i, s, g) in obstacles.mirrors(&c.positions, 2.0 * band.outer) {
+            let mirrors = obstacles.mirrors(&c.positions, 2.0 * band.outer);
+            for &(i, s, g) in &mirrors {
                 particles.push(mirror_point(&c.positions[i as usize], s, &g));
+                if s < band.outer {
+                    marks.push(c.positions[i as usize] - g * (s + depth));
+                }
             }
-            let m: Vec<Vec3> = obstacles
-                .mirrors(&c.positions, band.outer)
-                .into_iter()
-                .map(|(i, s, g)| c.positions[i as usize] - g * (s + depth))
-                .collect();
-            let ids: Vec<u64> = (0..m.len() as u64).collect();
-            let keep = crate::surface::resample::thin(&m, &ids, 0.75 * settings.coarse_spacing);
-            marks = m
-                .into_iter()
-                .zip(keep)
-                .filter(|(_, k)| *k)
-                .map(|(m, _)| m)
-                .collect();
+            let ids: Vec<u64> = (0..marks.len() as u64).collect();
+            let keep = crate::surface::resample::thin(&marks, &ids, 0.75 * settings.coarse_spacing);
+            retain_flagged(&mut marks, &keep);
         }
         let field = CoarseField::new(&particles, &band);
         let mut cs = coarse::samples(surface, &field, settings);
         if !obstacles.is_empty() {
             // Deeper in a solid than the cut's band (cut away anyway), or facing a solid.
-            let drop = facing(&cs.pos, &cs.nrm);
-            let (p, n): (Vec<Vec3>, Vec<Vec3>) = cs
-                .pos
-                .iter()
-                .zip(&cs.nrm)
-                .zip(&drop)
-                .filter(|((p, _), d)| !**d && obstacles.min_distance(p) > -(depth + bg))
-                .map(|((p, n), _)| (*p, *n))
-                .unzip();
-            cs.pos = p;
-            cs.nrm = n;
+            let mut keep = not_facing(&cs.pos, &cs.nrm);
+            for (k, p) in keep.iter_mut().zip(&cs.pos) {
+                *k &= obstacles.min_distance(p) > -(depth + bg);
+            }
+            retain_flagged(&mut cs.pos, &keep);
+            retain_flagged(&mut cs.nrm, &keep);
         }
         stats.coarse_samples = cs.pos.len();
         stats.coarse_level = cs.level;
@@ -486,6 +468,12 @@ pub fn build_level_set_with_stats(
     ))
 }
 
+/// Keeps the entries of `v` whose flag in `keep` is set, in order.
+fn retain_flagged<T>(v: &mut Vec<T>, keep: &[bool]) {
+    let mut k = keep.iter();
+    v.retain(|_| *k.next().expect("one flag per entry"));
+}
+
 /// Removes the inside components (6-connected active voxels with negative values) of fewer
 /// than `min` voxels; returns how many were removed. Their voxels go inactive, so the flood
 /// fill sees the outside there.
@@ -551,16 +539,8 @@ fn remove_specks(coords: &mut Vec<[i32; 3]>, values: &mut Vec<f32>, min: usize) 
             parent[i] == u32::MAX || size[root(&mut parent, i as u32) as usize] as usize >= min
         })
         .collect();
-    let mut w = 0;
-    for i in 0..n {
-        if keep[i] {
-            coords[w] = coords[i];
-            values[w] = values[i];
-            w += 1;
-        }
-    }
-    coords.truncate(w);
-    values.truncate(w);
+    retain_flagged(coords, &keep);
+    retain_flagged(values, &keep);
     removed
 }
 

@@ -789,35 +789,48 @@ fn parameter_table_is_current() {
 /// seconds, every run's mean with the lowest and the median, memory against the budget, the
 /// machine and compute references before and after the frames, and the Markdown table
 /// (no timing asserted).
-#[test]
-fn bench_writes_its_report() {
+/// `upres bench` of two short frames of `scene` (few iterations) with `extra` options, its
+/// JSON report and `--markdown`: the output, the report and the table's lines (checked to be
+/// a header, its separator and one row).
+fn bench(scene: &str, extra: &[&str]) -> (Output, serde_json::Value, Vec<String>) {
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("bench.json");
-    let o = upres(&[
+    let mut args = vec![
         "bench",
         "--scene",
-        "ball",
+        scene,
         "--frames",
         "2",
         "--set",
         "iterations_first=4",
         "--set",
         "iterations=2",
-        "--repeat",
-        "2",
         "-q",
-        "--json",
-        &s(&json),
         "--markdown",
-    ]);
+    ];
+    args.extend_from_slice(extra);
+    let json_arg = s(&json);
+    args.extend(["--json", &json_arg]);
+    let o = upres(&args);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
-    let doc: serde_json::Value = serde_json::from_str(&fs::read_to_string(&json).unwrap()).unwrap();
+    let doc = serde_json::from_str(&fs::read_to_string(&json).unwrap()).unwrap();
+    let out = String::from_utf8_lossy(&o.stdout).into_owned();
+    let table: Vec<String> = out
+        .lines()
+        .filter(|l| l.starts_with('|'))
+        .map(str::to_string)
+        .collect();
+    assert_eq!(table.len(), 3, "{out}");
+    (o, doc, table)
+}
+
+#[test]
+fn bench_writes_its_report() {
+    let (o, doc, table) = bench("ball", &["--repeat", "2"]);
     // --markdown: a header, its separator and the lowest run's row, with as many cells.
     let out = String::from_utf8_lossy(&o.stdout);
-    let table: Vec<&str> = out.lines().filter(|l| l.starts_with('|')).collect();
-    assert_eq!(table.len(), 3, "{out}");
     let cells = |l: &str| l.split(" | ").count();
-    assert!(table.iter().all(|l| cells(l) == cells(table[0])), "{out}");
+    assert!(table.iter().all(|l| cells(l) == cells(&table[0])), "{out}");
     let row: Vec<&str> = table[2]
         .trim_matches('|')
         .split('|')
@@ -872,28 +885,8 @@ fn bench_writes_its_report() {
 /// alone, in the frame lines, the JSON and two more Markdown columns (no timing asserted).
 #[test]
 fn bench_surfacing_adds_the_level_set_columns() {
-    let dir = tempfile::tempdir().unwrap();
-    let json = dir.path().join("bench.json");
-    let o = upres(&[
-        "bench",
-        "--scene",
-        "pool-and-drop",
-        "--frames",
-        "2",
-        "--set",
-        "iterations_first=4",
-        "--set",
-        "iterations=2",
-        "--surfacing",
-        "-q",
-        "--json",
-        &s(&json),
-        "--markdown",
-    ]);
-    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let (o, doc, table) = bench("pool-and-drop", &["--surfacing"]);
     let out = String::from_utf8_lossy(&o.stdout);
-    let table: Vec<&str> = out.lines().filter(|l| l.starts_with('|')).collect();
-    assert_eq!(table.len(), 3, "{out}");
     assert!(
         table[0].ends_with("| level set with walls | level set of the points |"),
         "{out}"
@@ -906,7 +899,6 @@ fn bench_surfacing_adds_the_level_set_columns() {
         .map(|c| c.trim().parse().unwrap())
         .collect();
     assert!(row.iter().all(|&t| t > 0.0), "{out}");
-    let doc: serde_json::Value = serde_json::from_str(&fs::read_to_string(&json).unwrap()).unwrap();
     let frames = doc["frames"].as_array().expect("frames");
     assert!(
         frames

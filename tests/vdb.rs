@@ -1048,10 +1048,9 @@ fn surface_reads_vdb_points_with_normals() {
     assert!(e.contains("bad.0001.vdb") && e.contains("'N'"), "{e}");
 }
 
-#[test]
-fn preview_renders_a_lit_disc() {
-    let d = tempfile::tempdir().unwrap();
-    let ls = d.path().join("sphere.vdb");
+/// A level set of a sphere of radius 1 at the origin (voxel 0.05) in `dir`.
+fn unit_sphere(dir: &Path) -> PathBuf {
+    let ls = dir.join("sphere.vdb");
     ok(&upres(&[
         "__vdb-fixture",
         "sphere",
@@ -1061,6 +1060,29 @@ fn preview_renders_a_lit_disc() {
         "--voxel",
         "0.05",
     ]));
+    ls
+}
+
+/// RGB8 pixels of a PNG.
+fn read_png(path: &Path) -> (u32, u32, Vec<u8>) {
+    let dec = png::Decoder::new(std::io::BufReader::new(fs::File::open(path).unwrap()));
+    let mut r = dec.read_info().unwrap();
+    let mut buf = vec![0; r.output_buffer_size().unwrap()];
+    let info = r.next_frame(&mut buf).unwrap();
+    assert_eq!(info.color_type, png::ColorType::Rgb);
+    (info.width, info.height, buf)
+}
+
+/// The RGB of pixel (x, y) of an image `w` pixels wide.
+fn rgb_at(buf: &[u8], w: u32, x: u32, y: u32) -> [u8; 3] {
+    let i = ((y * w + x) * 3) as usize;
+    [buf[i], buf[i + 1], buf[i + 2]]
+}
+
+#[test]
+fn preview_renders_a_lit_disc() {
+    let d = tempfile::tempdir().unwrap();
+    let ls = unit_sphere(d.path());
     let png_path = d.path().join("p.png");
     let (w, h) = (120u32, 90u32);
     let o = upres(&[
@@ -1072,16 +1094,9 @@ fn preview_renders_a_lit_disc() {
         &format!("{w}x{h}"),
     ]);
     ok(&o);
-    let dec = png::Decoder::new(std::io::BufReader::new(fs::File::open(&png_path).unwrap()));
-    let mut r = dec.read_info().unwrap();
-    let mut buf = vec![0; r.output_buffer_size().unwrap()];
-    let info = r.next_frame(&mut buf).unwrap();
-    assert_eq!((info.width, info.height), (w, h));
-    assert_eq!(info.color_type, png::ColorType::Rgb);
-    let px = |x: u32, y: u32| {
-        let i = ((y * w + x) * 3) as usize;
-        [buf[i], buf[i + 1], buf[i + 2]]
-    };
+    let (pw, ph, buf) = read_png(&png_path);
+    assert_eq!((pw, ph), (w, h));
+    let px = |x: u32, y: u32| rgb_at(&buf, w, x, y);
     let bg = px(0, 0);
     let lit = |p: [u8; 3]| p != bg && p[2] > 60;
     // The camera frames the active bounding box (half-extent r + band); the sphere is a disc
@@ -1119,29 +1134,10 @@ fn preview_renders_a_lit_disc() {
     assert!(!d.path().join("q.png").exists());
 }
 
-/// RGB8 pixels of a PNG.
-fn read_png(path: &Path) -> (u32, u32, Vec<u8>) {
-    let dec = png::Decoder::new(std::io::BufReader::new(fs::File::open(path).unwrap()));
-    let mut r = dec.read_info().unwrap();
-    let mut buf = vec![0; r.output_buffer_size().unwrap()];
-    let info = r.next_frame(&mut buf).unwrap();
-    assert_eq!(info.color_type, png::ColorType::Rgb);
-    (info.width, info.height, buf)
-}
-
 #[test]
 fn preview_camera_places_the_disc_where_the_lens_says() {
     let d = tempfile::tempdir().unwrap();
-    let ls = d.path().join("sphere.vdb");
-    ok(&upres(&[
-        "__vdb-fixture",
-        "sphere",
-        &s(&ls),
-        "--radius",
-        "1",
-        "--voxel",
-        "0.05",
-    ]));
+    let ls = unit_sphere(d.path());
     let (w, h) = (160u32, 120u32);
     let size = format!("{w}x{h}");
     let png_path = d.path().join("p.png");
@@ -1166,10 +1162,7 @@ fn preview_camera_places_the_disc_where_the_lens_says() {
             "30",
         ]));
         let (_, _, buf) = read_png(&png_path);
-        let px = |x: u32, y: u32| {
-            let i = ((y * w + x) * 3) as usize;
-            [buf[i], buf[i + 1], buf[i + 2]]
-        };
+        let px = |x: u32, y: u32| rgb_at(&buf, w, x, y);
         let bg = [33, 33, 38];
         let lit: Vec<(u32, u32)> = (0..w * h)
             .map(|i| (i % w, i / w))

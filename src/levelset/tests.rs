@@ -70,14 +70,27 @@ fn compare<F: Fn(&Vec3) -> f32>(b: &NarrowBand, dist: F, margin: f32) -> f32 {
     worst
 }
 
-/// Flood fill over the padded box: no leak, the inside is not connected to the outside, and
-/// the reconstructed sign (flood fill and `value_at`) matches `dist` wherever `|dist|` exceeds
-/// `margin`. Returns the number of enclosed inside regions.
-fn closed_and_signed<F: Fn(&Vec3) -> f32>(b: &NarrowBand, dist: F, margin: f32) -> usize {
+/// Flood fill over the band's box padded by 2 voxels: no leak and the inside not connected to
+/// the outside. Returns the box and the fill.
+fn closed(b: &NarrowBand) -> ([i32; 3], [i32; 3], FloodFill) {
     let (lo, hi) = b.bounds().expect("empty band");
     let lo = [lo[0] - 2, lo[1] - 2, lo[2] - 2];
     let hi = [hi[0] + 2, hi[1] + 2, hi[2] + 2];
     let ff = b.flood_fill(lo, hi, 20_000_000).unwrap();
+    assert_eq!(
+        ff.leaks, 0,
+        "regions bordered by both signs, e.g. at {:?}",
+        ff.example
+    );
+    assert_eq!(ff.open_to_outside, 0, "inside connected to the outside");
+    (lo, hi, ff)
+}
+
+/// Flood fill over the padded box: no leak, the inside is not connected to the outside, and
+/// the reconstructed sign (flood fill and `value_at`) matches `dist` wherever `|dist|` exceeds
+/// `margin`. Returns the number of enclosed inside regions.
+fn closed_and_signed<F: Fn(&Vec3) -> f32>(b: &NarrowBand, dist: F, margin: f32) -> usize {
+    let (lo, hi, ff) = closed(b);
     if std::env::var_os("LS_DEBUG").is_some() {
         for (c, v) in b.coords.iter().zip(&b.values) {
             let d = dist(&centre(b, *c));
@@ -86,12 +99,6 @@ fn closed_and_signed<F: Fn(&Vec3) -> f32>(b: &NarrowBand, dist: F, margin: f32) 
             }
         }
     }
-    assert_eq!(
-        ff.leaks, 0,
-        "regions bordered by both signs, e.g. at {:?}",
-        ff.example
-    );
-    assert_eq!(ff.open_to_outside, 0, "inside connected to the outside");
     let mut wrong = 0;
     for i in lo[0]..=hi[0] {
         for j in lo[1]..=hi[1] {
@@ -510,20 +517,7 @@ fn a_pool_meets_its_walls_without_a_seam_and_is_cut_inside_them() {
     let (surf, coarse, s) = pool(0.1);
     let b = build_level_set(&surf, Some(&coarse), &s).unwrap();
     b.check().unwrap();
-    let (lo, hi) = b.bounds().unwrap();
-    let ff = b
-        .flood_fill(
-            [lo[0] - 2, lo[1] - 2, lo[2] - 2],
-            [hi[0] + 2, hi[1] + 2, hi[2] + 2],
-            20_000_000,
-        )
-        .unwrap();
-    assert_eq!(
-        (ff.leaks, ff.open_to_outside),
-        (0, 0),
-        "open band near {:?}",
-        ff.example
-    );
+    closed(&b);
     // The free surface stays flat up to the wall and into it (no step, no roll-off), on a
     // side and in a corner.
     for (x, y) in [

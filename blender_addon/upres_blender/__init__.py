@@ -363,15 +363,21 @@ class UPRES_OT_upres(bpy.types.Operator):
         self.report({"INFO"}, "upres: " + s.status)
         return {"FINISHED"}
 
-    # Background / scripts: run to the end.
-    def execute(self, context):
+    def start(self, context):
+        """Prepares and starts the job; False (with the error reported) when it cannot."""
         try:
             self.prepare(context)
             self.job.start()
         except runner.UpresError as e:
             self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+            return False
         UPRES_OT_upres.running = True
+        return True
+
+    # Background / scripts: run to the end.
+    def execute(self, context):
+        if not self.start(context):
+            return {"CANCELLED"}
         shown = 0
         while self.job.poll():
             if len(self.job.done) > shown:
@@ -382,13 +388,8 @@ class UPRES_OT_upres(bpy.types.Operator):
 
     # The UI: a modal operator polls the process; Esc cancels.
     def invoke(self, context, event):
-        try:
-            self.prepare(context)
-            self.job.start()
-        except runner.UpresError as e:
-            self.report({"ERROR"}, str(e))
+        if not self.start(context):
             return {"CANCELLED"}
-        UPRES_OT_upres.running = True
         UPRES_OT_upres.cancel_requested = False
         wm = context.window_manager
         self.timer = wm.event_timer_add(0.25, window=context.window)

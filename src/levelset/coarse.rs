@@ -4,7 +4,7 @@ use super::LevelSetSettings;
 use crate::frame::SurfaceFrame;
 use crate::grid::Grid;
 use crate::surface::band::CoarseField;
-use crate::surface::init::{caps, covered, fibonacci_sphere, samples_for};
+use crate::surface::init::{caps_into, covered, fibonacci_sphere, samples_for};
 use crate::surface::resample::thin;
 use crate::Vec3;
 use rayon::prelude::*;
@@ -148,27 +148,31 @@ fn sphere_union_samples<D: Fn(&Vec3) -> bool + Sync, F: Fn(&Vec3, f32) -> bool +
     let lattices: Vec<Vec<Vec3>> = (0..TWISTS)
         .map(|t| fibonacci_sphere(n, t as f32 / TWISTS as f32 * std::f32::consts::TAU))
         .collect();
+    // Per thread: the two cap lists, reused from particle to particle.
     let per_particle: Vec<Vec<Vec3>> = (0..field.len())
         .into_par_iter()
-        .map(|k| {
-            let c = field.position(k);
-            let near = caps(field, k, radius, radius);
-            // Far from every surface point, no sample of this sphere is dropped.
-            let may_drop = droppable(&c, radius);
-            let open = probe
-                .iter()
-                .any(|u| !(covered(u, &near) || (may_drop && drop(&(c + u * radius)))));
-            if !open {
-                return Vec::new();
-            }
-            let all = caps(field, k, radius, 2.0 * radius);
-            lattices[k % TWISTS]
-                .iter()
-                .filter(|u| !covered(u, &all))
-                .map(|u| c + u * radius)
-                .filter(|y| !(may_drop && drop(y)))
-                .collect()
-        })
+        .map_init(
+            || (Vec::new(), Vec::new()),
+            |(near, all), k| {
+                let c = field.position(k);
+                caps_into(field, k, radius, radius, near);
+                // Far from every surface point, no sample of this sphere is dropped.
+                let may_drop = droppable(&c, radius);
+                let open = probe
+                    .iter()
+                    .any(|u| !(covered(u, near) || (may_drop && drop(&(c + u * radius)))));
+                if !open {
+                    return Vec::new();
+                }
+                caps_into(field, k, radius, 2.0 * radius, all);
+                lattices[k % TWISTS]
+                    .iter()
+                    .filter(|u| !covered(u, all))
+                    .map(|u| c + u * radius)
+                    .filter(|y| !(may_drop && drop(y)))
+                    .collect()
+            },
+        )
         .collect();
     per_particle.into_iter().flatten().collect()
 }

@@ -287,15 +287,29 @@ impl Context<'_> {
                 }
             }
             s.sub_marks.clear();
+            // Whether the cut can be inside the band in this sub-brick (the solid's distance
+            // changes by at most the distance moved): beyond the band's outer side it never
+            // wins the `max`, beyond its inner side it leaves no voxel in the band.
+            let mut cut_here = false;
             if let Some(ct) = contact {
                 let cv = Vec3::new(c[0], c[1], c[2]);
-                let r = sub_span * SQRT_3 + ct.reach;
-                s.sub_marks
-                    .extend(s.marks.iter().filter(|m| (*m - cv).norm_squared() < r * r));
+                let r = sub_span * SQRT_3;
+                let sc = ct.obstacles.min_distance(&(origin + cv));
+                if sc + r <= -(self.bg + ct.depth) {
+                    continue;
+                }
+                cut_here = sc - r < self.bg - ct.depth;
+                let rm = r + ct.reach;
+                s.sub_marks.extend(
+                    s.marks
+                        .iter()
+                        .filter(|m| (*m - cv).norm_squared() < rm * rm),
+                );
             }
-            // No voxel of the sub-brick is within r_eval of a point, nor near a mark.
+            // No voxel of the sub-brick is within r_eval of a point, nor near a mark (with no
+            // point near either, the marks give the cut, which must be able to be in the band).
             let reached = s.sub.len() > 0 && nearest.sqrt() < sub_span * SQRT_3 + geo.r_eval_max;
-            if !reached && s.sub_marks.is_empty() {
+            if !reached && (s.sub_marks.is_empty() || (s.sub.len() == 0 && !cut_here)) {
                 continue;
             }
             s.sub.pad();
@@ -305,24 +319,32 @@ impl Context<'_> {
                 let (li, lj, lk) = (o[0] + v / (SUB * SUB), o[1] + v / SUB % SUB, o[2] + v % SUB);
                 let x = [li as f32 * h, lj as f32 * h, lk as f32 * h];
                 let xv = Vec3::new(x[0], x[1], x[2]);
+                // The cut's value, where it can be in the band.
+                let cut = contact
+                    .filter(|_| cut_here)
+                    .map(|c| -c.obstacles.min_distance(&(origin + xv)) - c.depth);
+                let points = s.sub.len() > 0;
+                // With no point near, only a marked voxel whose cut is in the band has a value.
+                if !points && !cut.is_some_and(|c| c.abs() < self.bg) {
+                    continue;
+                }
                 let marked = contact.is_some_and(|c| {
                     s.sub_marks
                         .iter()
                         .any(|m| (m - xv).norm_squared() < c.reach * c.reach)
                 });
-                let fit = if s.sub.len() > 0 {
+                let fit = if points {
                     self.voxel::<L, false>(&s.sub, &mut s.buf, x, marked)
                 } else {
                     None
                 };
-                let cut = |c: &Contact| -c.obstacles.min_distance(&(origin + xv)) - c.depth;
-                let val = match (fit, contact) {
+                let val = match (fit, cut) {
                     // A NaN value (no neighbour weighs: only when marked) counts as inside:
                     // `max` gives the cut.
-                    (Some(f), Some(c)) => f.max(cut(c)),
+                    (Some(f), Some(c)) => f.max(c),
                     (Some(f), None) => f,
                     // Marked with no surface point near: under the liquid.
-                    (None, Some(c)) if marked => cut(c),
+                    (None, Some(c)) if marked => c,
                     _ => continue,
                 };
                 if val.is_finite() && val.abs() < self.bg {

@@ -478,14 +478,13 @@ fn retain_flagged<T>(v: &mut Vec<T>, keep: &[bool]) {
 /// than `min` voxels; returns how many were removed. Their voxels go inactive, so the flood
 /// fill sees the outside there.
 fn remove_specks(coords: &mut Vec<[i32; 3]>, values: &mut Vec<f32>, min: usize) -> usize {
+    const NONE: u32 = u32::MAX;
     let n = coords.len();
-    // Union-find over the negative voxels, in coordinate order (deterministic).
-    let mut parent: Vec<u32> = vec![u32::MAX; n];
-    for i in 0..n {
-        if values[i] < 0.0 {
-            parent[i] = i as u32;
-        }
-    }
+    // Union-find over the negative voxels, in coordinate order (deterministic); a root is
+    // its component's lowest index, so every parent precedes its child.
+    let mut parent: Vec<u32> = (0..n as u32)
+        .map(|i| if values[i as usize] < 0.0 { i } else { NONE })
+        .collect();
     fn root(parent: &mut [u32], mut i: u32) -> u32 {
         while parent[i as usize] != i {
             let p = parent[i as usize];
@@ -494,26 +493,29 @@ fn remove_specks(coords: &mut Vec<[i32; 3]>, values: &mut Vec<f32>, min: usize) 
         }
         i
     }
+    // Cursors at the +j and +i neighbours: the neighbours' coordinates of consecutive
+    // voxels come in the same (lexicographic) order, so each cursor only moves forward.
+    let (mut cj, mut ci) = (0usize, 0usize);
     for i in 0..n {
-        if parent[i] == u32::MAX {
+        let c = coords[i];
+        let (tj, ti) = ([c[0], c[1] + 1, c[2]], [c[0] + 1, c[1], c[2]]);
+        while cj < n && coords[cj] < tj {
+            cj += 1;
+        }
+        while ci < n && coords[ci] < ti {
+            ci += 1;
+        }
+        if parent[i] == NONE {
             continue;
         }
-        let c = coords[i];
-        // The +k neighbour is the next entry when present; +j and +i by binary search.
-        let mut nbs = [usize::MAX; 3];
-        if i + 1 < n && coords[i + 1] == [c[0], c[1], c[2] + 1] {
-            nbs[0] = i + 1;
-        }
-        for (a, t) in [[c[0], c[1] + 1, c[2]], [c[0] + 1, c[1], c[2]]]
-            .into_iter()
-            .enumerate()
-        {
-            if let Ok(j) = coords[i..].binary_search(&t) {
-                nbs[a + 1] = i + j;
-            }
-        }
-        for j in nbs {
-            if j != usize::MAX && parent[j] != u32::MAX {
+        let plus_k = i + 1 < n && coords[i + 1] == [c[0], c[1], c[2] + 1];
+        let nbs = [
+            plus_k.then_some(i + 1),
+            (cj < n && coords[cj] == tj).then_some(cj),
+            (ci < n && coords[ci] == ti).then_some(ci),
+        ];
+        for j in nbs.into_iter().flatten() {
+            if parent[j] != NONE {
                 let (a, b) = (root(&mut parent, i as u32), root(&mut parent, j as u32));
                 if a != b {
                     parent[a.max(b) as usize] = a.min(b);
@@ -521,26 +523,36 @@ fn remove_specks(coords: &mut Vec<[i32; 3]>, values: &mut Vec<f32>, min: usize) 
             }
         }
     }
-    let mut size = vec![0u32; n];
+    // Component numbers in place of the parents (in index order, a parent is numbered
+    // before its children), and the components' sizes.
+    let mut size: Vec<u32> = Vec::new();
     for i in 0..n {
-        if parent[i] != u32::MAX {
-            let r = root(&mut parent, i as u32);
-            size[r as usize] += 1;
+        let p = parent[i];
+        if p == NONE {
+            continue;
         }
+        parent[i] = if p as usize == i {
+            size.push(0);
+            size.len() as u32 - 1
+        } else {
+            parent[p as usize]
+        };
+        size[parent[i] as usize] += 1;
     }
-    let removed = (0..n)
-        .filter(|&i| parent[i] == i as u32 && (size[i] as usize) < min)
-        .count();
+    let removed = size.iter().filter(|&&s| (s as usize) < min).count();
     if removed == 0 {
         return 0;
     }
-    let keep: Vec<bool> = (0..n)
-        .map(|i| {
-            parent[i] == u32::MAX || size[root(&mut parent, i as u32) as usize] as usize >= min
-        })
-        .collect();
-    retain_flagged(coords, &keep);
-    retain_flagged(values, &keep);
+    let mut kept = 0;
+    for i in 0..n {
+        if parent[i] == NONE || size[parent[i] as usize] as usize >= min {
+            coords[kept] = coords[i];
+            values[kept] = values[i];
+            kept += 1;
+        }
+    }
+    coords.truncate(kept);
+    values.truncate(kept);
     removed
 }
 

@@ -44,14 +44,8 @@ pub(crate) struct Cap {
 }
 
 /// The caps the neighbours of particle `k` within `search` cut out of its sphere of `radius`,
-/// largest first; of duplicate positions the lower index keeps its samples.
-pub(crate) fn caps(field: &CoarseField, k: usize, radius: f32, search: f32) -> Vec<Cap> {
-    let mut v = Vec::new();
-    caps_into(field, k, radius, search, &mut v);
-    v
-}
-
-/// [`caps`] into `v` (emptied first: one buffer serves every particle a thread samples).
+/// largest first, into `v` (emptied first: one buffer serves every particle a thread
+/// samples); of duplicate positions the lower index keeps its samples.
 pub(crate) fn caps_into(field: &CoarseField, k: usize, radius: f32, search: f32, v: &mut Vec<Cap>) {
     v.clear();
     let c = field.position(k);
@@ -76,7 +70,7 @@ pub(crate) fn caps_into(field: &CoarseField, k: usize, radius: f32, search: f32,
         });
     });
     // Largest caps first: most samples are rejected by the first few.
-    v.sort_by(|a, b| a.cos.total_cmp(&b.cos));
+    v.sort_unstable_by(|a, b| a.cos.total_cmp(&b.cos));
 }
 
 /// Whether direction `dir` of the sphere lies inside one of `caps`.

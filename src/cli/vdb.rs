@@ -16,6 +16,7 @@ use std::time::Instant;
 use upres::io::atomic::{ensure_not_input, write_atomic};
 use upres::io::pattern::FramePattern;
 use upres::io::ply::{read_coarse_ply, read_surface_ply, write_coarse_ply};
+use upres::levelset::NarrowBand;
 use upres::params::Resolved;
 use upres::surface::obstacles::Sdf;
 use upres::{CoarseFrame, SurfaceFrame};
@@ -277,16 +278,6 @@ pub fn mesh_of(ls: &LevelSet, adaptivity: f64) -> Result<Mesh, CliError> {
     Ok(m)
 }
 
-/// A narrow band in the layout of `upres::levelset::NarrowBand`.
-pub struct Band {
-    /// Background value (half-width × voxel size).
-    pub background: f32,
-    /// Active voxels (index space, voxel (i,j,k) centred at (i,j,k)·voxel).
-    pub coords: Vec<[i32; 3]>,
-    /// Signed distances (inside negative).
-    pub values: Vec<f32>,
-}
-
 /// The one call into the level-set construction of the library (`upres::levelset`): the
 /// narrow band of the displaced surface, closed with the coarse particles where given.
 pub fn build_band(
@@ -297,7 +288,7 @@ pub fn build_band(
     keep_specks: bool,
     voxel: f32,
     half_width: f32,
-) -> Result<Band, CliError> {
+) -> Result<NarrowBand, CliError> {
     let mut settings = upres::levelset::LevelSetSettings::from_resolved(res);
     settings.obstacles = obstacles.to_vec();
     settings.keep_specks = keep_specks;
@@ -322,11 +313,7 @@ pub fn build_band(
             stats.specks_removed
         );
     }
-    Ok(Band {
-        background: band.background,
-        coords: band.coords,
-        values: band.values,
-    })
+    Ok(band)
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -3,8 +3,10 @@
 //! off a shot (`upres run --report`), and the long-run tests assert on them.
 
 use crate::grid::Grid;
+use crate::levelset::NarrowBand;
 use crate::params::Resolved;
 use crate::surface::band::{levels, CoarseField};
+use crate::surface::obstacles::{ObstacleSpec, Obstacles};
 use crate::surface::SurfacePoints;
 use crate::{CoarseFrame, Vec3};
 use rayon::prelude::*;
@@ -85,6 +87,44 @@ pub struct FrameQa {
     pub at_velocity_clamp: f64,
     /// Fraction of the points with a non-zero seeding amplitude.
     pub seeded: f64,
+    /// The level set's signed offset from the coarse particles' surface (λc, positive
+    /// outside; see [`surface_offset`]), when a level set was built for the frame.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub surface_offset: Option<Percentiles>,
+}
+
+/// The signed offset of `band`'s surface from the coarse particles' surface, the union of
+/// spheres of radius λc/2 around them, in λc (positive outside), sampled at the band's zero
+/// crossings. Crossings within λc of a solid are left out: there the surface is the solid's
+/// cut, and the spheres reach into the solid. A crossing with no particle within 2λc counts
+/// as 1.5 λc.
+pub fn surface_offset(
+    band: &NarrowBand,
+    coarse: &CoarseFrame,
+    lambda_c: f32,
+    obstacles: &[ObstacleSpec],
+) -> Percentiles {
+    let solids = Obstacles::from_specs(obstacles);
+    let mut x = band.zero_crossings();
+    x.retain(|p| solids.min_distance(p) >= lambda_c);
+    let grid = Grid::build(&coarse.positions, lambda_c);
+    // The nearest particle within λc (nearly every crossing has one), else within 2λc.
+    let nearest = |p: &Vec3, r: f32| {
+        let mut d2 = r * r;
+        grid.for_each_within(p, r, |_, d| d2 = d2.min(d));
+        d2.sqrt()
+    };
+    let off: Vec<f32> = x
+        .par_iter()
+        .map(|p| {
+            let mut d = nearest(p, lambda_c);
+            if d >= lambda_c {
+                d = nearest(p, 2.0 * lambda_c);
+            }
+            (d - 0.5 * lambda_c) / lambda_c
+        })
+        .collect();
+    Percentiles::of(off)
 }
 
 /// Measures the surface `pts` against the coarse `frame` it was made from.
@@ -155,6 +195,7 @@ pub(crate) fn measure(
         above_half_clamp: frac(half),
         at_velocity_clamp: frac(at_v),
         seeded: frac(seeded),
+        surface_offset: None,
     }
 }
 
@@ -216,5 +257,61 @@ mod tests {
         let (m, cv) = spacing(&x, 0.1);
         assert!((m - 1.0).abs() < 1e-4, "{m}");
         assert!(cv < 1e-4, "{cv}");
+    }
+
+    /// A sphere's exact distance field around one particle: its offset is the radius minus
+    /// λc/2 at every crossing, and the crossings next to a wall cutting it are left out.
+    #[test]
+    fn surface_offset_of_a_sphere_around_one_particle() {
+        let (lc, h, r) = (1.0f32, 0.05f32, 1.2f32);
+        let bg = 3.0 * h;
+        let (mut coords, mut values) = (Vec::new(), Vec::new());
+        let n = ((r + bg) / h).ceil() as i32 + 1;
+        for i in -n..=n {
+            for j in -n..=n {
+                for k in -n..=n {
+                    let d = Vec3::new(i as f32, j as f32, k as f32).norm() * h - r;
+                    if d.abs() < bg {
+                        coords.push([i, j, k]);
+                        values.push(d);
+                    }
+                }
+            }
+        }
+        let band = NarrowBand {
+            voxel_size: h,
+            half_width: 3.0,
+            background: bg,
+            coords,
+            values,
+        };
+        let one = CoarseFrame {
+            positions: vec![Vec3::zeros()],
+            ..Default::default()
+        };
+        let o = surface_offset(&band, &one, lc, &[]);
+        let want = r - 0.5 * lc;
+        assert!((o.mean - want).abs() < 0.002, "{o:?}");
+        assert!(o.p1 > want - 0.01 && o.max < want + 0.01, "{o:?}");
+        // A particle under a floor at y = −0.6 pulls the coarse surface out at the bottom;
+        // the crossings within λc of the floor (below y = 0.4) are left out, and with them
+        // the particle's effect.
+        let floor = ObstacleSpec::Plane {
+            point: [0.0, -0.6, 0.0],
+            normal: [0.0, 1.0, 0.0],
+        };
+        let under = CoarseFrame {
+            positions: vec![Vec3::zeros(), Vec3::new(0.0, -0.9, 0.0)],
+            ..Default::default()
+        };
+        assert!(surface_offset(&band, &under, lc, &[]).mean < want - 0.02);
+        let cut = surface_offset(&band, &under, lc, &[floor]);
+        assert!((cut.mean - want).abs() < 0.002, "{cut:?}");
+        // Another particle 0.3 λc away moves the coarse surface out on one side.
+        let two = CoarseFrame {
+            positions: vec![Vec3::zeros(), Vec3::new(0.3, 0.0, 0.0)],
+            ..Default::default()
+        };
+        assert!(surface_offset(&band, &two, lc, &[]).mean < o.mean - 0.05);
     }
 }

@@ -1,12 +1,13 @@
 //! Long runs of the built-in solver's dynamic scenes through the engine, checked at every
 //! frame with the quality measures of `upres run --report` (`upres::qa`).
 
+use upres::levelset::{build_level_set, LevelSetSettings};
 use upres::qa::FrameQa;
 use upres::sim::{Preset, SceneSpec, Solver, DEFAULT_FPS};
 use upres::surface::obstacles::Obstacles;
 use upres::surface::Cloud;
 use upres::waves::laplacian::Laplacian;
-use upres::{CoarseFrame, Engine, Params};
+use upres::{CoarseFrame, Engine, Params, SurfaceFrame};
 
 /// The engine for `solver`'s scene at the demo's up-res factor, with its walls.
 fn engine_for(solver: &Solver) -> Engine {
@@ -18,12 +19,12 @@ fn engine_for(solver: &Solver) -> Engine {
 }
 
 /// Runs `frames` frames of `scene` at resolution `res`; calls `each` with every frame's
-/// coarse particles and quality measures.
+/// coarse particles, the engine, its surface and its quality measures.
 fn run(
     scene: Preset,
     res: usize,
     frames: usize,
-    mut each: impl FnMut(usize, &CoarseFrame, &Engine, &FrameQa),
+    mut each: impl FnMut(usize, &CoarseFrame, &Engine, &SurfaceFrame, &FrameQa),
 ) {
     let mut solver = Solver::new(SceneSpec::preset(scene, res)).unwrap();
     let mut engine = engine_for(&solver);
@@ -33,21 +34,28 @@ fn run(
         } else {
             solver.step_frame(1.0 / DEFAULT_FPS).unwrap()
         };
-        engine.step(&coarse).unwrap();
+        let surface = engine.step(&coarse).unwrap();
         let q = engine.qa(&coarse);
-        each(k, &coarse, &engine, &q);
+        each(k, &coarse, &engine, &surface, &q);
     }
 }
 
 /// The sign-off criteria at every frame: the rest points stay off the particles' centres and
-/// within the band's reach, do not sink (median distance within 0.1 λc of frame 1's), the
-/// waves stay off their clamps, and there are waves.
+/// within the band's reach, do not sink (median distance within 0.1 λc of frame 1's, and the
+/// level set's mean offset from the coarse surface too), the waves stay off their clamps, and
+/// there are waves.
 fn stays_on_the_liquid(scene: Preset) {
     let mut first_median = None;
+    let mut first_offset = None;
     let mut peak_rms = 0.0f32;
     let mut failures = Vec::new();
-    run(scene, 20, 100, |k, _, _, q| {
+    run(scene, 20, 100, |k, coarse, engine, surface, q| {
         let m0 = *first_median.get_or_insert(q.coarse_distance.p50);
+        let settings = LevelSetSettings::from_params(engine.params()).unwrap();
+        let band = build_level_set(surface, Some(coarse), &settings).unwrap();
+        let lc = engine.resolved().lambda_c;
+        let offset = upres::qa::surface_offset(&band, coarse, lc, &settings.obstacles).mean;
+        let o0 = *first_offset.get_or_insert(offset);
         let mut fail = |what: String| failures.push(format!("frame {k}: {what}"));
         if q.closer_than_0_4 > 0.01 {
             fail(format!(
@@ -65,6 +73,11 @@ fn stays_on_the_liquid(scene: Preset) {
             fail(format!(
                 "median distance {:.3} λc (frame 1: {m0:.3})",
                 q.coarse_distance.p50
+            ));
+        }
+        if offset < o0 - 0.1 {
+            fail(format!(
+                "level set's mean offset {offset:+.3} λc (frame 1: {o0:+.3})"
             ));
         }
         if q.at_wave_clamp > 0.001 || q.at_velocity_clamp > 0.001 {
@@ -100,7 +113,7 @@ fn double_drop_surface_stays_on_the_liquid_for_100_frames() {
 fn thin_splash_features_are_covered() {
     let mut checked = 0usize;
     let mut misses = Vec::new();
-    run(Preset::DamBreak, 20, 40, |k, coarse, engine, _| {
+    run(Preset::DamBreak, 20, 40, |k, coarse, engine, _, _| {
         let lc = engine.resolved().lambda_c;
         let walls = Obstacles::from_specs(&engine.params().obstacles);
         let x = &engine.state().points.x;

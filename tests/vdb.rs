@@ -904,8 +904,25 @@ fn run_writes_level_sets_and_closed_meshes() {
         "3.5",
         "--coarse-grid",
     ];
+    let report = p("qa.json");
+    a.extend_from_slice(&["--report", &report]);
     a.extend_from_slice(FAST);
-    ok(&upres(&a));
+    let run = upres(&a);
+    ok(&run);
+    // The report has the level set's offset from the coarse particles' spheres of radius
+    // λc/2: inside the band (0 to +0.5 λc), which the points sit in.
+    let doc: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(&report).unwrap()).unwrap();
+    for f in doc["frames"].as_array().unwrap() {
+        let o = &f["surface_offset"];
+        let (p10, p90) = (o["p10"].as_f64().unwrap(), o["p90"].as_f64().unwrap());
+        assert!(p10 > 0.0 && p90 < 0.5, "{o}");
+    }
+    assert!(
+        stderr(&run).contains("QA: level set's offset from the coarse surface: mean +"),
+        "{}",
+        stderr(&run)
+    );
     // The displaced surface points of frame 2, as text for Python.
     let surf = read_surface_ply(&d.path().join("s.0002.ply")).unwrap();
     let pts = d.path().join("pts.txt");

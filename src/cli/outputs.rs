@@ -46,6 +46,8 @@ pub struct SurfaceOpts {
     pub obstacles: Vec<upres::surface::obstacles::ObstacleSpec>,
     /// Keep the level set's specks (inside components under half a coarse particle).
     pub keep_specks: bool,
+    /// Measure the level set's offset from the coarse particles' surface (for the report).
+    pub measure_offset: bool,
 }
 
 impl SurfaceOpts {
@@ -97,6 +99,8 @@ pub struct OutputTimes {
     pub mesh: f64,
     /// Writing level set and mesh files.
     pub write: f64,
+    /// The level set's offset from the coarse surface, when `measure_offset` asked for it.
+    pub surface_offset: Option<upres::qa::Percentiles>,
 }
 
 fn pattern(flag: &str, s: Option<&str>, exts: &[&str]) -> Result<Option<FramePattern>, CliError> {

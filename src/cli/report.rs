@@ -77,7 +77,7 @@ impl Report {
         let clamp = worst(&|q| q.at_wave_clamp, true);
         let vclamp = worst(&|q| q.at_velocity_clamp, true);
         let rms = worst(&|q| q.wave_rms as f64, true);
-        vec![
+        let mut lines = vec![
             format!(
                 "distance to the coarse particles: median {:.3} λc at frame {}, lowest {:.3} λc \
                  (frame {})",
@@ -101,6 +101,18 @@ impl Report {
                 100.0 * vclamp.0,
                 vclamp.1
             ),
-        ]
+        ];
+        if let Some(o0) = first.qa.surface_offset {
+            // A frame without a level set (no coarse particles) counts as the first.
+            let mean = |q: &FrameQa| q.surface_offset.map_or(o0.mean, |o| o.mean) as f64;
+            let low = worst(&|q| mean(q), false);
+            let high = worst(&|q| mean(q), true);
+            lines.push(format!(
+                "level set's offset from the coarse surface: mean {:+.3} λc at frame {}, lowest \
+                 {:+.3} λc (frame {}), highest {:+.3} λc (frame {})",
+                o0.mean, first.frame, low.0, low.1, high.0, high.1
+            ));
+        }
+        lines
     }
 }

@@ -416,6 +416,7 @@ fn run_frames(a: &RunArgs, quiet: bool, progress: &mut Progress) -> Result<RunSu
             coarse_grid: a.vdb.coarse_grid,
             obstacles: Vec::new(),
             keep_specks: a.vdb.keep_specks,
+            measure_offset: a.report.is_some(),
         },
     )?;
     #[cfg(not(feature = "vdb"))]
@@ -615,7 +616,9 @@ fn run_frames(a: &RunArgs, quiet: bool, progress: &mut Progress) -> Result<RunSu
         // The coarse particles close the level set where the surface points leave gaps.
         let times = outputs.write(f, &surface, Some(&coarse), engine.resolved(), &all_inputs)?;
         if let Some(r) = &mut report {
-            r.add(f, engine.qa(&coarse))?;
+            let mut qa = engine.qa(&coarse);
+            qa.surface_offset = times.surface_offset;
+            r.add(f, qa)?;
         }
         drop(coarse);
         let surfacing = times.levelset + times.mesh;

@@ -171,6 +171,11 @@ pub fn write_surface_outputs(
         half_width,
     )
     .map_err(ctx)?;
+    if o.opts.measure_offset {
+        t.surface_offset = coarse
+            .filter(|c| !c.is_empty())
+            .map(|c| upres::qa::surface_offset(&band, c, res.lambda_c, &o.opts.obstacles));
+    }
     let t_grid = Instant::now();
     let mut ls = LevelSet::from_band(voxel as f64, band.background, &band.coords, &band.values)
         .map_err(|e| ctx(CliError::new(Exit::Software, format!("level set: {e}"))))?;
@@ -442,6 +447,7 @@ fn surface_frames_loop(
             coarse_grid: false,
             obstacles: cp.params.obstacles.clone(),
             keep_specks: a.keep_specks,
+            measure_offset: false,
         },
     )?;
     let in_pat = FramePattern::parse(&a.input).map_err(CliError::read)?;

@@ -2,12 +2,13 @@
 //! builds): writes the VDB fixtures of `tests/vdb.rs` through the OpenVDB bridge.
 
 use super::error::{CliError, Exit};
-use super::vdb::{write_err, Band};
+use super::vdb::write_err;
 use crate::vdb as bridge;
 use crate::vdb::shim::{self, LevelSet};
 use clap::{Args, ValueEnum};
 use std::path::PathBuf;
 use upres::io::ply::read_coarse_ply;
+use upres::levelset::NarrowBand;
 use upres::Vec3;
 
 /// Fixture kinds of `__vdb-fixture` (tests only).
@@ -60,7 +61,7 @@ pub struct FixtureArgs {
 
 /// The narrow band of a sphere, computed analytically: voxels within `half_width` voxels of
 /// the surface, signed distance |x − c| − r (inside negative).
-pub fn sphere_band(center: Vec3, radius: f32, voxel: f32, half_width: f32) -> Band {
+pub fn sphere_band(center: Vec3, radius: f32, voxel: f32, half_width: f32) -> NarrowBand {
     let bg = half_width * voxel;
     let reach = ((radius + bg) / voxel).ceil() as i32 + 1;
     let c = center / voxel;
@@ -79,7 +80,9 @@ pub fn sphere_band(center: Vec3, radius: f32, voxel: f32, half_width: f32) -> Ba
             }
         }
     }
-    Band {
+    NarrowBand {
+        voxel_size: voxel,
+        half_width,
         background: bg,
         coords,
         values,

@@ -474,6 +474,37 @@ fn retain_flagged<T>(v: &mut Vec<T>, keep: &[bool]) {
     v.retain(|_| *k.next().expect("one flag per entry"));
 }
 
+/// Calls `f(i, [k, j, i])` for every voxel of `coords` (sorted, unique) in order, with the
+/// indices of its +k, +j and +i neighbours where they are in `coords`. The neighbours'
+/// coordinates of consecutive voxels come in the same (lexicographic) order, so two cursors
+/// find them moving forward only.
+pub(crate) fn for_each_with_neighbours(
+    coords: &[[i32; 3]],
+    mut f: impl FnMut(usize, [Option<usize>; 3]),
+) {
+    let n = coords.len();
+    let (mut cj, mut ci) = (0usize, 0usize);
+    for i in 0..n {
+        let c = coords[i];
+        let (tj, ti) = ([c[0], c[1] + 1, c[2]], [c[0] + 1, c[1], c[2]]);
+        while cj < n && coords[cj] < tj {
+            cj += 1;
+        }
+        while ci < n && coords[ci] < ti {
+            ci += 1;
+        }
+        let plus_k = i + 1 < n && coords[i + 1] == [c[0], c[1], c[2] + 1];
+        f(
+            i,
+            [
+                plus_k.then_some(i + 1),
+                (cj < n && coords[cj] == tj).then_some(cj),
+                (ci < n && coords[ci] == ti).then_some(ci),
+            ],
+        );
+    }
+}
+
 /// Removes the inside components (6-connected active voxels with negative values) of fewer
 /// than `min` voxels; returns how many were removed. Their voxels go inactive, so the flood
 /// fill sees the outside there.
@@ -493,27 +524,10 @@ fn remove_specks(coords: &mut Vec<[i32; 3]>, values: &mut Vec<f32>, min: usize) 
         }
         i
     }
-    // Cursors at the +j and +i neighbours: the neighbours' coordinates of consecutive
-    // voxels come in the same (lexicographic) order, so each cursor only moves forward.
-    let (mut cj, mut ci) = (0usize, 0usize);
-    for i in 0..n {
-        let c = coords[i];
-        let (tj, ti) = ([c[0], c[1] + 1, c[2]], [c[0] + 1, c[1], c[2]]);
-        while cj < n && coords[cj] < tj {
-            cj += 1;
-        }
-        while ci < n && coords[ci] < ti {
-            ci += 1;
-        }
+    for_each_with_neighbours(coords, |i, nbs| {
         if parent[i] == NONE {
-            continue;
+            return;
         }
-        let plus_k = i + 1 < n && coords[i + 1] == [c[0], c[1], c[2] + 1];
-        let nbs = [
-            plus_k.then_some(i + 1),
-            (cj < n && coords[cj] == tj).then_some(cj),
-            (ci < n && coords[ci] == ti).then_some(ci),
-        ];
         for j in nbs.into_iter().flatten() {
             if parent[j] != NONE {
                 let (a, b) = (root(&mut parent, i as u32), root(&mut parent, j as u32));
@@ -522,7 +536,7 @@ fn remove_specks(coords: &mut Vec<[i32; 3]>, values: &mut Vec<f32>, min: usize) 
                 }
             }
         }
-    }
+    });
     // Component numbers in place of the parents (in index order, a parent is numbered
     // before its children), and the components' sizes.
     let mut size: Vec<u32> = Vec::new();
@@ -839,6 +853,24 @@ impl NarrowBand {
             acc += w * self.value_at(ijk);
         }
         acc
+    }
+
+    /// The points where the surface crosses an edge between two active voxels of opposite
+    /// sign (linear interpolation of the values along the edge), in world units and voxel
+    /// order.
+    pub fn zero_crossings(&self) -> Vec<Vec3> {
+        let mut out = Vec::new();
+        let (c, v) = (&self.coords, &self.values);
+        for_each_with_neighbours(c, |i, nbs| {
+            for j in nbs.into_iter().flatten() {
+                if (v[i] < 0.0) != (v[j] < 0.0) {
+                    let t = v[i] / (v[i] - v[j]);
+                    let at = |a: usize| c[i][a] as f32 + t * (c[j][a] - c[i][a]) as f32;
+                    out.push(Vec3::new(at(0), at(1), at(2)) * self.voxel_size);
+                }
+            }
+        });
+        out
     }
 
     /// Smallest and largest active coordinates per axis, `None` when empty.

@@ -31,11 +31,11 @@
 #define UPRES_VERSION_PATCH 0
 
 /**
- * Version of the C ABI described by this header. It changes whenever a function signature,
- * a struct layout or the meaning of a status code changes; compare it with
+ * Version of the C ABI described by this header. It changes whenever a function is added or
+ * its signature, a struct layout or the meaning of a status code changes; compare it with
  * `upres_abi_version()` of the library actually loaded.
  */
-#define UPRES_ABI_VERSION 1
+#define UPRES_ABI_VERSION 2
 
 /**
  * Result of every fallible call. On anything but `UPRES_OK`, the out-parameters are left
@@ -269,6 +269,66 @@ typedef struct upres_stats {
 } upres_stats;
 
 /**
+ * Percentiles of a per-point measure (see `upres_qa`).
+ */
+typedef struct upres_percentiles {
+    float p1;
+    float p10;
+    float p50;
+    float p90;
+    float p99;
+    float max;
+    float mean;
+} upres_percentiles;
+
+/**
+ * The quality measures of the last frame (see `upres_engine_qa`; the same as the `upres run
+ * --report` fields, docs/qa.md). Lengths in λc unless named `_lf` (λf); fractions of the
+ * surface points.
+ */
+typedef struct upres_qa {
+    /**
+     * Surface points at the end of the frame, born and deleted during it.
+     */
+    uint64_t points;
+    uint64_t births;
+    uint64_t deletions;
+    /**
+     * Distance from each rest point to its nearest coarse particle (+∞ beyond 2λc).
+     */
+    struct upres_percentiles coarse_distance;
+    /**
+     * Fractions of the points closer than 0.4 λc to a particle, and farther than 1.5 λc.
+     */
+    double closer_than_0_4;
+    double farther_than_1_5;
+    /**
+     * The band value φ at the rest points (0 inner, 1 outer boundary).
+     */
+    struct upres_percentiles phi;
+    /**
+     * Nearest-neighbour spacing: mean (λf) and coefficient of variation.
+     */
+    float spacing_mean_lf;
+    float spacing_cv;
+    /**
+     * |d|: root mean square and 99th percentile.
+     */
+    float wave_rms;
+    float wave_p99;
+    /**
+     * Fractions at the wave-height clamp, above half of it, and at the velocity clamp.
+     */
+    double at_wave_clamp;
+    double above_half_clamp;
+    double at_velocity_clamp;
+    /**
+     * Fraction with a non-zero seeding amplitude.
+     */
+    double seeded;
+} upres_qa;
+
+/**
  * Displaced positions `rest + wave * normal`, 3 floats per point.
  */
 #define UPRES_ATTRIBUTE_POSITION 0
@@ -424,6 +484,17 @@ enum upres_status upres_engine_copy_ids(const struct upres_engine *engine,
  * Writes statistics of the last frame to `*out`.
  */
 enum upres_status upres_engine_stats(const struct upres_engine *engine, struct upres_stats *out);
+
+/**
+ * Writes the quality measures of the last frame to `*out`, measured against that frame's
+ * coarse particles: `positions` holds the `3 * count` floats given to the last
+ * `upres_engine_step` (the engine keeps no copy). It costs about a tenth of a step; call it
+ * only when the measures are wanted.
+ */
+enum upres_status upres_engine_qa(const struct upres_engine *engine,
+                                  const float *positions,
+                                  size_t count,
+                                  struct upres_qa *out);
 
 /**
  * Writes the engine's state and parameters to the checkpoint file `path` (UTF-8), through a

@@ -34,10 +34,10 @@ pub const UPRES_VERSION_MAJOR: u32 = 0;
 pub const UPRES_VERSION_MINOR: u32 = 1;
 /// Patch version of the library (matches Cargo.toml; checked at compile time).
 pub const UPRES_VERSION_PATCH: u32 = 0;
-/// Version of the C ABI described by this header. It changes whenever a function signature,
-/// a struct layout or the meaning of a status code changes; compare it with
+/// Version of the C ABI described by this header. It changes whenever a function is added or
+/// its signature, a struct layout or the meaning of a status code changes; compare it with
 /// `upres_abi_version()` of the library actually loaded.
-pub const UPRES_ABI_VERSION: u32 = 1;
+pub const UPRES_ABI_VERSION: u32 = 2;
 
 const fn parse_u32(s: &str) -> u32 {
     let b = s.as_bytes();
@@ -193,6 +193,64 @@ pub struct upres_stats {
     pub substeps: u32,
     /// Wall-clock seconds of the last frame.
     pub seconds: f64,
+}
+
+/// Percentiles of a per-point measure (see `upres_qa`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct upres_percentiles {
+    pub p1: f32,
+    pub p10: f32,
+    pub p50: f32,
+    pub p90: f32,
+    pub p99: f32,
+    pub max: f32,
+    pub mean: f32,
+}
+
+/// The quality measures of the last frame (see `upres_engine_qa`; the same as the `upres run
+/// --report` fields, docs/qa.md). Lengths in λc unless named `_lf` (λf); fractions of the
+/// surface points.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct upres_qa {
+    /// Surface points at the end of the frame, born and deleted during it.
+    pub points: u64,
+    pub births: u64,
+    pub deletions: u64,
+    /// Distance from each rest point to its nearest coarse particle (+∞ beyond 2λc).
+    pub coarse_distance: upres_percentiles,
+    /// Fractions of the points closer than 0.4 λc to a particle, and farther than 1.5 λc.
+    pub closer_than_0_4: f64,
+    pub farther_than_1_5: f64,
+    /// The band value φ at the rest points (0 inner, 1 outer boundary).
+    pub phi: upres_percentiles,
+    /// Nearest-neighbour spacing: mean (λf) and coefficient of variation.
+    pub spacing_mean_lf: f32,
+    pub spacing_cv: f32,
+    /// |d|: root mean square and 99th percentile.
+    pub wave_rms: f32,
+    pub wave_p99: f32,
+    /// Fractions at the wave-height clamp, above half of it, and at the velocity clamp.
+    pub at_wave_clamp: f64,
+    pub above_half_clamp: f64,
+    pub at_velocity_clamp: f64,
+    /// Fraction with a non-zero seeding amplitude.
+    pub seeded: f64,
+}
+
+impl From<crate::qa::Percentiles> for upres_percentiles {
+    fn from(p: crate::qa::Percentiles) -> upres_percentiles {
+        upres_percentiles {
+            p1: p.p1,
+            p10: p.p10,
+            p50: p.p50,
+            p90: p.p90,
+            p99: p.p99,
+            max: p.max,
+            mean: p.mean,
+        }
+    }
 }
 
 /// Selects a float attribute for `upres_engine_copy_attribute` (one of the
@@ -845,6 +903,45 @@ pub unsafe extern "C" fn upres_engine_stats(
             iterations: st.iterations,
             substeps: st.substeps,
             seconds: st.total,
+        };
+        Ok(())
+    })
+}
+
+/// Writes the quality measures of the last frame to `*out`, measured against that frame's
+/// coarse particles: `positions` holds the `3 * count` floats given to the last
+/// `upres_engine_step` (the engine keeps no copy). It costs about a tenth of a step; call it
+/// only when the measures are wanted.
+#[no_mangle]
+pub unsafe extern "C" fn upres_engine_qa(
+    engine: *const upres_engine,
+    positions: *const f32,
+    count: usize,
+    out: *mut upres_qa,
+) -> upres_status {
+    guard(|| {
+        let e = engine_ref(engine)?;
+        let out = out_ptr(out, "out")?;
+        let n3 = elements(count, 3, "positions")?;
+        let frame = CoarseFrame::from_positions(vec3s(input(positions, n3, "positions")?));
+        crate::upres::validate_frame(&frame, e.engine.resolved())?;
+        let q = e.engine.qa(&frame);
+        *out = upres_qa {
+            points: q.points as u64,
+            births: q.births as u64,
+            deletions: q.deletions as u64,
+            coarse_distance: q.coarse_distance.into(),
+            closer_than_0_4: q.closer_than_0_4,
+            farther_than_1_5: q.farther_than_1_5,
+            phi: q.phi.into(),
+            spacing_mean_lf: q.spacing_mean_lf,
+            spacing_cv: q.spacing_cv,
+            wave_rms: q.wave_rms,
+            wave_p99: q.wave_p99,
+            at_wave_clamp: q.at_wave_clamp,
+            above_half_clamp: q.above_half_clamp,
+            at_velocity_clamp: q.at_velocity_clamp,
+            seeded: q.seeded,
         };
         Ok(())
     })

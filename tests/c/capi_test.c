@@ -384,6 +384,12 @@ static void errors_of_output(const upres_engine *e) {
     EXPECT_STATUS(upres_engine_point_count(e, NULL), UPRES_NULL_ARGUMENT, "out");
     EXPECT_STATUS(upres_engine_point_count(NULL, &n), UPRES_NULL_ARGUMENT, "engine");
     EXPECT_STATUS(upres_engine_stats(e, NULL), UPRES_NULL_ARGUMENT, "out");
+    upres_qa qa;
+    float bad[3] = {0.0f, NAN, 0.0f};
+    EXPECT_STATUS(upres_engine_qa(e, bad, 1, &qa), UPRES_INVALID_INPUT, "non-finite");
+    EXPECT_STATUS(upres_engine_qa(e, bad, 0, &qa), UPRES_INVALID_INPUT, "no particles");
+    EXPECT_STATUS(upres_engine_qa(e, NULL, 5, &qa), UPRES_NULL_ARGUMENT, "positions");
+    EXPECT_STATUS(upres_engine_qa(e, bad, 1, NULL), UPRES_NULL_ARGUMENT, "out");
     free(buf);
     printf("ok output errors\n");
 }
@@ -497,6 +503,18 @@ static int scene(const char *dir) {
         CHECK(st.initialized == (k == 0), "initialized flag on frame %d", k);
         CHECK(fabs(st.time - (k + 1) / 24.0) < 1e-6, "time %g", st.time);
         check_surface(&s, lc);
+        /* The quality measures: the resting ball's points sit in the band, off the
+         * particles, with no point at a clamp. */
+        upres_qa qa;
+        OK(upres_engine_qa(e, f.pos, f.n, &qa));
+        CHECK(qa.points == s.n, "qa points %llu vs %zu", (unsigned long long)qa.points, s.n);
+        CHECK(qa.coarse_distance.p50 > 0.4f && qa.coarse_distance.p50 < 1.5f &&
+                  qa.closer_than_0_4 <= 0.01 && qa.farther_than_1_5 == 0.0,
+              "frame %d: median distance %g, %g closer than 0.4, %g farther than 1.5", k,
+              (double)qa.coarse_distance.p50, qa.closer_than_0_4, qa.farther_than_1_5);
+        CHECK(qa.spacing_mean_lf > 0.5f && qa.spacing_mean_lf < 2.0f && qa.at_wave_clamp == 0.0,
+              "frame %d: spacing %g λf, %g at the clamp", k, (double)qa.spacing_mean_lf,
+              qa.at_wave_clamp);
         if (k > 0)
             CHECK(s.n > prev / 2 && s.n < prev * 2, "count jumped from %zu to %zu", prev, s.n);
         printf("frame %d points %zu substeps %u\n", k, s.n, st.substeps);

@@ -87,6 +87,11 @@ def main(tmp, expected_version):
         assert st["surface_points"] == len(s) > 100
         assert np.allclose(s.positions, s.rest + s.wave[:, None] * s.normals, atol=1e-6)
         assert len(np.unique(s.ids)) == len(s)
+        # The quality measures through the C ABI: the ball's points sit in the band.
+        q = eng.qa(pos + vel * (k / 24.0))
+        assert q["points"] == len(s), q
+        assert 0.4 < q["coarse_distance"]["p50"] < 1.5 and q["farther_than_1_5"] == 0.0, q
+    expect(upres.InvalidInputError, lambda: eng.qa(bad), "non-finite")
     path = os.path.join(tmp, "py.upst")
     eng.save(path)
     blob = eng.to_bytes()

@@ -31,7 +31,7 @@ from ctypes import (
 import numpy as np
 
 #: The C ABI version this binding is written for (``UPRES_ABI_VERSION`` of include/upres.h).
-ABI_VERSION = 1
+ABI_VERSION = 2
 
 # upres_status values (include/upres.h).
 OK = 0
@@ -181,6 +181,30 @@ class _Stats(Structure):
     ]
 
 
+class _Percentiles(Structure):
+    _fields_ = [(name, c_float) for name in ("p1", "p10", "p50", "p90", "p99", "max", "mean")]
+
+
+class _Qa(Structure):
+    _fields_ = [
+        ("points", c_uint64),
+        ("births", c_uint64),
+        ("deletions", c_uint64),
+        ("coarse_distance", _Percentiles),
+        ("closer_than_0_4", c_double),
+        ("farther_than_1_5", c_double),
+        ("phi", _Percentiles),
+        ("spacing_mean_lf", c_float),
+        ("spacing_cv", c_float),
+        ("wave_rms", c_float),
+        ("wave_p99", c_float),
+        ("at_wave_clamp", c_double),
+        ("above_half_clamp", c_double),
+        ("at_velocity_clamp", c_double),
+        ("seeded", c_double),
+    ]
+
+
 # ------------------------------------------------------------------------------------------
 # Loading the library
 
@@ -219,6 +243,7 @@ def _declare(lib):
         "upres_engine_copy_attribute": ([p, c_uint32, p, c_size_t], status),
         "upres_engine_copy_ids": ([p, p, c_size_t], status),
         "upres_engine_stats": ([p, POINTER(_Stats)], status),
+        "upres_engine_qa": ([p, p, c_size_t, POINTER(_Qa)], status),
         "upres_engine_save_file": ([p, c_char_p], status),
         "upres_engine_state_size": ([p, POINTER(c_size_t)], status),
         "upres_engine_save_bytes": ([p, p, c_size_t, POINTER(c_size_t)], status),
@@ -504,6 +529,21 @@ class Engine:
         _check(lib().upres_engine_stats(self._handle(), ctypes.byref(s)), "upres_engine_stats")
         d = {name: getattr(s, name) for name, _ in _Stats._fields_}
         d["initialized"] = bool(d["initialized"])
+        return d
+
+    def qa(self, positions):
+        """The quality measures of the last frame (dict, the fields of ``upres run --report``,
+        docs/qa.md), against that frame's coarse particle ``positions`` ((n, 3) floats, the
+        ones given to the last :meth:`step`)."""
+        pos = _vectors(positions, "positions")
+        q = _Qa()
+        _check(lib().upres_engine_qa(self._handle(), _ptr(pos), len(pos), ctypes.byref(q)),
+               "upres_engine_qa")
+        d = {}
+        for name, kind in _Qa._fields_:
+            v = getattr(q, name)
+            d[name] = ({k: getattr(v, k) for k, _ in _Percentiles._fields_}
+                       if kind is _Percentiles else v)
         return d
 
     def save(self, path):

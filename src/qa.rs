@@ -6,7 +6,7 @@ use crate::grid::Grid;
 use crate::levelset::NarrowBand;
 use crate::params::Resolved;
 use crate::surface::band::{levels, CoarseField};
-use crate::surface::obstacles::{ObstacleSpec, Obstacles};
+use crate::surface::obstacles::Obstacles;
 use crate::surface::SurfacePoints;
 use crate::{CoarseFrame, Vec3};
 use rayon::prelude::*;
@@ -102,9 +102,8 @@ pub fn surface_offset(
     band: &NarrowBand,
     coarse: &CoarseFrame,
     lambda_c: f32,
-    obstacles: &[ObstacleSpec],
+    solids: &Obstacles,
 ) -> Percentiles {
-    let solids = Obstacles::from_specs(obstacles);
     let mut x = band.zero_crossings();
     x.retain(|p| solids.min_distance(p) >= lambda_c);
     let grid = Grid::build(&coarse.positions, lambda_c);
@@ -289,14 +288,15 @@ mod tests {
             positions: vec![Vec3::zeros()],
             ..Default::default()
         };
-        let o = surface_offset(&band, &one, lc, &[]);
+        let none = Obstacles::default();
+        let o = surface_offset(&band, &one, lc, &none);
         let want = r - 0.5 * lc;
         assert!((o.mean - want).abs() < 0.002, "{o:?}");
         assert!(o.p1 > want - 0.01 && o.max < want + 0.01, "{o:?}");
         // A particle under a floor at y = −0.6 pulls the coarse surface out at the bottom;
         // the crossings within λc of the floor (below y = 0.4) are left out, and with them
         // the particle's effect.
-        let floor = ObstacleSpec::Plane {
+        let floor = crate::surface::obstacles::ObstacleSpec::Plane {
             point: [0.0, -0.6, 0.0],
             normal: [0.0, 1.0, 0.0],
         };
@@ -304,14 +304,14 @@ mod tests {
             positions: vec![Vec3::zeros(), Vec3::new(0.0, -0.9, 0.0)],
             ..Default::default()
         };
-        assert!(surface_offset(&band, &under, lc, &[]).mean < want - 0.02);
-        let cut = surface_offset(&band, &under, lc, &[floor]);
+        assert!(surface_offset(&band, &under, lc, &none).mean < want - 0.02);
+        let cut = surface_offset(&band, &under, lc, &Obstacles::from_specs(&[floor]));
         assert!((cut.mean - want).abs() < 0.002, "{cut:?}");
         // Another particle 0.3 λc away moves the coarse surface out on one side.
         let two = CoarseFrame {
             positions: vec![Vec3::zeros(), Vec3::new(0.3, 0.0, 0.0)],
             ..Default::default()
         };
-        assert!(surface_offset(&band, &two, lc, &[]).mean < o.mean - 0.05);
+        assert!(surface_offset(&band, &two, lc, &none).mean < o.mean - 0.05);
     }
 }

@@ -54,7 +54,8 @@ fn stays_on_the_liquid(scene: Preset) {
         let settings = LevelSetSettings::from_params(engine.params()).unwrap();
         let band = build_level_set(surface, Some(coarse), &settings).unwrap();
         let lc = engine.resolved().lambda_c;
-        let offset = upres::qa::surface_offset(&band, coarse, lc, &settings.obstacles).mean;
+        let walls = Obstacles::from_specs(&settings.obstacles);
+        let offset = upres::qa::surface_offset(&band, coarse, lc, &walls).mean;
         let o0 = *first_offset.get_or_insert(offset);
         let mut fail = |what: String| failures.push(format!("frame {k}: {what}"));
         if q.closer_than_0_4 > 0.01 {

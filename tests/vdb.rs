@@ -597,6 +597,23 @@ outside = acc.getValue((round((cx + 3*r)/h), 0, 0))
 print(f"voxel={h} background={bg} active={n} worst={worst} inside={inside} outside={outside}")
 "#;
 
+/// The deepest zero crossing of grid `surface` inside a solid sphere: the smallest signed
+/// distance to the sphere of the voxels within half a voxel of zero.
+const PY_DEEPEST: &str = r#"
+import sys, math
+import pyopenvdb as vdb
+path, cx, cy, cz, r = sys.argv[1], *map(float, sys.argv[2:6])
+g = vdb.read(path, "surface")
+h = g.transform.voxelSize()[0]
+deepest = math.inf
+for it in g.citerOnValues():
+    if abs(it.value) < 0.5 * h:
+        i, j, k = it.min
+        d = math.sqrt((i*h - cx)**2 + (j*h - cy)**2 + (k*h - cz)**2) - r
+        deepest = min(deepest, d)
+print(f"voxel={h} deepest={deepest}")
+"#;
+
 fn field(out: &str, key: &str) -> f64 {
     out.split_whitespace()
         .find_map(|w| w.strip_prefix(&format!("{key}=")))
@@ -1296,6 +1313,33 @@ fn vdb_colliders_remove_points_inside_the_solid() {
     assert!(inside("free.0002.ply") > 20, "{}", inside("free.0002.ply"));
     assert_eq!(inside("static.0002.ply"), 0);
     assert_eq!(inside("perframe.0002.ply"), 0);
+    // The level set is cut at the collider as at an obstacle: its zero crossing goes no
+    // deeper into the solid than the contact depth (1.5 voxels) and a voxel. Without the
+    // collider the coarse particles' closure runs through the solid.
+    let depth_in_collider = |col: Option<&str>| {
+        let ls = p(&format!("ls{}.$F4.vdb", col.is_some() as u8));
+        let mut a = a.clone();
+        a[2] = "--levelset-out";
+        a[3] = &ls;
+        let c;
+        if let Some(x) = col {
+            c = p(x);
+            a.extend_from_slice(&["--colliders", &c]);
+        }
+        ok(&upres(&a));
+        let out = python(
+            PY_DEEPEST,
+            &[&ls.replace("$F4", "0002"), "2.5", "0", "0", "1.5"],
+        );
+        (field(&out, "deepest"), field(&out, "voxel"))
+    };
+    let (cut, h) = depth_in_collider(Some("col.vdb"));
+    assert!(
+        cut > -2.5 * h,
+        "deepest crossing {cut} inside the collider (voxel {h})"
+    );
+    let (free, _) = depth_in_collider(None);
+    assert!(free < -0.3, "deepest crossing {free} without the collider");
     // A missing per-frame collider, and a points file as collider.
     fs::remove_file(d.path().join("col.0002.vdb")).unwrap();
     let o = with("x.$F4.ply", Some("col.$F4.vdb"));

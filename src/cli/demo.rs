@@ -11,7 +11,7 @@
 
 use super::error::{set_doing, CliError, Exit};
 use super::logging;
-use super::vdb::{build_band, coarse_surface, write_png, CameraArgs};
+use super::vdb::{band_settings, build_band, coarse_surface, write_png, CameraArgs};
 use crate::vdb::shim::LevelSet;
 use crate::vdb::{self as bridge};
 use clap::{Args, ValueEnum};
@@ -174,15 +174,14 @@ pub fn demo(a: &DemoArgs, quiet: bool) -> Result<DemoSummary, CliError> {
                 .map_err(CliError::write)?;
         }
         let t_ls = Instant::now();
-        let band = build_band(
-            &surface,
-            Some(&coarse),
+        let settings = band_settings(
             &res,
             &params.obstacles,
-            false,
+            &Default::default(),
             voxel,
             half_width,
-        )?;
+        );
+        let band = build_band(&surface, Some(&coarse), &settings)?;
         let up = LevelSet::from_band(voxel as f64, band.background, &band.coords, &band.values)
             .map_err(|e| vdb_err("level set", e))?;
         drop(band);

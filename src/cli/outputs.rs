@@ -11,6 +11,7 @@ use upres::io::atomic::ensure_not_input;
 use upres::io::pattern::FramePattern;
 use upres::io::ply::write_surface_ply;
 use upres::params::Resolved;
+use upres::surface::obstacles::Solids;
 use upres::{CoarseFrame, SurfaceFrame};
 
 /// True when `path` names a `.vdb` file (case-insensitive extension).
@@ -28,6 +29,16 @@ pub fn without_vdb() -> CliError {
         "this upres was built without OpenVDB support (cargo feature `vdb`): .vdb inputs and \
          outputs, --levelset-out, --mesh-out and --colliders are not available",
     )
+}
+
+/// What a frame's level set is closed and cut with besides its surface points.
+#[derive(Clone, Copy)]
+pub struct Closure<'a> {
+    /// The coarse particles (when known): they close the level set where the surface has
+    /// no points, and give the `coarse` grid.
+    pub coarse: Option<&'a CoarseFrame>,
+    /// The frame's colliders: the level set is cut at them as at the obstacles.
+    pub colliders: &'a Solids,
 }
 
 /// Level-set and mesh settings of `run` and `surface`.
@@ -193,13 +204,13 @@ impl Outputs {
         self.levelset.is_some() || self.mesh.is_some()
     }
 
-    /// Writes the outputs of `frame`. `coarse` (when known) closes the level set where the
-    /// surface has no points and gives the `coarse` grid; `inputs` are never overwritten.
+    /// Writes the outputs of `frame`; the level set is closed and cut by `closure`; `inputs`
+    /// are never overwritten.
     pub fn write(
         &self,
         frame: i64,
         surface: &SurfaceFrame,
-        coarse: Option<&CoarseFrame>,
+        closure: &Closure,
         res: &Resolved,
         inputs: &[&Path],
     ) -> Result<OutputTimes, CliError> {
@@ -226,9 +237,9 @@ impl Outputs {
             // A safe point for SIGINT / SIGTERM (the frame is abandoned).
             super::signals::check()?;
             #[cfg(feature = "vdb")]
-            super::vdb::write_surface_outputs(self, frame, surface, coarse, res, inputs, &mut t)?;
+            super::vdb::write_surface_outputs(self, frame, surface, closure, res, inputs, &mut t)?;
             #[cfg(not(feature = "vdb"))]
-            let _ = (coarse, res);
+            let _ = (closure, res);
         }
         Ok(t)
     }

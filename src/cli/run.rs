@@ -593,14 +593,19 @@ fn run_frames(a: &RunArgs, quiet: bool, progress: &mut Progress) -> Result<RunSu
                 (c, t.elapsed().as_secs_f64(), 0.0)
             }
         };
+        // The frame's colliders: the engine's solids, and the level set's cut.
         #[cfg(feature = "vdb")]
-        {
+        let frame_colliders = {
             let t = Instant::now();
-            engine.set_colliders(colliders.for_frame(f)?);
+            let c = colliders.for_frame(f)?;
+            engine.set_colliders(c.clone());
             if !matches!(colliders, super::vdb::Colliders::None) {
                 log::debug!("frame {f}: colliders in {:.2} s", t.elapsed().as_secs_f64());
             }
-        }
+            upres::surface::obstacles::Solids(c)
+        };
+        #[cfg(not(feature = "vdb"))]
+        let frame_colliders = upres::surface::obstacles::Solids::default();
         if k == 0 {
             super::tune_allocator_for(coarse.len());
         }
@@ -614,7 +619,11 @@ fn run_frames(a: &RunArgs, quiet: bool, progress: &mut Progress) -> Result<RunSu
         signals::check()?;
         let t_io = Instant::now();
         // The coarse particles close the level set where the surface points leave gaps.
-        let times = outputs.write(f, &surface, Some(&coarse), engine.resolved(), &all_inputs)?;
+        let closure = super::outputs::Closure {
+            coarse: Some(&coarse),
+            colliders: &frame_colliders,
+        };
+        let times = outputs.write(f, &surface, &closure, engine.resolved(), &all_inputs)?;
         if let Some(r) = &mut report {
             let mut qa = engine.qa(&coarse);
             qa.surface_offset = times.surface_offset;

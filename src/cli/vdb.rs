@@ -3,7 +3,7 @@
 //! `preview`, `convert` plus the hidden `__vdb-worker`.
 
 use super::error::{set_doing, CliError, Exit};
-use super::outputs::{OutputTimes, Outputs, SurfaceOpts};
+use super::outputs::{Closure, OutputTimes, Outputs, SurfaceOpts};
 use super::{init_threads, logging, ParamArgs};
 use crate::vdb::mesh;
 use crate::vdb::shim::{self, LevelSet, Mesh};
@@ -16,9 +16,9 @@ use std::time::Instant;
 use upres::io::atomic::{ensure_not_input, write_atomic};
 use upres::io::pattern::FramePattern;
 use upres::io::ply::{read_coarse_ply, read_surface_ply, write_coarse_ply};
-use upres::levelset::NarrowBand;
+use upres::levelset::{LevelSetSettings, NarrowBand};
 use upres::params::Resolved;
-use upres::surface::obstacles::Sdf;
+use upres::surface::obstacles::{Obstacles, Sdf, Solids};
 use upres::{CoarseFrame, SurfaceFrame};
 
 const IO: &str = "Input/output";
@@ -153,7 +153,7 @@ pub fn write_surface_outputs(
     o: &Outputs,
     frame: i64,
     surface: &SurfaceFrame,
-    coarse: Option<&CoarseFrame>,
+    closure: &Closure,
     res: &Resolved,
     inputs: &[&Path],
     t: &mut OutputTimes,
@@ -161,20 +161,17 @@ pub fn write_surface_outputs(
     let ctx = |e: CliError| e.context(format!("frame {frame}"));
     let t0 = Instant::now();
     let (voxel, half_width) = o.band_size(res);
-    let band = build_band(
-        surface,
-        coarse,
-        res,
-        &o.opts.obstacles,
-        o.opts.keep_specks,
-        voxel,
-        half_width,
-    )
-    .map_err(ctx)?;
+    let settings = LevelSetSettings {
+        keep_specks: o.opts.keep_specks,
+        ..band_settings(res, &o.opts.obstacles, closure.colliders, voxel, half_width)
+    };
+    let band = build_band(surface, closure.coarse, &settings).map_err(ctx)?;
     if o.opts.measure_offset {
-        t.surface_offset = coarse
-            .filter(|c| !c.is_empty())
-            .map(|c| upres::qa::surface_offset(&band, c, res.lambda_c, &o.opts.obstacles));
+        t.surface_offset = closure.coarse.filter(|c| !c.is_empty()).map(|c| {
+            let mut solids = Obstacles::from_specs(&o.opts.obstacles);
+            solids.sdfs.extend(closure.colliders.0.iter().cloned());
+            upres::qa::surface_offset(&band, c, res.lambda_c, &solids)
+        });
     }
     let t_grid = Instant::now();
     let mut ls = LevelSet::from_band(voxel as f64, band.background, &band.coords, &band.values)
@@ -193,7 +190,7 @@ pub fn write_surface_outputs(
         let out = p.format(frame);
         let t1 = Instant::now();
         ensure_not_input(&out, inputs.iter().copied()).map_err(|e| ctx(CliError::write(e)))?;
-        let coarse_ls = match coarse.filter(|_| o.opts.coarse_grid) {
+        let coarse_ls = match closure.coarse.filter(|_| o.opts.coarse_grid) {
             Some(c) if !c.is_empty() => Some(
                 coarse_surface(&c.positions, res, voxel, half_width).map_err(|e| {
                     ctx(CliError::new(
@@ -283,22 +280,32 @@ pub fn mesh_of(ls: &LevelSet, adaptivity: f64) -> Result<Mesh, CliError> {
     Ok(m)
 }
 
+/// The level-set settings of a run: `res`'s defaults with the run's obstacles and the
+/// frame's colliders, the voxel size and the half-width.
+pub fn band_settings(
+    res: &Resolved,
+    obstacles: &[upres::surface::obstacles::ObstacleSpec],
+    colliders: &Solids,
+    voxel: f32,
+    half_width: f32,
+) -> LevelSetSettings {
+    LevelSetSettings {
+        obstacles: obstacles.to_vec(),
+        colliders: colliders.clone(),
+        voxel_size: voxel,
+        half_width,
+        ..LevelSetSettings::from_resolved(res)
+    }
+}
+
 /// The one call into the level-set construction of the library (`upres::levelset`): the
 /// narrow band of the displaced surface, closed with the coarse particles where given.
 pub fn build_band(
     surface: &SurfaceFrame,
     coarse: Option<&CoarseFrame>,
-    res: &Resolved,
-    obstacles: &[upres::surface::obstacles::ObstacleSpec],
-    keep_specks: bool,
-    voxel: f32,
-    half_width: f32,
+    settings: &LevelSetSettings,
 ) -> Result<NarrowBand, CliError> {
-    let mut settings = upres::levelset::LevelSetSettings::from_resolved(res);
-    settings.obstacles = obstacles.to_vec();
-    settings.keep_specks = keep_specks;
-    settings.voxel_size = voxel;
-    settings.half_width = half_width;
+    let mut settings = settings.clone();
     if surface.rest.len() != surface.len() {
         settings.displaced_normals = false;
     }
@@ -537,7 +544,11 @@ fn surface_frames_loop(
             .transpose()?;
         let read = t.elapsed().as_secs_f64();
         super::signals::check()?;
-        let times = outputs.write(*f, &s, coarse.as_ref(), &res, &inputs)?;
+        let closure = Closure {
+            coarse: coarse.as_ref(),
+            colliders: &Solids::default(),
+        };
+        let times = outputs.write(*f, &s, &closure, &res, &inputs)?;
         done.push(*f);
         *in_flight = None;
         log::info!(

@@ -294,6 +294,7 @@ impl Context<'_> {
             if let Some(ct) = contact {
                 let cv = Vec3::new(c[0], c[1], c[2]);
                 let r = sub_span * SQRT_3;
+                // (A narrow-band grid's clamped inside is an upper bound on its depth.)
                 let sc = ct.obstacles.min_distance(&(origin + cv));
                 if sc + r <= -(self.bg + ct.depth) {
                     continue;
@@ -319,10 +320,10 @@ impl Context<'_> {
                 let (li, lj, lk) = (o[0] + v / (SUB * SUB), o[1] + v / SUB % SUB, o[2] + v % SUB);
                 let x = [li as f32 * h, lj as f32 * h, lk as f32 * h];
                 let xv = Vec3::new(x[0], x[1], x[2]);
-                // The cut's value, where it can be in the band.
+                // The cut's value, where it can be in the band (beyond it deep in a solid).
                 let cut = contact
                     .filter(|_| cut_here)
-                    .map(|c| -c.obstacles.min_distance(&(origin + xv)) - c.depth);
+                    .map(|c| -c.obstacles.min_distance_or_deep(&(origin + xv)) - c.depth);
                 let points = s.sub.len() > 0;
                 // With no point near, only a marked voxel whose cut is in the band has a value.
                 if !points && !cut.is_some_and(|c| c.abs() < self.bg) {

@@ -75,7 +75,7 @@ use crate::grid::Grid;
 use crate::kernel::floor_i32;
 use crate::params::{ParamError, Params, Resolved};
 use crate::surface::band::CoarseField;
-use crate::surface::obstacles::{mirror_point, ObstacleSpec, Obstacles};
+use crate::surface::obstacles::{mirror_point, ObstacleSpec, Obstacles, Solids};
 use crate::Vec3;
 use rayon::prelude::*;
 use std::time::Instant;
@@ -130,6 +130,9 @@ pub struct LevelSetSettings {
     /// `contact_depth` and is cut there by their offset surface, so a boolean with the
     /// container gives a clean contact line (default none).
     pub obstacles: Vec<ObstacleSpec>,
+    /// More solids as signed distance objects (the frame's VDB colliders), treated like
+    /// `obstacles` (default none).
+    pub colliders: Solids,
     /// How far the surface continues into solids, in voxels (default 1.5).
     pub contact_depth: f32,
     /// Keep inside components smaller than half a coarse particle (a ball of radius λc/2),
@@ -151,6 +154,7 @@ impl LevelSetSettings {
             max_voxels: 100_000_000,
             band: res.clone(),
             obstacles: Vec::new(),
+            colliders: Solids::default(),
             contact_depth: 1.5,
             keep_specks: false,
         }
@@ -310,7 +314,8 @@ pub fn build_level_set_with_stats(
     } else {
         normals
     };
-    let obstacles = Obstacles::from_specs(&settings.obstacles);
+    let mut obstacles = Obstacles::from_specs(&settings.obstacles);
+    obstacles.sdfs.extend(settings.colliders.0.iter().cloned());
     let depth = settings.contact_depth * h;
     // Points next to a solid whose normal faces into it describe the liquid's face against
     // the solid, which the cut replaces (kept, they would open a sheet of outside between

@@ -22,6 +22,12 @@ pub trait Sdf: Send + Sync {
             *o = self.eval(q).0;
         }
     }
+
+    /// Distances at or below this are a clamp, not a distance (the inside of a narrow-band
+    /// grid, where the true distance is only known to be deeper); exact fields have none.
+    fn floor(&self) -> f32 {
+        f32::NEG_INFINITY
+    }
 }
 
 /// Points per batch of [`Sdf::distances`] in the passes over every point.
@@ -39,6 +45,23 @@ pub enum ObstacleSpec {
     Box { min: [f32; 3], max: [f32; 3] },
     /// The liquid is inside this axis-aligned box: its six faces are walls.
     Domain { min: [f32; 3], max: [f32; 3] },
+}
+
+/// Solids given as signed distance objects (VDB colliders, host SDFs) rather than specs:
+/// shared, compared by identity.
+#[derive(Clone, Default)]
+pub struct Solids(pub Vec<Arc<dyn Sdf>>);
+
+impl std::fmt::Debug for Solids {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Solids({} SDFs)", self.0.len())
+    }
+}
+
+impl PartialEq for Solids {
+    fn eq(&self, other: &Solids) -> bool {
+        self.0.len() == other.0.len() && self.0.iter().zip(&other.0).all(|(a, b)| Arc::ptr_eq(a, b))
+    }
 }
 
 fn v3(a: [f32; 3]) -> Vec3 {
@@ -202,6 +225,8 @@ pub struct GridSdf {
     voxel: f32,
     dims: [usize; 3],
     values: Vec<f32>,
+    /// The lowest sample: a narrow band's inside value when its inside is wider than the band.
+    lowest: f32,
 }
 
 impl GridSdf {
@@ -234,11 +259,13 @@ impl GridSdf {
         if let Some(i) = values.iter().position(|v| !v.is_finite()) {
             return Err(format!("SDF value {i} is not finite"));
         }
+        let lowest = values.iter().copied().fold(f32::INFINITY, f32::min);
         Ok(GridSdf {
             origin,
             voxel,
             dims,
             values,
+            lowest,
         })
     }
 
@@ -294,6 +321,11 @@ impl Sdf for GridSdf {
         let g = if n > 1e-20 { g / n } else { Vec3::y() };
         (s, g)
     }
+
+    fn floor(&self) -> f32 {
+        // (Interpolating equal samples may round by an ulp.)
+        self.lowest + 1e-5 * self.lowest.abs()
+    }
 }
 
 /// The set of obstacles active for a frame.
@@ -321,6 +353,20 @@ impl Obstacles {
             .iter()
             .map(|s| s.eval(p).0)
             .fold(f32::MAX, f32::min)
+    }
+
+    /// [`Obstacles::min_distance`], but −∞ inside a solid whose field is at its floor
+    /// ([`Sdf::floor`]: deep inside a narrow-band grid, by an unknown distance).
+    pub fn min_distance_or_deep(&self, p: &Vec3) -> f32 {
+        let mut m = f32::MAX;
+        for s in &self.sdfs {
+            let d = s.eval(p).0;
+            if d < 0.0 && d <= s.floor() {
+                return f32::NEG_INFINITY;
+            }
+            m = m.min(d);
+        }
+        m
     }
 
     /// [`Obstacles::min_distance`] at every point (in batches, in parallel).

@@ -227,6 +227,8 @@ pub struct GridSdf {
     values: Vec<f32>,
     /// The lowest sample: a narrow band's inside value when its inside is wider than the band.
     lowest: f32,
+    /// The highest sample: a narrow band's outside value (its background).
+    highest: f32,
 }
 
 impl GridSdf {
@@ -260,12 +262,14 @@ impl GridSdf {
             return Err(format!("SDF value {i} is not finite"));
         }
         let lowest = values.iter().copied().fold(f32::INFINITY, f32::min);
+        let highest = values.iter().copied().fold(f32::NEG_INFINITY, f32::max);
         Ok(GridSdf {
             origin,
             voxel,
             dims,
             values,
             lowest,
+            highest,
         })
     }
 
@@ -306,6 +310,13 @@ impl Sdf for GridSdf {
         let Some(s) = self.sample(p) else {
             return (f32::MAX, Vec3::y());
         };
+        // At the highest sample (a narrow band's background outside it) the distance is only
+        // known to be at least that, and the field is flat: as outside the grid, the solid is
+        // far. (Taken as a distance, its flat field would be a solid surface there, with a
+        // made-up normal, for every point in the grid's box.)
+        if s > 0.0 && s >= self.highest - 1e-5 * self.highest {
+            return (f32::MAX, Vec3::y());
+        }
         let h = self.voxel * 0.5;
         let mut g = Vec3::zeros();
         for k in 0..3 {
@@ -616,5 +627,38 @@ mod tests {
         assert!((n - Vec3::y()).norm() < 1e-4);
         assert_eq!(g.eval(&Vec3::new(5.0, 0.0, 0.0)).0, f32::MAX);
         assert!(GridSdf::new(Vec3::zeros(), 0.1, dims, vec![0.0; 3]).is_err());
+    }
+
+    /// A narrow band (a floor at y = 0.3, values clamped to ±0.2 as a VDB's background):
+    /// in the band the distance, beyond its outside the solid is far (no surface with a
+    /// made-up normal there), beyond its inside the field is at its floor.
+    #[test]
+    fn a_narrow_band_grid_is_far_beyond_its_band() {
+        let dims = [8, 12, 8];
+        let mut vals = Vec::new();
+        for _z in 0..8 {
+            for y in 0..12 {
+                for _x in 0..8 {
+                    vals.push((y as f32 * 0.1 - 0.3).clamp(-0.2, 0.2));
+                }
+            }
+        }
+        let g = GridSdf::new(Vec3::zeros(), 0.1, dims, vals).unwrap();
+        assert!((g.eval(&Vec3::new(0.3, 0.42, 0.3)).0 - 0.12).abs() < 1e-5);
+        assert_eq!(g.eval(&Vec3::new(0.3, 0.8, 0.3)).0, f32::MAX);
+        let deep = g.eval(&Vec3::new(0.3, 0.05, 0.3)).0;
+        assert!(
+            deep <= g.floor() && deep < 0.0,
+            "{deep} vs floor {}",
+            g.floor()
+        );
+        let obst = Obstacles {
+            sdfs: vec![Arc::new(g)],
+        };
+        assert_eq!(
+            obst.min_distance_or_deep(&Vec3::new(0.3, 0.05, 0.3)),
+            f32::NEG_INFINITY
+        );
+        assert!((obst.min_distance_or_deep(&Vec3::new(0.3, 0.25, 0.3)) + 0.05).abs() < 1e-5);
     }
 }

@@ -1,11 +1,12 @@
 //! Eight f32 lanes for the engine's neighbourhood sums.
 //!
 //! The sums are written once, generic over [`Lanes`], and built twice: with AVX2 instructions
-//! ([`Avx`], chosen at run time when the CPU has them) and lane by lane ([`Portable`]). Every
+//! (`Avx`, run only through an [`Avx2`] token that [`Avx2::detect`] makes when the CPU has
+//! them) and lane by lane ([`Portable`]). Every
 //! operation is IEEE element-wise (no fused multiply-add), so both builds give the same bits;
 //! each lane keeps its own partial sums, added in a fixed order at the end, so results depend
-//! neither on threads nor on the build. `lane_fn!` writes a sum's entry point and its AVX2
-//! build.
+//! neither on threads nor on the build. `lane_fn!` writes a sum's entry point, which
+//! [`dispatch`]es to one build or the other.
 
 use crate::Vec3;
 
@@ -13,7 +14,7 @@ use crate::Vec3;
 pub const LANES: usize = 8;
 
 /// Eight f32 lanes: the vector operations the sums need, implemented with AVX
-/// instructions ([`Avx`]) and lane by lane ([`Portable`]). Each operation is IEEE
+/// instructions (`Avx`) and lane by lane ([`Portable`]). Each operation is IEEE
 /// element-wise (no fused multiply-add), so both give the same bits. Masks are lanes of all
 /// ones or all zeros, applied by a bitwise and.
 pub trait Lanes: Copy {
@@ -218,19 +219,79 @@ impl Lanes for Portable {
     }
 }
 
-/// [`Lanes`] in one AVX register; only used inside functions compiled with AVX2.
-#[cfg(target_arch = "x86_64")]
+/// A computation generic over [`Lanes`], run by [`dispatch`] with the lanes this CPU has:
+/// `run::<V>(args)` is the computation with lanes `V`.
+pub(crate) trait LaneFn<A> {
+    type Out;
+    fn run<V: Lanes>(self, args: A) -> Self::Out;
+}
+
+/// Proof that this CPU runs AVX2: made only by [`Avx2::detect`], after checking. The AVX2
+/// lanes (`Avx`, private to this module) are used only through [`Avx2::run`], so no safe
+/// code runs AVX2 instructions on a CPU without them.
 #[derive(Clone, Copy)]
-pub struct Avx(std::arch::x86_64::__m256);
+pub(crate) struct Avx2 {
+    _checked: (),
+}
+
+impl Avx2 {
+    /// The token when the CPU has AVX2 (`is_x86_feature_detected!`, cached by std).
+    #[inline(always)]
+    pub(crate) fn detect() -> Option<Avx2> {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            return Some(Avx2 { _checked: () });
+        }
+        None
+    }
+
+    /// `f` with the AVX2 lanes, compiled with AVX2 instructions.
+    #[inline(always)]
+    pub(crate) fn run<A, F: LaneFn<A>>(self, f: F, args: A) -> F::Out {
+        #[cfg(target_arch = "x86_64")]
+        {
+            // SAFETY: `self` exists only when `detect` found AVX2 on this CPU.
+            unsafe { run_avx2(f, args) }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let _ = (f, args);
+            unreachable!("no Avx2 token off x86_64")
+        }
+    }
+}
+
+/// # Safety
+///
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn run_avx2<A, F: LaneFn<A>>(f: F, args: A) -> F::Out {
+    f.run::<avx::Avx>(args)
+}
+
+/// `f` with the AVX2 lanes when the CPU has them, else with the portable ones (both give
+/// the same bits).
+#[inline(always)]
+pub(crate) fn dispatch<A, F: LaneFn<A>>(f: F, args: A) -> F::Out {
+    match Avx2::detect() {
+        Some(cpu) => cpu.run(f, args),
+        None => f.run::<Portable>(args),
+    }
+}
 
 #[cfg(target_arch = "x86_64")]
 mod avx {
-    // SAFETY (every block below): these run only inside the `#[target_feature(enable =
-    // "avx2")]` functions of this module, which are called after checking the CPU has AVX2;
-    // every load reads in-bounds memory (indices checked by slicing, see `load3`).
-    use super::{Avx, Lanes, LANES};
+    // SAFETY (every block below): `Avx` is private to `lanes`, whose only use of it is
+    // `run_avx2`, compiled with AVX2 and called only with an `Avx2` token (the CPU has
+    // AVX2); every load reads in-bounds memory (indices checked by slicing, see `load3`).
+    use super::{Lanes, LANES};
     use crate::Vec3;
     use std::arch::x86_64::*;
+
+    /// [`Lanes`] in one AVX register; only used inside `run_avx2`, compiled with AVX2.
+    #[derive(Clone, Copy)]
+    pub(super) struct Avx(__m256);
 
     /// `v[j]` in the first three floats of a register (the fourth: whatever follows it).
     #[inline(always)]
@@ -416,26 +477,32 @@ impl LaneKernel for Tri {
     }
 }
 
-/// A sum's public entry point (the AVX2 build when the CPU has it, else the portable one) and
-/// its AVX2 build, from the generic function over [`Lanes`].
+/// A sum's entry point, [`dispatch`]ed to the AVX2 or the portable build of the generic
+/// function over [`Lanes`]; in the tests also `$avx2`, the AVX2 build alone (`None` without
+/// AVX2), for the tests that compare both builds.
 macro_rules! lane_fn {
     ($(#[$doc:meta])* $vis:vis fn $name:ident, $avx2:ident = $generic:ident($($arg:ident: $ty:ty),*) -> $ret:ty) => {
         $(#[$doc])*
         $vis fn $name($($arg: $ty),*) -> $ret {
-            #[cfg(target_arch = "x86_64")]
-            {
-                if std::arch::is_x86_feature_detected!("avx2") {
-                    // SAFETY: the CPU supports AVX2, checked just above.
-                    return unsafe { $avx2($($arg),*) };
-                }
-            }
-            $generic::<$crate::lanes::Portable>($($arg),*)
+            $crate::lanes::lane_fn!(@call $generic($($arg: $ty),*) -> $ret);
+            $crate::lanes::dispatch(Call, ($($arg,)*))
         }
 
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = "avx2")]
-        fn $avx2($($arg: $ty),*) -> $ret {
-            $generic::<$crate::lanes::Avx>($($arg),*)
+        #[cfg(test)]
+        #[allow(dead_code)]
+        fn $avx2($($arg: $ty),*) -> Option<$ret> {
+            $crate::lanes::lane_fn!(@call $generic($($arg: $ty),*) -> $ret);
+            $crate::lanes::Avx2::detect().map(|cpu| cpu.run(Call, ($($arg,)*)))
+        }
+    };
+    (@call $generic:ident($($arg:ident: $ty:ty),*) -> $ret:ty) => {
+        struct Call;
+        impl $crate::lanes::LaneFn<($($ty,)*)> for Call {
+            type Out = $ret;
+            #[inline(always)]
+            fn run<V: $crate::lanes::Lanes>(self, ($($arg,)*): ($($ty,)*)) -> $ret {
+                $generic::<V>($($arg),*)
+            }
         }
     };
 }
@@ -472,10 +539,8 @@ mod tests {
             }
             let b: [f32; LANES] = std::array::from_fn(|l| xs[(k * 7 + l * 13) % xs.len()]);
             let q = Portable(b);
-            #[cfg(target_arch = "x86_64")]
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU supports AVX2, checked above.
-                let got = unsafe { avx2_ops(a, b) };
+            if let Some(cpu) = Avx2::detect() {
+                let got = cpu.run(Ops, (a, b));
                 assert_eq!(bits(got[0]), bits(want), "exp of {a:?}");
                 assert_eq!(bits(got[1]), bits(p.max(q).to_array()));
                 assert_eq!(bits(got[2]), bits(p.min(q).to_array()));
@@ -497,16 +562,21 @@ mod tests {
         );
     }
 
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn avx2_ops(a: [f32; LANES], b: [f32; LANES]) -> [[f32; LANES]; 4] {
-        let (p, q) = (Avx::from_array(a), Avx::from_array(b));
-        let any = if p.lt(q).any() { 1.0 } else { 0.0 };
-        [
-            p.exp_neg().to_array(),
-            p.max(q).to_array(),
-            p.min(q).to_array(),
-            [any; LANES],
-        ]
+    /// exp, max, min and any of two arrays' lanes.
+    struct Ops;
+
+    impl LaneFn<([f32; LANES], [f32; LANES])> for Ops {
+        type Out = [[f32; LANES]; 4];
+        #[inline(always)]
+        fn run<V: Lanes>(self, (a, b): ([f32; LANES], [f32; LANES])) -> Self::Out {
+            let (p, q) = (V::from_array(a), V::from_array(b));
+            let any = if p.lt(q).any() { 1.0 } else { 0.0 };
+            [
+                p.exp_neg().to_array(),
+                p.max(q).to_array(),
+                p.min(q).to_array(),
+                [any; LANES],
+            ]
+        }
     }
 }

@@ -2,7 +2,7 @@
 
 use super::{LevelSetSettings, BRICK};
 use crate::grid::Grid;
-use crate::lanes::{Lanes, Portable};
+use crate::lanes::{self, Lanes};
 use crate::surface::obstacles::Obstacles;
 use crate::Vec3;
 
@@ -198,25 +198,23 @@ fn min_of(v: &[f32; LANES]) -> f32 {
         .fold(f32::INFINITY, |a, &b| if b < a { b } else { a })
 }
 
+/// [`Context::eval_brick`] with the lanes of the CPU.
+struct EvalBrick;
+
+impl lanes::LaneFn<(&Context<'_>, [i32; 3], &mut Scratch)> for EvalBrick {
+    type Out = Option<Brick>;
+    #[inline(always)]
+    fn run<L: Lanes>(self, (c, key, s): (&Context<'_>, [i32; 3], &mut Scratch)) -> Option<Brick> {
+        c.eval_brick_impl::<L>(key, s)
+    }
+}
+
 impl Context<'_> {
     /// Evaluates every voxel of brick `key`; `None` when none is active. With AVX2 the
     /// per-voxel loops run eight lanes per instruction; each lane keeps its own partial sums
     /// and no multiply-add is fused, so both builds give the same bits.
     pub fn eval_brick(&self, key: [i32; 3], s: &mut Scratch) -> Option<Brick> {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU supports AVX2, checked just above.
-                return unsafe { self.eval_brick_avx2(key, s) };
-            }
-        }
-        self.eval_brick_impl::<Portable>(key, s)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn eval_brick_avx2(&self, key: [i32; 3], s: &mut Scratch) -> Option<Brick> {
-        self.eval_brick_impl::<crate::lanes::Avx>(key, s)
+        lanes::dispatch(EvalBrick, (self, key, s))
     }
 
     #[inline(always)]
@@ -368,7 +366,7 @@ impl Context<'_> {
         });
         l.pad();
         let mut buf = Buffers::default();
-        self.voxel::<Portable, true>(&l, &mut buf, [0.0; 3], false)
+        self.voxel::<lanes::Portable, true>(&l, &mut buf, [0.0; 3], false)
     }
 
     /// The signed distance at voxel `x` (local coordinates) from the points of `l` (padded to

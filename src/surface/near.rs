@@ -104,7 +104,7 @@ impl<V: Lanes> Chunk<V> {
     /// Entries `c..c + LANES` of `nb` from the cloud's arrays (the padding at a large,
     /// finite distance).
     #[inline(always)]
-    fn at(src: &Src, nb: &Near, c: usize) -> Chunk<V> {
+    fn at(src: &Src<'_>, nb: &Near, c: usize) -> Chunk<V> {
         let idx: &[u32; LANES] = nb.e[c..c + LANES].try_into().unwrap();
         let [x, y, z] = V::gather3(src.pos, idx);
         let [nx, ny, nz] = V::gather3(src.nrm, idx);
@@ -168,11 +168,11 @@ lane_fn! {
     /// (`n_j·n0 > 0`) with eq 3's unnormalized weights `w = K/ρ`, in the tangent frame
     /// `(t1, t2, n0)` with offsets in units of the radius: `[Σw uu, Σw uv, Σw u, Σw vv, Σw v, Σw,
     /// Σw hu, Σw hv, Σw h]` and the number of neighbours weighed.
-    pub fn fit_sums, fit_sums_avx2 = fit_lanes(src: &Src, nb: &Near, n0: &Vec3, t: (&Vec3, &Vec3)) -> ([f32; 9], u32)
+    pub fn fit_sums, fit_sums_avx2 = fit_lanes(src: &Src<'_>, nb: &Near, n0: &Vec3, t: (&Vec3, &Vec3)) -> ([f32; 9], u32)
 }
 
 #[inline(always)]
-fn fit_lanes<V: Lanes>(src: &Src, nb: &Near, n0: &Vec3, t: (&Vec3, &Vec3)) -> ([f32; 9], u32) {
+fn fit_lanes<V: Lanes>(src: &Src<'_>, nb: &Near, n0: &Vec3, t: (&Vec3, &Vec3)) -> ([f32; 9], u32) {
     let (r2, inv_delta) = (nb.r2, nb.inv_r);
     let (t1, t2) = (t.0 * inv_delta, t.1 * inv_delta);
     let n0r = n0 * inv_delta;
@@ -205,11 +205,11 @@ fn fit_lanes<V: Lanes>(src: &Src, nb: &Near, n0: &Vec3, t: (&Vec3, &Vec3)) -> ([
 lane_fn! {
     /// `Σ w n_j` and `Σ w` over the neighbours facing `nf` (`n_j·nf > 0`), `w = K/ρ` (eq 3,
     /// unnormalized): the normal average of Algorithm 1.
-    pub fn normal_average, average_avx2 = average_lanes(src: &Src, nb: &Near, nf: &Vec3) -> (Vec3, f32)
+    pub fn normal_average, average_avx2 = average_lanes(src: &Src<'_>, nb: &Near, nf: &Vec3) -> (Vec3, f32)
 }
 
 #[inline(always)]
-fn average_lanes<V: Lanes>(src: &Src, nb: &Near, nf: &Vec3) -> (Vec3, f32) {
+fn average_lanes<V: Lanes>(src: &Src<'_>, nb: &Near, nf: &Vec3) -> (Vec3, f32) {
     let (r2, inv_delta) = (nb.r2, nb.inv_r);
     let [mut ax, mut ay, mut az, mut aw] = [V::splat(0.0); 4];
     for c in (0..nb.padded()).step_by(LANES) {
@@ -225,11 +225,11 @@ fn average_lanes<V: Lanes>(src: &Src, nb: &Near, nf: &Vec3) -> (Vec3, f32) {
 
 lane_fn! {
     /// `Σ K(|x_j − p|)` over the neighbourhood (eq 2's density at the query point).
-    pub fn density, density_avx2 = density_lanes(src: &Src, nb: &Near) -> f32
+    pub fn density, density_avx2 = density_lanes(src: &Src<'_>, nb: &Near) -> f32
 }
 
 #[inline(always)]
-fn density_lanes<V: Lanes>(src: &Src, nb: &Near) -> f32 {
+fn density_lanes<V: Lanes>(src: &Src<'_>, nb: &Near) -> f32 {
     let (r2, inv_delta) = (nb.r2, nb.inv_r);
     let mut acc = V::splat(0.0);
     for c in (0..nb.padded()).step_by(LANES) {
@@ -246,11 +246,11 @@ lane_fn! {
     /// distance along `n` to the circle through both points orthogonal to `n` and to `n*_j` (`n_j`
     /// projected onto the plane of `n` and `x_j − x_i`); pairs whose `n*_j` faces away are left
     /// out. See [`crate::surface::regularize`].
-    pub fn normal_offset_sums, offset_avx2 = offset_lanes(src: &Src, nb: &Near, n: &Vec3) -> (f32, f32)
+    pub fn normal_offset_sums, offset_avx2 = offset_lanes(src: &Src<'_>, nb: &Near, n: &Vec3) -> (f32, f32)
 }
 
 #[inline(always)]
-fn offset_lanes<V: Lanes>(src: &Src, nb: &Near, n: &Vec3) -> (f32, f32) {
+fn offset_lanes<V: Lanes>(src: &Src<'_>, nb: &Near, n: &Vec3) -> (f32, f32) {
     let (r2, inv_delta) = (nb.r2, nb.inv_r);
     let (nx, ny, nz) = (V::splat(n.x), V::splat(n.y), V::splat(n.z));
     let (tiny, zero) = (V::splat(1e-24), V::splat(0.0));
@@ -294,11 +294,11 @@ lane_fn! {
     /// The tangent regularization's sums (eq 12) over the neighbourhood of a point with normal
     /// `n`: `Σ w T(x_i − x_j)` (T: the unit tangential part, zero when it vanishes), `Σ w` and the
     /// number of neighbours weighed, over the neighbours facing `n` with eq 3's weights `w = K/ρ`.
-    pub fn tangent_sums, tangent_avx2 = tangent_lanes(src: &Src, nb: &Near, n: &Vec3) -> (Vec3, f32, u32)
+    pub fn tangent_sums, tangent_avx2 = tangent_lanes(src: &Src<'_>, nb: &Near, n: &Vec3) -> (Vec3, f32, u32)
 }
 
 #[inline(always)]
-fn tangent_lanes<V: Lanes>(src: &Src, nb: &Near, n: &Vec3) -> (Vec3, f32, u32) {
+fn tangent_lanes<V: Lanes>(src: &Src<'_>, nb: &Near, n: &Vec3) -> (Vec3, f32, u32) {
     let (r2, inv_delta) = (nb.r2, nb.inv_r);
     let (nx, ny, nz) = (V::splat(n.x), V::splat(n.y), V::splat(n.z));
     let zero = V::splat(0.0);
@@ -395,20 +395,19 @@ mod tests {
             for (m, seed) in [(0, 1), (1, 6), (5, 2), (8, 3), (29, 4), (64, 5)] {
                 let (a, nb) = hood(m, 0.5, seed, Vec3::new(0.3, -1.0, 2.0));
                 let src = a.src();
-                // SAFETY (each call): the CPU supports AVX2, checked above.
-                let (x, cx) = unsafe { fit_sums_avx2(&src, &nb, &n, (&t1, &t2)) };
+                let (x, cx) = fit_sums_avx2(&src, &nb, &n, (&t1, &t2)).unwrap();
                 let (y, cy) = fit_lanes::<Portable>(&src, &nb, &n, (&t1, &t2));
                 assert_eq!((bits(&x), cx), (bits(&y), cy));
-                let (x, wx) = unsafe { average_avx2(&src, &nb, &n) };
+                let (x, wx) = average_avx2(&src, &nb, &n).unwrap();
                 let (y, wy) = average_lanes::<Portable>(&src, &nb, &n);
                 assert_eq!(bits(&[x.x, x.y, x.z, wx]), bits(&[y.x, y.y, y.z, wy]));
-                let x = unsafe { density_avx2(&src, &nb) };
+                let x = density_avx2(&src, &nb).unwrap();
                 let y = density_lanes::<Portable>(&src, &nb);
                 assert_eq!(x.to_bits(), y.to_bits());
-                let (x, wx) = unsafe { offset_avx2(&src, &nb, &n) };
+                let (x, wx) = offset_avx2(&src, &nb, &n).unwrap();
                 let (y, wy) = offset_lanes::<Portable>(&src, &nb, &n);
                 assert_eq!(bits(&[x, wx]), bits(&[y, wy]));
-                let (x, wx, cx) = unsafe { tangent_avx2(&src, &nb, &n) };
+                let (x, wx, cx) = tangent_avx2(&src, &nb, &n).unwrap();
                 let (y, wy, cy) = tangent_lanes::<Portable>(&src, &nb, &n);
                 assert_eq!(
                     (bits(&[x.x, x.y, x.z, wx]), cx),

@@ -13,8 +13,8 @@ use std::path::PathBuf;
 use std::time::Instant;
 use upres::io::ply::{read_surface_ply, write_surface_ply};
 use upres::levelset::{build_level_set_with_stats, LevelSetSettings};
+use upres::obstacles::ObstacleSpec;
 use upres::scene;
-use upres::surface::obstacles::ObstacleSpec;
 use upres::{CoarseFrame, Engine, Params, Vec3};
 
 /// User + system CPU seconds of this process so far.
@@ -63,7 +63,7 @@ fn synthetic(n: usize) {
     let p = Params::with_lambda_c(1.0);
     let settings = LevelSetSettings::from_params(&p).unwrap();
     let rho = (n as f32 * 0.866 * 0.0625 / (4.0 * std::f32::consts::PI)).sqrt();
-    let dirs = upres::surface::init::fibonacci_sphere(n, 0.3);
+    let dirs = upres::scene::fibonacci_sphere(n, 0.3);
     let pos: Vec<Vec3> = dirs.iter().map(|d| d * rho).collect();
     let s = upres::SurfaceFrame {
         rest: pos.clone(),

@@ -514,7 +514,7 @@ pub unsafe extern "C" fn upres_params_default(out: *mut upres_params) -> upres_s
 }
 
 /// The engine parameters a `upres_params` stands for (every other parameter at its default).
-pub fn params_from_c(p: &upres_params) -> Params {
+pub(crate) fn params_from_c(p: &upres_params) -> Params {
     Params {
         lambda_c: p.lambda_c,
         lambda_f: (p.lambda_f != 0.0).then_some(p.lambda_f),

@@ -210,19 +210,9 @@ impl Grid {
         }
     }
 
-    /// Cell size.
-    pub fn cell_size(&self) -> f32 {
-        self.cell
-    }
-
     /// Number of points in the grid.
     pub fn len(&self) -> usize {
         self.order.len()
-    }
-
-    /// True when the grid holds no point.
-    pub fn is_empty(&self) -> bool {
-        self.order.is_empty()
     }
 
     /// Calls `f(j, |p − x_j|²)` for every point `j` with `|p − x_j| < radius`, in a
@@ -541,6 +531,7 @@ impl Grid {
     }
 
     /// Indices of the points within `radius` of `p`, in query order.
+    #[cfg(test)]
     pub fn within(&self, p: &Vec3, radius: f32) -> Vec<u32> {
         let mut v = Vec::new();
         self.for_each_within(p, radius, |j, _| v.push(j));

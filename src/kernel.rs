@@ -1,9 +1,5 @@
 //! Weights of the method (eqs 1–3) and the metaball kernels of the band constraint (eqs 5–6).
 
-use crate::grid::Grid;
-use crate::Vec3;
-use rayon::prelude::*;
-
 /// Triangular kernel `K^δ(d) = 1 − d/δ` for `d < δ`, else 0 (eq 1), from a distance.
 #[inline]
 pub fn tri(dist: f32, delta: f32) -> f32 {
@@ -16,7 +12,9 @@ pub fn tri(dist: f32, delta: f32) -> f32 {
 
 /// Local densities `ρ_j^δ = Σ_k K_j^δ(x_k)` (eq 2) of every point of `points`, summed over the
 /// same set (the point itself included, contributing 1).
-pub fn densities(points: &[Vec3], grid: &Grid, delta: f32) -> Vec<f32> {
+#[cfg(test)]
+pub fn densities(points: &[crate::Vec3], grid: &crate::grid::Grid, delta: f32) -> Vec<f32> {
+    use rayon::prelude::*;
     points
         .par_iter()
         .map(|p| {
@@ -67,11 +65,6 @@ impl WeightSet {
     /// True when no neighbour has a positive weight.
     pub fn is_empty(&self) -> bool {
         self.idx.is_empty()
-    }
-
-    /// Sum of the unnormalized weights.
-    pub fn total(&self) -> f32 {
-        self.sum
     }
 
     /// Iterates `(j, W_ij)` with the weights normalized to sum to one.
@@ -150,6 +143,8 @@ pub fn smoothstep(x: f32, e0: f32, e1: f32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::grid::Grid;
+    use crate::Vec3;
 
     #[test]
     fn triangular_kernel_values() {

@@ -1,34 +1,65 @@
 //! upres: surface turbulence for particle-based liquid simulations
 //! (Mercier et al., "Surface Turbulence for Particle-Based Liquid Simulations", SIGGRAPH Asia 2015).
 
+//!
+//! The public API:
+//! - [`Engine`] (with [`State`], [`FrameStats`]), configured by [`Params`] (resolved into
+//!   [`Resolved`]), steps [`CoarseFrame`]s into [`SurfaceFrame`]s;
+//! - [`obstacles`]: static solids ([`obstacles::ObstacleSpec`]) and signed distances
+//!   ([`obstacles::Sdf`]);
+//! - [`levelset`]: the up-resed surface as a narrow-band level set;
+//! - [`state`]: the engine's state saved and loaded (checkpoints);
+//! - [`qa`]: a frame's quality measures ([`qa::FrameQa`]);
+//! - [`io`]: frame files (PLY), frame-sequence patterns and atomic writes;
+//! - [`sim`] and [`scene`]: coarse inputs for demos, tests and benchmarks (a small FLIP
+//!   solver, synthetic particle blobs);
+//! - [`capi`]: the C ABI of `libupres.so` (header `include/upres.h`).
+//!
+//! ```no_run
+//! use upres::{CoarseFrame, Engine, Params, Vec3};
+//! let mut engine = Engine::new(Params::with_lambda_c(0.1))?;
+//! let frame = CoarseFrame::from_positions(vec![Vec3::zeros(); 8]);
+//! let surface = engine.step(&frame)?;
+//! # Ok::<(), upres::UpresError>(())
+//! ```
+
 pub mod capi;
-pub mod frame;
 pub mod io;
-
-/// Storage vector type of the engine.
-pub type Vec3 = nalgebra::Vector3<f32>;
-
-pub use frame::{CoarseFrame, SurfaceFrame};
-pub mod cells;
-pub mod error;
-pub mod grid;
-pub mod kernel;
-pub mod lanes;
 pub mod levelset;
-pub mod params;
 pub mod qa;
 pub mod scene;
 pub mod sim;
 pub mod state;
-pub mod surface;
-pub mod upres;
-pub mod waves;
+
+pub(crate) mod cells;
+pub(crate) mod error;
+pub(crate) mod frame;
+pub(crate) mod grid;
+pub(crate) mod kernel;
+pub(crate) mod lanes;
+pub(crate) mod params;
+pub(crate) mod surface;
+pub(crate) mod upres;
+pub(crate) mod waves;
+
+#[cfg(test)]
+mod tests;
+
+/// Storage vector type of the engine.
+pub type Vec3 = nalgebra::Vector3<f32>;
 
 // `crate::`: the tests' dev-dependency on this crate (feature `test-hooks`) also names an
 // extern crate `upres`, whose `#[no_mangle]` symbols would clash with the unit tests' own.
 pub use crate::upres::{Engine, FrameStats, State};
 pub use error::{Result, UpresError};
-pub use params::Params;
+pub use frame::{CoarseFrame, SurfaceFrame};
+pub use params::{ParamError, Params, Resolved, DEFAULT_UPRES_FACTOR};
+pub use surface::advect::Correspondence;
+
+/// Static solids the liquid flows around, and signed distance functions.
+pub mod obstacles {
+    pub use crate::surface::obstacles::{BoxSolid, GridSdf, ObstacleSpec, Plane, Sdf, SphereSolid};
+}
 
 /// `v` cut into consecutive pieces of the given lengths, from its start (their sum must not
 /// exceed `v.len()`): disjoint parts for parallel writers.
@@ -81,34 +112,4 @@ where
         all.extend_from_slice(r);
     }
     all
-}
-
-#[cfg(test)]
-mod tests {
-    /// The items come in the order of `k`, however the work is split between threads.
-    #[test]
-    fn par_append_keeps_the_order_of_the_items() {
-        let items = |k: usize, out: &mut Vec<u64>| {
-            for j in 0..(k * 7919 % 5) {
-                out.push((k as u64) << 8 | j as u64);
-            }
-        };
-        let mut expected = Vec::new();
-        for k in 0..20_000 {
-            items(k, &mut expected);
-        }
-        for threads in [1, 2, 3] {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap();
-            let got = pool.install(|| {
-                super::par_append(20_000, |k, calls: &mut usize, out| {
-                    *calls += 1;
-                    items(k, out)
-                })
-            });
-            assert_eq!(got, expected, "{threads} threads");
-        }
-    }
 }

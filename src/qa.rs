@@ -24,7 +24,7 @@ pub struct Percentiles {
 
 impl Percentiles {
     /// The percentiles of `v` (NaN entries are ignored; all zero when empty).
-    pub fn of(mut v: Vec<f32>) -> Percentiles {
+    pub(crate) fn of(mut v: Vec<f32>) -> Percentiles {
         v.retain(|x| !x.is_nan());
         if v.is_empty() {
             return Percentiles::default();

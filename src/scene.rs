@@ -5,6 +5,8 @@
 use crate::frame::CoarseFrame;
 use crate::Vec3;
 
+pub use crate::surface::init::fibonacci_sphere;
+
 /// Deterministic hash → [0, 1).
 fn hash01(mut x: u64) -> f32 {
     x ^= x >> 33;

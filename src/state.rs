@@ -19,6 +19,13 @@ use crate::upres::State;
 use crate::Vec3;
 use std::path::Path;
 
+impl State {
+    /// The number of surface points.
+    pub fn surface_points(&self) -> usize {
+        self.points.len()
+    }
+}
+
 const MAGIC: &[u8; 8] = b"UPRESST\0";
 /// Current checkpoint format version.
 pub const FORMAT_VERSION: u32 = 3;

@@ -36,9 +36,9 @@ pub struct State {
     /// Next fresh point id.
     pub next_id: u64,
     /// The surface points with their wave state.
-    pub points: SurfacePoints,
+    pub(crate) points: SurfacePoints,
     /// What advection needs of the previous coarse frame (its particles near the surface).
-    pub prev: Option<PrevFrame>,
+    pub(crate) prev: Option<PrevFrame>,
 }
 
 /// Per-stage wall-clock seconds of the last frame (Table 1 layout) and counts.

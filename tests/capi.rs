@@ -534,7 +534,7 @@ fn surface_bytes(s: &upres::SurfaceFrame) -> Vec<u8> {
 #[test]
 fn python_binding_matches_the_rust_api_bit_for_bit() {
     use std::sync::Arc;
-    use upres::surface::obstacles::{BoxSolid, GridSdf, Plane, SphereSolid};
+    use upres::obstacles::{BoxSolid, GridSdf, Plane, SphereSolid};
     use upres::Vec3;
 
     let dir = tempfile::tempdir().unwrap();

@@ -1,8 +1,8 @@
 //! The built-in coarse liquid solver (issue 5, test 1 and the solver's own guarantees).
 
 use std::collections::HashSet;
+use upres::obstacles::ObstacleSpec;
 use upres::sim::{Liquid, Preset, SceneSpec, Settings, Solver};
-use upres::surface::obstacles::ObstacleSpec;
 use upres::{CoarseFrame, UpresError};
 
 const FPS: f32 = 24.0;

@@ -10,8 +10,8 @@ use std::path::PathBuf;
 use std::time::Instant;
 use upres::io::ply::write_surface_ply;
 use upres::levelset::{build_level_set, LevelSetSettings};
+use upres::obstacles::ObstacleSpec;
 use upres::scene;
-use upres::surface::obstacles::ObstacleSpec;
 use upres::{CoarseFrame, Engine, Params, Vec3};
 
 /// Frames per second of the synthetic scenes.

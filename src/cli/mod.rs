@@ -562,12 +562,9 @@ mod tests {
 
     #[test]
     fn dedicated_flags_state_the_engine_defaults() {
-        let p = upres::params::Params::default();
+        let p = upres::Params::default();
         let expected: [(&str, String); 7] = [
-            (
-                "upres_factor",
-                upres::params::DEFAULT_UPRES_FACTOR.to_string(),
-            ),
+            ("upres_factor", upres::DEFAULT_UPRES_FACTOR.to_string()),
             ("fps", p.fps.to_string()),
             ("iterations", p.iterations.to_string()),
             ("iterations_first", p.iterations_first.to_string()),

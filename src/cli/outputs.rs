@@ -10,7 +10,7 @@ use std::time::Instant;
 use upres::io::atomic::ensure_not_input;
 use upres::io::pattern::FramePattern;
 use upres::io::ply::write_surface_ply;
-use upres::params::Resolved;
+use upres::Resolved;
 use upres::{CoarseFrame, SurfaceFrame};
 
 /// True when `path` names a `.vdb` file (case-insensitive extension).
@@ -43,7 +43,7 @@ pub struct SurfaceOpts {
     pub coarse_grid: bool,
     /// The run's analytic obstacles: the level set continues into them a little and is cut
     /// there (a clean contact line).
-    pub obstacles: Vec<upres::surface::obstacles::ObstacleSpec>,
+    pub obstacles: Vec<upres::obstacles::ObstacleSpec>,
     /// Keep the level set's specks (inside components under half a coarse particle).
     pub keep_specks: bool,
 }

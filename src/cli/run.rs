@@ -479,7 +479,7 @@ fn run_frames(a: &RunArgs, quiet: bool, progress: &mut Progress) -> Result<RunSu
                     r.frame,
                     r.path.display(),
                     r.state.frames_done,
-                    r.state.points.len()
+                    r.state.surface_points()
                 );
                 resume_state = Some(r.state);
             }

@@ -16,8 +16,8 @@ use std::time::Instant;
 use upres::io::atomic::{ensure_not_input, write_atomic};
 use upres::io::pattern::FramePattern;
 use upres::io::ply::{read_coarse_ply, read_surface_ply, write_coarse_ply};
-use upres::params::Resolved;
-use upres::surface::obstacles::Sdf;
+use upres::obstacles::Sdf;
+use upres::Resolved;
 use upres::{CoarseFrame, SurfaceFrame};
 
 const IO: &str = "Input/output";
@@ -293,7 +293,7 @@ pub fn build_band(
     surface: &SurfaceFrame,
     coarse: Option<&CoarseFrame>,
     res: &Resolved,
-    obstacles: &[upres::surface::obstacles::ObstacleSpec],
+    obstacles: &[upres::obstacles::ObstacleSpec],
     keep_specks: bool,
     voxel: f32,
     half_width: f32,

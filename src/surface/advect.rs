@@ -68,6 +68,7 @@ impl PrevFrame {
     }
 
     /// All particles of `frame`.
+    #[cfg(test)]
     pub fn whole(frame: &CoarseFrame) -> PrevFrame {
         PrevFrame::subset(frame, (0..frame.len() as u32).collect())
     }
@@ -85,11 +86,6 @@ impl PrevFrame {
     /// Number of kept particles.
     pub fn len(&self) -> usize {
         self.positions.len()
-    }
-
-    /// True when no particle was kept.
-    pub fn is_empty(&self) -> bool {
-        self.positions.is_empty()
     }
 }
 

@@ -91,7 +91,8 @@ pub struct BandSample {
     pub phi: f32,
     /// Unit outward direction `−∇f/|∇f|` (zero when undefined).
     pub grad: Vec3,
-    /// The metaball sum f.
+    /// The metaball sum f (read by the tests).
+    #[cfg_attr(not(test), allow(dead_code))]
     pub f: f32,
     /// `|∇φ|` (φ per unit length); `+∞` where φ is flat or undefined (f ≥ 1, far away).
     pub slope: f32,
@@ -122,11 +123,6 @@ impl CoarseField {
     /// Number of particles.
     pub fn len(&self) -> usize {
         self.grid.len()
-    }
-
-    /// True without particles.
-    pub fn is_empty(&self) -> bool {
-        self.grid.is_empty()
     }
 
     /// Position of particle `k`.
@@ -362,11 +358,6 @@ impl BandCache {
     /// Number of points.
     pub fn len(&self) -> usize {
         self.at.len()
-    }
-
-    /// True without points.
-    pub fn is_empty(&self) -> bool {
-        self.at.is_empty()
     }
 
     /// Room for `more` samples, exactly.

@@ -500,6 +500,7 @@ impl<'a> Cloud<'a> {
     /// Fills `ws` with the neighbours of `p` within the cloud radius and their weights
     /// (eq 3), keeping only those for which `keep(entry)` holds.
     #[inline]
+    #[cfg(test)]
     pub fn weights<F: Fn(u32) -> bool>(&self, p: &Vec3, ws: &mut WeightSet, keep: F) {
         self.weights_at(None, p, ws, keep)
     }

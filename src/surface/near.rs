@@ -37,12 +37,6 @@ impl Near {
         self.n
     }
 
-    /// True when there are none.
-    #[inline]
-    pub fn is_empty(&self) -> bool {
-        self.n == 0
-    }
-
     /// Empties it for a query at `p` of radius `radius`.
     #[inline]
     pub(super) fn start(&mut self, p: &Vec3, radius: f32) {

@@ -11,16 +11,8 @@ use crate::Vec3;
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
 
-/// Plane-fit normal at `p` with initial normal `n0` over the cloud (whose normals are the
-/// initial normals of its entries).
-/// `at`: the index of the surface point at `p` when the cloud has lists.
-pub fn fit_plane_normal(cloud: &Cloud, at: Option<usize>, p: &Vec3, n0: &Vec3) -> Vec3 {
-    let mut nb = Near::default();
-    cloud.gather(at, p, &mut nb);
-    fit_plane_near(cloud, &nb, n0)
-}
-
-/// [`fit_plane_normal`] over the gathered neighbourhood `nb` of the point.
+/// The plane-fit normal at a point with initial normal `n0` over its gathered neighbourhood
+/// `nb` in the cloud (whose normals are the initial normals of its entries).
 pub fn fit_plane_near(cloud: &Cloud, nb: &Near, n0: &Vec3) -> Vec3 {
     if n0.norm_squared() < 0.5 {
         return *n0;

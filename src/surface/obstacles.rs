@@ -348,6 +348,7 @@ impl Obstacles {
 
     /// Ghosts of the given points within `radius` of each obstacle: (source index,
     /// mirrored position, mirrored normal). Order: obstacle by obstacle, source order.
+    #[cfg(test)]
     pub fn ghosts(&self, pos: &[Vec3], nrm: &[Vec3], radius: f32) -> Vec<(u32, Vec3, Vec3)> {
         self.mirrors(pos, radius)
             .into_iter()

@@ -18,6 +18,7 @@ use rayon::prelude::*;
 
 /// Unit tangential part of `v` w.r.t. unit `n` (zero when `v` is (nearly) normal or zero).
 #[inline]
+#[cfg(test)]
 pub fn tangential_unit(v: &Vec3, n: &Vec3) -> Vec3 {
     let t = v - n * v.dot(n);
     let len = t.norm();
@@ -31,6 +32,7 @@ pub fn tangential_unit(v: &Vec3, n: &Vec3) -> Vec3 {
 /// `Σ_j W_i(x_j) T_i(x_i − x_j)` over the tangent cloud (front-facing neighbours).
 ///
 /// `at`: the index of the surface point at `p`, whose list is walked when the cloud has lists.
+#[cfg(test)]
 pub fn tangent_push(cloud: &Cloud, at: Option<usize>, p: &Vec3, n: &Vec3) -> Vec3 {
     let mut nb = Near::default();
     cloud.gather(at, p, &mut nb);
@@ -51,6 +53,7 @@ pub fn tangent_push_near(cloud: &Cloud, nb: &Near, n: &Vec3) -> (Vec3, u32) {
 /// Normal-regularization offset of point `p` (normal `n`) over the λc cloud.
 ///
 /// `at`: the index of the surface point at `p`, whose list is walked when the cloud has lists.
+#[cfg(test)]
 pub fn normal_offset(cloud: &Cloud, at: Option<usize>, p: &Vec3, n: &Vec3) -> Vec3 {
     let mut nb = Near::default();
     cloud.gather(at, p, &mut nb);

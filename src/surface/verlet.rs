@@ -344,6 +344,7 @@ impl Verlet {
     }
 
     /// True when some member lies strictly within `radius` of `p` at the positions `x`.
+    #[cfg(test)]
     pub fn any_within(&self, x: &[Vec3], p: &Vec3, radius: f32) -> bool {
         self.scan(x, p, radius, |_, _| true)
     }

@@ -22,7 +22,7 @@ use std::path::Path;
 use std::sync::Arc;
 use upres::io::atomic::write_atomic;
 use upres::io::IoError;
-use upres::surface::obstacles::{GridSdf, Sdf};
+use upres::obstacles::{GridSdf, Sdf};
 use upres::{CoarseFrame, SurfaceFrame};
 use worker::ReadError;
 

@@ -287,11 +287,6 @@ impl Laplacian {
         self.offsets.len().saturating_sub(1)
     }
 
-    /// True without rows.
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-
     /// Stored coefficients (memory accounting).
     pub fn nnz(&self) -> usize {
         self.idx.len()
@@ -326,6 +321,7 @@ impl Laplacian {
     }
 
     /// [`Laplacian::apply_with`] with its own scratch buffer.
+    #[cfg(test)]
     pub fn apply(&self, h: &[f32], out: &mut [f32]) {
         let mut tmp = vec![0.0f32; h.len()];
         self.apply_with(h, out, &mut tmp);

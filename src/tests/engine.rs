@@ -1,13 +1,13 @@
 //! The engine against the paper's own claims (issue 2, tests 3–10).
 
-use upres::kernel::WeightSet;
-use upres::scene;
-use upres::surface::band::CoarseField;
-use upres::surface::obstacles::{ObstacleSpec, Obstacles};
-use upres::surface::{representatives, Cloud, SurfacePoints};
-use upres::waves::curvature::curvature;
-use upres::waves::laplacian::Laplacian;
-use upres::{CoarseFrame, Engine, Params, SurfaceFrame, Vec3};
+use crate::kernel::WeightSet;
+use crate::scene;
+use crate::surface::band::CoarseField;
+use crate::surface::obstacles::{ObstacleSpec, Obstacles};
+use crate::surface::{representatives, Cloud, SurfacePoints};
+use crate::waves::curvature::curvature;
+use crate::waves::laplacian::Laplacian;
+use crate::{CoarseFrame, Engine, Params, SurfaceFrame, Vec3};
 
 fn params(lc: f32, k: f32) -> Params {
     let mut p = Params::with_lambda_c(lc);
@@ -16,7 +16,7 @@ fn params(lc: f32, k: f32) -> Params {
 }
 
 fn nn_distances(x: &[Vec3], max: f32) -> Vec<f32> {
-    let g = upres::grid::Grid::build(x, max);
+    let g = crate::grid::Grid::build(x, max);
     x.iter()
         .enumerate()
         .map(|(i, p)| {
@@ -68,8 +68,8 @@ fn curvature_at(x: &[Vec3], n: &[Vec3], probe: usize, lc: f32, lf: f32) -> f32 {
 fn curvature_of_a_drop_is_c_max() {
     let lc = 1.0;
     let lf = lc / 24.0;
-    let n = upres::surface::init::samples_for(lc, lf);
-    let dirs = upres::surface::init::fibonacci_sphere(n, 0.0);
+    let n = crate::surface::init::samples_for(lc, lf);
+    let dirs = crate::surface::init::fibonacci_sphere(n, 0.0);
     let x: Vec<Vec3> = dirs.iter().map(|d| d * lc).collect();
     // Average over several probe points (the lattice is not rotation invariant).
     let probes: Vec<usize> = (0..8).map(|i| i * n / 8 + n / 16).collect();
@@ -153,7 +153,7 @@ fn flat_sheet(lc: f32, k: f32, size: f32) -> (SurfacePoints, Vec<usize>, Engine)
     (pts, idx, e)
 }
 
-fn laplacian_of(pts: &SurfacePoints, p: &upres::params::Resolved) -> Laplacian {
+fn laplacian_of(pts: &SurfacePoints, p: &crate::params::Resolved) -> Laplacian {
     let cloud = Cloud::build(
         &pts.x,
         &pts.n,
@@ -250,7 +250,7 @@ fn nyquist_waves_stay_bounded_for_1000_steps() {
         let mut t = 0.0;
         let mut worst = 0.0f64;
         while steps < 1000 {
-            steps += upres::waves::evolve(&mut pts, &lap, &curv, &p, t, p.frame_time);
+            steps += crate::waves::evolve(&mut pts, &lap, &curv, &p, t, p.frame_time);
             t += p.frame_time as f64;
             assert!(pts.d.iter().all(|d| d.is_finite()));
             worst = worst.max(rms(&pts.d));
@@ -276,7 +276,7 @@ fn a_non_finite_wave_value_does_not_spread() {
     pts.d[idx[0]] = f32::NAN;
     pts.v[idx[1]] = f32::INFINITY;
     curv[idx[2]] = f32::NAN;
-    upres::waves::evolve(&mut pts, &lap, &curv, &p, 0.0, p.frame_time);
+    crate::waves::evolve(&mut pts, &lap, &curv, &p, 0.0, p.frame_time);
     let bad = (0..pts.len())
         .filter(|&i| !(pts.d[i].is_finite() && pts.v[i].is_finite() && pts.a[i].is_finite()))
         .count();
@@ -299,7 +299,7 @@ fn substeps_keep_c_dt_within_lambda_f() {
                 p.wave_speed = speed * p.lambda_c;
                 p.cfl = cfl;
                 let ft = 1.0 / fps;
-                let n = upres::waves::substeps(&p, ft, &lap);
+                let n = crate::waves::substeps(&p, ft, &lap);
                 let ok = |n: u32| {
                     let dt = f64::from(ft) / f64::from(n);
                     let c = f64::from(p.wave_speed);
@@ -401,7 +401,7 @@ fn a_pulse_travels_at_the_wave_speed() {
     let dt = p.frame_time;
     let frames = (7.0 * lc / (c * dt)).ceil() as usize;
     for f in 1..=frames {
-        upres::waves::evolve(&mut pts, &lap, &curv, &p, t, dt);
+        crate::waves::evolve(&mut pts, &lap, &curv, &p, t, dt);
         t += dt as f64;
         let travelled = c * t as f32;
         if f % 4 == 0 && travelled > 2.5 * lc {
@@ -527,13 +527,13 @@ fn rigid_coarse_motion_moves_the_surface_rigidly() {
     let s0 = e.step(&f0).unwrap();
     let centre = Vec3::new(0.5, 1.5, 2.0);
     for (angle, shift, f1) in rigid_motions(&f0, &centre) {
-        let m = upres::surface::advect::correspond(
-            &upres::surface::advect::PrevFrame::whole(&f0),
+        let m = crate::surface::advect::correspond(
+            &crate::surface::advect::PrevFrame::whole(&f0),
             &f1,
             1.0 / 24.0,
         );
         let mut x = s0.rest.clone();
-        let keep = upres::surface::advect::advect(&mut x, &m, 2.0 * lc, true);
+        let keep = crate::surface::advect::advect(&mut x, &m, 2.0 * lc, true);
         assert!(keep.iter().all(|&k| k));
         let worst = x
             .iter()
@@ -963,7 +963,7 @@ fn a_wave_reflects_off_a_wall() {
     let mut t = 0.0f64;
     let mut trace = Vec::new();
     for _ in 0..((7.0 * lc / c) / dt) as usize {
-        upres::waves::evolve(&mut pts, &lap, &curv, &p, t, dt);
+        crate::waves::evolve(&mut pts, &lap, &curv, &p, t, dt);
         t += dt as f64;
         let m = near.iter().map(|&i| pts.d[i]).sum::<f32>() / near.len() as f32;
         trace.push((t as f32, m));
@@ -1087,9 +1087,9 @@ fn save_load_continue_equals_an_uninterrupted_run() {
     let mut e = Engine::new(params(1.0, 4.0)).unwrap();
     e.step(&frames[0]).unwrap();
     e.step(&frames[1]).unwrap();
-    let bytes = upres::state::to_bytes(e.state(), e.params());
+    let bytes = crate::state::to_bytes(e.state(), e.params());
     drop(e);
-    let (state, p) = upres::state::from_bytes(&bytes).unwrap();
+    let (state, p) = crate::state::from_bytes(&bytes).unwrap();
     let mut e = Engine::with_state(p, state).unwrap();
     let s2 = e.step(&frames[2]).unwrap();
     let s3 = e.step(&frames[3]).unwrap();
@@ -1104,7 +1104,7 @@ fn save_load_continue_equals_an_uninterrupted_run() {
     let pts = &e.state().points;
     assert!(max_abs(&pts.d) > 0.0 && max_abs(&pts.v) > 0.0 && max_abs(&pts.a) > 0.0);
     let (state, p) =
-        upres::state::from_bytes(&upres::state::to_bytes(e.state(), e.params())).unwrap();
+        crate::state::from_bytes(&crate::state::to_bytes(e.state(), e.params())).unwrap();
     drop(e);
     let mut e = Engine::with_state(p, state).unwrap();
     for (f, frame) in frames.iter().enumerate().skip(5) {
@@ -1117,8 +1117,8 @@ fn save_load_continue_equals_an_uninterrupted_run() {
     let mut bad = bytes.clone();
     let mid = bad.len() / 2;
     bad[mid] ^= 0x40;
-    assert!(upres::state::from_bytes(&bad).is_err());
-    assert!(upres::state::from_bytes(&bytes[..bytes.len() - 9]).is_err());
+    assert!(crate::state::from_bytes(&bad).is_err());
+    assert!(crate::state::from_bytes(&bytes[..bytes.len() - 9]).is_err());
 }
 
 // ---------------------------------------------------------------- 11. bad input (engine level)
@@ -1263,7 +1263,7 @@ fn liquid_appearing_away_from_the_surface_gets_covered() {
     assert!(s1.positions.iter().all(|x| x.x < 5.0));
     let s2 = e.step(&both).unwrap();
     let seeded = e.stats().seeded;
-    let on_b = |s: &upres::SurfaceFrame| {
+    let on_b = |s: &crate::SurfaceFrame| {
         s.rest
             .iter()
             .filter(|x| (*x - Vec3::new(10.0, 0.0, 0.0)).norm() < 4.0)

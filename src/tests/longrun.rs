@@ -1,12 +1,12 @@
 //! Long runs of the built-in solver's dynamic scenes through the engine, checked at every
-//! frame with the quality measures of `upres run --report` (`upres::qa`).
+//! frame with the quality measures of `upres run --report` (`crate::qa`).
 
-use upres::qa::FrameQa;
-use upres::sim::{Preset, SceneSpec, Solver, DEFAULT_FPS};
-use upres::surface::obstacles::Obstacles;
-use upres::surface::Cloud;
-use upres::waves::laplacian::Laplacian;
-use upres::{CoarseFrame, Engine, Params};
+use crate::qa::FrameQa;
+use crate::sim::{Preset, SceneSpec, Solver, DEFAULT_FPS};
+use crate::surface::obstacles::Obstacles;
+use crate::surface::Cloud;
+use crate::waves::laplacian::Laplacian;
+use crate::{CoarseFrame, Engine, Params};
 
 /// The engine for `solver`'s scene at the demo's up-res factor, with its walls.
 fn engine_for(solver: &Solver) -> Engine {
@@ -105,8 +105,8 @@ fn thin_splash_features_are_covered() {
         let walls = Obstacles::from_specs(&engine.params().obstacles);
         let x = &engine.state().points.x;
         let pos = &coarse.positions;
-        let pgrid = upres::grid::Grid::build(pos, lc);
-        let sgrid = upres::grid::Grid::build(x, 1.5 * lc);
+        let pgrid = crate::grid::Grid::build(pos, lc);
+        let sgrid = crate::grid::Grid::build(x, 1.5 * lc);
         for p in pos {
             let mut nb = 0;
             pgrid.for_each_within(p, lc, |_, _| nb += 1);
@@ -160,7 +160,7 @@ fn waves_on_a_frozen_surface_keep_their_energy() {
     let (mut h, mut v) = (pts.d.clone(), pts.v.clone());
     let (mut lh, mut tmp) = (vec![0.0f32; n], vec![0.0f32; n]);
     let frame = 1.0 / DEFAULT_FPS;
-    let steps = upres::waves::substeps(&res, frame, &lap) as usize;
+    let steps = crate::waves::substeps(&res, frame, &lap) as usize;
     let dt = frame / steps as f32;
     let c2 = res.wave_speed * res.wave_speed;
     let rms = |v: &[f32]| (v.iter().map(|x| (x * x) as f64).sum::<f64>() / n as f64).sqrt();

@@ -17,7 +17,9 @@ pub enum UpresError {
     /// An I/O error with context.
     #[error("{context}: {source}")]
     Io {
+        /// What was being done, and on which file.
         context: String,
+        /// The underlying error.
         #[source]
         source: std::io::Error,
     },

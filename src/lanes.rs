@@ -282,9 +282,9 @@ pub(crate) fn dispatch<A, F: LaneFn<A>>(f: F, args: A) -> F::Out {
 
 #[cfg(target_arch = "x86_64")]
 mod avx {
-    // SAFETY (every block below): `Avx` is private to `lanes`, whose only use of it is
-    // `run_avx2`, compiled with AVX2 and called only with an `Avx2` token (the CPU has
-    // AVX2); every load reads in-bounds memory (indices checked by slicing, see `load3`).
+    // The AVX2 instructions below are sound: `Avx` is private to `lanes`, whose only use of
+    // it is `run_avx2`, compiled with AVX2 and called only with an `Avx2` token (this CPU
+    // has AVX2); every load reads in-bounds memory (indices checked by slicing).
     use super::{Lanes, LANES};
     use crate::Vec3;
     use std::arch::x86_64::*;
@@ -298,10 +298,12 @@ mod avx {
     fn load3(v: &[Vec3], j: u32) -> __m128 {
         let j = j as usize;
         if j + 1 < v.len() {
-            // 16 bytes from v[j]: v[j] and the first float of v[j + 1], both in bounds.
+            // SAFETY: SSE (every x86_64 CPU has it); 16 bytes from v[j]: v[j] and the first
+            // float of v[j + 1], both in bounds.
             unsafe { _mm_loadu_ps(v[j..j + 2].as_ptr() as *const f32) }
         } else {
             let q = v[j];
+            // SAFETY: SSE (every x86_64 CPU has it), on registers.
             unsafe { _mm_set_ps(0.0, q.z, q.y, q.x) }
         }
     }
@@ -316,47 +318,58 @@ mod avx {
     impl Lanes for Avx {
         #[inline(always)]
         fn splat(x: f32) -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_set1_ps(x) })
         }
         #[inline(always)]
         fn add(self, o: Self) -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_add_ps(self.0, o.0) })
         }
         #[inline(always)]
         fn sub(self, o: Self) -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_sub_ps(self.0, o.0) })
         }
         #[inline(always)]
         fn mul(self, o: Self) -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_mul_ps(self.0, o.0) })
         }
         #[inline(always)]
         fn div(self, o: Self) -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_div_ps(self.0, o.0) })
         }
         #[inline(always)]
         fn sqrt(self) -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_sqrt_ps(self.0) })
         }
         #[inline(always)]
         fn lt(self, o: Self) -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_cmp_ps::<_CMP_LT_OQ>(self.0, o.0) })
         }
         #[inline(always)]
         fn and(self, o: Self) -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_and_ps(self.0, o.0) })
         }
         #[inline(always)]
         fn andnot(self, o: Self) -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_andnot_ps(self.0, o.0) })
         }
         #[inline(always)]
         fn or(self, o: Self) -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_or_ps(self.0, o.0) })
         }
         #[inline(always)]
         fn to_array(self) -> [f32; LANES] {
             let mut a = [0.0f32; LANES];
+            // SAFETY: AVX (see the note at the top of this module); writes the 8 floats of `a`.
             unsafe { _mm256_storeu_ps(a.as_mut_ptr(), self.0) };
             a
         }
@@ -372,6 +385,7 @@ mod avx {
                 load3(v, idx[6]),
                 load3(v, idx[7]),
             ];
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             unsafe {
                 // Rows (entry l in the low half, l + 4 in the high half), then a 4×4
                 // transpose within each half.
@@ -393,36 +407,44 @@ mod avx {
         #[inline(always)]
         fn gather1(v: &[f32], idx: &[u32; LANES]) -> Self {
             let g = |l: usize| v[idx[l] as usize];
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_set_ps(g(7), g(6), g(5), g(4), g(3), g(2), g(1), g(0)) })
         }
         #[inline(always)]
         fn iota() -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_set_ps(7.0, 6.0, 5.0, 4.0, 3.0, 2.0, 1.0, 0.0) })
         }
         #[inline(always)]
         fn load(v: &[f32], i: usize) -> Self {
             let s = &v[i..i + LANES];
+            // SAFETY: AVX (see the note at the top of this module); reads the 8 floats of `s`.
             Avx(unsafe { _mm256_loadu_ps(s.as_ptr()) })
         }
         #[inline(always)]
         fn from_array(a: [f32; LANES]) -> Self {
+            // SAFETY: AVX (see the note at the top of this module); reads the 8 floats of `a`.
             Avx(unsafe { _mm256_loadu_ps(a.as_ptr()) })
         }
         #[inline(always)]
         fn max(self, o: Self) -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_max_ps(self.0, o.0) })
         }
         #[inline(always)]
         fn min(self, o: Self) -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_min_ps(self.0, o.0) })
         }
         #[inline(always)]
         fn any(self) -> bool {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             unsafe { _mm256_movemask_ps(self.0) != 0 }
         }
         #[inline(always)]
         fn exp_neg(self) -> Self {
             // kernel::exp_neg step by step (see there).
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             unsafe {
                 let c = |v: f32| _mm256_set1_ps(v);
                 let magic = c(12_582_912.0);

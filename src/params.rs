@@ -183,7 +183,9 @@ pub const DEFAULT_UPRES_FACTOR: f32 = 4.0;
 /// Validated parameters in absolute world units (what the engine uses).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Resolved {
+    /// Coarse length λc (world units).
     pub lambda_c: f32,
+    /// Fine spacing λf (world units).
     pub lambda_f: f32,
     /// R
     pub outer: f32,
@@ -191,39 +193,69 @@ pub struct Resolved {
     pub inner: f32,
     /// a of eq 8
     pub falloff: f32,
+    /// Distance at which the band sums are truncated.
     pub band_cutoff: f32,
+    /// [`Params::band_delete_low`].
     pub band_delete_low: f32,
+    /// [`Params::band_delete_high`].
     pub band_delete_high: f32,
+    /// Advection neighbourhood radius.
     pub advection_radius: f32,
+    /// [`Params::advection_affine`].
     pub advection_affine: bool,
+    /// [`Params::hold_levels`].
     pub hold_levels: bool,
+    /// Normal neighbourhood radius.
     pub normal_radius: f32,
+    /// Curvature neighbourhood radius.
     pub curvature_radius: f32,
+    /// Tangent regularization neighbourhood radius.
     pub tangent_radius: f32,
+    /// Laplacian neighbourhood radius.
     pub laplacian_radius: f32,
+    /// [`Params::laplacian_correction`].
     pub laplacian_correction: bool,
+    /// Pairs closer than this are thinned.
     pub delete_distance: f32,
+    /// Insertion probe distance and emptiness radius.
     pub insert_distance: f32,
+    /// [`Params::normal_strength`].
     pub normal_strength: f32,
+    /// [`Params::tangent_strength`].
     pub tangent_strength: f32,
+    /// Maintenance iterations on the first frame.
     pub iterations_first: u32,
+    /// Maintenance iterations on every later frame.
     pub iterations: u32,
     /// 0 = every point
     pub representative_spacing: f32,
+    /// Lower curvature threshold c_min (1/world units).
     pub curvature_min: f32,
+    /// Upper curvature threshold c_max (1/world units).
     pub curvature_max: f32,
+    /// [`Params::curvature_smoothing`].
     pub curvature_smoothing: bool,
+    /// Wave speed c (world units per second).
     pub wave_speed: f32,
+    /// [`Params::wave_damping`] (1/s).
     pub wave_damping: f32,
+    /// Wave height clamp W (world units).
     pub max_wave: f32,
+    /// [`Params::max_frequency`] (1/s).
     pub max_frequency: f32,
+    /// Maximum oscillator amplitude A (world units).
     pub seed_amplitude: f32,
+    /// [`Params::seed_rate`].
     pub seed_rate: f32,
     /// f_b (radians per world unit)
     pub seed_frequency: f32,
+    /// Number of seeding octaves.
     pub octaves: u32,
+    /// [`Params::cfl`].
     pub cfl: f32,
+    /// Frame time 1/fps (seconds).
     pub frame_time: f32,
+    /// [`Params::max_surface_points`].
     pub max_surface_points: usize,
 }
 

@@ -13,12 +13,19 @@ use serde::Serialize;
 /// Percentiles of a per-point measure.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct Percentiles {
+    /// 1st percentile.
     pub p1: f32,
+    /// 10th percentile.
     pub p10: f32,
+    /// Median.
     pub p50: f32,
+    /// 90th percentile.
     pub p90: f32,
+    /// 99th percentile.
     pub p99: f32,
+    /// Largest value.
     pub max: f32,
+    /// Mean.
     pub mean: f32,
 }
 
@@ -71,11 +78,13 @@ pub struct FrameQa {
     pub farther_than_1_5: f64,
     /// The band value φ at the rest points (0 inner, 1 outer boundary).
     pub phi: Percentiles,
-    /// Nearest-neighbour spacing of the rest points: mean (λf) and coefficient of variation.
+    /// Nearest-neighbour spacing of the rest points: mean (λf).
     pub spacing_mean_lf: f32,
+    /// Nearest-neighbour spacing of the rest points: coefficient of variation.
     pub spacing_cv: f32,
-    /// |d| (λc): root mean square and 99th percentile.
+    /// |d| (λc): root mean square.
     pub wave_rms: f32,
+    /// |d| (λc): 99th percentile.
     pub wave_p99: f32,
     /// Fraction of the points at the wave-height clamp (|d| = max_wave).
     pub at_wave_clamp: f64,

@@ -30,7 +30,7 @@
 //! - **Coarse particles close the surface where it has no points** (at obstacles the engine
 //!   deletes its points, so a pool's walls and floor are open): the union of the coarse
 //!   particles' spheres is sampled like the engine's initialization (§3.2) at 1.5 λf, the
-//!   samples are projected onto the level `φ0` of the band function φ ([`CoarseField`], sums
+//!   samples are projected onto the level `φ0` of the band function φ (`CoarseField`, sums
 //!   truncated at 1.5 R) with the outward band direction as normal. `φ0` is the median φ of
 //!   the surface's rest points (the engine keeps them near the band's outer edge: 0.96 on a
 //!   blob, 1.0 on a pool), so both surfaces agree where both exist. Only samples farther than

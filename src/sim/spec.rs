@@ -25,14 +25,20 @@ pub const MAX_PARTICLES: usize = 1 << 26;
 pub enum Liquid {
     /// Axis-aligned box of liquid.
     Box {
+        /// The lowest corner.
         min: [f32; 3],
+        /// The highest corner.
         max: [f32; 3],
+        /// The initial velocity.
         velocity: [f32; 3],
     },
     /// Ball of liquid.
     Sphere {
+        /// Its centre.
         center: [f32; 3],
+        /// Its radius.
         radius: f32,
+        /// The initial velocity.
         velocity: [f32; 3],
     },
 }

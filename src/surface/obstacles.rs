@@ -32,13 +32,33 @@ const BATCH: usize = 1024;
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 pub enum ObstacleSpec {
     /// Half-space solid; `normal` points from the solid into the liquid.
-    Plane { point: [f32; 3], normal: [f32; 3] },
+    Plane {
+        /// A point of the boundary plane.
+        point: [f32; 3],
+        /// The plane's normal, from the solid into the liquid.
+        normal: [f32; 3],
+    },
     /// Solid sphere.
-    Sphere { center: [f32; 3], radius: f32 },
+    Sphere {
+        /// Its centre.
+        center: [f32; 3],
+        /// Its radius.
+        radius: f32,
+    },
     /// Solid axis-aligned box.
-    Box { min: [f32; 3], max: [f32; 3] },
+    Box {
+        /// The lowest corner.
+        min: [f32; 3],
+        /// The highest corner.
+        max: [f32; 3],
+    },
     /// The liquid is inside this axis-aligned box: its six faces are walls.
-    Domain { min: [f32; 3], max: [f32; 3] },
+    Domain {
+        /// The lowest corner.
+        min: [f32; 3],
+        /// The highest corner.
+        max: [f32; 3],
+    },
 }
 
 fn v3(a: [f32; 3]) -> Vec3 {
@@ -143,7 +163,9 @@ impl Sdf for Plane {
 /// Solid sphere.
 #[derive(Clone, Debug)]
 pub struct SphereSolid {
+    /// Its centre.
     pub center: Vec3,
+    /// Its radius.
     pub radius: f32,
 }
 
@@ -159,7 +181,9 @@ impl Sdf for SphereSolid {
 /// Solid axis-aligned box.
 #[derive(Clone, Debug)]
 pub struct BoxSolid {
+    /// The lowest corner.
     pub min: Vec3,
+    /// The highest corner.
     pub max: Vec3,
 }
 

@@ -7,7 +7,9 @@
     non_snake_case,
     dead_code,
     unreachable_pub,
-    clippy::all
+    clippy::all,
+    // Generated code: bindgen's unsafe blocks carry no SAFETY comments.
+    clippy::undocumented_unsafe_blocks
 )]
 
 include!(concat!(env!("OUT_DIR"), "/upres_vdb_bindings.rs"));

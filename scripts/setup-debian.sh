@@ -15,7 +15,8 @@ set -euo pipefail
 
 MIN_RUST="1.85"
 APT_PACKAGES=(build-essential pkg-config)
-# The C ABI tests (tests/capi.rs) drive libupres.so from Python through ctypes and numpy.
+# The Python and Houdini tests (tests/python.rs, tests/houdini.rs) drive libupres.so from Python
+# through ctypes and numpy.
 APT_PACKAGES+=(python3 python3-numpy)
 VDB_PACKAGES=(g++ libopenvdb-dev libboost-dev libclang-dev python3-openvdb python3-numpy
     libopenvdb-tools)

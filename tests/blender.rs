@@ -5,6 +5,9 @@
 
 #![cfg(feature = "vdb")]
 
+mod common;
+
+use common::{ok, s, upres};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use upres::io::ply::read_coarse_ply;
@@ -61,26 +64,8 @@ fn script(name: &str) -> PathBuf {
         .join(name)
 }
 
-fn upres(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_upres"))
-        .args(args)
-        .env_remove("RUST_LOG")
-        .env_remove("RAYON_NUM_THREADS")
-        .stdin(Stdio::null())
-        .output()
-        .unwrap()
-}
-
 fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
-}
-
-fn ok(o: &Output) {
-    assert!(o.status.success(), "{}", text(&o.stderr));
-}
-
-fn s(p: &Path) -> String {
-    p.to_str().unwrap().to_string()
 }
 
 const RES: &str = "20";

@@ -1,71 +1,14 @@
 //! The `upres` binary end to end, on tiny generated PLY sequences in temporary directories.
 
+mod common;
+
+use common::{ball_frame, code, s, stderr, upres, upres_env, write_frames, FAST};
 use std::collections::HashSet;
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::Output;
 use upres::io::ply::{read_surface_ply, write_coarse_ply};
-use upres::{scene, CoarseFrame, Vec3};
-
-/// Fast settings for tiny scenes: λc = 1, up-res factor 3, few iterations.
-const FAST: &[&str] = &[
-    "--lambda-c",
-    "1",
-    "--upres-factor",
-    "3",
-    "--set",
-    "iterations_first=10",
-    "--set",
-    "iterations=3",
-];
-
-/// Coarse frame `f` of a small ball (~500 particles) moving along +x, with ids and velocities.
-fn ball_frame(f: i64) -> CoarseFrame {
-    let v = Vec3::new(2.4, 0.0, 0.0); // λc per second: 0.1 λc per frame at 24 fps
-    let mut c = scene::ball(Vec3::zeros(), 2.5, 1.0);
-    let t = f as f32 / 24.0;
-    for p in &mut c.positions {
-        *p += v * t;
-    }
-    c.velocities = Some(vec![v; c.len()]);
-    c
-}
-
-/// Writes frames `frames` of the ball to `dir/in.NNNN.ply`.
-fn write_frames(dir: &Path, frames: &[i64]) {
-    for &f in frames {
-        write_coarse_ply(&dir.join(format!("in.{f:04}.ply")), &ball_frame(f)).unwrap();
-    }
-}
-
-fn upres(args: &[&str]) -> Output {
-    upres_with_env(args, &[])
-}
-
-/// `upres` with `RUST_LOG` and `RAYON_NUM_THREADS` cleared, then `env` set.
-fn upres_with_env(args: &[&str], env: &[(&str, &str)]) -> Output {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_upres"));
-    c.args(args)
-        .env_remove("RUST_LOG")
-        .env_remove("RAYON_NUM_THREADS")
-        .stdin(Stdio::null());
-    for (k, v) in env {
-        c.env(k, v);
-    }
-    c.output().unwrap()
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn code(o: &Output) -> i32 {
-    o.status.code().unwrap_or(-1)
-}
-
-fn s(p: &Path) -> String {
-    p.to_str().unwrap().to_string()
-}
+use upres::Vec3;
 
 /// `upres run IN OUT FAST... extra...`
 fn run(input: &Path, out: &Path, extra: &[&str]) -> Output {
@@ -611,7 +554,7 @@ fn thread_count_does_not_change_the_output() {
         let (i, o) = (s(&inp), s(&out));
         let mut args = vec!["-v", "run", &i, "--points-out", &o];
         args.extend_from_slice(FAST);
-        let o = upres_with_env(&args, &[("RAYON_NUM_THREADS", t)]);
+        let o = upres_env(&args, &[("RAYON_NUM_THREADS", t)]);
         assert_eq!(code(&o), 0, "{}", stderr(&o));
         let want = format!("using {t} worker threads");
         assert!(stderr(&o).contains(&want), "{}", stderr(&o));

@@ -3,15 +3,10 @@
 //! surface, and waves where the coarse surface is curved.
 #![cfg(feature = "vdb")]
 
-use std::path::Path;
-use std::process::Command;
+mod common;
 
-fn upres(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_upres"))
-        .args(args)
-        .output()
-        .expect("run upres")
-}
+use common::upres;
+use std::path::Path;
 
 fn png_size(path: &Path) -> (u32, u32) {
     let b = std::fs::read(path).unwrap();
@@ -102,7 +97,7 @@ print(json.dumps({{
 "#,
         f = out.join("levelset/levelset.0004.vdb").display()
     );
-    let py = Command::new("/usr/bin/python3")
+    let py = std::process::Command::new(common::python())
         .arg("-c")
         .arg(&script)
         .output()

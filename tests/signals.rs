@@ -6,6 +6,9 @@
 
 #![cfg(feature = "vdb")]
 
+mod common;
+
+use common::{ok, s, stderr, upres_command as bin};
 use std::collections::BTreeMap;
 use std::fs;
 use std::io::{BufRead, BufReader};
@@ -13,7 +16,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::Instant;
 use upres::io::ply::write_coarse_ply;
-use upres::{scene, CoarseFrame, Vec3};
+use upres::CoarseFrame;
 
 const FRAMES: i64 = 5;
 
@@ -31,41 +34,13 @@ const FAST: &[&str] = &[
     "2",
 ];
 
-fn bin() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_upres"));
-    c.env_remove("RUST_LOG")
-        .env_remove("RAYON_NUM_THREADS")
-        .env_remove("UPRES_VDB_MEMORY_MB")
-        .env_remove("UPRES_VDB_TIMEOUT")
-        .stdin(Stdio::null());
-    c
+/// Coarse frame `f`: a ball of ~7k particles moving along +x.
+fn ball_frame(f: i64) -> CoarseFrame {
+    common::moving_ball(f, 6.0)
 }
 
 fn upres(args: &[String]) -> Output {
     bin().args(args).output().unwrap()
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn ok(o: &Output) {
-    assert_eq!(o.status.code(), Some(0), "stderr: {}", stderr(o));
-}
-
-fn s(p: &Path) -> String {
-    p.to_str().unwrap().to_string()
-}
-
-/// Coarse frame `f`: a ball of ~7k particles moving along +x.
-fn ball_frame(f: i64) -> CoarseFrame {
-    let v = Vec3::new(2.4, 0.0, 0.0);
-    let mut c = scene::ball(Vec3::zeros(), 6.0, 1.0);
-    for p in &mut c.positions {
-        *p += v * (f as f32 / 24.0);
-    }
-    c.velocities = Some(vec![v; c.len()]);
-    c
 }
 
 /// The input frames as VDB points (so that reading goes through the reader processes).

@@ -5,80 +5,15 @@
 
 #![cfg(feature = "vdb")]
 
+mod common;
+
+use common::{code, ok, s, stderr, stdout, upres, upres_env, write_frames, FAST};
 use std::collections::HashMap;
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::Command;
 use upres::io::ply::{read_coarse_ply, read_surface_ply, write_coarse_ply};
 use upres::{scene, CoarseFrame, Vec3};
-
-/// Fast settings for tiny scenes: λc = 1, up-res factor 3, few iterations.
-const FAST: &[&str] = &[
-    "--lambda-c",
-    "1",
-    "--upres-factor",
-    "3",
-    "--set",
-    "iterations_first=10",
-    "--set",
-    "iterations=3",
-];
-
-fn upres_env(args: &[&str], env: &[(&str, &str)]) -> Output {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_upres"));
-    c.args(args)
-        .env_remove("RUST_LOG")
-        .env_remove("RAYON_NUM_THREADS")
-        .env_remove("UPRES_VDB_MEMORY_MB")
-        .env_remove("UPRES_VDB_TIMEOUT")
-        .stdin(Stdio::null());
-    for (k, v) in env {
-        c.env(k, v);
-    }
-    c.output().unwrap()
-}
-
-fn upres(args: &[&str]) -> Output {
-    upres_env(args, &[])
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn code(o: &Output) -> i32 {
-    o.status.code().unwrap_or(-1)
-}
-
-fn ok(o: &Output) {
-    assert_eq!(code(o), 0, "stderr: {}", stderr(o));
-}
-
-fn s(p: &Path) -> String {
-    p.to_str().unwrap().to_string()
-}
-
-/// Coarse frame `f` of a small ball (~500 particles) moving along +x, with ids and velocities.
-fn ball_frame(f: i64) -> CoarseFrame {
-    let v = Vec3::new(2.4, 0.0, 0.0);
-    let mut c = scene::ball(Vec3::zeros(), 2.5, 1.0);
-    let t = f as f32 / 24.0;
-    for p in &mut c.positions {
-        *p += v * t;
-    }
-    c.velocities = Some(vec![v; c.len()]);
-    c
-}
-
-fn write_frames(dir: &Path, frames: &[i64]) {
-    for &f in frames {
-        write_coarse_ply(&dir.join(format!("in.{f:04}.ply")), &ball_frame(f)).unwrap();
-    }
-}
 
 /// A coarse particle file with ids, velocities and a translated position range.
 fn particles_ply(dir: &Path) -> (PathBuf, CoarseFrame) {
@@ -557,9 +492,9 @@ fn run_reads_vdb_caches_and_writes_vdb_points() {
     );
 }
 
-/// Runs a Python script under Debian's /usr/bin/python3 (which has pyopenvdb).
+/// Runs a Python script under the tests' interpreter (Debian's, which has pyopenvdb).
 fn python(script: &str, args: &[&str]) -> String {
-    let o = Command::new("/usr/bin/python3")
+    let o = Command::new(common::python())
         .arg("-c")
         .arg(script)
         .args(args)

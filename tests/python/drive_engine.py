@@ -1,4 +1,4 @@
-"""Drives libupres.so through the ctypes package over the frames that tests/capi.rs wrote, and
+"""Drives libupres.so through the ctypes package over the frames that tests/python.rs wrote, and
 writes every surface attribute of every frame to one file (compared byte for byte with the
 Rust API's output of the same frames).
 

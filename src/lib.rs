@@ -35,6 +35,7 @@ pub(crate) mod cells;
 pub(crate) mod error;
 pub(crate) mod frame;
 pub(crate) mod grid;
+pub(crate) mod hash;
 pub(crate) mod kernel;
 pub(crate) mod lanes;
 pub(crate) mod params;

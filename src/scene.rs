@@ -8,13 +8,8 @@ use crate::Vec3;
 pub use crate::surface::init::fibonacci_sphere;
 
 /// Deterministic hash → [0, 1).
-fn hash01(mut x: u64) -> f32 {
-    x ^= x >> 33;
-    x = x.wrapping_mul(0xff51afd7ed558ccd);
-    x ^= x >> 33;
-    x = x.wrapping_mul(0xc4ceb9fe1a85ec53);
-    x ^= x >> 33;
-    (x >> 40) as f32 / (1u64 << 24) as f32
+fn hash01(x: u64) -> f32 {
+    crate::hash::unit(crate::hash::fmix64(x))
 }
 
 /// Lattice points inside an implicit region, at `spacing`, with relative `jitter`.

@@ -4,6 +4,7 @@ use super::mac::{Bins, Faces, Mac};
 use super::pressure::{Poisson, SolveStats, NONE};
 use super::spec::{Liquid, SceneSpec, Settings, MAX_PARTICLES};
 use crate::frame::CoarseFrame;
+use crate::hash::{hash3, splitmix64 as mix, unit};
 use crate::params::ParamError;
 use crate::surface::obstacles::{ObstacleSpec, Sdf};
 use crate::{Result, UpresError, Vec3};
@@ -16,27 +17,6 @@ const MAX_SUBSTEPS: usize = 16;
 const MARGIN: f32 = 0.01;
 /// Smallest ghost-fluid surface fraction (bounds the diagonal at 1/θ ≤ 10).
 const THETA_MIN: f32 = 0.1;
-
-/// splitmix64 finalizer.
-#[inline]
-fn mix(mut x: u64) -> u64 {
-    x = x.wrapping_add(0x9e3779b97f4a7c15);
-    x = (x ^ (x >> 30)).wrapping_mul(0xbf58476d1ce4e5b9);
-    x = (x ^ (x >> 27)).wrapping_mul(0x94d049bb133111eb);
-    x ^ (x >> 31)
-}
-
-/// Deterministic hash of three words.
-#[inline]
-fn hash3(a: u64, b: u64, c: u64) -> u64 {
-    mix(a ^ mix(b ^ mix(c)))
-}
-
-/// Hash → [0, 1).
-#[inline]
-fn unit(h: u64) -> f32 {
-    (h >> 40) as f32 / (1u64 << 24) as f32
-}
 
 /// Ghost-fluid fraction θ of the face between fluid cell `f` and air cell `a`: where the
 /// surface crosses the segment between their centres (1 for marker cells).

@@ -1,0 +1,52 @@
+//! Deterministic hashes for the synthetic inputs: the built-in solver's seeding and reseeding
+//! ([`crate::sim`]) and the lattice jitter of [`crate::scene`]. Integer arithmetic only, so
+//! the numbers are the same on every build, platform and thread count.
+//!
+//! Two finalizers, because each one places the particles of existing scenes (changing either
+//! would move them): SplitMix64's for the solver, MurmurHash3's `fmix64` for the scenes.
+
+/// The SplitMix64 finalizer (of `x` plus the golden-ratio increment).
+#[inline]
+pub(crate) fn splitmix64(mut x: u64) -> u64 {
+    x = x.wrapping_add(0x9e3779b97f4a7c15);
+    x = (x ^ (x >> 30)).wrapping_mul(0xbf58476d1ce4e5b9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94d049bb133111eb);
+    x ^ (x >> 31)
+}
+
+/// MurmurHash3's 64-bit finalizer `fmix64`.
+#[inline]
+pub(crate) fn fmix64(mut x: u64) -> u64 {
+    x ^= x >> 33;
+    x = x.wrapping_mul(0xff51afd7ed558ccd);
+    x ^= x >> 33;
+    x = x.wrapping_mul(0xc4ceb9fe1a85ec53);
+    x ^= x >> 33;
+    x
+}
+
+/// A hash of three words ([`splitmix64`], chained).
+#[inline]
+pub(crate) fn hash3(a: u64, b: u64, c: u64) -> u64 {
+    splitmix64(a ^ splitmix64(b ^ splitmix64(c)))
+}
+
+/// The top 24 bits of a hash as a float in [0, 1) (exact: 24 bits fit an f32).
+#[inline]
+pub(crate) fn unit(h: u64) -> f32 {
+    (h >> 40) as f32 / (1u64 << 24) as f32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Reference values (SplitMix64's first output for seed 0 is 0xe220a8397b1dcdaf).
+    #[test]
+    fn finalizers_give_their_reference_values() {
+        assert_eq!(splitmix64(0), 0xe220a8397b1dcdaf);
+        assert_eq!(fmix64(0), 0);
+        assert_eq!(unit(u64::MAX), 1.0 - 1.0 / (1u64 << 24) as f32);
+        assert_eq!(unit(0), 0.0);
+    }
+}

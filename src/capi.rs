@@ -18,8 +18,8 @@
 #![allow(clippy::missing_safety_doc)]
 
 use crate::frame::{CoarseFrame, SurfaceFrame};
+use crate::obstacles::{GridSdf, ObstacleSpec, Sdf};
 use crate::params::Params;
-use crate::surface::obstacles::{GridSdf, ObstacleSpec, Sdf};
 use crate::upres::{Engine, State};
 use crate::{UpresError, Vec3};
 use std::cell::RefCell;

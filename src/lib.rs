@@ -26,6 +26,7 @@
 pub mod capi;
 pub mod io;
 pub mod levelset;
+pub mod obstacles;
 pub mod qa;
 pub mod scene;
 pub mod sim;
@@ -56,11 +57,6 @@ pub use error::{Result, UpresError};
 pub use frame::{CoarseFrame, SurfaceFrame};
 pub use params::{ParamError, Params, Resolved, DEFAULT_UPRES_FACTOR};
 pub use surface::advect::Correspondence;
-
-/// Static solids the liquid flows around, and signed distance functions.
-pub mod obstacles {
-    pub use crate::surface::obstacles::{BoxSolid, GridSdf, ObstacleSpec, Plane, Sdf, SphereSolid};
-}
 
 /// `v` cut into consecutive pieces of the given lengths, from its start (their sum must not
 /// exceed `v.len()`): disjoint parts for parallel writers.

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 use thiserror::Error;
 
-use crate::surface::obstacles::ObstacleSpec;
+use crate::obstacles::ObstacleSpec;
 
 /// A parameter is out of range or inconsistent; the message names it.
 #[derive(Debug, Error, Clone, PartialEq)]
@@ -179,6 +179,10 @@ impl Default for Params {
 
 /// Default up-res factor when neither `lambda_f` nor `upres_factor` is given.
 pub const DEFAULT_UPRES_FACTOR: f32 = 4.0;
+
+/// The most wave substeps per frame that `c·Δt ≤ cfl·λf` may ask for: parameters that need
+/// more (a wave speed far beyond any physical one) are refused when they are resolved.
+pub(crate) const MAX_CFL_SUBSTEPS: u32 = 1024;
 
 /// Validated parameters in absolute world units (what the engine uses).
 #[derive(Clone, Debug, PartialEq)]
@@ -447,14 +451,14 @@ impl Params {
             );
         }
         let cfl_steps = wave_speed / fps / (cfl * lf);
-        if cfl_steps > crate::waves::MAX_CFL_SUBSTEPS as f32 {
+        if cfl_steps > MAX_CFL_SUBSTEPS as f32 {
             return Err(perr(
                 "wave_speed",
                 format!(
                     "{} λc/s at {fps} frames/s needs {cfl_steps:.0} wave substeps per frame \
                      (c·Δt ≤ cfl·λf), more than the {} allowed: lower wave_speed or raise fps or cfl",
                     self.wave_speed,
-                    crate::waves::MAX_CFL_SUBSTEPS
+                    MAX_CFL_SUBSTEPS
                 ),
             ));
         }

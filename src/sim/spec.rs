@@ -1,8 +1,8 @@
 //! What to simulate: the domain, the liquid's initial shapes, static solids, solver settings,
 //! and the three built-in presets of `upres demo`.
 
+use crate::obstacles::ObstacleSpec;
 use crate::params::ParamError;
-use crate::surface::obstacles::ObstacleSpec;
 use crate::{Result, UpresError};
 use std::fmt;
 use std::str::FromStr;

@@ -11,7 +11,7 @@
 
 use crate::cells::{CellBox, CellSet};
 use crate::grid::cell_of as cell;
-use crate::surface::obstacles::Obstacles;
+use crate::obstacles::Obstacles;
 use crate::Vec3;
 use rayon::prelude::*;
 
@@ -94,8 +94,8 @@ pub fn uncovered(positions: &[Vec3], points: &[Vec3], h: f32, obstacles: &Obstac
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::obstacles::ObstacleSpec;
     use crate::scene;
-    use crate::surface::obstacles::ObstacleSpec;
 
     #[test]
     fn a_covered_blob_has_nothing_uncovered_and_a_new_one_is_found() {

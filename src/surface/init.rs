@@ -9,9 +9,9 @@
 //! by insertion during the first frame's maintenance). Directions come from a Fibonacci
 //! lattice, which covers the whole sphere, poles included.
 
+use crate::obstacles::Obstacles;
 use crate::params::Resolved;
 use crate::surface::band::CoarseField;
-use crate::surface::obstacles::Obstacles;
 use crate::Vec3;
 use rayon::prelude::*;
 

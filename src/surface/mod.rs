@@ -6,7 +6,6 @@ pub mod coverage;
 pub mod init;
 pub mod near;
 pub mod normals;
-pub mod obstacles;
 pub mod regularize;
 pub mod resample;
 pub mod verlet;
@@ -15,7 +14,9 @@ use crate::grid::Grid;
 use crate::kernel::{tri, WeightSet};
 use crate::Vec3;
 pub use near::Near;
-use obstacles::{mirror_normal, mirror_point, Obstacles};
+// The path of the level set and the engine, which name the obstacles from here.
+pub(crate) use crate::obstacles;
+use crate::obstacles::{mirror_normal, mirror_point, Obstacles};
 use rayon::prelude::*;
 
 /// The surface points and their per-point state, structure of arrays.
@@ -799,8 +800,8 @@ pub fn representatives(x: &[Vec3], id: &[u64], spacing: f32, lambda_f: f32) -> O
 
 #[cfg(test)]
 mod tests {
-    use super::obstacles::ObstacleSpec;
     use super::*;
+    use crate::obstacles::ObstacleSpec;
 
     /// A wavy sheet next to a wall (so some entries have ghosts), with jittered spacing.
     fn sheet() -> (Vec<Vec3>, Vec<Vec3>) {

@@ -6,7 +6,7 @@
 
 use super::verlet::Verlet;
 use super::{near, tangent_frame, Cloud, Near};
-use crate::surface::obstacles::Obstacles;
+use crate::obstacles::Obstacles;
 use crate::Vec3;
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;

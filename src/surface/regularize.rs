@@ -112,7 +112,7 @@ pub struct Push {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::surface::obstacles::Obstacles;
+    use crate::obstacles::Obstacles;
     use crate::surface::tangent_frame;
 
     #[test]

@@ -17,7 +17,7 @@ use super::Near;
 use super::{tangent_frame, Cloud, SurfacePoints};
 use crate::grid::Grid;
 use crate::kernel::tri;
-use crate::surface::obstacles::Obstacles;
+use crate::obstacles::Obstacles;
 use crate::Vec3;
 use rayon::prelude::*;
 use rustc_hash::FxHashMap;

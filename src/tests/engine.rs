@@ -1,9 +1,9 @@
 //! The engine against the paper's own claims (issue 2, tests 3–10).
 
 use crate::kernel::WeightSet;
+use crate::obstacles::{ObstacleSpec, Obstacles};
 use crate::scene;
 use crate::surface::band::CoarseField;
-use crate::surface::obstacles::{ObstacleSpec, Obstacles};
 use crate::surface::{representatives, Cloud, SurfacePoints};
 use crate::waves::curvature::curvature;
 use crate::waves::laplacian::Laplacian;

@@ -1,9 +1,9 @@
 //! The level set of surfaces made by the engine itself (issue 3, the level-set part).
 
 use crate::levelset::{build_level_set_with_stats, LevelSetSettings, NarrowBand};
+use crate::obstacles::ObstacleSpec;
 use crate::scene;
 use crate::surface::band::CoarseField;
-use crate::surface::obstacles::ObstacleSpec;
 use crate::{CoarseFrame, Engine, Params, SurfaceFrame, Vec3};
 
 fn params() -> Params {

@@ -1,9 +1,9 @@
 //! Long runs of the built-in solver's dynamic scenes through the engine, checked at every
 //! frame with the quality measures of `upres run --report` (`crate::qa`).
 
+use crate::obstacles::Obstacles;
 use crate::qa::FrameQa;
 use crate::sim::{Preset, SceneSpec, Solver, DEFAULT_FPS};
-use crate::surface::obstacles::Obstacles;
 use crate::surface::Cloud;
 use crate::waves::laplacian::Laplacian;
 use crate::{CoarseFrame, Engine, Params};

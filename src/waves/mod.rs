@@ -9,10 +9,6 @@ use crate::surface::SurfacePoints;
 use laplacian::Laplacian;
 use rayon::prelude::*;
 
-/// The most substeps per frame that `c·Δt ≤ cfl·λf` may ask for: parameters that need
-/// more (a wave speed far beyond any physical one) are refused when they are resolved.
-pub const MAX_CFL_SUBSTEPS: u32 = 1024;
-
 /// Upper bound on the substeps of one frame (the stability bound may ask for a few times
 /// the CFL count; it is never reached with parameters that resolve).
 const MAX_SUBSTEPS: f32 = 16384.0;

@@ -322,25 +322,25 @@ impl Sdf for GridSdf {
 
 /// The set of obstacles active for a frame.
 #[derive(Default, Clone)]
-pub struct Obstacles {
-    pub sdfs: Vec<Arc<dyn Sdf>>,
+pub(crate) struct Obstacles {
+    pub(crate) sdfs: Vec<Arc<dyn Sdf>>,
 }
 
 impl Obstacles {
     /// From parameter-file specs.
-    pub fn from_specs(specs: &[ObstacleSpec]) -> Obstacles {
+    pub(crate) fn from_specs(specs: &[ObstacleSpec]) -> Obstacles {
         Obstacles {
             sdfs: specs.iter().flat_map(|s| s.build()).collect(),
         }
     }
 
     /// True when there is no obstacle.
-    pub fn is_empty(&self) -> bool {
+    pub(crate) fn is_empty(&self) -> bool {
         self.sdfs.is_empty()
     }
 
     /// Smallest signed distance over all obstacles (`f32::MAX` with none).
-    pub fn min_distance(&self, p: &Vec3) -> f32 {
+    pub(crate) fn min_distance(&self, p: &Vec3) -> f32 {
         self.sdfs
             .iter()
             .map(|s| s.eval(p).0)
@@ -348,7 +348,7 @@ impl Obstacles {
     }
 
     /// [`Obstacles::min_distance`] at every point (in batches, in parallel).
-    pub fn min_distances(&self, pos: &[Vec3]) -> Vec<f32> {
+    pub(crate) fn min_distances(&self, pos: &[Vec3]) -> Vec<f32> {
         let mut out = vec![f32::MAX; pos.len()];
         if self.sdfs.is_empty() {
             return out;
@@ -373,7 +373,7 @@ impl Obstacles {
     /// Ghosts of the given points within `radius` of each obstacle: (source index,
     /// mirrored position, mirrored normal). Order: obstacle by obstacle, source order.
     #[cfg(test)]
-    pub fn ghosts(&self, pos: &[Vec3], nrm: &[Vec3], radius: f32) -> Vec<(u32, Vec3, Vec3)> {
+    pub(crate) fn ghosts(&self, pos: &[Vec3], nrm: &[Vec3], radius: f32) -> Vec<(u32, Vec3, Vec3)> {
         self.mirrors(pos, radius)
             .into_iter()
             .map(|(i, s, g)| {
@@ -389,7 +389,7 @@ impl Obstacles {
     /// One parallel pass flags, per point, the obstacles (the first 64) it is near; the
     /// mirrors are then made from the flagged points only (a few percent of a surface: most
     /// are far from every wall), evaluating those obstacles again (the same values).
-    pub fn mirrors(&self, pos: &[Vec3], radius: f32) -> Vec<(u32, f32, Vec3)> {
+    pub(crate) fn mirrors(&self, pos: &[Vec3], radius: f32) -> Vec<(u32, f32, Vec3)> {
         let near = |s: f32| s >= 0.0 && s < radius;
         let masked = self.sdfs.len().min(64);
         let flagged: Vec<(u32, u64)> = if masked == 0 {
@@ -451,13 +451,13 @@ impl Obstacles {
 
 /// The point `p`, at signed distance `s` of a wall of unit gradient `g`, mirrored behind it.
 #[inline]
-pub fn mirror_point(p: &Vec3, s: f32, g: &Vec3) -> Vec3 {
+pub(crate) fn mirror_point(p: &Vec3, s: f32, g: &Vec3) -> Vec3 {
     p - g * (2.0 * s)
 }
 
 /// A normal `n` mirrored at a wall of unit gradient `g`.
 #[inline]
-pub fn mirror_normal(n: &Vec3, g: &Vec3) -> Vec3 {
+pub(crate) fn mirror_normal(n: &Vec3, g: &Vec3) -> Vec3 {
     n - g * (2.0 * n.dot(g))
 }
 

@@ -272,12 +272,33 @@ typedef struct upres_stats {
  * Percentiles of a per-point measure (see `upres_qa`).
  */
 typedef struct upres_percentiles {
+    /**
+     * 1st percentile.
+     */
     float p1;
+    /**
+     * 10th percentile.
+     */
     float p10;
+    /**
+     * Median.
+     */
     float p50;
+    /**
+     * 90th percentile.
+     */
     float p90;
+    /**
+     * 99th percentile.
+     */
     float p99;
+    /**
+     * Largest value.
+     */
     float max;
+    /**
+     * Mean of the finite values.
+     */
     float mean;
 } upres_percentiles;
 
@@ -288,42 +309,63 @@ typedef struct upres_percentiles {
  */
 typedef struct upres_qa {
     /**
-     * Surface points at the end of the frame, born and deleted during it.
+     * Surface points at the end of the frame.
      */
     uint64_t points;
+    /**
+     * Points born during the frame.
+     */
     uint64_t births;
+    /**
+     * Points deleted during the frame.
+     */
     uint64_t deletions;
     /**
      * Distance from each rest point to its nearest coarse particle (+∞ beyond 2λc).
      */
     struct upres_percentiles coarse_distance;
     /**
-     * Fractions of the points closer than 0.4 λc to a particle, and farther than 1.5 λc.
+     * Fraction of the points closer than 0.4 λc to a particle.
      */
     double closer_than_0_4;
+    /**
+     * Fraction of the points farther than 1.5 λc from every particle.
+     */
     double farther_than_1_5;
     /**
      * The band value φ at the rest points (0 inner, 1 outer boundary).
      */
     struct upres_percentiles phi;
     /**
-     * Nearest-neighbour spacing: mean (λf) and coefficient of variation.
+     * Mean nearest-neighbour spacing (λf).
      */
     float spacing_mean_lf;
+    /**
+     * Coefficient of variation of the nearest-neighbour spacing.
+     */
     float spacing_cv;
     /**
-     * |d|: root mean square and 99th percentile.
+     * Root mean square of |d|.
      */
     float wave_rms;
+    /**
+     * 99th percentile of |d|.
+     */
     float wave_p99;
     /**
-     * Fractions at the wave-height clamp, above half of it, and at the velocity clamp.
+     * Fraction of the points at the wave-height clamp.
      */
     double at_wave_clamp;
+    /**
+     * Fraction of the points above half the clamp.
+     */
     double above_half_clamp;
+    /**
+     * Fraction of the points at the wave-velocity clamp.
+     */
     double at_velocity_clamp;
     /**
-     * Fraction with a non-zero seeding amplitude.
+     * Fraction of the points with a non-zero seeding amplitude.
      */
     double seeded;
 } upres_qa;

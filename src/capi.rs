@@ -18,8 +18,8 @@
 #![allow(clippy::missing_safety_doc)]
 
 use crate::frame::{CoarseFrame, SurfaceFrame};
+use crate::obstacles::{GridSdf, ObstacleSpec, Sdf};
 use crate::params::Params;
-use crate::surface::obstacles::{GridSdf, ObstacleSpec, Sdf};
 use crate::upres::{Engine, State};
 use crate::{UpresError, Vec3};
 use std::cell::RefCell;
@@ -199,12 +199,19 @@ pub struct upres_stats {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct upres_percentiles {
+    /// 1st percentile.
     pub p1: f32,
+    /// 10th percentile.
     pub p10: f32,
+    /// Median.
     pub p50: f32,
+    /// 90th percentile.
     pub p90: f32,
+    /// 99th percentile.
     pub p99: f32,
+    /// Largest value.
     pub max: f32,
+    /// Mean of the finite values.
     pub mean: f32,
 }
 
@@ -214,28 +221,35 @@ pub struct upres_percentiles {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct upres_qa {
-    /// Surface points at the end of the frame, born and deleted during it.
+    /// Surface points at the end of the frame.
     pub points: u64,
+    /// Points born during the frame.
     pub births: u64,
+    /// Points deleted during the frame.
     pub deletions: u64,
     /// Distance from each rest point to its nearest coarse particle (+∞ beyond 2λc).
     pub coarse_distance: upres_percentiles,
-    /// Fractions of the points closer than 0.4 λc to a particle, and farther than 1.5 λc.
+    /// Fraction of the points closer than 0.4 λc to a particle.
     pub closer_than_0_4: f64,
+    /// Fraction of the points farther than 1.5 λc from every particle.
     pub farther_than_1_5: f64,
     /// The band value φ at the rest points (0 inner, 1 outer boundary).
     pub phi: upres_percentiles,
-    /// Nearest-neighbour spacing: mean (λf) and coefficient of variation.
+    /// Mean nearest-neighbour spacing (λf).
     pub spacing_mean_lf: f32,
+    /// Coefficient of variation of the nearest-neighbour spacing.
     pub spacing_cv: f32,
-    /// |d|: root mean square and 99th percentile.
+    /// Root mean square of |d|.
     pub wave_rms: f32,
+    /// 99th percentile of |d|.
     pub wave_p99: f32,
-    /// Fractions at the wave-height clamp, above half of it, and at the velocity clamp.
+    /// Fraction of the points at the wave-height clamp.
     pub at_wave_clamp: f64,
+    /// Fraction of the points above half the clamp.
     pub above_half_clamp: f64,
+    /// Fraction of the points at the wave-velocity clamp.
     pub at_velocity_clamp: f64,
-    /// Fraction with a non-zero seeding amplitude.
+    /// Fraction of the points with a non-zero seeding amplitude.
     pub seeded: f64,
 }
 
@@ -572,7 +586,7 @@ pub unsafe extern "C" fn upres_params_default(out: *mut upres_params) -> upres_s
 }
 
 /// The engine parameters a `upres_params` stands for (every other parameter at its default).
-pub fn params_from_c(p: &upres_params) -> Params {
+pub(crate) fn params_from_c(p: &upres_params) -> Params {
     Params {
         lambda_c: p.lambda_c,
         lambda_f: (p.lambda_f != 0.0).then_some(p.lambda_f),

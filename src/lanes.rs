@@ -1,11 +1,12 @@
 //! Eight f32 lanes for the engine's neighbourhood sums.
 //!
 //! The sums are written once, generic over [`Lanes`], and built twice: with AVX2 instructions
-//! ([`Avx`], chosen at run time when the CPU has them) and lane by lane ([`Portable`]). Every
+//! (`Avx`, run only through an [`Avx2`] token that [`Avx2::detect`] makes when the CPU has
+//! them) and lane by lane ([`Portable`]). Every
 //! operation is IEEE element-wise (no fused multiply-add), so both builds give the same bits;
 //! each lane keeps its own partial sums, added in a fixed order at the end, so results depend
-//! neither on threads nor on the build. `lane_fn!` writes a sum's entry point and its AVX2
-//! build.
+//! neither on threads nor on the build. `lane_fn!` writes a sum's entry point, which
+//! [`dispatch`]es to one build or the other.
 
 use crate::Vec3;
 
@@ -13,7 +14,7 @@ use crate::Vec3;
 pub const LANES: usize = 8;
 
 /// Eight f32 lanes: the vector operations the sums need, implemented with AVX
-/// instructions ([`Avx`]) and lane by lane ([`Portable`]). Each operation is IEEE
+/// instructions (`Avx`) and lane by lane ([`Portable`]). Each operation is IEEE
 /// element-wise (no fused multiply-add), so both give the same bits. Masks are lanes of all
 /// ones or all zeros, applied by a bitwise and.
 pub trait Lanes: Copy {
@@ -218,29 +219,91 @@ impl Lanes for Portable {
     }
 }
 
-/// [`Lanes`] in one AVX register; only used inside functions compiled with AVX2.
-#[cfg(target_arch = "x86_64")]
+/// A computation generic over [`Lanes`], run by [`dispatch`] with the lanes this CPU has:
+/// `run::<V>(args)` is the computation with lanes `V`.
+pub(crate) trait LaneFn<A> {
+    type Out;
+    fn run<V: Lanes>(self, args: A) -> Self::Out;
+}
+
+/// Proof that this CPU runs AVX2: made only by [`Avx2::detect`], after checking. The AVX2
+/// lanes (`Avx`, private to this module) are used only through [`Avx2::run`], so no safe
+/// code runs AVX2 instructions on a CPU without them.
 #[derive(Clone, Copy)]
-pub struct Avx(std::arch::x86_64::__m256);
+pub(crate) struct Avx2 {
+    _checked: (),
+}
+
+impl Avx2 {
+    /// The token when the CPU has AVX2 (`is_x86_feature_detected!`, cached by std).
+    #[inline(always)]
+    pub(crate) fn detect() -> Option<Avx2> {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            return Some(Avx2 { _checked: () });
+        }
+        None
+    }
+
+    /// `f` with the AVX2 lanes, compiled with AVX2 instructions.
+    #[inline(always)]
+    pub(crate) fn run<A, F: LaneFn<A>>(self, f: F, args: A) -> F::Out {
+        #[cfg(target_arch = "x86_64")]
+        {
+            // SAFETY: `self` exists only when `detect` found AVX2 on this CPU.
+            unsafe { run_avx2(f, args) }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let _ = (f, args);
+            unreachable!("no Avx2 token off x86_64")
+        }
+    }
+}
+
+/// # Safety
+///
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn run_avx2<A, F: LaneFn<A>>(f: F, args: A) -> F::Out {
+    f.run::<avx::Avx>(args)
+}
+
+/// `f` with the AVX2 lanes when the CPU has them, else with the portable ones (both give
+/// the same bits).
+#[inline(always)]
+pub(crate) fn dispatch<A, F: LaneFn<A>>(f: F, args: A) -> F::Out {
+    match Avx2::detect() {
+        Some(cpu) => cpu.run(f, args),
+        None => f.run::<Portable>(args),
+    }
+}
 
 #[cfg(target_arch = "x86_64")]
 mod avx {
-    // SAFETY (every block below): these run only inside the `#[target_feature(enable =
-    // "avx2")]` functions of this module, which are called after checking the CPU has AVX2;
-    // every load reads in-bounds memory (indices checked by slicing, see `load3`).
-    use super::{Avx, Lanes, LANES};
+    // The AVX2 instructions below are sound: `Avx` is private to `lanes`, whose only use of
+    // it is `run_avx2`, compiled with AVX2 and called only with an `Avx2` token (this CPU
+    // has AVX2); every load reads in-bounds memory (indices checked by slicing).
+    use super::{Lanes, LANES};
     use crate::Vec3;
     use std::arch::x86_64::*;
+
+    /// [`Lanes`] in one AVX register; only used inside `run_avx2`, compiled with AVX2.
+    #[derive(Clone, Copy)]
+    pub(super) struct Avx(__m256);
 
     /// `v[j]` in the first three floats of a register (the fourth: whatever follows it).
     #[inline(always)]
     fn load3(v: &[Vec3], j: u32) -> __m128 {
         let j = j as usize;
         if j + 1 < v.len() {
-            // 16 bytes from v[j]: v[j] and the first float of v[j + 1], both in bounds.
+            // SAFETY: SSE (every x86_64 CPU has it); 16 bytes from v[j]: v[j] and the first
+            // float of v[j + 1], both in bounds.
             unsafe { _mm_loadu_ps(v[j..j + 2].as_ptr() as *const f32) }
         } else {
             let q = v[j];
+            // SAFETY: SSE (every x86_64 CPU has it), on registers.
             unsafe { _mm_set_ps(0.0, q.z, q.y, q.x) }
         }
     }
@@ -255,47 +318,58 @@ mod avx {
     impl Lanes for Avx {
         #[inline(always)]
         fn splat(x: f32) -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_set1_ps(x) })
         }
         #[inline(always)]
         fn add(self, o: Self) -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_add_ps(self.0, o.0) })
         }
         #[inline(always)]
         fn sub(self, o: Self) -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_sub_ps(self.0, o.0) })
         }
         #[inline(always)]
         fn mul(self, o: Self) -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_mul_ps(self.0, o.0) })
         }
         #[inline(always)]
         fn div(self, o: Self) -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_div_ps(self.0, o.0) })
         }
         #[inline(always)]
         fn sqrt(self) -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_sqrt_ps(self.0) })
         }
         #[inline(always)]
         fn lt(self, o: Self) -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_cmp_ps::<_CMP_LT_OQ>(self.0, o.0) })
         }
         #[inline(always)]
         fn and(self, o: Self) -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_and_ps(self.0, o.0) })
         }
         #[inline(always)]
         fn andnot(self, o: Self) -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_andnot_ps(self.0, o.0) })
         }
         #[inline(always)]
         fn or(self, o: Self) -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_or_ps(self.0, o.0) })
         }
         #[inline(always)]
         fn to_array(self) -> [f32; LANES] {
             let mut a = [0.0f32; LANES];
+            // SAFETY: AVX (see the note at the top of this module); writes the 8 floats of `a`.
             unsafe { _mm256_storeu_ps(a.as_mut_ptr(), self.0) };
             a
         }
@@ -311,6 +385,7 @@ mod avx {
                 load3(v, idx[6]),
                 load3(v, idx[7]),
             ];
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             unsafe {
                 // Rows (entry l in the low half, l + 4 in the high half), then a 4×4
                 // transpose within each half.
@@ -332,36 +407,44 @@ mod avx {
         #[inline(always)]
         fn gather1(v: &[f32], idx: &[u32; LANES]) -> Self {
             let g = |l: usize| v[idx[l] as usize];
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_set_ps(g(7), g(6), g(5), g(4), g(3), g(2), g(1), g(0)) })
         }
         #[inline(always)]
         fn iota() -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_set_ps(7.0, 6.0, 5.0, 4.0, 3.0, 2.0, 1.0, 0.0) })
         }
         #[inline(always)]
         fn load(v: &[f32], i: usize) -> Self {
             let s = &v[i..i + LANES];
+            // SAFETY: AVX (see the note at the top of this module); reads the 8 floats of `s`.
             Avx(unsafe { _mm256_loadu_ps(s.as_ptr()) })
         }
         #[inline(always)]
         fn from_array(a: [f32; LANES]) -> Self {
+            // SAFETY: AVX (see the note at the top of this module); reads the 8 floats of `a`.
             Avx(unsafe { _mm256_loadu_ps(a.as_ptr()) })
         }
         #[inline(always)]
         fn max(self, o: Self) -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_max_ps(self.0, o.0) })
         }
         #[inline(always)]
         fn min(self, o: Self) -> Self {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             Avx(unsafe { _mm256_min_ps(self.0, o.0) })
         }
         #[inline(always)]
         fn any(self) -> bool {
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             unsafe { _mm256_movemask_ps(self.0) != 0 }
         }
         #[inline(always)]
         fn exp_neg(self) -> Self {
             // kernel::exp_neg step by step (see there).
+            // SAFETY: AVX2 on registers (see the note at the top of this module).
             unsafe {
                 let c = |v: f32| _mm256_set1_ps(v);
                 let magic = c(12_582_912.0);
@@ -416,26 +499,32 @@ impl LaneKernel for Tri {
     }
 }
 
-/// A sum's public entry point (the AVX2 build when the CPU has it, else the portable one) and
-/// its AVX2 build, from the generic function over [`Lanes`].
+/// A sum's entry point, [`dispatch`]ed to the AVX2 or the portable build of the generic
+/// function over [`Lanes`]; in the tests also `$avx2`, the AVX2 build alone (`None` without
+/// AVX2), for the tests that compare both builds.
 macro_rules! lane_fn {
     ($(#[$doc:meta])* $vis:vis fn $name:ident, $avx2:ident = $generic:ident($($arg:ident: $ty:ty),*) -> $ret:ty) => {
         $(#[$doc])*
         $vis fn $name($($arg: $ty),*) -> $ret {
-            #[cfg(target_arch = "x86_64")]
-            {
-                if std::arch::is_x86_feature_detected!("avx2") {
-                    // SAFETY: the CPU supports AVX2, checked just above.
-                    return unsafe { $avx2($($arg),*) };
-                }
-            }
-            $generic::<$crate::lanes::Portable>($($arg),*)
+            $crate::lanes::lane_fn!(@call $generic($($arg: $ty),*) -> $ret);
+            $crate::lanes::dispatch(Call, ($($arg,)*))
         }
 
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = "avx2")]
-        fn $avx2($($arg: $ty),*) -> $ret {
-            $generic::<$crate::lanes::Avx>($($arg),*)
+        #[cfg(test)]
+        #[allow(dead_code)]
+        fn $avx2($($arg: $ty),*) -> Option<$ret> {
+            $crate::lanes::lane_fn!(@call $generic($($arg: $ty),*) -> $ret);
+            $crate::lanes::Avx2::detect().map(|cpu| cpu.run(Call, ($($arg,)*)))
+        }
+    };
+    (@call $generic:ident($($arg:ident: $ty:ty),*) -> $ret:ty) => {
+        struct Call;
+        impl $crate::lanes::LaneFn<($($ty,)*)> for Call {
+            type Out = $ret;
+            #[inline(always)]
+            fn run<V: $crate::lanes::Lanes>(self, ($($arg,)*): ($($ty,)*)) -> $ret {
+                $generic::<V>($($arg),*)
+            }
         }
     };
 }
@@ -472,10 +561,8 @@ mod tests {
             }
             let b: [f32; LANES] = std::array::from_fn(|l| xs[(k * 7 + l * 13) % xs.len()]);
             let q = Portable(b);
-            #[cfg(target_arch = "x86_64")]
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU supports AVX2, checked above.
-                let got = unsafe { avx2_ops(a, b) };
+            if let Some(cpu) = Avx2::detect() {
+                let got = cpu.run(Ops, (a, b));
                 assert_eq!(bits(got[0]), bits(want), "exp of {a:?}");
                 assert_eq!(bits(got[1]), bits(p.max(q).to_array()));
                 assert_eq!(bits(got[2]), bits(p.min(q).to_array()));
@@ -497,16 +584,21 @@ mod tests {
         );
     }
 
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn avx2_ops(a: [f32; LANES], b: [f32; LANES]) -> [[f32; LANES]; 4] {
-        let (p, q) = (Avx::from_array(a), Avx::from_array(b));
-        let any = if p.lt(q).any() { 1.0 } else { 0.0 };
-        [
-            p.exp_neg().to_array(),
-            p.max(q).to_array(),
-            p.min(q).to_array(),
-            [any; LANES],
-        ]
+    /// exp, max, min and any of two arrays' lanes.
+    struct Ops;
+
+    impl LaneFn<([f32; LANES], [f32; LANES])> for Ops {
+        type Out = [[f32; LANES]; 4];
+        #[inline(always)]
+        fn run<V: Lanes>(self, (a, b): ([f32; LANES], [f32; LANES])) -> Self::Out {
+            let (p, q) = (V::from_array(a), V::from_array(b));
+            let any = if p.lt(q).any() { 1.0 } else { 0.0 };
+            [
+                p.exp_neg().to_array(),
+                p.max(q).to_array(),
+                p.min(q).to_array(),
+                [any; LANES],
+            ]
+        }
     }
 }

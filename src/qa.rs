@@ -4,9 +4,9 @@
 
 use crate::grid::Grid;
 use crate::levelset::NarrowBand;
+use crate::obstacles::{ObstacleSpec, Obstacles, Solids};
 use crate::params::Resolved;
 use crate::surface::band::{levels, CoarseField};
-use crate::surface::obstacles::Obstacles;
 use crate::surface::SurfacePoints;
 use crate::{CoarseFrame, Vec3};
 use rayon::prelude::*;
@@ -15,18 +15,25 @@ use serde::Serialize;
 /// Percentiles of a per-point measure.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct Percentiles {
+    /// 1st percentile.
     pub p1: f32,
+    /// 10th percentile.
     pub p10: f32,
+    /// Median.
     pub p50: f32,
+    /// 90th percentile.
     pub p90: f32,
+    /// 99th percentile.
     pub p99: f32,
+    /// Largest value.
     pub max: f32,
+    /// Mean.
     pub mean: f32,
 }
 
 impl Percentiles {
     /// The percentiles of `v` (NaN entries are ignored; all zero when empty).
-    pub fn of(mut v: Vec<f32>) -> Percentiles {
+    pub(crate) fn of(mut v: Vec<f32>) -> Percentiles {
         v.retain(|x| !x.is_nan());
         if v.is_empty() {
             return Percentiles::default();
@@ -73,11 +80,13 @@ pub struct FrameQa {
     pub farther_than_1_5: f64,
     /// The band value φ at the rest points (0 inner, 1 outer boundary).
     pub phi: Percentiles,
-    /// Nearest-neighbour spacing of the rest points: mean (λf) and coefficient of variation.
+    /// Nearest-neighbour spacing of the rest points: mean (λf).
     pub spacing_mean_lf: f32,
+    /// Nearest-neighbour spacing of the rest points: coefficient of variation.
     pub spacing_cv: f32,
-    /// |d| (λc): root mean square and 99th percentile.
+    /// |d| (λc): root mean square.
     pub wave_rms: f32,
+    /// |d| (λc): 99th percentile.
     pub wave_p99: f32,
     /// Fraction of the points at the wave-height clamp (|d| = max_wave).
     pub at_wave_clamp: f64,
@@ -95,15 +104,18 @@ pub struct FrameQa {
 
 /// The signed offset of `band`'s surface from the coarse particles' surface, the union of
 /// spheres of radius λc/2 around them, in λc (positive outside), sampled at the band's zero
-/// crossings. Crossings within λc of a solid are left out: there the surface is the solid's
-/// cut, and the spheres reach into the solid. A crossing with no particle within 2λc counts
-/// as 1.5 λc.
+/// crossings. Crossings within λc of a solid (`obstacles` and `colliders`) are left out:
+/// there the surface is the solid's cut, and the spheres reach into the solid. A crossing
+/// with no particle within 2λc counts as 1.5 λc.
 pub fn surface_offset(
     band: &NarrowBand,
     coarse: &CoarseFrame,
     lambda_c: f32,
-    solids: &Obstacles,
+    obstacles: &[ObstacleSpec],
+    colliders: &Solids,
 ) -> Percentiles {
+    let mut solids = Obstacles::from_specs(obstacles);
+    solids.sdfs.extend(colliders.0.iter().cloned());
     let mut x = band.zero_crossings();
     x.retain(|p| solids.min_distance(p) >= lambda_c);
     let grid = Grid::build(&coarse.positions, lambda_c);
@@ -288,15 +300,15 @@ mod tests {
             positions: vec![Vec3::zeros()],
             ..Default::default()
         };
-        let none = Obstacles::default();
-        let o = surface_offset(&band, &one, lc, &none);
+        let none = Solids::default();
+        let o = surface_offset(&band, &one, lc, &[], &none);
         let want = r - 0.5 * lc;
         assert!((o.mean - want).abs() < 0.002, "{o:?}");
         assert!(o.p1 > want - 0.01 && o.max < want + 0.01, "{o:?}");
         // A particle under a floor at y = −0.6 pulls the coarse surface out at the bottom;
         // the crossings within λc of the floor (below y = 0.4) are left out, and with them
         // the particle's effect.
-        let floor = crate::surface::obstacles::ObstacleSpec::Plane {
+        let floor = ObstacleSpec::Plane {
             point: [0.0, -0.6, 0.0],
             normal: [0.0, 1.0, 0.0],
         };
@@ -304,14 +316,14 @@ mod tests {
             positions: vec![Vec3::zeros(), Vec3::new(0.0, -0.9, 0.0)],
             ..Default::default()
         };
-        assert!(surface_offset(&band, &under, lc, &none).mean < want - 0.02);
-        let cut = surface_offset(&band, &under, lc, &Obstacles::from_specs(&[floor]));
+        assert!(surface_offset(&band, &under, lc, &[], &none).mean < want - 0.02);
+        let cut = surface_offset(&band, &under, lc, &[floor], &none);
         assert!((cut.mean - want).abs() < 0.002, "{cut:?}");
         // Another particle 0.3 λc away moves the coarse surface out on one side.
         let two = CoarseFrame {
             positions: vec![Vec3::zeros(), Vec3::new(0.3, 0.0, 0.0)],
             ..Default::default()
         };
-        assert!(surface_offset(&band, &two, lc, &none).mean < o.mean - 0.05);
+        assert!(surface_offset(&band, &two, lc, &[], &none).mean < o.mean - 0.05);
     }
 }

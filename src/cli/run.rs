@@ -480,7 +480,7 @@ fn run_frames(a: &RunArgs, quiet: bool, progress: &mut Progress) -> Result<RunSu
                     r.frame,
                     r.path.display(),
                     r.state.frames_done,
-                    r.state.points.len()
+                    r.state.surface_points()
                 );
                 resume_state = Some(r.state);
             }
@@ -602,10 +602,10 @@ fn run_frames(a: &RunArgs, quiet: bool, progress: &mut Progress) -> Result<RunSu
             if !matches!(colliders, super::vdb::Colliders::None) {
                 log::debug!("frame {f}: colliders in {:.2} s", t.elapsed().as_secs_f64());
             }
-            upres::surface::obstacles::Solids(c)
+            upres::obstacles::Solids(c)
         };
         #[cfg(not(feature = "vdb"))]
-        let frame_colliders = upres::surface::obstacles::Solids::default();
+        let frame_colliders = upres::obstacles::Solids::default();
         if k == 0 {
             super::tune_allocator_for(coarse.len());
         }

@@ -17,8 +17,8 @@ use upres::io::atomic::{ensure_not_input, write_atomic};
 use upres::io::pattern::FramePattern;
 use upres::io::ply::{read_coarse_ply, read_surface_ply, write_coarse_ply};
 use upres::levelset::{LevelSetSettings, NarrowBand};
-use upres::params::Resolved;
-use upres::surface::obstacles::{Obstacles, Sdf, Solids};
+use upres::obstacles::{Sdf, Solids};
+use upres::Resolved;
 use upres::{CoarseFrame, SurfaceFrame};
 
 const IO: &str = "Input/output";
@@ -168,9 +168,7 @@ pub fn write_surface_outputs(
     let band = build_band(surface, closure.coarse, &settings).map_err(ctx)?;
     if o.opts.measure_offset {
         t.surface_offset = closure.coarse.filter(|c| !c.is_empty()).map(|c| {
-            let mut solids = Obstacles::from_specs(&o.opts.obstacles);
-            solids.sdfs.extend(closure.colliders.0.iter().cloned());
-            upres::qa::surface_offset(&band, c, res.lambda_c, &solids)
+            upres::qa::surface_offset(&band, c, res.lambda_c, &o.opts.obstacles, closure.colliders)
         });
     }
     let t_grid = Instant::now();
@@ -284,7 +282,7 @@ pub fn mesh_of(ls: &LevelSet, adaptivity: f64) -> Result<Mesh, CliError> {
 /// frame's colliders, the voxel size and the half-width.
 pub fn band_settings(
     res: &Resolved,
-    obstacles: &[upres::surface::obstacles::ObstacleSpec],
+    obstacles: &[upres::obstacles::ObstacleSpec],
     colliders: &Solids,
     voxel: f32,
     half_width: f32,

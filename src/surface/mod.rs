@@ -6,16 +6,15 @@ pub mod coverage;
 pub mod init;
 pub mod near;
 pub mod normals;
-pub mod obstacles;
 pub mod regularize;
 pub mod resample;
 pub mod verlet;
 
 use crate::grid::Grid;
 use crate::kernel::{tri, WeightSet};
+use crate::obstacles::{mirror_normal, mirror_point, Obstacles};
 use crate::Vec3;
 pub use near::Near;
-use obstacles::{mirror_normal, mirror_point, Obstacles};
 use rayon::prelude::*;
 
 /// The surface points and their per-point state, structure of arrays.
@@ -500,6 +499,7 @@ impl<'a> Cloud<'a> {
     /// Fills `ws` with the neighbours of `p` within the cloud radius and their weights
     /// (eq 3), keeping only those for which `keep(entry)` holds.
     #[inline]
+    #[cfg(test)]
     pub fn weights<F: Fn(u32) -> bool>(&self, p: &Vec3, ws: &mut WeightSet, keep: F) {
         self.weights_at(None, p, ws, keep)
     }
@@ -798,8 +798,8 @@ pub fn representatives(x: &[Vec3], id: &[u64], spacing: f32, lambda_f: f32) -> O
 
 #[cfg(test)]
 mod tests {
-    use super::obstacles::ObstacleSpec;
     use super::*;
+    use crate::obstacles::ObstacleSpec;
 
     /// A wavy sheet next to a wall (so some entries have ghosts), with jittered spacing.
     fn sheet() -> (Vec<Vec3>, Vec<Vec3>) {

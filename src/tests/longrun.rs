@@ -1,13 +1,13 @@
 //! Long runs of the built-in solver's dynamic scenes through the engine, checked at every
-//! frame with the quality measures of `upres run --report` (`upres::qa`).
+//! frame with the quality measures of `upres run --report` (`crate::qa`).
 
-use upres::levelset::{build_level_set, LevelSetSettings};
-use upres::qa::FrameQa;
-use upres::sim::{Preset, SceneSpec, Solver, DEFAULT_FPS};
-use upres::surface::obstacles::Obstacles;
-use upres::surface::Cloud;
-use upres::waves::laplacian::Laplacian;
-use upres::{CoarseFrame, Engine, Params, SurfaceFrame};
+use crate::levelset::{build_level_set, LevelSetSettings};
+use crate::obstacles::Obstacles;
+use crate::qa::FrameQa;
+use crate::sim::{Preset, SceneSpec, Solver, DEFAULT_FPS};
+use crate::surface::Cloud;
+use crate::waves::laplacian::Laplacian;
+use crate::{CoarseFrame, Engine, Params, SurfaceFrame};
 
 /// The engine for `solver`'s scene at the demo's up-res factor, with its walls.
 fn engine_for(solver: &Solver) -> Engine {
@@ -54,8 +54,9 @@ fn stays_on_the_liquid(scene: Preset) {
         let settings = LevelSetSettings::from_params(engine.params()).unwrap();
         let band = build_level_set(surface, Some(coarse), &settings).unwrap();
         let lc = engine.resolved().lambda_c;
-        let walls = Obstacles::from_specs(&settings.obstacles);
-        let offset = upres::qa::surface_offset(&band, coarse, lc, &walls).mean;
+        let offset =
+            crate::qa::surface_offset(&band, coarse, lc, &settings.obstacles, &Default::default())
+                .mean;
         let o0 = *first_offset.get_or_insert(offset);
         let mut fail = |what: String| failures.push(format!("frame {k}: {what}"));
         if q.closer_than_0_4 > 0.01 {
@@ -119,8 +120,8 @@ fn thin_splash_features_are_covered() {
         let walls = Obstacles::from_specs(&engine.params().obstacles);
         let x = &engine.state().points.x;
         let pos = &coarse.positions;
-        let pgrid = upres::grid::Grid::build(pos, lc);
-        let sgrid = upres::grid::Grid::build(x, 1.5 * lc);
+        let pgrid = crate::grid::Grid::build(pos, lc);
+        let sgrid = crate::grid::Grid::build(x, 1.5 * lc);
         for p in pos {
             let mut nb = 0;
             pgrid.for_each_within(p, lc, |_, _| nb += 1);
@@ -174,7 +175,7 @@ fn waves_on_a_frozen_surface_keep_their_energy() {
     let (mut h, mut v) = (pts.d.clone(), pts.v.clone());
     let (mut lh, mut tmp) = (vec![0.0f32; n], vec![0.0f32; n]);
     let frame = 1.0 / DEFAULT_FPS;
-    let steps = upres::waves::substeps(&res, frame, &lap) as usize;
+    let steps = crate::waves::substeps(&res, frame, &lap) as usize;
     let dt = frame / steps as f32;
     let c2 = res.wave_speed * res.wave_speed;
     let rms = |v: &[f32]| (v.iter().map(|x| (x * x) as f64).sum::<f64>() / n as f64).sqrt();

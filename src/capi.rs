@@ -937,8 +937,17 @@ pub unsafe extern "C" fn upres_engine_qa(
         let e = engine_ref(engine)?;
         let out = out_ptr(out, "out")?;
         let n3 = elements(count, 3, "positions")?;
-        let frame = CoarseFrame::from_positions(vec3s(input(positions, n3, "positions")?));
-        crate::upres::validate_frame(&frame, e.engine.resolved())?;
+        let pos = input(positions, n3, "positions")?;
+        if count == 0 {
+            return Err(fail(UPRES_INVALID_INPUT, "the frame has no particles"));
+        }
+        if let Some(k) = pos.iter().position(|v| !v.is_finite()) {
+            return Err(fail(
+                UPRES_INVALID_INPUT,
+                format!("particle {} has a non-finite position", k / 3),
+            ));
+        }
+        let frame = CoarseFrame::from_positions(vec3s(pos));
         let q = e.engine.qa(&frame);
         *out = upres_qa {
             points: q.points as u64,

@@ -117,6 +117,49 @@ struct Block {
     gamma: Vec<f32>,
 }
 
+/// The rows that `f(i, scratch, idx, coef)` appends for every `i` in `0..n`, built in
+/// parallel blocks of rows and copied once into CSR arrays of the exact size (offsets, idx,
+/// coef), in row order: flat per block instead of two vectors per row, whose headers and
+/// allocations cost more than the rows' entries.
+fn csr_rows<S, F>(n: usize, f: F) -> (Vec<u32>, Vec<u32>, Vec<f32>)
+where
+    S: Default + Send,
+    F: Fn(usize, &mut S, &mut Vec<u32>, &mut Vec<f32>) + Sync,
+{
+    const BLOCK: usize = 4096;
+    let blocks: Vec<(Vec<u32>, Vec<u32>, Vec<f32>)> = (0..n.div_ceil(BLOCK))
+        .into_par_iter()
+        .with_max_len(1)
+        .map_init(S::default, |sc, b| {
+            let rows = b * BLOCK..((b + 1) * BLOCK).min(n);
+            let mut blk = (Vec::with_capacity(rows.len()), Vec::new(), Vec::new());
+            for i in rows {
+                let before = blk.1.len();
+                f(i, sc, &mut blk.1, &mut blk.2);
+                blk.0.push((blk.1.len() - before) as u32);
+            }
+            blk
+        })
+        .collect();
+    let nnz: usize = blocks.iter().map(|b| b.1.len()).sum();
+    let (mut offsets, mut idx, mut coef) = (
+        Vec::with_capacity(n + 1),
+        Vec::with_capacity(nnz),
+        Vec::with_capacity(nnz),
+    );
+    offsets.push(0u32);
+    for (counts, bi, bc) in blocks {
+        let mut at = idx.len() as u32;
+        for c in counts {
+            at += c;
+            offsets.push(at);
+        }
+        idx.extend_from_slice(&bi);
+        coef.extend_from_slice(&bc);
+    }
+    (offsets, idx, coef)
+}
+
 impl Laplacian {
     /// Builds the operator for points `x` with normals `n` over the 2λf cloud. With
     /// `correct`, the fourth-order bias correction is on.
@@ -188,64 +231,49 @@ impl Laplacian {
     fn symmetrize(&mut self, area: &[f32]) {
         let n = self.len();
         // Each row sorted by column, duplicates (a point and its ghost) merged.
-        let rows: Vec<(Vec<u32>, Vec<f32>)> = (0..n)
-            .into_par_iter()
-            .with_max_len(crate::GRAIN)
-            .map(|i| {
-                let (s, e) = (self.offsets[i] as usize, self.offsets[i + 1] as usize);
-                let mut r: Vec<(u32, f32)> = self.idx[s..e]
+        let (mo, mi, mc) = csr_rows(n, |i, r: &mut Vec<(u32, f32)>, idx, coef| {
+            let (s, e) = (self.offsets[i] as usize, self.offsets[i + 1] as usize);
+            r.clear();
+            r.extend(
+                self.idx[s..e]
                     .iter()
                     .zip(&self.coef[s..e])
                     .filter(|(&j, _)| j as usize != i)
-                    .map(|(&j, &c)| (j, c))
-                    .collect();
-                r.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
-                let mut idx: Vec<u32> = Vec::with_capacity(r.len());
-                let mut coef: Vec<f32> = Vec::with_capacity(r.len());
-                for (j, c) in r {
-                    if idx.last() == Some(&j) {
-                        *coef.last_mut().unwrap() += c;
-                    } else {
-                        idx.push(j);
-                        coef.push(c);
-                    }
+                    .map(|(&j, &c)| (j, c)),
+            );
+            r.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
+            let start = idx.len();
+            for &(j, c) in r.iter() {
+                if idx.len() > start && idx.last() == Some(&j) {
+                    *coef.last_mut().unwrap() += c;
+                } else {
+                    idx.push(j);
+                    coef.push(c);
                 }
-                (idx, coef)
-            })
-            .collect();
+            }
+        });
+        self.idx = Vec::new();
+        self.coef = Vec::new();
         let lookup = |j: usize, i: u32| -> Option<f32> {
-            let (idx, coef) = &rows[j];
-            idx.binary_search(&i).ok().map(|k| coef[k])
+            let (s, e) = (mo[j] as usize, mo[j + 1] as usize);
+            mi[s..e].binary_search(&i).ok().map(|k| mc[s + k])
         };
-        let sym: Vec<(Vec<u32>, Vec<f32>)> = (0..n)
-            .into_par_iter()
-            .with_max_len(crate::GRAIN)
-            .map(|i| {
-                let (idx, coef) = &rows[i];
-                let mut out = (Vec::with_capacity(idx.len()), Vec::with_capacity(idx.len()));
-                if area[i] <= 0.0 {
-                    return out;
+        let (offsets, idx, coef) = csr_rows(n, |i, _: &mut (), idx, coef| {
+            if area[i] <= 0.0 {
+                return;
+            }
+            for k in mo[i] as usize..mo[i + 1] as usize {
+                let (j, c) = (mi[k], mc[k]);
+                if let Some(back) = lookup(j as usize, i as u32) {
+                    let k = 0.5 * (area[i] * c + area[j as usize] * back);
+                    idx.push(j);
+                    coef.push(k / area[i]);
                 }
-                for (&j, &c) in idx.iter().zip(coef) {
-                    if let Some(back) = lookup(j as usize, i as u32) {
-                        let k = 0.5 * (area[i] * c + area[j as usize] * back);
-                        out.0.push(j);
-                        out.1.push(k / area[i]);
-                    }
-                }
-                out
-            })
-            .collect();
-        drop(rows);
-        self.offsets.clear();
-        self.idx.clear();
-        self.coef.clear();
-        self.offsets.push(0);
-        for (idx, coef) in sym {
-            self.idx.extend_from_slice(&idx);
-            self.coef.extend_from_slice(&coef);
-            self.offsets.push(self.idx.len() as u32);
-        }
+            }
+        });
+        self.offsets = offsets;
+        self.idx = idx;
+        self.coef = coef;
     }
 
     /// Rows whose total weight exceeds `OUTLIER_FACTOR` × the median are scaled down to it.

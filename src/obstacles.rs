@@ -377,6 +377,13 @@ impl Obstacles {
         }
     }
 
+    /// From parameter-file specs and SDF solids (a frame's colliders).
+    pub(crate) fn with_solids(specs: &[ObstacleSpec], solids: &Solids) -> Obstacles {
+        let mut o = Obstacles::from_specs(specs);
+        o.sdfs.extend(solids.0.iter().cloned());
+        o
+    }
+
     /// True when there is no obstacle.
     pub(crate) fn is_empty(&self) -> bool {
         self.sdfs.is_empty()

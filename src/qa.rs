@@ -114,8 +114,7 @@ pub fn surface_offset(
     obstacles: &[ObstacleSpec],
     colliders: &Solids,
 ) -> Percentiles {
-    let mut solids = Obstacles::from_specs(obstacles);
-    solids.sdfs.extend(colliders.0.iter().cloned());
+    let solids = Obstacles::with_solids(obstacles, colliders);
     let mut x = band.zero_crossings();
     x.retain(|p| solids.min_distance(p) >= lambda_c);
     let grid = Grid::build(&coarse.positions, lambda_c);

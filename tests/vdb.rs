@@ -1231,9 +1231,11 @@ fn vdb_colliders_remove_points_inside_the_solid() {
     };
     let mut a = vec!["run", &i, "-o", "X"];
     a.extend_from_slice(FAST);
-    let with = |out: &str, col: Option<&str>| {
+    // `run` writing the output `flag` to `out`, with the collider `col`.
+    let with = |flag: &str, out: &str, col: Option<&str>| {
         let o = p(out);
         let mut a = a.clone();
+        a[2] = flag;
         a[3] = &o;
         let c;
         if let Some(x) = col {
@@ -1242,9 +1244,9 @@ fn vdb_colliders_remove_points_inside_the_solid() {
         }
         upres(&a)
     };
-    ok(&with("free.$F4.ply", None));
-    ok(&with("static.$F4.ply", Some("col.vdb")));
-    ok(&with("perframe.$F4.ply", Some("col.$F4.vdb")));
+    ok(&with("-o", "free.$F4.ply", None));
+    ok(&with("-o", "static.$F4.ply", Some("col.vdb")));
+    ok(&with("-o", "perframe.$F4.ply", Some("col.$F4.vdb")));
     assert!(inside("free.0002.ply") > 20, "{}", inside("free.0002.ply"));
     assert_eq!(inside("static.0002.ply"), 0);
     assert_eq!(inside("perframe.0002.ply"), 0);
@@ -1252,19 +1254,11 @@ fn vdb_colliders_remove_points_inside_the_solid() {
     // deeper into the solid than the contact depth (1.5 voxels) and a voxel. Without the
     // collider the coarse particles' closure runs through the solid.
     let depth_in_collider = |col: Option<&str>| {
-        let ls = p(&format!("ls{}.$F4.vdb", col.is_some() as u8));
-        let mut a = a.clone();
-        a[2] = "--levelset-out";
-        a[3] = &ls;
-        let c;
-        if let Some(x) = col {
-            c = p(x);
-            a.extend_from_slice(&["--colliders", &c]);
-        }
-        ok(&upres(&a));
+        let ls = format!("ls{}.$F4.vdb", col.is_some() as u8);
+        ok(&with("--levelset-out", &ls, col));
         let out = python(
             PY_DEEPEST,
-            &[&ls.replace("$F4", "0002"), "2.5", "0", "0", "1.5"],
+            &[&p(&ls.replace("$F4", "0002")), "2.5", "0", "0", "1.5"],
         );
         (field(&out, "deepest"), field(&out, "voxel"))
     };
@@ -1277,13 +1271,13 @@ fn vdb_colliders_remove_points_inside_the_solid() {
     assert!(free < -0.3, "deepest crossing {free} without the collider");
     // A missing per-frame collider, and a points file as collider.
     fs::remove_file(d.path().join("col.0002.vdb")).unwrap();
-    let o = with("x.$F4.ply", Some("col.$F4.vdb"));
+    let o = with("-o", "x.$F4.ply", Some("col.$F4.vdb"));
     let e = stderr(&o);
     assert_eq!(code(&o), 66, "{e}");
     assert!(e.contains("col.0002.vdb") && e.contains("frame 2"), "{e}");
     let pts = d.path().join("pts.vdb");
     ok(&upres(&["convert", &p("in.0001.ply"), &s(&pts)]));
-    let o = with("y.$F4.ply", Some("pts.vdb"));
+    let o = with("-o", "y.$F4.ply", Some("pts.vdb"));
     let e = stderr(&o);
     assert_eq!(code(&o), 65, "{e}");
     assert!(e.contains("pts.vdb") && e.contains("no float grid"), "{e}");

@@ -314,8 +314,7 @@ pub fn build_level_set_with_stats(
     } else {
         normals
     };
-    let mut obstacles = Obstacles::from_specs(&settings.obstacles);
-    obstacles.sdfs.extend(settings.colliders.0.iter().cloned());
+    let obstacles = Obstacles::with_solids(&settings.obstacles, &settings.colliders);
     let depth = settings.contact_depth * h;
     // Points next to a solid whose normal faces into it describe the liquid's face against
     // the solid, which the cut replaces (kept, they would open a sheet of outside between

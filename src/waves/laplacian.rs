@@ -108,105 +108,86 @@ fn row(
     ((m4 / 64.0) * (r as f64) * (r as f64)) as f32
 }
 
-/// Rows `start..start + len` as flat arrays.
-struct Block {
+/// A block of consecutive rows as flat arrays (see [`csr_rows`]).
+struct Block<R> {
     /// Row lengths.
     counts: Vec<u32>,
     idx: Vec<u32>,
     coef: Vec<f32>,
-    gamma: Vec<f32>,
+    /// The value returned for each row.
+    per_row: Vec<R>,
 }
 
 /// The rows that `f(i, scratch, idx, coef)` appends for every `i` in `0..n`, built in
 /// parallel blocks of rows and copied once into CSR arrays of the exact size (offsets, idx,
-/// coef), in row order: flat per block instead of two vectors per row, whose headers and
-/// allocations cost more than the rows' entries.
-fn csr_rows<S, F>(n: usize, f: F) -> (Vec<u32>, Vec<u32>, Vec<f32>)
+/// coef), in row order, with the value `f` returns for each row: flat per block instead of
+/// vectors per row, whose headers and allocations cost more than the rows' entries. Blocks
+/// are large enough for the allocator to map them separately, so each one's memory goes
+/// back as soon as it is copied.
+fn csr_rows<S, R, F>(n: usize, f: F) -> (Vec<u32>, Vec<u32>, Vec<f32>, Vec<R>)
 where
     S: Default + Send,
-    F: Fn(usize, &mut S, &mut Vec<u32>, &mut Vec<f32>) + Sync,
+    R: Send + Copy,
+    F: Fn(usize, &mut S, &mut Vec<u32>, &mut Vec<f32>) -> R + Sync,
 {
     const BLOCK: usize = 4096;
-    let blocks: Vec<(Vec<u32>, Vec<u32>, Vec<f32>)> = (0..n.div_ceil(BLOCK))
+    let blocks: Vec<Block<R>> = (0..n.div_ceil(BLOCK))
         .into_par_iter()
         .with_max_len(1)
         .map_init(S::default, |sc, b| {
             let rows = b * BLOCK..((b + 1) * BLOCK).min(n);
-            let mut blk = (Vec::with_capacity(rows.len()), Vec::new(), Vec::new());
+            let mut blk = Block {
+                counts: Vec::with_capacity(rows.len()),
+                idx: Vec::new(),
+                coef: Vec::new(),
+                per_row: Vec::with_capacity(rows.len()),
+            };
             for i in rows {
-                let before = blk.1.len();
-                f(i, sc, &mut blk.1, &mut blk.2);
-                blk.0.push((blk.1.len() - before) as u32);
+                let before = blk.idx.len();
+                let r = f(i, sc, &mut blk.idx, &mut blk.coef);
+                blk.counts.push((blk.idx.len() - before) as u32);
+                blk.per_row.push(r);
             }
             blk
         })
         .collect();
-    let nnz: usize = blocks.iter().map(|b| b.1.len()).sum();
-    let (mut offsets, mut idx, mut coef) = (
-        Vec::with_capacity(n + 1),
-        Vec::with_capacity(nnz),
-        Vec::with_capacity(nnz),
-    );
+    let nnz: usize = blocks.iter().map(|b| b.idx.len()).sum();
+    let mut offsets = Vec::with_capacity(n + 1);
+    let mut idx = Vec::with_capacity(nnz);
+    let mut coef = Vec::with_capacity(nnz);
+    let mut per_row = Vec::with_capacity(n);
     offsets.push(0u32);
-    for (counts, bi, bc) in blocks {
+    for blk in blocks {
         let mut at = idx.len() as u32;
-        for c in counts {
+        for c in blk.counts {
             at += c;
             offsets.push(at);
         }
-        idx.extend_from_slice(&bi);
-        coef.extend_from_slice(&bc);
+        idx.extend_from_slice(&blk.idx);
+        coef.extend_from_slice(&blk.coef);
+        per_row.extend_from_slice(&blk.per_row);
     }
-    (offsets, idx, coef)
+    (offsets, idx, coef, per_row)
 }
 
 impl Laplacian {
     /// Builds the operator for points `x` with normals `n` over the 2λf cloud. With
     /// `correct`, the fourth-order bias correction is on.
     pub fn build(x: &[Vec3], n: &[Vec3], cloud: &Cloud, correct: bool) -> Laplacian {
-        // Blocks of rows built in parallel into flat arrays, then copied once into arrays of
-        // the exact size (no per-row allocations, no growth by doubling). Blocks are large
-        // enough for the allocator to map them separately, so each one's memory goes back as
-        // soon as it is copied.
-        const BLOCK: usize = 4096;
-        let blocks: Vec<Block> = (0..x.len().div_ceil(BLOCK))
-            .into_par_iter()
-            .with_max_len(1)
-            .map_init(Scratch::default, |sc, b| {
-                let rows = b * BLOCK..((b + 1) * BLOCK).min(x.len());
-                let mut blk = Block {
-                    counts: Vec::with_capacity(rows.len()),
-                    idx: Vec::new(),
-                    coef: Vec::new(),
-                    gamma: Vec::with_capacity(rows.len()),
-                };
-                for i in rows {
-                    let before = blk.idx.len();
-                    let g = row(cloud, i, &x[i], &n[i], sc, &mut blk.idx, &mut blk.coef);
-                    blk.counts.push((blk.idx.len() - before) as u32);
-                    blk.gamma.push(if correct { g.max(0.0) } else { 0.0 });
-                }
-                blk
-            })
-            .collect();
-        let nnz: usize = blocks.iter().map(|b| b.idx.len()).sum();
-        let mut lap = Laplacian {
-            offsets: Vec::with_capacity(x.len() + 1),
-            idx: Vec::with_capacity(nnz),
-            coef: Vec::with_capacity(nnz),
-            gamma: Vec::with_capacity(x.len()),
-        };
-        lap.offsets.push(0);
-        for blk in blocks {
-            let mut at = lap.idx.len() as u32;
-            for c in blk.counts {
-                at += c;
-                lap.offsets.push(at);
+        let (offsets, idx, coef, gamma) = csr_rows(x.len(), |i, sc: &mut Scratch, idx, coef| {
+            let g = row(cloud, i, &x[i], &n[i], sc, idx, coef);
+            if correct {
+                g.max(0.0)
+            } else {
+                0.0
             }
-            lap.idx.extend_from_slice(&blk.idx);
-            lap.coef.extend_from_slice(&blk.coef);
-            lap.gamma.extend_from_slice(&blk.gamma);
-        }
+        });
+        let mut lap = Laplacian {
+            offsets,
+            idx,
+            coef,
+            gamma,
+        };
         let area: Vec<f32> = (0..x.len())
             .map(|i| {
                 let r = cloud.rho[i];
@@ -231,7 +212,7 @@ impl Laplacian {
     fn symmetrize(&mut self, area: &[f32]) {
         let n = self.len();
         // Each row sorted by column, duplicates (a point and its ghost) merged.
-        let (mo, mi, mc) = csr_rows(n, |i, r: &mut Vec<(u32, f32)>, idx, coef| {
+        let (mo, mi, mc, _) = csr_rows(n, |i, r: &mut Vec<(u32, f32)>, idx, coef| {
             let (s, e) = (self.offsets[i] as usize, self.offsets[i + 1] as usize);
             r.clear();
             r.extend(
@@ -258,7 +239,7 @@ impl Laplacian {
             let (s, e) = (mo[j] as usize, mo[j + 1] as usize);
             mi[s..e].binary_search(&i).ok().map(|k| mc[s + k])
         };
-        let (offsets, idx, coef) = csr_rows(n, |i, _: &mut (), idx, coef| {
+        let (offsets, idx, coef, _) = csr_rows(n, |i, _: &mut (), idx, coef| {
             if area[i] <= 0.0 {
                 return;
             }

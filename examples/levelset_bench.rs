@@ -153,7 +153,7 @@ fn main() {
         println!(
             "  {label}: {:.3} s wall, {:.2} s CPU (coarse samples {:.3} s, voxels {:.3} s), {} voxels in {} bricks, \
              {} coarse samples, {:.2} voxels/point, peak {} MB ({} MB above the {} MB before), \
-             {:.2} s per million surface points",
+             {:.2} s per million surface points, content {:016x}",
             secs,
             cpu,
             st.seconds_coarse,
@@ -165,8 +165,25 @@ fn main() {
             peak / 1024,
             peak.saturating_sub(base) / 1024,
             base / 1024,
-            secs / (surface.len() as f64 * 1e-6)
+            secs / (surface.len() as f64 * 1e-6),
+            content_hash(&band)
         );
         drop(band);
     }
+}
+
+/// FNV-1a over the band's coordinates and value bits: equal for identical level sets (a
+/// refactor or speed-up must keep it).
+fn content_hash(band: &upres::levelset::NarrowBand) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    let mut eat = |w: u32| {
+        for b in w.to_le_bytes() {
+            h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+        }
+    };
+    for (c, v) in band.coords.iter().zip(&band.values) {
+        c.iter().for_each(|&x| eat(x as u32));
+        eat(v.to_bits());
+    }
+    h
 }

@@ -4,7 +4,7 @@ use super::LevelSetSettings;
 use crate::frame::SurfaceFrame;
 use crate::grid::Grid;
 use crate::surface::band::CoarseField;
-use crate::surface::init::{caps_into, covered, fibonacci_sphere, samples_for};
+use crate::surface::init::{buried, caps_into, covered, fibonacci_sphere, samples_for};
 use crate::surface::resample::thin;
 use crate::Vec3;
 use rayon::prelude::*;
@@ -30,11 +30,15 @@ fn quantile(v: &mut [f32], q: f32) -> f32 {
     v[((v.len() - 1) as f32 * q).round() as usize]
 }
 
-/// Samples the coarse surface `φ = φ0` where `surface` has no points.
+/// Samples the coarse surface `φ = φ0` where `surface` has no points. `solid` gives the
+/// signed distance to the solids (+∞ without), and the caller keeps no sample deeper in a
+/// solid than `kept_depth`: samples far deeper than that are not made.
 pub(crate) fn samples(
     surface: &SurfaceFrame,
     field: &CoarseField,
     s: &LevelSetSettings,
+    solid: &(dyn Fn(&Vec3) -> f32 + Sync),
+    kept_depth: f32,
 ) -> CoarseSamples {
     let band = &s.band;
     let width = band.outer - band.inner;
@@ -83,12 +87,16 @@ pub(crate) fn samples(
     // about |1 − φ0| band widths. Samples closer than the guard minus that to a surface point
     // are dropped before the projection.
     let pre = guard - ((1.0 - level).abs() + 0.1) * width;
+    // The projection onto φ0 moves a sample on the outer sphere union by about |1 − φ0| band
+    // widths: one deeper in a solid than the kept ones by more than R never comes back. (The
+    // mirror images behind a wall would otherwise sample their far side, all of it dropped.)
+    let too_deep = -(kept_depth + band.outer);
     let raw = sphere_union_samples(
         field,
         band.outer,
         s.coarse_spacing,
-        |y| pre > 0.0 && near_real(y, pre),
-        |c, r| pre > 0.0 && near_real(c, r + pre),
+        |y| (pre > 0.0 && near_real(y, pre)) || solid(y) < too_deep,
+        |c, r| (pre > 0.0 && near_real(c, r + pre)) || solid(c) - r < too_deep,
     );
     let projected: Vec<(Vec3, Vec3)> = raw
         .par_iter()
@@ -131,7 +139,7 @@ pub(crate) fn samples(
 /// Samples of the union of the coarse particles' spheres of radius `radius` at spacing about
 /// `spacing` (the engine's initialization, §3.2: Fibonacci directions per particle, kept when
 /// no other sphere contains them), skipping the samples for which `drop` holds, in a
-/// deterministic order. Particles are skipped early when a probe of 64 directions finds their
+/// deterministic order. Particles are skipped early when [`buried`], or when a probe of 64 directions finds their
 /// sphere covered by their neighbours (deep inside) or every uncovered probe dropped (next to
 /// the up-resed surface, the usual case: only its holes need coarse samples).
 fn sphere_union_samples<D: Fn(&Vec3) -> bool + Sync, F: Fn(&Vec3, f32) -> bool + Sync>(
@@ -148,12 +156,16 @@ fn sphere_union_samples<D: Fn(&Vec3) -> bool + Sync, F: Fn(&Vec3, f32) -> bool +
     let lattices: Vec<Vec<Vec3>> = (0..TWISTS)
         .map(|t| fibonacci_sphere(n, t as f32 / TWISTS as f32 * std::f32::consts::TAU))
         .collect();
+    let deep = buried(field, radius);
     // Per thread: the two cap lists, reused from particle to particle.
     let per_particle: Vec<Vec<Vec3>> = (0..field.len())
         .into_par_iter()
         .map_init(
             || (Vec::new(), Vec::new()),
             |(near, all), k| {
+                if deep[k] {
+                    return Vec::new();
+                }
                 let c = field.position(k);
                 caps_into(field, k, radius, radius, near);
                 // Far from every surface point, no sample of this sphere is dropped.

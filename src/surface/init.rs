@@ -73,6 +73,103 @@ pub(crate) fn caps_into(field: &CoarseField, k: usize, radius: f32, search: f32,
     v.sort_unstable_by(|a, b| a.cos.total_cmp(&b.cos));
 }
 
+/// For each particle of `field`: true when its sphere of `radius` is certainly covered by
+/// the other particles' spheres, so it keeps no sample (the caps test would reject all of
+/// them). Decided on a grid of cells of about `radius`/2: a cell lies strictly inside some
+/// sphere when a particle is within `radius − ` half its diagonal of its centre, and a
+/// particle is buried when every cell within two cells of its own on each axis (all that its
+/// sphere can reach) is such a cell. Linear in the particles, where the caps test costs a
+/// neighbour search and a sort per particle; deep inside a pool that skips most of them.
+pub(crate) fn buried(field: &CoarseField, radius: f32) -> Vec<bool> {
+    let n = field.len();
+    if n == 0 || radius.is_nan() || radius <= 0.0 {
+        return vec![false; n];
+    }
+    let pos: Vec<Vec3> = (0..n).map(|k| field.position(k)).collect();
+    let (lo, hi) = pos.iter().fold(
+        (Vec3::repeat(f32::INFINITY), Vec3::repeat(f32::NEG_INFINITY)),
+        |(lo, hi), p| (lo.inf(p), hi.sup(p)),
+    );
+    // Slightly over radius/2, so that the sphere spans at most two cells on each side of its
+    // centre's cell even with rounding.
+    let h = 0.5 * radius * 1.001;
+    let dims: Vec<usize> = (0..3).map(|a| ((hi[a] - lo[a]) / h) as usize + 1).collect();
+    let cells = dims[0]
+        .checked_mul(dims[1])
+        .and_then(|c| c.checked_mul(dims[2]));
+    // A domain too large for the grid (sparse particles far apart) gets no shortcut.
+    let Some(cells) = cells.filter(|&c| c <= 64 * n.max(1 << 16)) else {
+        return vec![false; n];
+    };
+    let index = |p: &Vec3| -> [usize; 3] {
+        std::array::from_fn(|a| (((p[a] - lo[a]) / h) as usize).min(dims[a] - 1))
+    };
+    let flat = |i: [usize; 3]| (i[0] * dims[1] + i[1]) * dims[2] + i[2];
+    // Cells strictly inside a sphere, with a margin far above the caps test's rounding.
+    let inner = radius * 0.9999 - h * 0.5 * 3f32.sqrt();
+    // One thread: the particles of neighbouring cells mark the same cache lines, so threads
+    // marking at once slow each other down.
+    let mut full = vec![false; cells];
+    let r2 = inner * inner;
+    for p in &pos {
+        // Per axis: the cells whose centre is within `inner`, and the squared offsets.
+        let mut axes = [[(0usize, 0f32); 4]; 3];
+        let mut counts = [0usize; 3];
+        for a in 0..3 {
+            let t = (p[a] - lo[a]) / h;
+            let s = (t - inner / h).floor().max(0.0) as usize;
+            let e = ((t + inner / h).floor().max(0.0) as usize).min(dims[a] - 1);
+            for i in s..=e.min(s + 3) {
+                let d = (i as f32 + 0.5 - t) * h;
+                axes[a][counts[a]] = (i, d * d);
+                counts[a] += 1;
+            }
+        }
+        for &(i, dx) in &axes[0][..counts[0]] {
+            for &(j, dy) in &axes[1][..counts[1]] {
+                if dx + dy >= r2 {
+                    continue;
+                }
+                let row = (i * dims[1] + j) * dims[2];
+                for &(k, dz) in &axes[2][..counts[2]] {
+                    if dx + dy + dz < r2 {
+                        full[row + k] = true;
+                    }
+                }
+            }
+        }
+    }
+    // Erosion by a box of ±2 cells, one axis at a time (cells beyond the grid hold nothing).
+    for axis in 0..3 {
+        let len = dims[axis];
+        let stride = match axis {
+            0 => dims[1] * dims[2],
+            1 => dims[2],
+            _ => 1,
+        };
+        let mut next = vec![false; cells];
+        for start in 0..cells {
+            if (start / stride) % len != 0 {
+                continue;
+            }
+            // Runs of full cells along the axis: a cell stays full when the run around it
+            // reaches 2 cells either way.
+            let mut run_start = 0;
+            for t in 0..=len {
+                let f = t < len && full[start + t * stride];
+                if !f {
+                    for u in (run_start + 2)..t.saturating_sub(2) {
+                        next[start + u * stride] = true;
+                    }
+                    run_start = t + 1;
+                }
+            }
+        }
+        full = next;
+    }
+    pos.iter().map(|p| full[flat(index(p))]).collect()
+}
+
 /// Whether direction `dir` of the sphere lies inside one of `caps`.
 #[inline]
 pub(crate) fn covered(dir: &Vec3, caps: &[Cap]) -> bool {
@@ -101,6 +198,8 @@ pub fn sample_around(
     let radius = p.outer;
     let n = samples_for(radius, p.lambda_f);
     let probe = fibonacci_sphere(64, 0.0);
+    // (Its grid costs about as much as the caps test of a fraction of the particles.)
+    let deep = (particles.len() * 4 > field.len()).then(|| buried(field, radius));
     // Per thread: the two cap lists, reused from particle to particle (most particles are
     // interior ones that keep no sample and allocate nothing).
     let per_particle: Vec<Vec<(Vec3, Vec3)>> = particles
@@ -109,6 +208,9 @@ pub fn sample_around(
             || (Vec::new(), Vec::new()),
             |(near, all), &k| {
                 let k = k as usize;
+                if deep.as_ref().is_some_and(|d| d[k]) {
+                    return Vec::new();
+                }
                 caps_into(field, k, radius, radius, near);
                 if probe.iter().all(|d| covered(d, near)) {
                     return Vec::new();
@@ -160,5 +262,48 @@ mod tests {
             assert!((y - Vec3::zeros()).norm() >= 0.999 && (y - Vec3::x()).norm() >= 0.999);
         }
         assert!(s2.len() < 2 * s.len() && s2.len() > s.len());
+    }
+
+    #[test]
+    fn buried_particles_have_fully_covered_spheres() {
+        let p = Params::with_lambda_c(1.0).resolve().unwrap();
+        // A jittered block of 8 particles per λc³ (a FLIP cache's density), 6 λc on a side.
+        let mut rng = 12345u64;
+        let mut next = || {
+            rng = rng
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (rng >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let mut pos = Vec::new();
+        for i in 0..12 {
+            for j in 0..12 {
+                for k in 0..12 {
+                    let c = Vec3::new(i as f32, j as f32, k as f32) * 0.5;
+                    pos.push(c + Vec3::new(next(), next(), next()) * 0.5);
+                }
+            }
+        }
+        let f = CoarseField::new(&pos, &p);
+        let deep = buried(&f, p.outer);
+        let dirs = fibonacci_sphere(2000, 0.1);
+        let mut caps = Vec::new();
+        let (mut n_deep, mut n_open) = (0, 0);
+        for (k, &is_deep) in deep.iter().enumerate() {
+            caps_into(&f, k, p.outer, 2.0 * p.outer, &mut caps);
+            let open = dirs.iter().any(|d| !covered(d, &caps));
+            if is_deep {
+                n_deep += 1;
+                assert!(!open, "buried particle {k} has an uncovered direction");
+            }
+            n_open += open as usize;
+        }
+        // The interior (about 2 λc inside the faces: a 2 λc cube of the 6 λc block) is
+        // buried; the particles near the faces are not, and those are the open ones.
+        assert!(n_deep > 100, "{n_deep} buried");
+        assert!(n_open > 0 && n_deep + n_open <= f.len());
+        // A lone particle, and a pair, are never buried.
+        let f1 = CoarseField::new(&[Vec3::zeros(), Vec3::x()], &p);
+        assert_eq!(buried(&f1, p.outer), vec![false, false]);
     }
 }

@@ -397,11 +397,31 @@ impl Obstacles {
             .fold(f32::MAX, f32::min)
     }
 
-    /// [`Obstacles::min_distance`], but −∞ inside a solid whose field is at its floor
-    /// ([`Sdf::floor`]: deep inside a narrow-band grid, by an unknown distance).
-    pub fn min_distance_or_deep(&self, p: &Vec3) -> f32 {
+    /// Into `out`, the indices of the obstacles whose distance can fall below `below` within
+    /// `r` of `p`, and returns [`Obstacles::min_distance`] at `p`. The fields change by at
+    /// most √3 per unit moved (a trilinear grid of distances; 1 for the analytic solids),
+    /// so within `r` the others stay at `below` or more. A grid that says "far" (beyond its
+    /// band, by an unknown distance) is always among them.
+    pub(crate) fn near_into(&self, p: &Vec3, r: f32, below: f32, out: &mut Vec<u32>) -> f32 {
+        out.clear();
         let mut m = f32::MAX;
-        for s in &self.sdfs {
+        for (i, s) in self.sdfs.iter().enumerate() {
+            let d = s.eval(p).0;
+            m = m.min(d);
+            if d == f32::MAX || d - 1.75 * r < below {
+                out.push(i as u32);
+            }
+        }
+        m
+    }
+
+    /// The smallest signed distance over the obstacles `among` (indices; `f32::MAX` with
+    /// none), but −∞ inside a solid whose field is at its floor ([`Sdf::floor`]: deep inside
+    /// a narrow-band grid, by an unknown distance).
+    pub(crate) fn min_distance_or_deep_among(&self, among: &[u32], p: &Vec3) -> f32 {
+        let mut m = f32::MAX;
+        for &i in among {
+            let s = &self.sdfs[i as usize];
             let d = s.eval(p).0;
             if d < 0.0 && d <= s.floor() {
                 return f32::NEG_INFINITY;
@@ -688,9 +708,23 @@ mod tests {
             sdfs: vec![Arc::new(g)],
         };
         assert_eq!(
-            obst.min_distance_or_deep(&Vec3::new(0.3, 0.05, 0.3)),
+            obst.min_distance_or_deep_among(&[0], &Vec3::new(0.3, 0.05, 0.3)),
             f32::NEG_INFINITY
         );
-        assert!((obst.min_distance_or_deep(&Vec3::new(0.3, 0.25, 0.3)) + 0.05).abs() < 1e-5);
+        let shallow = obst.min_distance_or_deep_among(&[0], &Vec3::new(0.3, 0.25, 0.3));
+        assert!((shallow + 0.05).abs() < 1e-5);
+        // Left out, the grid gives nothing; within reach of the point it is among the near.
+        assert_eq!(
+            obst.min_distance_or_deep_among(&[], &Vec3::new(0.3, 0.25, 0.3)),
+            f32::MAX
+        );
+        let mut near = Vec::new();
+        let at = Vec3::new(0.3, 0.42, 0.3);
+        assert!((obst.near_into(&at, 0.01, 0.05, &mut near) - 0.12).abs() < 1e-5);
+        assert!(near.is_empty(), "{near:?}");
+        obst.near_into(&at, 0.1, 0.05, &mut near);
+        assert_eq!(near, vec![0]);
+        obst.near_into(&Vec3::new(0.3, 0.8, 0.3), 0.01, 0.05, &mut near);
+        assert_eq!(near, vec![0]);
     }
 }

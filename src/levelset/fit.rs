@@ -177,6 +177,8 @@ pub(crate) struct Scratch {
     /// Contact marks near the brick, and near the sub-brick (brick-local coordinates).
     marks: Vec<Vec3>,
     sub_marks: Vec<Vec3>,
+    /// The obstacles that can give the cut a value in the band within the sub-brick.
+    near_solids: Vec<u32>,
     brick: Local,
     sub: Local,
     buf: Buffers,
@@ -292,8 +294,13 @@ impl Context<'_> {
             if let Some(ct) = contact {
                 let cv = Vec3::new(c[0], c[1], c[2]);
                 let r = sub_span * SQRT_3;
-                // (A narrow-band grid's clamped inside is an upper bound on its depth.)
-                let sc = ct.obstacles.min_distance(&(origin + cv));
+                // (A narrow-band grid's clamped inside is an upper bound on its depth.) The cut
+                // matters only where the solids' distance is below bg − depth (elsewhere it is
+                // deeper than the band's inside): the other solids are left out per voxel.
+                let below = (self.bg - ct.depth).max(0.0) * 1.001;
+                let sc = ct
+                    .obstacles
+                    .near_into(&(origin + cv), r, below, &mut s.near_solids);
                 if sc + r <= -(self.bg + ct.depth) {
                     continue;
                 }
@@ -319,9 +326,11 @@ impl Context<'_> {
                 let x = [li as f32 * h, lj as f32 * h, lk as f32 * h];
                 let xv = Vec3::new(x[0], x[1], x[2]);
                 // The cut's value, where it can be in the band (beyond it deep in a solid).
-                let cut = contact
-                    .filter(|_| cut_here)
-                    .map(|c| -c.obstacles.min_distance_or_deep(&(origin + xv)) - c.depth);
+                let cut = contact.filter(|_| cut_here).map(|c| {
+                    -c.obstacles
+                        .min_distance_or_deep_among(&s.near_solids, &(origin + xv))
+                        - c.depth
+                });
                 let points = s.sub.len() > 0;
                 // With no point near, only a marked voxel whose cut is in the band has a value.
                 if !points && !cut.is_some_and(|c| c.abs() < self.bg) {

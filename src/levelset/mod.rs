@@ -36,8 +36,9 @@
 //!   blob, 1.0 on a pool), so both surfaces agree where both exist. Only samples farther than
 //!   a guard distance from every surface point are kept: the guard exceeds the measured
 //!   offset between the two surfaces plus a point gap, so no second sheet appears next to
-//!   real points. Particles whose sphere is covered by their neighbours or lies next to the
-//!   surface are skipped early. The point set surface then runs over both sets, bridging
+//!   real points. Particles whose sphere is covered by their neighbours (first on a grid of
+//!   cells, then by their caps), lies next to the surface or deep in a solid are skipped
+//!   early. The point set surface then runs over both sets, bridging
 //!   hole edges. Without coarse particles the surface points must be closed (what
 //!   `upres surface` gets: points and normals only).
 //! - **Contact with solids** (`obstacles`): the coarse particles next to a solid get their

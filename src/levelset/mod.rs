@@ -50,7 +50,9 @@
 //!   over it) shows the liquid meeting the wall with no seam. Points on the cut below the
 //!   coarse particles near a solid put its voxels in the band where no surface point is near.
 //! - **Specks**: inside components smaller than half a coarse particle (a ball of radius
-//!   λc/2) are removed (`keep_specks` keeps them): the coarse simulation holds nothing smaller.
+//!   λc/2) are removed, and enclosed bubbles of outside under that size are filled
+//!   (`keep_specks` keeps both): the coarse simulation holds nothing smaller. A bubble wider than
+//!   the band has voxels beyond it and is kept.
 //! - **Band.** A voxel is evaluated when a point lies within `√(bg² + g²)` of it (`bg` the
 //!   background, `g` the largest gap between points expected: 1.5 spacings, or half the guard
 //!   gap at a hole's edge), kept when its value is within `±bg`.
@@ -270,6 +272,8 @@ pub struct LevelSetStats {
     pub voxels: usize,
     /// Inside components removed as specks (smaller than half a coarse particle).
     pub specks_removed: usize,
+    /// Enclosed outside components (bubbles smaller than half a coarse particle) filled.
+    pub bubbles_filled: usize,
     /// Seconds spent on the coarse samples.
     pub seconds_coarse: f64,
     /// Seconds spent evaluating the voxels.
@@ -465,7 +469,8 @@ pub fn build_level_set_with_stats(
         // are all in the band when it is that small).
         let lc = settings.band.lambda_c;
         let min = 0.5 * std::f32::consts::PI / 6.0 * lc * lc * lc / (h * h * h);
-        stats.specks_removed = remove_specks(&mut coords, &mut values, min.ceil() as usize);
+        (stats.specks_removed, stats.bubbles_filled) =
+            remove_specks(&mut coords, &mut values, min.ceil() as usize);
     }
     stats.voxels = coords.len();
     stats.seconds_voxels = t.elapsed().as_secs_f64();
@@ -518,16 +523,20 @@ pub(crate) fn for_each_with_neighbours(
 }
 
 /// Removes the inside components (6-connected active voxels with negative values) of fewer
-/// than `min` voxels; returns how many were removed. Their voxels go inactive, so the flood
-/// fill sees the outside there.
-fn remove_specks(coords: &mut Vec<[i32; 3]>, values: &mut Vec<f32>, min: usize) -> usize {
-    const NONE: u32 = u32::MAX;
+/// than `min` voxels, and fills the enclosed outside components of fewer than `min` voxels
+/// (bubbles: positive voxels none of which lacks a neighbour, so the liquid's band surrounds
+/// them); returns how many of each. A speck's voxels go inactive, so the flood fill sees the
+/// outside there; a bubble's values are negated (its neighbours are all inside, so no zero
+/// crossing is left). The coarse simulation holds neither.
+fn remove_specks(coords: &mut Vec<[i32; 3]>, values: &mut Vec<f32>, min: usize) -> (usize, usize) {
     let n = coords.len();
-    // Union-find over the negative voxels, in coordinate order (deterministic); a root is
-    // its component's lowest index, so every parent precedes its child.
-    let mut parent: Vec<u32> = (0..n as u32)
-        .map(|i| if values[i as usize] < 0.0 { i } else { NONE })
-        .collect();
+    let inside = |i: usize| values[i] < 0.0;
+    // Union-find over voxels of the same sign, in coordinate order (deterministic); a root is
+    // its component's lowest index, so every parent precedes its child. `edges`: bit a set
+    // when the voxel has both neighbours along axis a (forward ones seen here, backward ones
+    // marked from the neighbour).
+    let mut parent: Vec<u32> = (0..n as u32).collect();
+    let mut edges = vec![0u8; n];
     fn root(parent: &mut [u32], mut i: u32) -> u32 {
         while parent[i as usize] != i {
             let p = parent[i as usize];
@@ -537,11 +546,11 @@ fn remove_specks(coords: &mut Vec<[i32; 3]>, values: &mut Vec<f32>, min: usize) 
         i
     }
     for_each_with_neighbours(coords, |i, nbs| {
-        if parent[i] == NONE {
-            return;
-        }
-        for j in nbs.into_iter().flatten() {
-            if parent[j] != NONE {
+        for (axis, j) in nbs.into_iter().enumerate() {
+            let Some(j) = j else { continue };
+            edges[i] |= 1 << axis;
+            edges[j] |= 8 << axis;
+            if inside(i) == inside(j) {
                 let (a, b) = (root(&mut parent, i as u32), root(&mut parent, j as u32));
                 if a != b {
                     parent[a.max(b) as usize] = a.min(b);
@@ -550,36 +559,53 @@ fn remove_specks(coords: &mut Vec<[i32; 3]>, values: &mut Vec<f32>, min: usize) 
         }
     });
     // Component numbers in place of the parents (in index order, a parent is numbered
-    // before its children), and the components' sizes.
+    // before its children), the components' sizes, and whether one lacks a neighbour.
     let mut size: Vec<u32> = Vec::new();
+    let mut open: Vec<bool> = Vec::new();
     for i in 0..n {
         let p = parent[i];
-        if p == NONE {
-            continue;
-        }
         parent[i] = if p as usize == i {
             size.push(0);
+            open.push(false);
             size.len() as u32 - 1
         } else {
             parent[p as usize]
         };
-        size[parent[i] as usize] += 1;
+        let c = parent[i] as usize;
+        size[c] += 1;
+        open[c] |= edges[i] != 0b11_1111;
     }
-    let removed = size.iter().filter(|&&s| (s as usize) < min).count();
-    if removed == 0 {
-        return 0;
+    drop(edges);
+    // A component's sign is its root's, the first of its voxels in index order.
+    let mut sign_inside = vec![false; size.len()];
+    for i in (0..n).rev() {
+        sign_inside[parent[i] as usize] = inside(i);
+    }
+    let small = |c: usize| (size[c] as usize) < min;
+    let speck = |c: usize| small(c) && sign_inside[c];
+    let bubble = |c: usize| small(c) && !sign_inside[c] && !open[c];
+    let removed = (0..size.len()).filter(|&c| speck(c)).count();
+    let filled = (0..size.len()).filter(|&c| bubble(c)).count();
+    if removed == 0 && filled == 0 {
+        return (0, 0);
     }
     let mut kept = 0;
     for i in 0..n {
-        if parent[i] == NONE || size[parent[i] as usize] as usize >= min {
-            coords[kept] = coords[i];
-            values[kept] = values[i];
-            kept += 1;
+        let c = parent[i] as usize;
+        if speck(c) {
+            continue;
         }
+        coords[kept] = coords[i];
+        values[kept] = if bubble(c) {
+            -values[i].max(f32::MIN_POSITIVE)
+        } else {
+            values[i]
+        };
+        kept += 1;
     }
     coords.truncate(kept);
     values.truncate(kept);
-    removed
+    (removed, filled)
 }
 
 /// The error for a band beyond `max_voxels` (with the estimate when refused early).

@@ -556,7 +556,7 @@ fn a_pool_meets_its_walls_without_a_seam_and_is_cut_inside_them() {
 }
 
 #[test]
-fn specks_below_half_a_coarse_particle_go_and_droplets_stay() {
+fn specks_and_bubbles_below_half_a_coarse_particle_go_and_droplets_stay() {
     let s = settings();
     let (c0, c1, c2) = (
         Vec3::new(0.0, 0.0, 0.0),
@@ -565,24 +565,49 @@ fn specks_below_half_a_coarse_particle_go_and_droplets_stay() {
     );
     // A body, a speck of 0.3 λc (0.11 λc³, under half the 0.52 λc³ of a ball of radius
     // λc/2) and a droplet of 0.55 λc (0.70 λc³, more than a particle's worth).
+    // Inside the body, a bubble of 0.3 λc (its points' normals face its centre) and one of
+    // 0.55 λc.
+    let (c3, c4) = (Vec3::new(0.9, 0.0, 0.0), Vec3::new(-0.9, 0.0, 0.0));
+    let bubble = |c: Vec3, rho: f32| {
+        let mut b = sphere(c, rho, s.point_spacing, 0.2);
+        b.normals.iter_mut().for_each(|n| *n = -*n);
+        b
+    };
     let surf = merge(
         &merge(
-            &sphere(c0, 1.5, s.point_spacing, 0.0),
-            &sphere(c1, 0.3, s.point_spacing, 0.4),
+            &merge(
+                &sphere(c0, 2.0, s.point_spacing, 0.0),
+                &sphere(c1, 0.3, s.point_spacing, 0.4),
+            ),
+            &sphere(c2, 0.55, s.point_spacing, 0.9),
         ),
-        &sphere(c2, 0.55, s.point_spacing, 0.9),
+        &merge(&bubble(c3, 0.3), &bubble(c4, 0.55)),
     );
     let (b, st) = build_level_set_with_stats(&surf, None, &s).unwrap();
     assert_eq!(st.specks_removed, 1);
+    assert_eq!(st.bubbles_filled, 1);
     assert!(b.sample(&c0) < 0.0 && b.sample(&c2) < 0.0);
     assert!(b.sample(&c1) > 0.0, "speck kept: {}", b.sample(&c1));
-    let dist = |x: &Vec3| ((x - c0).norm() - 1.5).min((x - c2).norm() - 0.55);
+    assert!(b.sample(&c3) < 0.0, "small bubble kept: {}", b.sample(&c3));
+    assert!(b.sample(&c4) > 0.0, "bubble filled: {}", b.sample(&c4));
+    b.check().unwrap();
+    // The small bubble leaves no zero crossing.
+    assert!(b
+        .zero_crossings()
+        .iter()
+        .all(|x| ((x - c3).norm() - 0.3).abs() > 0.1));
+    let dist = |x: &Vec3| {
+        ((x - c0).norm() - 2.0)
+            .max(0.55 - (x - c4).norm())
+            .min((x - c2).norm() - 0.55)
+    };
     closed_and_signed(&b, dist, 0.5 * s.voxel_size);
     let keep = LevelSetSettings {
         keep_specks: true,
         ..s
     };
     let (k, st) = build_level_set_with_stats(&surf, None, &keep).unwrap();
-    assert_eq!(st.specks_removed, 0);
+    assert_eq!((st.specks_removed, st.bubbles_filled), (0, 0));
     assert!(k.sample(&c1) < 0.0);
+    assert!(k.sample(&c3) > 0.0);
 }

@@ -8,11 +8,22 @@
 //! take too many cells (a few stray particles far away make it huge) is backed by a hash set
 //! instead. Both answer every query the same way, so callers never see which one they got.
 
-use crate::grid::cell_of;
+use crate::math::floor_i32;
 use crate::Vec3;
 use rayon::prelude::*;
 use rustc_hash::FxHashSet;
 use std::sync::atomic::{AtomicBool, Ordering};
+
+/// The cell of `p` for cells of size `1 / inv` (cells are absolute: `floor(p · inv)`).
+#[inline]
+pub fn cell_of(p: &Vec3, inv: f32) -> [i32; 3] {
+    // Saturating float→int casts keep far-away (but finite) points from overflowing.
+    [
+        floor_i32(p.x * inv),
+        floor_i32(p.y * inv),
+        floor_i32(p.z * inv),
+    ]
+}
 
 /// A box of cells, `lo..=hi` in each axis (empty when some `lo > hi`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -7,9 +7,9 @@
 //! slice of the sorted points; sparse sets (a few particles spread over a huge box) fall back
 //! to a hash map of cells.
 
-use crate::cells::{CellBox, CellSet};
-use crate::kernel::floor_i32;
+use crate::cells::{cell_of, CellBox, CellSet};
 use crate::lanes::{LaneKernel, Lanes, LANES};
+use crate::math::floor_i32;
 use crate::Vec3;
 use rayon::prelude::*;
 use rustc_hash::FxHashMap;
@@ -70,17 +70,6 @@ pub struct Grid {
     sy: Vec<f32>,
     sz: Vec<f32>,
     index: Index,
-}
-
-/// The cell of `p` for cells of size `1 / inv` (cells are absolute: `floor(p · inv)`).
-#[inline]
-pub fn cell_of(p: &Vec3, inv: f32) -> [i32; 3] {
-    // Saturating float→int casts keep far-away (but finite) points from overflowing.
-    [
-        floor_i32(p.x * inv),
-        floor_i32(p.y * inv),
-        floor_i32(p.z * inv),
-    ]
 }
 
 impl Grid {

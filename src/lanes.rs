@@ -49,7 +49,7 @@ pub trait Lanes: Copy {
     fn min(self, o: Self) -> Self;
     /// True when some lane of a mask is set.
     fn any(self) -> bool;
-    /// [`crate::kernel::exp_neg`] of every lane (the same operations: the same bits).
+    /// [`crate::math::exp_neg`] of every lane (the same operations: the same bits).
     fn exp_neg(self) -> Self;
 
     /// The values `v[i..e]` of a row's last chunk (fewer than eight), read in place when `v`
@@ -215,7 +215,7 @@ impl Lanes for Portable {
     }
     #[inline(always)]
     fn exp_neg(self) -> Self {
-        Portable(self.0.map(crate::kernel::exp_neg))
+        Portable(self.0.map(crate::math::exp_neg))
     }
 }
 
@@ -443,7 +443,7 @@ mod avx {
         }
         #[inline(always)]
         fn exp_neg(self) -> Self {
-            // kernel::exp_neg step by step (see there).
+            // math::exp_neg step by step (see there).
             // SAFETY: AVX2 on registers (see the note at the top of this module).
             unsafe {
                 let c = |v: f32| _mm256_set1_ps(v);
@@ -557,7 +557,7 @@ mod tests {
             let p = Portable(a);
             let want = p.exp_neg().to_array();
             for l in 0..LANES {
-                assert_eq!(want[l].to_bits(), crate::kernel::exp_neg(a[l]).to_bits());
+                assert_eq!(want[l].to_bits(), crate::math::exp_neg(a[l]).to_bits());
             }
             let b: [f32; LANES] = std::array::from_fn(|l| xs[(k * 7 + l * 13) % xs.len()]);
             let q = Portable(b);

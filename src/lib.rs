@@ -39,6 +39,7 @@ pub(crate) mod grid;
 pub(crate) mod hash;
 pub(crate) mod kernel;
 pub(crate) mod lanes;
+pub(crate) mod math;
 pub(crate) mod params;
 pub(crate) mod surface;
 pub(crate) mod upres;

@@ -72,7 +72,7 @@ mod tests;
 use crate::error::{Result, UpresError};
 use crate::frame::{CoarseFrame, SurfaceFrame};
 use crate::grid::Grid;
-use crate::kernel::floor_i32;
+use crate::math::floor_i32;
 use crate::obstacles::{mirror_point, ObstacleSpec, Obstacles, Solids};
 use crate::params::{ParamError, Params, Resolved};
 use crate::surface::band::CoarseField;

@@ -141,7 +141,7 @@ impl Carried {
             None => points.len(),
             Some(r) => points
                 .par_iter()
-                .filter(|p| !r.contains(&crate::grid::cell_of(p, self.inv)))
+                .filter(|p| !r.contains(&crate::cells::cell_of(p, self.inv)))
                 .count(),
         }
     }
@@ -179,7 +179,7 @@ pub fn near_mask(positions: &[Vec3], points: &[Vec3], radius: f32) -> Vec<bool> 
 fn in_cells(positions: &[Vec3], cells: &CellSet, inv: f32) -> Vec<bool> {
     positions
         .par_iter()
-        .map(|p| cells.contains(&crate::grid::cell_of(p, inv)))
+        .map(|p| cells.contains(&crate::cells::cell_of(p, inv)))
         .collect()
 }
 

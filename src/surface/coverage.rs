@@ -9,8 +9,8 @@
 //! sampling runs around those particles only. In steady state the set is empty and the check
 //! costs one pass over the particles' cells.
 
+use crate::cells::cell_of as cell;
 use crate::cells::{CellBox, CellSet};
-use crate::grid::cell_of as cell;
 use crate::obstacles::Obstacles;
 use crate::Vec3;
 use rayon::prelude::*;

@@ -265,14 +265,17 @@ impl Grid {
         };
         let anchors = CellSet::of_points(&anchored, inv, CellBox::around(&anchored, inv)).cells();
         let reach = radius + 0.9 * side;
-        anchors.par_iter().with_max_len(crate::GRAIN).for_each(|c| {
-            let centre = Vec3::new(
-                (c[0] as f32 + 0.5) * side,
-                (c[1] as f32 + 0.5) * side,
-                (c[2] as f32 + 0.5) * side,
-            );
-            mark(&centre, reach);
-        });
+        anchors
+            .par_iter()
+            .with_max_len(crate::par::GRAIN)
+            .for_each(|c| {
+                let centre = Vec3::new(
+                    (c[0] as f32 + 0.5) * side,
+                    (c[1] as f32 + 0.5) * side,
+                    (c[2] as f32 + 0.5) * side,
+                );
+                mark(&centre, reach);
+            });
         flags
     }
 
@@ -623,7 +626,7 @@ pub(crate) fn counting_sort(lin: &[u32], n_cells: usize) -> (Vec<u32>, Vec<u32>)
     let bounds = |k: usize| k * n_cells / parts;
     let range_lens = || (0..parts).map(|k| bounds(k + 1) - bounds(k));
     {
-        let chunks = crate::split_lens(&mut start[1..], range_lens());
+        let chunks = crate::par::split_lens(&mut start[1..], range_lens());
         chunks.into_par_iter().enumerate().for_each(|(k, counts)| {
             let (c0, c1) = (bounds(k), bounds(k + 1));
             for &l in lin {
@@ -648,7 +651,7 @@ pub(crate) fn counting_sort(lin: &[u32], n_cells: usize) -> (Vec<u32>, Vec<u32>)
             };
             offsets[k] = offsets[k - 1] + total;
         }
-        let chunks = crate::split_lens(&mut start[1..], range_lens());
+        let chunks = crate::par::split_lens(&mut start[1..], range_lens());
         chunks.into_par_iter().zip(offsets).for_each(|(s, off)| {
             if off > 0 {
                 s.iter_mut().for_each(|v| *v += off);
@@ -660,7 +663,7 @@ pub(crate) fn counting_sort(lin: &[u32], n_cells: usize) -> (Vec<u32>, Vec<u32>)
     {
         let start = &start;
         let lens = (0..parts).map(|k| (start[bounds(k + 1)] - start[bounds(k)]) as usize);
-        let chunks = crate::split_lens(&mut order[..], lens);
+        let chunks = crate::par::split_lens(&mut order[..], lens);
         chunks.into_par_iter().enumerate().for_each(|(k, out)| {
             let (c0, c1) = (bounds(k), bounds(k + 1));
             let base = start[c0];

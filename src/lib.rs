@@ -40,6 +40,7 @@ pub(crate) mod hash;
 pub(crate) mod kernel;
 pub(crate) mod lanes;
 pub(crate) mod math;
+pub(crate) mod par;
 pub(crate) mod params;
 pub(crate) mod surface;
 pub(crate) mod upres;
@@ -58,56 +59,3 @@ pub use error::{Result, UpresError};
 pub use frame::{CoarseFrame, SurfaceFrame};
 pub use params::{ParamError, Params, Resolved, DEFAULT_UPRES_FACTOR};
 pub use surface::advect::Correspondence;
-
-/// `v` cut into consecutive pieces of the given lengths, from its start (their sum must not
-/// exceed `v.len()`): disjoint parts for parallel writers.
-pub(crate) fn split_lens<T>(
-    mut v: &mut [T],
-    lens: impl IntoIterator<Item = usize>,
-) -> Vec<&mut [T]> {
-    let mut parts = Vec::new();
-    for n in lens {
-        let (head, tail) = std::mem::take(&mut v).split_at_mut(n);
-        parts.push(head);
-        v = tail;
-    }
-    parts
-}
-
-/// The most items of a heavy per-point parallel loop (microseconds an item) run as one
-/// piece (`with_max_len`). Rayon's adaptive splitting otherwise stops at pieces of about an
-/// eighth of a loop: the thread that finishes first idles while the other works through its
-/// last piece alone (seen: 15–20 ms tails in 50 ms loops on two threads). Only where items
-/// are heavy: a piece is a job (a fraction of a microsecond).
-pub(crate) const GRAIN: usize = 256;
-
-/// The items `f(k, scratch, out)` appends for every `k` in `0..n`, made in parallel and
-/// returned in the order of `k` (each thread's run of consecutive `k` fills one buffer; the
-/// runs are concatenated in order, so the result does not depend on the threads). One
-/// buffer and one scratch value per run, not per item: vectors made per item cost an
-/// allocation each, and the threads then queue on the allocator's lock.
-pub(crate) fn par_append<T, S, F>(n: usize, f: F) -> Vec<T>
-where
-    T: Send + Copy,
-    S: Default + Send,
-    F: Fn(usize, &mut S, &mut Vec<T>) + Sync,
-{
-    use rayon::prelude::*;
-    let runs: Vec<Vec<T>> = (0..n)
-        .into_par_iter()
-        .fold(
-            || (S::default(), Vec::new()),
-            |(mut scratch, mut out), k| {
-                f(k, &mut scratch, &mut out);
-                (scratch, out)
-            },
-        )
-        .map(|(_, out)| out)
-        .collect();
-    let total = runs.iter().map(Vec::len).sum();
-    let mut all = Vec::with_capacity(total);
-    for r in &runs {
-        all.extend_from_slice(r);
-    }
-    all
-}

@@ -453,7 +453,7 @@ fn set_missing_levels(pts: &mut SurfacePoints, field: &CoarseField) {
     level
         .par_iter_mut()
         .zip(x.par_iter())
-        .with_max_len(crate::GRAIN)
+        .with_max_len(crate::par::GRAIN)
         .for_each(|(l, y)| {
             if !l.is_finite() {
                 let phi = field.eval(y).phi;
@@ -925,7 +925,7 @@ fn repair_reps(
     vc.refresh(x, Some(vf));
     let uncovered: Vec<u32> = (0..x.len() as u32)
         .into_par_iter()
-        .with_max_len(crate::GRAIN)
+        .with_max_len(crate::par::GRAIN)
         .filter(|&i| !aux.rep[i as usize] && !vc.covered(x, i as usize, spacing))
         .collect();
     if uncovered.is_empty() {

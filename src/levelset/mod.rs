@@ -722,9 +722,9 @@ fn assemble(bricks: &[fit::Brick]) -> (Vec<[i32; 3]>, Vec<f32>) {
     let total: usize = sizes.iter().sum();
     let mut coords = vec![[0i32; 3]; total];
     let mut values = vec![0.0f32; total];
-    let slices = crate::split_lens(&mut coords, sizes.iter().copied())
+    let slices = crate::par::split_lens(&mut coords, sizes.iter().copied())
         .into_iter()
-        .zip(crate::split_lens(&mut values, sizes.iter().copied()));
+        .zip(crate::par::split_lens(&mut values, sizes.iter().copied()));
     groups
         .par_iter()
         .zip(slices.collect::<Vec<_>>())

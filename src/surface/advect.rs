@@ -264,7 +264,7 @@ where
         inv_rho[k as usize] = v;
     }
     x.par_iter()
-        .with_max_len(crate::GRAIN)
+        .with_max_len(crate::par::GRAIN)
         .map(|y| {
             let mut sw = 0.0f32;
             let mut acc = T::default();
@@ -304,7 +304,7 @@ pub fn advect(x: &mut [Vec3], motion: &Motion, radius: f32, affine: bool) -> Vec
     let slots = Slots::new(&grid, motion, inverse_densities(x, &grid, radius));
     let out: Vec<Option<Vec3>> = x
         .par_iter()
-        .with_max_len(crate::GRAIN)
+        .with_max_len(crate::par::GRAIN)
         .map(|y| advect_one(y, &grid, &slots, radius, affine))
         .collect();
     out.into_iter()
@@ -327,7 +327,7 @@ fn inverse_densities(x: &[Vec3], grid: &Grid, radius: f32) -> Vec<f32> {
     let (sx, sy, sz) = (grid.sorted_x(), grid.sorted_y(), grid.sorted_z());
     (0..grid.len())
         .into_par_iter()
-        .with_max_len(4 * crate::GRAIN)
+        .with_max_len(4 * crate::par::GRAIN)
         .map(|s| {
             if !need[s].load(Ordering::Relaxed) {
                 return 0.0;

@@ -149,7 +149,7 @@ impl CoarseField {
             .collect();
         let vals: Vec<f32> = todo
             .par_iter()
-            .with_max_len(crate::GRAIN)
+            .with_max_len(crate::par::GRAIN)
             .map(|&k| inverse_psi(self, k))
             .collect();
         for (k, v) in todo.into_iter().zip(vals) {
@@ -267,7 +267,7 @@ impl CoarseField {
 /// The band levels of `x` (φ, `+∞` out of reach), evaluated in parallel.
 pub fn levels(x: &[Vec3], field: &CoarseField) -> Vec<f32> {
     x.par_iter()
-        .with_max_len(crate::GRAIN)
+        .with_max_len(crate::par::GRAIN)
         .map(|y| field.eval(y).phi)
         .collect()
 }
@@ -284,7 +284,7 @@ pub fn hold_levels(x: &mut [Vec3], level: &[f32], field: &CoarseField) {
     debug_assert_eq!(x.len(), level.len());
     x.par_iter_mut()
         .zip(level)
-        .with_max_len(crate::GRAIN)
+        .with_max_len(crate::par::GRAIN)
         .for_each(|(y, &l)| {
             if l.is_finite() {
                 *y = field.to_level(y, l);
@@ -474,7 +474,7 @@ pub fn project_all(
     (x, &mut keep[..])
         .into_par_iter()
         .zip((&mut at[..], &mut phi[..], &mut slope[..], &mut grad[..]))
-        .with_max_len(crate::GRAIN)
+        .with_max_len(crate::par::GRAIN)
         .for_each(|((y, ki), (at, phi, slope, grad))| {
             if reuse && still_inside(at, *phi, *slope, y, lo, hi, min_slope, max_move) {
                 return;

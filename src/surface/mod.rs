@@ -268,7 +268,7 @@ impl Lists {
             // doubling would leave up to half the lists' memory unused while they live).
             let total: usize = blocks.iter().map(|b| b.1.len()).sum();
             idx.reserve_exact(total);
-            let parts = crate::split_lens(
+            let parts = crate::par::split_lens(
                 &mut idx.spare_capacity_mut()[..total],
                 blocks.iter().map(|b| b.1.len()),
             );
@@ -459,7 +459,7 @@ impl<'a> Cloud<'a> {
         let (pos, src, radius) = (&self.pos, &self.src, self.radius);
         (0..pos.len())
             .into_par_iter()
-            .with_max_len(crate::GRAIN)
+            .with_max_len(crate::par::GRAIN)
             .map_init(Near::default, |nb, e| {
                 let p = &pos[e];
                 let mut rho = 0.0f32;
@@ -680,10 +680,11 @@ fn ghost_lists(
     radius: f32,
     all: &verlet::Verlet,
 ) -> (Vec<u32>, Vec<u32>) {
-    let mut pairs: Vec<(u32, u32)> = crate::par_append(pos.len() - n_real, |k, _: &mut (), out| {
-        let g = n_real + k;
-        all.for_each_within(x, &pos[g], radius, |i, _| out.push((i, g as u32)));
-    });
+    let mut pairs: Vec<(u32, u32)> =
+        crate::par::par_append(pos.len() - n_real, |k, _: &mut (), out| {
+            let g = n_real + k;
+            all.for_each_within(x, &pos[g], radius, |i, _| out.push((i, g as u32)));
+        });
     if pairs.is_empty() {
         return (Vec::new(), Vec::new());
     }

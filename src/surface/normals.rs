@@ -76,7 +76,7 @@ pub fn normals_and_cloud<'a>(
     let fitted: Vec<Vec3> = x
         .par_iter()
         .zip(g.par_iter())
-        .with_max_len(crate::GRAIN)
+        .with_max_len(crate::par::GRAIN)
         .enumerate()
         .map_init(Near::default, |nb, (i, (p, n0))| {
             if n0.norm_squared() < 0.5 || member.as_ref().is_some_and(|m| !m[i]) {
@@ -90,7 +90,7 @@ pub fn normals_and_cloud<'a>(
     let normals: Vec<Vec3> = x
         .par_iter()
         .zip(fitted.par_iter())
-        .with_max_len(crate::GRAIN)
+        .with_max_len(crate::par::GRAIN)
         .enumerate()
         .map_init(Near::default, |nb, (i, (p, nf))| {
             if nf.norm_squared() < 0.5 {

@@ -86,7 +86,7 @@ pub fn regularize(
     let ts = p.tangent_strength * p.lambda_f;
     x.par_iter()
         .zip(n.par_iter())
-        .with_max_len(crate::GRAIN)
+        .with_max_len(crate::par::GRAIN)
         .enumerate()
         .map_init(Near::default, |nb, (i, (xi, ni))| {
             if ni.norm_squared() < 0.5 {

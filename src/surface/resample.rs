@@ -155,7 +155,7 @@ pub fn births(
         .x
         .par_iter()
         .zip(pts.n.par_iter())
-        .with_max_len(crate::GRAIN)
+        .with_max_len(crate::par::GRAIN)
         .enumerate()
         .map_init(
             || (Near::default(), Vec::<u32>::new()),
@@ -276,7 +276,7 @@ pub fn births(
     debug_assert_eq!(real, pts.len());
     chosen
         .par_iter()
-        .with_max_len(crate::GRAIN)
+        .with_max_len(crate::par::GRAIN)
         .map(|(c, parent)| {
             let mut sw = 0.0f32;
             let (mut d, mut v, mut a, mut m) = (0.0f32, 0.0f32, 0.0f32, 0.0f32);

@@ -188,7 +188,7 @@ impl Verlet {
         // |x0_i − x0_m| < reach implies |x_i − x0_m| < reach + half the skin.
         let (x0, reach) = (&self.x0, self.reach);
         let r2 = reach * reach;
-        let mut pairs: Vec<(u32, u32)> = crate::par_append(new.len(), |k, _: &mut (), out| {
+        let mut pairs: Vec<(u32, u32)> = crate::par::par_append(new.len(), |k, _: &mut (), out| {
             let p = x0[new[k] as usize];
             all.for_each_within(x, &p, reach + self.half_skin, |i, _| {
                 if dist2(&x0[i as usize], &p) < r2 {
@@ -253,7 +253,7 @@ impl Verlet {
         // gains a moved member only when its own point did not move), so the sorted pairs
         // are the same however the movers are split between threads.
         let this = &*self;
-        let mut pairs: Vec<(u32, u32)> = crate::par_append(movers.len(), |k, row, out| {
+        let mut pairs: Vec<(u32, u32)> = crate::par::par_append(movers.len(), |k, row, out| {
             let m = movers[k];
             let old = this.candidates(m as usize);
             this.gather_into(&x[m as usize], row);
@@ -450,7 +450,7 @@ impl Verlet {
         // The members before the batch near each new point.
         let mut rows: Vec<Vec<u32>> = new
             .par_iter()
-            .with_max_len(crate::GRAIN)
+            .with_max_len(crate::par::GRAIN)
             .map(|p| {
                 let mut row = Vec::new();
                 self.gather_into(p, &mut row);

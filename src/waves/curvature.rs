@@ -13,7 +13,7 @@ pub fn curvature(x: &[Vec3], n: &[Vec3], cloud: &Cloud) -> Vec<f32> {
     let self_r2 = (cloud.radius * 0.01) * (cloud.radius * 0.01);
     x.par_iter()
         .zip(n.par_iter())
-        .with_max_len(crate::GRAIN)
+        .with_max_len(crate::par::GRAIN)
         .enumerate()
         .map_init(WeightSet::default, |ws, (i, (xi, ni))| {
             cloud.weights_at(Some(i), xi, ws, |j| {
@@ -33,7 +33,7 @@ pub fn curvature(x: &[Vec3], n: &[Vec3], cloud: &Cloud) -> Vec<f32> {
 pub fn smooth_abs(x: &[Vec3], n: &[Vec3], c: &[f32], cloud: &Cloud) -> Vec<f32> {
     x.par_iter()
         .zip(n.par_iter())
-        .with_max_len(crate::GRAIN)
+        .with_max_len(crate::par::GRAIN)
         .enumerate()
         .map_init(WeightSet::default, |ws, (i, (xi, ni))| {
             cloud.weights_at(Some(i), xi, ws, |j| cloud.nrm[j as usize].dot(ni) >= 0.0);

@@ -20,7 +20,8 @@
 use crate::frame::{CoarseFrame, SurfaceFrame};
 use crate::obstacles::{GridSdf, ObstacleSpec, Sdf};
 use crate::params::Params;
-use crate::upres::{Engine, State};
+use crate::state::State;
+use crate::upres::Engine;
 use crate::{UpresError, Vec3};
 use std::cell::RefCell;
 use std::ffi::{c_char, CStr};

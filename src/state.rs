@@ -1,4 +1,5 @@
-//! The versioned binary checkpoint of [`State`] (so long runs can resume).
+//! The engine's [`State`] between frames and its versioned binary checkpoint (so long runs
+//! can resume).
 //!
 //! Layout (little endian): magic `UPRESST\0`, format version `u32`, the parameters as JSON
 //! (`u64` length + bytes), `frames_done u64`, `time f64`, `next_id u64`, the surface points
@@ -15,9 +16,23 @@ use crate::error::{Result, UpresError};
 use crate::params::Params;
 use crate::surface::advect::PrevFrame;
 use crate::surface::SurfacePoints;
-use crate::upres::State;
 use crate::Vec3;
 use std::path::Path;
+
+/// What persists between frames.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct State {
+    /// Frames processed so far.
+    pub frames_done: u64,
+    /// Simulation time (seconds) at the end of the last processed frame.
+    pub time: f64,
+    /// Next fresh point id.
+    pub next_id: u64,
+    /// The surface points with their wave state.
+    pub(crate) points: SurfacePoints,
+    /// What advection needs of the previous coarse frame (its particles near the surface).
+    pub(crate) prev: Option<PrevFrame>,
+}
 
 impl State {
     /// The number of surface points.

@@ -2,12 +2,13 @@
 //!
 //! coarse particles in → surface points advected, constrained, regularized → waves seeded and
 //! evolved → displaced points out. Everything that persists between frames lives in
-//! [`State`], which serializes to a versioned binary file (see [`crate::state`]).
+//! [`State`] (its module also serializes it to a versioned binary file).
 
 use crate::error::{Result, UpresError};
 use crate::frame::{CoarseFrame, SurfaceFrame};
 use crate::obstacles::{Obstacles, Sdf};
 use crate::params::{Params, Resolved};
+use crate::state::State;
 use crate::surface::advect::{self, Carried, Correspondence, PrevFrame};
 use crate::surface::band::{self, project_all, BandCache, CoarseField, Reuse, LIN_MOVE};
 use crate::surface::normals::normals_and_cloud;
@@ -25,21 +26,6 @@ use rayon::prelude::*;
 use std::borrow::Cow;
 use std::sync::Arc;
 use std::time::Instant;
-
-/// What persists between frames.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct State {
-    /// Frames processed so far.
-    pub frames_done: u64,
-    /// Simulation time (seconds) at the end of the last processed frame.
-    pub time: f64,
-    /// Next fresh point id.
-    pub next_id: u64,
-    /// The surface points with their wave state.
-    pub(crate) points: SurfacePoints,
-    /// What advection needs of the previous coarse frame (its particles near the surface).
-    pub(crate) prev: Option<PrevFrame>,
-}
 
 /// Per-stage wall-clock seconds of the last frame (Table 1 layout) and counts.
 #[derive(Clone, Debug, Default, PartialEq)]

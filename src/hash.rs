@@ -1,5 +1,5 @@
 //! Deterministic hashes for the synthetic inputs: the built-in solver's seeding and reseeding
-//! ([`crate::sim`]) and the lattice jitter of [`crate::scene`]. Integer arithmetic only, so
+//! (`sim`) and the lattice jitter of `scene`. Integer arithmetic only, so
 //! the numbers are the same on every build, platform and thread count.
 //!
 //! Two finalizers, because each one places the particles of existing scenes (changing either

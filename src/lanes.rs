@@ -473,7 +473,7 @@ pub trait LaneKernel {
     fn eval<V: Lanes>(&self, d2: V) -> V;
 }
 
-/// The metaball falloff `D` of eq 6 ([`crate::kernel::metaball_density_kernel`], the same
+/// The metaball falloff `D` of eq 6 (`kernel::metaball_density_kernel`, the same
 /// operations).
 pub struct Metaball {
     pub lambda_c: f32,

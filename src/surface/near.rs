@@ -239,7 +239,7 @@ lane_fn! {
     /// `n`: `Σ w·offset_j` and `Σ w` with eq 3's weights `w = K/ρ`, where `offset_j` is the
     /// distance along `n` to the circle through both points orthogonal to `n` and to `n*_j` (`n_j`
     /// projected onto the plane of `n` and `x_j − x_i`); pairs whose `n*_j` faces away are left
-    /// out. See [`crate::surface::regularize`].
+    /// out. See the `regularize` module.
     pub fn normal_offset_sums, offset_avx2 = offset_lanes(src: &Src<'_>, nb: &Near, n: &Vec3) -> (f32, f32)
 }
 

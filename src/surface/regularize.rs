@@ -74,7 +74,7 @@ pub fn normal_offset_near(cloud: &Cloud, nb: &Near, n: &Vec3) -> Vec3 {
 /// One regularization pass: returns the new positions and each point's tangent repulsion
 /// (eq 12's weighted sum before the step length, and the number of neighbours it weighed;
 /// zero for the points without a normal). Insertion probes along that direction
-/// ([`super::resample::births`]).
+/// (`resample::births`).
 pub fn regularize(
     x: &[Vec3],
     n: &[Vec3],

@@ -1,7 +1,7 @@
 //! Safe wrappers over the C shim: RAII handles, Rust errors, slices instead of pointers.
 //!
 //! Everything here runs OpenVDB in this process. Reading files that may be damaged must go
-//! through [`super::worker`] (a child process) instead: OpenVDB 10 can corrupt its heap on some
+//! through the `worker` module (a child process) instead: OpenVDB 10 can corrupt its heap on some
 //! damaged files.
 
 use super::ffi;

@@ -125,7 +125,7 @@ pub fn demo(a: &DemoArgs, quiet: bool) -> Result<DemoSummary, CliError> {
         std::fs::create_dir_all(d).map_err(|e| io_err(d, format!("cannot create: {e}")))?;
     }
     let params_file = a.out.join("params.json");
-    super::run::write_json_file(&params_file, &params)?;
+    super::report::write_json_file(&params_file, &params)?;
     if !quiet {
         let [gx, gy, gz] = solver.grid_size();
         eprintln!(

@@ -11,12 +11,15 @@ mod complete;
 pub mod demo;
 pub mod error;
 pub mod estimate;
+pub mod frames;
 pub mod logging;
 pub mod outputs;
 pub mod params;
 pub mod report;
 pub mod run;
 pub mod signals;
+#[cfg(feature = "vdb")]
+pub mod surface;
 #[cfg(feature = "vdb")]
 pub mod vdb;
 #[cfg(all(feature = "vdb", feature = "test-hooks"))]
@@ -104,7 +107,7 @@ pub enum Command {
     /// Turn up-resed surface point frames (PLY or VDB points with normals) into level sets
     /// and/or meshes, each frame independently.
     #[cfg(feature = "vdb")]
-    Surface(vdb::SurfaceArgs),
+    Surface(surface::SurfaceArgs),
     /// List the grids of a .vdb file: types, classes, voxel sizes, point counts, attributes.
     #[cfg(feature = "vdb")]
     Info(vdb::InfoArgs),
@@ -454,7 +457,7 @@ pub fn main() -> ExitCode {
         Command::Demo(a) => demo::demo(a, cli.quiet).map(|_| ()),
         Command::Bench(a) => bench::bench(a),
         #[cfg(feature = "vdb")]
-        Command::Surface(a) => vdb::surface(a, cli.quiet),
+        Command::Surface(a) => surface::surface(a, cli.quiet),
         #[cfg(feature = "vdb")]
         Command::Info(a) => vdb::info(a),
         #[cfg(feature = "vdb")]

@@ -237,7 +237,7 @@ impl Outputs {
             // A safe point for SIGINT / SIGTERM (the frame is abandoned).
             super::signals::check()?;
             #[cfg(feature = "vdb")]
-            super::vdb::write_surface_outputs(self, frame, surface, closure, res, inputs, &mut t)?;
+            write_surface_outputs(self, frame, surface, closure, res, inputs, &mut t)?;
             #[cfg(not(feature = "vdb"))]
             let _ = (closure, res);
         }
@@ -251,4 +251,95 @@ impl Outputs {
             self.opts.half_width.unwrap_or(3.0),
         )
     }
+}
+
+#[cfg(feature = "vdb")]
+/// The level-set and mesh outputs of a frame (see [`Outputs::write`]).
+pub fn write_surface_outputs(
+    o: &Outputs,
+    frame: i64,
+    surface: &SurfaceFrame,
+    closure: &Closure,
+    res: &Resolved,
+    inputs: &[&Path],
+    t: &mut OutputTimes,
+) -> Result<(), CliError> {
+    use super::error::Exit;
+    use super::vdb::{band_settings, build_band, coarse_surface, mesh_of, write_err};
+    use crate::vdb::{self as bridge, mesh, shim::LevelSet};
+    use upres::levelset::LevelSetSettings;
+    let ctx = |e: CliError| e.context(format!("frame {frame}"));
+    let t0 = Instant::now();
+    let (voxel, half_width) = o.band_size(res);
+    let settings = LevelSetSettings {
+        keep_specks: o.opts.keep_specks,
+        ..band_settings(res, &o.opts.obstacles, closure.colliders, voxel, half_width)
+    };
+    let band = build_band(surface, closure.coarse, &settings).map_err(ctx)?;
+    if o.opts.measure_offset {
+        t.surface_offset = closure.coarse.filter(|c| !c.is_empty()).map(|c| {
+            upres::qa::surface_offset(&band, c, res.lambda_c, &o.opts.obstacles, closure.colliders)
+        });
+    }
+    let t_grid = Instant::now();
+    let mut ls = LevelSet::from_band(voxel as f64, band.background, &band.coords, &band.values)
+        .map_err(|e| ctx(CliError::new(Exit::Software, format!("level set: {e}"))))?;
+    log::debug!(
+        "frame {frame}: band {:.2} s, OpenVDB grid (set voxels, flood fill, prune) {:.2} s",
+        t_grid.duration_since(t0).as_secs_f64(),
+        t_grid.elapsed().as_secs_f64()
+    );
+    ls.set_meta("upres_half_width", &half_width.to_string())
+        .map_err(|e| ctx(CliError::new(Exit::Software, e)))?;
+    t.levelset = t0.elapsed().as_secs_f64();
+    // Safe points for SIGINT / SIGTERM (the frame is abandoned).
+    super::signals::check()?;
+    if let Some(p) = &o.levelset {
+        let out = p.format(frame);
+        let t1 = Instant::now();
+        ensure_not_input(&out, inputs.iter().copied()).map_err(|e| ctx(CliError::write(e)))?;
+        let coarse_ls = match closure.coarse.filter(|_| o.opts.coarse_grid) {
+            Some(c) if !c.is_empty() => Some(
+                coarse_surface(&c.positions, res, voxel, half_width).map_err(|e| {
+                    ctx(CliError::new(
+                        Exit::Software,
+                        format!("coarse level set: {e}"),
+                    ))
+                })?,
+            ),
+            _ => None,
+        };
+        let mut grids = vec![&ls];
+        if let Some(c) = &coarse_ls {
+            grids.push(c);
+        }
+        bridge::write_levelsets(&out, &grids, &bridge::standard_meta(Some(frame)))
+            .map_err(|e| ctx(write_err(e)))?;
+        t.write += t1.elapsed().as_secs_f64();
+        log::debug!(
+            "frame {frame}: level set file {:.2} s",
+            t1.elapsed().as_secs_f64()
+        );
+    }
+    if let Some(p) = &o.mesh {
+        super::signals::check()?;
+        let out = p.format(frame);
+        let t1 = Instant::now();
+        ensure_not_input(&out, inputs.iter().copied()).map_err(|e| ctx(CliError::write(e)))?;
+        let m = mesh_of(&ls, o.opts.adaptivity).map_err(ctx)?;
+        t.mesh = t1.elapsed().as_secs_f64();
+        let t2 = Instant::now();
+        mesh::write_mesh(&out, &m).map_err(|e| ctx(CliError::write(e)))?;
+        t.write += t2.elapsed().as_secs_f64();
+        log::debug!(
+            "frame {frame}: mesh {} vertices, {} quads, {} triangles: volumeToMesh {:.2} s, \
+             file {:.2} s",
+            m.positions.len(),
+            m.quads.len(),
+            m.tris.len(),
+            t.mesh,
+            t2.elapsed().as_secs_f64()
+        );
+    }
+    Ok(())
 }

@@ -1,6 +1,6 @@
 //! `upres run --report`: the per-frame quality report (JSON) and its summary on stderr.
 
-use super::error::CliError;
+use super::error::{CliError, Exit};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use upres::qa::FrameQa;
@@ -52,7 +52,7 @@ impl Report {
             lambda_f: self.lambda_f,
             frames: &self.frames,
         };
-        super::run::write_json_file(&self.path, &doc).map_err(|e| e.context("report"))
+        write_json_file(&self.path, &doc).map_err(|e| e.context("report"))
     }
 
     /// The lines of the stderr summary: each measure's worst frame.
@@ -115,4 +115,19 @@ impl Report {
         }
         lines
     }
+}
+
+/// Writes `value` as pretty JSON to `path` (atomically): the demo's parameter file, the QA
+/// report.
+pub fn write_json_file<T: serde::Serialize>(
+    path: &std::path::Path,
+    value: &T,
+) -> Result<(), CliError> {
+    let json = serde_json::to_string_pretty(value).map_err(|e| CliError::new(Exit::Software, e))?;
+    upres::io::atomic::write_atomic(path, |w| {
+        use std::io::Write;
+        w.write_all(json.as_bytes())
+            .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", path.display()))
+    })
+    .map_err(|e: anyhow::Error| CliError::new(Exit::CantCreat, format!("{e:#}")))
 }

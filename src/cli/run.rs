@@ -3,6 +3,7 @@
 
 use super::error::{set_doing, CliError, Exit};
 use super::estimate::estimate_lambda_c;
+use super::frames::{check_outputs, clean_stale, command_line_with, compact};
 use super::outputs::{is_vdb, Outputs, SurfaceOpts};
 use super::params::{build, diff, prevalidate, CliParams};
 use super::{init_threads, logging, signals, RunArgs};
@@ -95,29 +96,6 @@ fn read_frame(frame: i64, path: &Path, a: &RunArgs) -> Result<CoarseFrame, CliEr
     Ok(c)
 }
 
-/// Compact list of frames, e.g. "3, 7-9, 12".
-pub(crate) fn compact(frames: &[i64]) -> String {
-    let mut parts = Vec::new();
-    let mut i = 0;
-    while i < frames.len() {
-        let mut j = i;
-        while j + 1 < frames.len() && frames[j + 1] == frames[j] + 1 {
-            j += 1;
-        }
-        parts.push(if i == j {
-            frames[i].to_string()
-        } else {
-            format!("{}-{}", frames[i], frames[j])
-        });
-        i = j + 1;
-        if parts.len() >= 8 && i < frames.len() {
-            parts.push("…".into());
-            break;
-        }
-    }
-    parts.join(", ")
-}
-
 /// The frames to process with their input paths.
 fn select_frames(
     pattern: &FramePattern,
@@ -186,47 +164,6 @@ fn select_frames(
         ));
     }
     Ok(wanted.into_iter().map(|f| (f, found[&f].clone())).collect())
-}
-
-/// Fails when an output path of the run designates one of its inputs.
-pub(crate) fn check_outputs(frames: &[(i64, PathBuf)], out: &FramePattern) -> Result<(), CliError> {
-    let canon: HashSet<PathBuf> = frames
-        .iter()
-        .filter_map(|(_, p)| std::fs::canonicalize(p).ok())
-        .collect();
-    #[cfg(unix)]
-    let inodes: HashSet<(u64, u64)> = {
-        use std::os::unix::fs::MetadataExt;
-        frames
-            .iter()
-            .filter_map(|(_, p)| std::fs::metadata(p).ok())
-            .map(|m| (m.dev(), m.ino()))
-            .collect()
-    };
-    for (f, input) in frames {
-        let o = out.format(*f);
-        let Ok(c) = std::fs::canonicalize(&o) else {
-            continue;
-        };
-        #[cfg(unix)]
-        let same_inode = {
-            use std::os::unix::fs::MetadataExt;
-            std::fs::metadata(&c)
-                .map(|m| inodes.contains(&(m.dev(), m.ino())))
-                .unwrap_or(false)
-        };
-        #[cfg(not(unix))]
-        let same_inode = false;
-        if canon.contains(&c) || same_inode {
-            return Err(CliError::usage(format!(
-                "frame {f}: refusing to write {}: it is an input file of this run ({} is read \
-                 for frame {f}); choose another output pattern",
-                o.display(),
-                input.display()
-            )));
-        }
-    }
-    Ok(())
 }
 
 /// A usable checkpoint: the frame it ends at, its state and parameters.
@@ -299,34 +236,6 @@ struct Progress {
     in_flight: Option<i64>,
 }
 
-/// The command line of this process with `extra` appended (unless already there), quoted for
-/// a POSIX shell: how to continue after a stop.
-pub(crate) fn command_line_with(extra: &str) -> String {
-    let quote = |s: &str| {
-        if !s.is_empty()
-            && s.bytes()
-                .all(|b| b.is_ascii_alphanumeric() || b"-_./=:,@+%".contains(&b))
-        {
-            s.to_string()
-        } else {
-            format!("'{}'", s.replace('\'', "'\\''"))
-        }
-    };
-    let mut args: Vec<String> = std::env::args().collect();
-    if let Some(first) = args.first_mut() {
-        // The program as the user would type it when it is on the PATH.
-        if let Some(name) = Path::new(first.as_str()).file_name() {
-            if name == "upres" {
-                *first = "upres".into();
-            }
-        }
-    }
-    if !args.iter().any(|x| x == extra) {
-        args.push(extra.to_string());
-    }
-    args.iter().map(|x| quote(x)).collect::<Vec<_>>().join(" ")
-}
-
 /// The error that ends a run stopped by `sig`: what is done, what was abandoned, how to go on.
 fn stopped(a: &RunArgs, sig: i32, p: &Progress) -> CliError {
     let removed = upres::io::atomic::remove_all_temporaries();
@@ -362,16 +271,6 @@ fn stopped(a: &RunArgs, sig: i32, p: &Progress) -> CliError {
     };
     parts.push(next);
     CliError::new(signals::exit_code(sig), parts.join("; "))
-}
-
-/// Removes the temporaries that dead writers of `targets` left (logged one by one).
-pub(crate) fn clean_stale(targets: Vec<PathBuf>) {
-    for p in upres::io::atomic::remove_stale_temporaries(targets) {
-        log::info!(
-            "removed {}: a temporary file left by an upres process that no longer exists",
-            p.display()
-        );
-    }
 }
 
 /// `upres run`.
@@ -707,21 +606,6 @@ fn run_frames(a: &RunArgs, quiet: bool, progress: &mut Progress) -> Result<RunSu
         }
     }
     Ok(summary)
-}
-
-/// Writes `value` as pretty JSON to `path` (atomically): the demo's parameter file, the QA
-/// report.
-pub fn write_json_file<T: serde::Serialize>(
-    path: &std::path::Path,
-    value: &T,
-) -> Result<(), CliError> {
-    let json = serde_json::to_string_pretty(value).map_err(|e| CliError::new(Exit::Software, e))?;
-    upres::io::atomic::write_atomic(path, |w| {
-        use std::io::Write;
-        w.write_all(json.as_bytes())
-            .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", path.display()))
-    })
-    .map_err(|e: anyhow::Error| CliError::new(Exit::CantCreat, format!("{e:#}")))
 }
 
 #[cfg(test)]

@@ -8,7 +8,7 @@ use crate::params::Resolved;
 use crate::state::State;
 use crate::surface::band::{project_all, BandCache, CoarseField, Reuse, LIN_MOVE};
 use crate::surface::normals::normals_and_cloud;
-use crate::surface::regularize::regularize;
+use crate::surface::regularize::{regularize, Push};
 use crate::surface::resample::{births, thin, thin_listed};
 use crate::surface::verlet::Verlet;
 use crate::surface::{flags_at, gather_at, representatives, retain_flagged, Cloud, SurfacePoints};
@@ -150,136 +150,195 @@ fn maintain(
     iterations: u32,
     next_id: &mut u64,
 ) -> (Option<Vec<u32>>, Option<Cloud<'static>>) {
-    let (low, high) = (p.band_delete_low, p.band_delete_high);
-    let mut tm = [0.0f64; 7];
-    let mut lap = Instant::now();
-    let mut tick = |slot: usize, tm: &mut [f64; 7]| {
-        tm[slot] += lap.elapsed().as_secs_f64();
-        lap = Instant::now();
-    };
-    let mut aux = Aux {
-        band: BandCache::default(),
-        rep: vec![true; pts.len()],
-        list: Vec::new(),
-        all_reps: true,
-    };
-    let alive = constrain(pts, &mut aux, field, obst, p, false);
-    aux.retain(pts, &alive);
-    let mut churn = usize::MAX;
-    let choose_reps = |pts: &SurfacePoints, aux: &mut Aux| {
-        let chosen = representatives(&pts.x, &pts.id, p.representative_spacing, p.lambda_f);
-        aux.all_reps = chosen.is_none();
-        aux.list = chosen.unwrap_or_default();
-        aux.rep = if aux.all_reps {
-            vec![true; pts.len()]
-        } else {
-            flags_at(&aux.list, pts.len())
-        };
-    };
-    // The frame's candidate lists: over every point at the λf radii, over the
-    // representatives at λc (built again when many points moved more than half the skin;
-    // representatives joining in a repair are edited in).
-    let skin = VERLET_SKIN * p.lambda_f;
-    let reach_f = p
-        .tangent_radius
-        .max(p.insert_distance)
-        .max(p.delete_distance);
-    let mut vf = Verlet::new(&pts.x, None, reach_f, skin);
-    let mut vc: Option<Verlet> = None;
-    // λc list builds and seconds of the sets dropped so far, seconds choosing representatives;
-    // repairs of the subset and the points they added.
-    let mut vc_builds = (0, 0.0, 0.0);
-    let mut repairs = (0u32, 0usize);
-    // Chosen at the start of the frame, repaired when stale (see `reps_stale`).
-    let mut update_reps = |pts: &SurfacePoints,
-                           aux: &mut Aux,
-                           vf: &mut Verlet,
-                           vc: &mut Option<Verlet>,
-                           churn: &mut usize| {
-        if !reps_stale(*churn, pts.len()) {
-            return;
-        }
-        *churn = 0;
-        let t = Instant::now();
-        match vc {
-            Some(v) if !aux.all_reps => {
-                repairs.0 += 1;
-                repairs.1 += repair_reps(pts, aux, vf, v, p.representative_spacing);
-            }
-            _ => {
-                choose_reps(pts, aux);
-                if let Some(v) = vc.take() {
-                    vc_builds.0 += v.builds;
-                    vc_builds.1 += v.build_secs;
-                }
-            }
-        }
-        vc_builds.2 += t.elapsed().as_secs_f64();
-    };
-    tick(0, &mut tm);
+    let mut m = Maintenance::start(pts, field, obst, p);
     for _ in 0..iterations {
         if pts.is_empty() {
             break;
         }
-        update_reps(pts, &mut aux, &mut vf, &mut vc, &mut churn);
-        let reps = aux.reps();
+        m.update_reps(pts);
+        let mut pushes = m.regularize(pts);
+        let alive = constrain(pts, &mut m.aux, field, obst, p, true);
+        m.timer.tick(0);
+        m.thin(pts, &alive, &mut pushes);
+        m.insert(pts, pushes, next_id);
+    }
+    m.finish(pts)
+}
+
+/// Seconds per step of the maintenance loop: band, normals, clouds, regularize, births,
+/// thin.
+struct Timer {
+    tm: [f64; 7],
+    lap: Instant,
+}
+
+impl Timer {
+    /// Adds the seconds since the last tick to `slot`.
+    fn tick(&mut self, slot: usize) {
+        self.tm[slot] += self.lap.elapsed().as_secs_f64();
+        self.lap = Instant::now();
+    }
+}
+
+/// What the maintenance loop carries between its iterations.
+struct Maintenance<'a> {
+    field: &'a CoarseField,
+    obst: &'a Obstacles,
+    p: &'a Resolved,
+    aux: Aux,
+    /// The frame's candidate lists: over every point at the λf radii, over the
+    /// representatives at λc (built again when many points moved more than half the skin;
+    /// representatives joining in a repair are edited in).
+    vf: Verlet,
+    vc: Option<Verlet>,
+    /// Points born or deleted since the representatives were chosen or repaired
+    /// (`usize::MAX`: never chosen).
+    churn: usize,
+    timer: Timer,
+    /// λc list builds and seconds of the sets dropped so far, seconds choosing
+    /// representatives.
+    vc_builds: (u32, f64, f64),
+    /// Repairs of the subset and the points they added.
+    repairs: (u32, usize),
+}
+
+impl<'a> Maintenance<'a> {
+    /// The points constrained to the band once, and the frame's λf candidate lists.
+    fn start(
+        pts: &mut SurfacePoints,
+        field: &'a CoarseField,
+        obst: &'a Obstacles,
+        p: &'a Resolved,
+    ) -> Maintenance<'a> {
+        let timer = Timer {
+            tm: [0.0f64; 7],
+            lap: Instant::now(),
+        };
+        let mut aux = Aux {
+            band: BandCache::default(),
+            rep: vec![true; pts.len()],
+            list: Vec::new(),
+            all_reps: true,
+        };
+        let alive = constrain(pts, &mut aux, field, obst, p, false);
+        aux.retain(pts, &alive);
+        let skin = VERLET_SKIN * p.lambda_f;
+        let reach_f = p
+            .tangent_radius
+            .max(p.insert_distance)
+            .max(p.delete_distance);
+        let vf = Verlet::new(&pts.x, None, reach_f, skin);
+        let mut m = Maintenance {
+            field,
+            obst,
+            p,
+            aux,
+            vf,
+            vc: None,
+            churn: usize::MAX,
+            timer,
+            vc_builds: (0, 0.0, 0.0),
+            repairs: (0, 0),
+        };
+        m.timer.tick(0);
+        m
+    }
+
+    /// The representatives: chosen at the start of the frame, repaired when stale (see
+    /// `reps_stale`).
+    fn update_reps(&mut self, pts: &SurfacePoints) {
+        if !reps_stale(self.churn, pts.len()) {
+            return;
+        }
+        self.churn = 0;
+        let t = Instant::now();
+        match &mut self.vc {
+            Some(v) if !self.aux.all_reps => {
+                self.repairs.0 += 1;
+                self.repairs.1 += repair_reps(
+                    pts,
+                    &mut self.aux,
+                    &mut self.vf,
+                    v,
+                    self.p.representative_spacing,
+                );
+            }
+            _ => {
+                choose_reps(pts, &mut self.aux, self.p);
+                if let Some(v) = self.vc.take() {
+                    self.vc_builds.0 += v.builds;
+                    self.vc_builds.1 += v.build_secs;
+                }
+            }
+        }
+        self.vc_builds.2 += t.elapsed().as_secs_f64();
+    }
+
+    /// The normals (Algorithm 1) and one regularization step (§3.4) that moves the points;
+    /// returns each point's tangent repulsion.
+    fn regularize(&mut self, pts: &mut SurfacePoints) -> Vec<Push> {
+        let (obst, p) = (self.obst, self.p);
+        let reps = self.aux.reps();
         let normal_cloud = normals_pass(
             pts,
-            &aux.band.grad,
+            &self.aux.band.grad,
             reps.as_deref(),
-            &mut vf,
-            &mut vc,
+            &mut self.vf,
+            &mut self.vc,
             obst,
             p,
         );
-        tick(1, &mut tm);
+        self.timer.tick(1);
+        let vf = &self.vf;
         let tangent_cloud =
-            Cloud::build_verlet(&pts.x, &pts.n, None, obst, p.tangent_radius, &vf, &vf, true);
-        tick(2, &mut tm);
-        let (x, mut pushes) = regularize(&pts.x, &pts.n, &normal_cloud, &tangent_cloud, p);
+            Cloud::build_verlet(&pts.x, &pts.n, None, obst, p.tangent_radius, vf, vf, true);
+        self.timer.tick(2);
+        let (x, pushes) = regularize(&pts.x, &pts.n, &normal_cloud, &tangent_cloud, p);
         pts.x = x;
         drop((normal_cloud, tangent_cloud));
-        tick(3, &mut tm);
-        let alive = constrain(pts, &mut aux, field, obst, p, true);
-        tick(0, &mut tm);
+        self.timer.tick(3);
+        pushes
+    }
 
-        // Deletion where too dense (among the points the band kept), insertion where too
-        // sparse.
-        vf.refresh(&pts.x, None);
-        let keep = thin_listed(&pts.x, &pts.id, p.delete_distance, &alive, &vf);
-        let gone = aux.retain(pts, &keep);
+    /// Deletion where too dense, among the points the band kept (`alive`).
+    fn thin(&mut self, pts: &mut SurfacePoints, alive: &[bool], pushes: &mut Vec<Push>) {
+        let p = self.p;
+        self.vf.refresh(&pts.x, None);
+        let keep = thin_listed(&pts.x, &pts.id, p.delete_distance, alive, &self.vf);
+        let gone = self.aux.retain(pts, &keep);
         if gone > 0 {
-            retain_flagged(&mut pushes, &keep);
-            vf.retain(&keep);
-            if let Some(v) = &mut vc {
+            retain_flagged(pushes, &keep);
+            self.vf.retain(&keep);
+            if let Some(v) = &mut self.vc {
                 v.retain(&keep);
             }
         }
-        churn = churn.saturating_add(gone);
-        tick(5, &mut tm);
-        let cloud = Cloud::build_verlet(
-            &pts.x,
-            &pts.n,
-            None,
-            obst,
-            p.insert_distance,
-            &vf,
-            &vf,
-            false,
-        );
+        self.churn = self.churn.saturating_add(gone);
+        self.timer.tick(5);
+    }
+
+    /// Insertion where too sparse: the births (§3.4) projected into the band (eq 9), kept
+    /// when they land inside it and outside the obstacles.
+    fn insert(&mut self, pts: &mut SurfacePoints, pushes: Vec<Push>, next_id: &mut u64) {
+        let (field, obst, p) = (self.field, self.obst, self.p);
+        let (low, high) = (p.band_delete_low, p.band_delete_high);
+        let vf = &self.vf;
+        let cloud =
+            Cloud::build_verlet(&pts.x, &pts.n, None, obst, p.insert_distance, vf, vf, false);
         let born = births(
             pts,
             &cloud,
             p.insert_distance,
             p.laplacian_radius,
             obst,
-            Some(&vf),
+            Some(vf),
             // Insertion probes along the tangent repulsion the regularization weighed (the
             // same neighbourhood when the radii agree, as by default; the points moved by a
             // fraction of it since).
             (p.tangent_radius == p.insert_distance).then_some(&pushes[..]),
         );
         drop((cloud, pushes));
+        let aux = &mut self.aux;
         let before = pts.len();
         pts.reserve_exact(born.len());
         aux.band.reserve_exact(born.len());
@@ -313,51 +372,80 @@ fn maintain(
             }
             aux.band.push(x, &sample);
             aux.rep.push(aux.all_reps);
-            churn = churn.saturating_add(1);
+            self.churn = self.churn.saturating_add(1);
         }
-        vf.add(&pts.x, before);
-        if let Some(v) = &mut vc {
+        self.vf.add(&pts.x, before);
+        if let Some(v) = &mut self.vc {
             v.add(&pts.x, before);
         }
-        tick(4, &mut tm);
+        self.timer.tick(4);
     }
-    // Final normals for the output and the wave passes.
-    update_reps(pts, &mut aux, &mut vf, &mut vc, &mut churn);
-    let reps = aux.reps();
-    let mut cloud = None;
-    let vf_stats = (vf.builds, vf.build_secs);
-    if !pts.is_empty() {
-        let c = normals_pass(
-            pts,
-            &aux.band.grad,
-            reps.as_deref(),
-            &mut vf,
-            &mut vc,
+
+    /// The final normals for the output and the wave passes; returns the representatives and
+    /// the λc cloud of the normals.
+    fn finish(mut self, pts: &mut SurfacePoints) -> (Option<Vec<u32>>, Option<Cloud<'static>>) {
+        self.update_reps(pts);
+        let reps = self.aux.reps();
+        let mut cloud = None;
+        let Maintenance {
             obst,
             p,
+            aux,
+            mut vf,
+            mut vc,
+            mut timer,
+            vc_builds,
+            repairs,
+            ..
+        } = self;
+        let vf_stats = (vf.builds, vf.build_secs);
+        if !pts.is_empty() {
+            let c = normals_pass(
+                pts,
+                &aux.band.grad,
+                reps.as_deref(),
+                &mut vf,
+                &mut vc,
+                obst,
+                p,
+            );
+            // The λf lists are done with: gone before the cloud's own lists are made (the
+            // frame's memory peak).
+            drop(vf);
+            cloud = Some(c.into_owned(&pts.x));
+        }
+        timer.tick(1);
+        let tm = timer.tm;
+        log::debug!(
+            "maintenance seconds: band {:.3} normals {:.3} clouds {:.3} regularize {:.3} thin {:.3} births {:.3}; candidate lists built {} (λf) and {} (λc) times ({:.3} s); representatives chosen and repaired ({} repairs adding {} points) in {:.3} s",
+            tm[0],
+            tm[1],
+            tm[2],
+            tm[3],
+            tm[5],
+            tm[4],
+            vf_stats.0,
+            vc_builds.0 + vc.as_ref().map_or(0, |v| v.builds),
+            vf_stats.1 + vc_builds.1 + vc.as_ref().map_or(0.0, |v| v.build_secs),
+            repairs.0,
+            repairs.1,
+            vc_builds.2,
         );
-        // The λf lists are done with: gone before the cloud's own lists are made (the
-        // frame's memory peak).
-        drop(vf);
-        cloud = Some(c.into_owned(&pts.x));
+        (reps, cloud)
     }
-    tick(1, &mut tm);
-    log::debug!(
-        "maintenance seconds: band {:.3} normals {:.3} clouds {:.3} regularize {:.3} thin {:.3} births {:.3}; candidate lists built {} (λf) and {} (λc) times ({:.3} s); representatives chosen and repaired ({} repairs adding {} points) in {:.3} s",
-        tm[0],
-        tm[1],
-        tm[2],
-        tm[3],
-        tm[5],
-        tm[4],
-        vf_stats.0,
-        vc_builds.0 + vc.as_ref().map_or(0, |v| v.builds),
-        vf_stats.1 + vc_builds.1 + vc.as_ref().map_or(0.0, |v| v.build_secs),
-        repairs.0,
-        repairs.1,
-        vc_builds.2,
-    );
-    (reps, cloud)
+}
+
+/// A new representative subset (Poisson-disk over the points, in id order), or every point
+/// when the spacing is not above λf.
+fn choose_reps(pts: &SurfacePoints, aux: &mut Aux, p: &Resolved) {
+    let chosen = representatives(&pts.x, &pts.id, p.representative_spacing, p.lambda_f);
+    aux.all_reps = chosen.is_none();
+    aux.list = chosen.unwrap_or_default();
+    aux.rep = if aux.all_reps {
+        vec![true; pts.len()]
+    } else {
+        flags_at(&aux.list, pts.len())
+    };
 }
 
 /// The normals of every point (Algorithm 1) through the frame's candidate lists, refreshed

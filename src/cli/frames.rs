@@ -108,3 +108,14 @@ pub fn clean_stale(targets: Vec<PathBuf>) {
         );
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn compact_lists() {
+        assert_eq!(compact(&[1, 2, 3, 5, 7, 8]), "1-3, 5, 7-8");
+        assert_eq!(compact(&[]), "");
+    }
+}

@@ -297,100 +297,10 @@ fn run_frames(a: &RunArgs, quiet: bool, progress: &mut Progress) -> Result<RunSu
     init_threads(a.threads)?;
     let mut cp: CliParams = build(&a.params)?;
     prevalidate(&cp)?;
-
-    let in_pat = FramePattern::parse(&a.input).map_err(CliError::read)?;
-    if !in_pat.has_token() {
-        return Err(CliError::usage(format!(
-            "the input pattern '{in_pat}' has no frame token ($F, $F4, ####, %04d)"
-        )));
-    }
-    let mut outputs = Outputs::new(
-        a.points_out.as_deref(),
-        a.vdb.levelset_out.as_deref(),
-        a.vdb.mesh_out.as_deref(),
-        SurfaceOpts {
-            voxel_size: a.vdb.voxel_size,
-            half_width: a.vdb.half_width,
-            adaptivity: a.vdb.adaptivity.unwrap_or(0.0),
-            coarse_grid: a.vdb.coarse_grid,
-            obstacles: Vec::new(),
-            keep_specks: a.vdb.keep_specks,
-            measure_offset: a.report.is_some(),
-        },
-    )?;
-    #[cfg(not(feature = "vdb"))]
-    if a.vdb.any() {
-        return Err(super::outputs::without_vdb());
-    }
-    // The pattern whose files mark a frame as done (for --resume) and that the summary shows.
-    let out_pat = outputs.patterns()[0].clone();
-    let frames = select_frames(&in_pat, a.frames.as_deref())?;
-    for p in outputs.patterns() {
-        check_outputs(&frames, p)?;
-    }
-    #[cfg(feature = "vdb")]
-    let colliders = super::vdb::Colliders::from_arg(a.vdb.colliders.as_deref())?;
-    #[cfg(feature = "vdb")]
-    let collider_files = colliders.paths(&frames.iter().map(|f| f.0).collect::<Vec<_>>());
-    #[cfg(not(feature = "vdb"))]
-    let collider_files: Vec<PathBuf> = Vec::new();
-    let all_inputs: Vec<&Path> = frames
-        .iter()
-        .map(|(_, p)| p.as_path())
-        .chain(collider_files.iter().map(|p| p.as_path()))
-        .collect();
-
-    // Resume from a checkpoint?
-    let mut start = 0usize;
-    let mut resume_state = None;
-    let mut prev_frame: Option<i64> = None;
-    if a.resume {
-        let dir = a.state.as_deref().unwrap_or(Path::new("."));
-        match find_resume(dir, &frames, &out_pat)? {
-            Some(r) => {
-                if !cp.lambda_c_given {
-                    cp.params.lambda_c = r.params.lambda_c;
-                    cp.lambda_c_given = true;
-                    log::info!(
-                        "using lambda_c = {} from the checkpoint {}",
-                        r.params.lambda_c,
-                        r.path.display()
-                    );
-                }
-                let d = diff(&r.params, &cp.params);
-                if !d.is_empty() {
-                    let list: Vec<String> = d
-                        .iter()
-                        .map(|(k, was, now)| format!("{k}: {was} in the checkpoint, {now} now"))
-                        .collect();
-                    return Err(CliError::usage(format!(
-                        "cannot resume from {}: it was made with other parameters ({}). Use \
-                         the same parameters, or run without --resume to start over",
-                        r.path.display(),
-                        list.join("; ")
-                    )));
-                }
-                start = frames.iter().position(|(f, _)| *f == r.frame).unwrap_or(0) + 1;
-                prev_frame = Some(r.frame);
-                progress.last_done = Some(r.frame);
-                progress.checkpoint = Some(r.path.clone());
-                log::info!(
-                    "resuming after frame {} from {} ({} frames done, {} surface points)",
-                    r.frame,
-                    r.path.display(),
-                    r.state.frames_done,
-                    r.state.surface_points()
-                );
-                resume_state = Some(r.state);
-            }
-            None => log::info!(
-                "no usable checkpoint in {}: starting at frame {}",
-                dir.display(),
-                frames[0].0
-            ),
-        }
-    }
-    let todo = &frames[start..];
+    let mut plan = Plan::new(a)?;
+    let resume = resume_point(a, &plan, &mut cp, progress)?;
+    let frames = &plan.frames;
+    let todo = &frames[resume.start..];
     if todo.is_empty() {
         if !quiet {
             eprintln!(
@@ -404,8 +314,212 @@ fn run_frames(a: &RunArgs, quiet: bool, progress: &mut Progress) -> Result<RunSu
             ..Default::default()
         });
     }
+    clean_stale(stale_targets(a, todo, &plan.outputs));
 
-    // Temporaries left by killed runs for the files this run writes.
+    // λc: given, from the checkpoint, or estimated from the first frame to process.
+    let mut first = if cp.lambda_c_given {
+        None
+    } else {
+        Some(estimate_from_first(a, &todo[0], &mut cp)?)
+    };
+    let params = cp.params.clone();
+    plan.outputs.opts.obstacles = params.obstacles.clone();
+    let all_inputs = plan.inputs();
+    let mut engine = make_engine(&params, resume.state)?;
+
+    let mut report = a.report.as_deref().map(|path| {
+        super::report::Report::new(path, engine.resolved().lambda_c, engine.resolved().lambda_f)
+    });
+    let bar = logging::progress(todo.len() as u64, quiet);
+    let mut summary = RunSummary {
+        frames_skipped: resume.start,
+        ..Default::default()
+    };
+    let mut slowest = (0.0f64, 0i64);
+    let default_gap = if frames.len() > 1 {
+        frames[1].0 - frames[0].0
+    } else {
+        1
+    };
+    let mut prev_frame = resume.prev_frame;
+    let mut run = FrameRun {
+        a,
+        plan: &plan,
+        all_inputs: &all_inputs,
+        engine: &mut engine,
+        report: report.as_mut(),
+    };
+    for (k, (f, path)) in todo.iter().enumerate() {
+        let f = *f;
+        signals::check()?;
+        progress.in_flight = Some(f);
+        let gap = prev_frame.map_or(default_gap, |p| f - p);
+        let dt = gap as f32 / params.fps;
+        // The first frame may have been read already (for the λc estimate).
+        let pre_read = first.take().filter(|_| k == 0);
+        let secs = run.frame(k, f, path, dt, pre_read, progress)?;
+        let points = run.engine.stats().surface_points;
+        if secs > slowest.0 {
+            slowest = (secs, f);
+        }
+        summary.frames_done += 1;
+        summary.last_surface_points = points;
+        prev_frame = Some(f);
+        bar.set_message(format!("frame {f}: {secs:.2} s, {points} points"));
+        bar.inc(1);
+    }
+    set_doing("");
+    logging::clear_progress();
+    summary.seconds = t_run.elapsed().as_secs_f64();
+    if !quiet {
+        let done: Vec<i64> = todo.iter().map(|f| f.0).collect();
+        print_summary(&summary, &done, slowest, &plan.out_pat, report.as_ref());
+    }
+    Ok(summary)
+}
+
+/// What a run reads and writes: its frames, their outputs and colliders.
+struct Plan {
+    outputs: Outputs,
+    /// The pattern whose files mark a frame as done (for --resume) and that the summary shows.
+    out_pat: FramePattern,
+    frames: Vec<(i64, PathBuf)>,
+    #[cfg(feature = "vdb")]
+    colliders: super::vdb::Colliders,
+    collider_files: Vec<PathBuf>,
+}
+
+impl Plan {
+    /// The run's input frames and outputs, checked: the input pattern has a frame token, the
+    /// frames exist, no output overwrites an input.
+    fn new(a: &RunArgs) -> Result<Plan, CliError> {
+        let in_pat = FramePattern::parse(&a.input).map_err(CliError::read)?;
+        if !in_pat.has_token() {
+            return Err(CliError::usage(format!(
+                "the input pattern '{in_pat}' has no frame token ($F, $F4, ####, %04d)"
+            )));
+        }
+        let outputs = Outputs::new(
+            a.points_out.as_deref(),
+            a.vdb.levelset_out.as_deref(),
+            a.vdb.mesh_out.as_deref(),
+            SurfaceOpts {
+                voxel_size: a.vdb.voxel_size,
+                half_width: a.vdb.half_width,
+                adaptivity: a.vdb.adaptivity.unwrap_or(0.0),
+                coarse_grid: a.vdb.coarse_grid,
+                obstacles: Vec::new(),
+                keep_specks: a.vdb.keep_specks,
+                measure_offset: a.report.is_some(),
+            },
+        )?;
+        #[cfg(not(feature = "vdb"))]
+        if a.vdb.any() {
+            return Err(super::outputs::without_vdb());
+        }
+        let out_pat = outputs.patterns()[0].clone();
+        let frames = select_frames(&in_pat, a.frames.as_deref())?;
+        for p in outputs.patterns() {
+            check_outputs(&frames, p)?;
+        }
+        #[cfg(feature = "vdb")]
+        let colliders = super::vdb::Colliders::from_arg(a.vdb.colliders.as_deref())?;
+        #[cfg(feature = "vdb")]
+        let collider_files = colliders.paths(&frames.iter().map(|f| f.0).collect::<Vec<_>>());
+        #[cfg(not(feature = "vdb"))]
+        let collider_files: Vec<PathBuf> = Vec::new();
+        Ok(Plan {
+            outputs,
+            out_pat,
+            frames,
+            #[cfg(feature = "vdb")]
+            colliders,
+            collider_files,
+        })
+    }
+
+    /// Every file the run reads (its outputs must not be one of them).
+    fn inputs(&self) -> Vec<&Path> {
+        self.frames
+            .iter()
+            .map(|(_, p)| p.as_path())
+            .chain(self.collider_files.iter().map(|p| p.as_path()))
+            .collect()
+    }
+}
+
+/// Where a run starts: the index of its first frame to do, and the state and frame of the
+/// checkpoint it resumes from.
+#[derive(Default)]
+struct ResumePoint {
+    start: usize,
+    state: Option<State>,
+    prev_frame: Option<i64>,
+}
+
+/// With --resume, the newest usable checkpoint (its λc taken when none was given; other
+/// parameters must be the same); else the first frame.
+fn resume_point(
+    a: &RunArgs,
+    plan: &Plan,
+    cp: &mut CliParams,
+    progress: &mut Progress,
+) -> Result<ResumePoint, CliError> {
+    let frames = &plan.frames;
+    let mut point = ResumePoint::default();
+    if !a.resume {
+        return Ok(point);
+    }
+    let dir = a.state.as_deref().unwrap_or(Path::new("."));
+    match find_resume(dir, frames, &plan.out_pat)? {
+        Some(r) => {
+            if !cp.lambda_c_given {
+                cp.params.lambda_c = r.params.lambda_c;
+                cp.lambda_c_given = true;
+                log::info!(
+                    "using lambda_c = {} from the checkpoint {}",
+                    r.params.lambda_c,
+                    r.path.display()
+                );
+            }
+            let d = diff(&r.params, &cp.params);
+            if !d.is_empty() {
+                let list: Vec<String> = d
+                    .iter()
+                    .map(|(k, was, now)| format!("{k}: {was} in the checkpoint, {now} now"))
+                    .collect();
+                return Err(CliError::usage(format!(
+                    "cannot resume from {}: it was made with other parameters ({}). Use \
+                     the same parameters, or run without --resume to start over",
+                    r.path.display(),
+                    list.join("; ")
+                )));
+            }
+            point.start = frames.iter().position(|(f, _)| *f == r.frame).unwrap_or(0) + 1;
+            point.prev_frame = Some(r.frame);
+            progress.last_done = Some(r.frame);
+            progress.checkpoint = Some(r.path.clone());
+            log::info!(
+                "resuming after frame {} from {} ({} frames done, {} surface points)",
+                r.frame,
+                r.path.display(),
+                r.state.frames_done,
+                r.state.surface_points()
+            );
+            point.state = Some(r.state);
+        }
+        None => log::info!(
+            "no usable checkpoint in {}: starting at frame {}",
+            dir.display(),
+            frames[0].0
+        ),
+    }
+    Ok(point)
+}
+
+/// The files the run writes for the frames `todo`, whose temporaries killed runs may have
+/// left.
+fn stale_targets(a: &RunArgs, todo: &[(i64, PathBuf)], outputs: &Outputs) -> Vec<PathBuf> {
     let mut targets = Vec::new();
     for (f, _) in todo {
         targets.extend(outputs.patterns().iter().map(|p| p.format(*f)));
@@ -413,35 +527,41 @@ fn run_frames(a: &RunArgs, quiet: bool, progress: &mut Progress) -> Result<RunSu
             targets.push(checkpoint_path(dir, *f));
         }
     }
-    clean_stale(targets);
+    targets
+}
 
-    // λc: given, from the checkpoint, or estimated from the first frame to process.
-    let mut first: Option<(CoarseFrame, f64)> = None;
-    if !cp.lambda_c_given {
-        let (f, path) = &todo[0];
-        let t = Instant::now();
-        let c = read_frame(*f, path, a)?;
-        let secs = t.elapsed().as_secs_f64();
-        let e = estimate_lambda_c(&c.positions).map_err(|m| {
-            let m = if c.is_empty() {
-                "invalid input: the frame has no particles".to_string()
-            } else {
-                format!("{m}; pass --lambda-c")
-            };
-            CliError::new(Exit::DataErr, format!("{}: {m}", frame_ctx(*f, path)))
-        })?;
-        log::warn!(
-            "estimated lambda_c = {} from the median particle spacing {} of frame {f} ({} \
-             particles sampled; 2 particles per cell and axis assumed): pass --lambda-c to set it",
-            e.lambda_c,
-            e.median_spacing,
-            e.samples
-        );
-        cp.params.lambda_c = e.lambda_c;
-        first = Some((c, secs));
-    }
-    let params = cp.params.clone();
-    outputs.opts.obstacles = params.obstacles.clone();
+/// λc estimated from the first frame to process (set in `cp`); returns that frame and the
+/// seconds reading it took.
+fn estimate_from_first(
+    a: &RunArgs,
+    (f, path): &(i64, PathBuf),
+    cp: &mut CliParams,
+) -> Result<(CoarseFrame, f64), CliError> {
+    let t = Instant::now();
+    let c = read_frame(*f, path, a)?;
+    let secs = t.elapsed().as_secs_f64();
+    let e = estimate_lambda_c(&c.positions).map_err(|m| {
+        let m = if c.is_empty() {
+            "invalid input: the frame has no particles".to_string()
+        } else {
+            format!("{m}; pass --lambda-c")
+        };
+        CliError::new(Exit::DataErr, format!("{}: {m}", frame_ctx(*f, path)))
+    })?;
+    log::warn!(
+        "estimated lambda_c = {} from the median particle spacing {} of frame {f} ({} \
+         particles sampled; 2 particles per cell and axis assumed): pass --lambda-c to set it",
+        e.lambda_c,
+        e.median_spacing,
+        e.samples
+    );
+    cp.params.lambda_c = e.lambda_c;
+    Ok((c, secs))
+}
+
+/// The engine of the run (from the checkpoint's state when resuming), after the parameters
+/// resolve.
+fn make_engine(params: &Params, state: Option<State>) -> Result<Engine, CliError> {
     let resolved = params.resolve().map_err(|e| {
         CliError::usage(format!(
             "{e} (set it with --set {}=VALUE or in the --params file)",
@@ -458,35 +578,41 @@ fn run_frames(a: &RunArgs, quiet: bool, progress: &mut Progress) -> Result<RunSu
     if let Ok(j) = serde_json::to_string(&params) {
         log::debug!("parameters: {j}");
     }
-    let mut engine = match resume_state {
+    match state {
         Some(s) => Engine::with_state(params.clone(), s),
         None => Engine::new(params.clone()),
     }
-    .map_err(CliError::engine)?;
+    .map_err(CliError::engine)
+}
 
-    let mut report = a.report.as_deref().map(|path| {
-        super::report::Report::new(path, engine.resolved().lambda_c, engine.resolved().lambda_f)
-    });
-    let bar = logging::progress(todo.len() as u64, quiet);
-    let mut summary = RunSummary {
-        frames_skipped: start,
-        ..Default::default()
-    };
-    let mut slowest = (0.0f64, 0i64);
-    let default_gap = if frames.len() > 1 {
-        frames[1].0 - frames[0].0
-    } else {
-        1
-    };
-    for (k, (f, path)) in todo.iter().enumerate() {
-        let f = *f;
-        signals::check()?;
-        progress.in_flight = Some(f);
+/// What every frame of a run uses.
+struct FrameRun<'a> {
+    a: &'a RunArgs,
+    plan: &'a Plan,
+    all_inputs: &'a [&'a Path],
+    engine: &'a mut Engine,
+    report: Option<&'a mut super::report::Report>,
+}
+
+impl FrameRun<'_> {
+    /// Frame `f` (the `k`th of the run, `dt` seconds after the previous one): read (unless
+    /// `pre_read` has it, with its reading seconds), the colliders, the engine's step, the
+    /// outputs, the report's line and the checkpoint. Returns the frame's seconds.
+    fn frame(
+        &mut self,
+        k: usize,
+        f: i64,
+        path: &Path,
+        dt: f32,
+        pre_read: Option<(CoarseFrame, f64)>,
+        progress: &mut Progress,
+    ) -> Result<f64, CliError> {
+        let a = self.a;
+        let engine = &mut *self.engine;
         let t_frame = Instant::now();
-        // The first frame may have been read already (for the λc estimate).
-        let (coarse, read_secs, pre_read) = match first.take() {
-            Some((c, secs)) if k == 0 => (c, secs, secs),
-            _ => {
+        let (coarse, read_secs, pre_read) = match pre_read {
+            Some((c, secs)) => (c, secs, secs),
+            None => {
                 let t = Instant::now();
                 let c = read_frame(f, path, a)?;
                 (c, t.elapsed().as_secs_f64(), 0.0)
@@ -495,6 +621,7 @@ fn run_frames(a: &RunArgs, quiet: bool, progress: &mut Progress) -> Result<RunSu
         // The frame's colliders: the engine's solids, and the level set's cut.
         #[cfg(feature = "vdb")]
         let frame_colliders = {
+            let colliders = &self.plan.colliders;
             let t = Instant::now();
             let c = colliders.for_frame(f)?;
             engine.set_colliders(c.clone());
@@ -510,8 +637,6 @@ fn run_frames(a: &RunArgs, quiet: bool, progress: &mut Progress) -> Result<RunSu
         }
         signals::check()?;
         set_doing(frame_ctx(f, path));
-        let gap = prev_frame.map_or(default_gap, |p| f - p);
-        let dt = gap as f32 / params.fps;
         let surface = engine
             .step_dt(&coarse, dt)
             .map_err(|e| CliError::engine(e).context(frame_ctx(f, path)))?;
@@ -522,8 +647,11 @@ fn run_frames(a: &RunArgs, quiet: bool, progress: &mut Progress) -> Result<RunSu
             coarse: Some(&coarse),
             colliders: &frame_colliders,
         };
-        let times = outputs.write(f, &surface, &closure, engine.resolved(), &all_inputs)?;
-        if let Some(r) = &mut report {
+        let times =
+            self.plan
+                .outputs
+                .write(f, &surface, &closure, engine.resolved(), self.all_inputs)?;
+        if let Some(r) = &mut self.report {
             let mut qa = engine.qa(&coarse);
             qa.surface_offset = times.surface_offset;
             r.add(f, qa)?;
@@ -562,50 +690,44 @@ fn run_frames(a: &RunArgs, quiet: bool, progress: &mut Progress) -> Result<RunSu
             st.correspondence,
             st.initialized
         );
-        if secs > slowest.0 {
-            slowest = (secs, f);
-        }
-        summary.frames_done += 1;
-        summary.last_surface_points = st.surface_points;
-        prev_frame = Some(f);
-        bar.set_message(format!(
-            "frame {f}: {secs:.2} s, {} points",
-            st.surface_points
-        ));
-        bar.inc(1);
+        Ok(secs)
     }
-    set_doing("");
-    logging::clear_progress();
-    summary.seconds = t_run.elapsed().as_secs_f64();
-    if !quiet {
-        let done: Vec<i64> = todo.iter().map(|f| f.0).collect();
-        let mem = peak_memory_bytes()
-            .map(|b| format!(", peak memory {:.0} MB", b as f64 / 1e6))
-            .unwrap_or_default();
-        let skipped = if summary.frames_skipped > 0 {
-            format!(" ({} done before, resumed)", summary.frames_skipped)
-        } else {
-            String::new()
-        };
-        eprintln!(
-            "upres: {} frames ({}){skipped} in {:.2} s ({:.2} s/frame, slowest frame {} {:.2} s), \
-             {} surface points in the last frame{mem}, output {}",
-            summary.frames_done,
-            compact(&done),
-            summary.seconds,
-            summary.seconds / summary.frames_done as f64,
-            slowest.1,
-            slowest.0,
-            summary.last_surface_points,
-            out_pat
-        );
-        if let Some(r) = &report {
-            for line in r.summary() {
-                eprintln!("upres: QA: {line}");
-            }
+}
+
+/// The run's summary on stderr: frames, seconds, the slowest frame (seconds, frame), the
+/// last frame's points, peak memory, the output pattern, and the report's summary.
+fn print_summary(
+    summary: &RunSummary,
+    done: &[i64],
+    slowest: (f64, i64),
+    out_pat: &FramePattern,
+    report: Option<&super::report::Report>,
+) {
+    let mem = peak_memory_bytes()
+        .map(|b| format!(", peak memory {:.0} MB", b as f64 / 1e6))
+        .unwrap_or_default();
+    let skipped = if summary.frames_skipped > 0 {
+        format!(" ({} done before, resumed)", summary.frames_skipped)
+    } else {
+        String::new()
+    };
+    eprintln!(
+        "upres: {} frames ({}){skipped} in {:.2} s ({:.2} s/frame, slowest frame {} {:.2} s), \
+         {} surface points in the last frame{mem}, output {}",
+        summary.frames_done,
+        compact(done),
+        summary.seconds,
+        summary.seconds / summary.frames_done as f64,
+        slowest.1,
+        slowest.0,
+        summary.last_surface_points,
+        out_pat
+    );
+    if let Some(r) = report {
+        for line in r.summary() {
+            eprintln!("upres: QA: {line}");
         }
     }
-    Ok(summary)
 }
 
 #[cfg(test)]
@@ -637,11 +759,5 @@ mod tests {
         let left: Vec<i64> = list_checkpoints(d.path()).iter().map(|c| c.0).collect();
         assert_eq!(left, vec![2, 3]);
         assert!(d.path().join("state.7.upst").exists());
-    }
-
-    #[test]
-    fn compact_lists() {
-        assert_eq!(compact(&[1, 2, 3, 5, 7, 8]), "1-3, 5, 7-8");
-        assert_eq!(compact(&[]), "");
     }
 }

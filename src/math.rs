@@ -1,5 +1,7 @@
-//! Scalar float helpers without libm calls, shared by the kernels, the cells, the grid and the
-//! SIMD lanes.
+//! Small math helpers: scalar float functions without libm calls (shared by the kernels, the
+//! cells, the grid and the SIMD lanes) and the tangent basis of a normal.
+
+use crate::Vec3;
 
 /// `floor(x) as i32` without a libm call (x86-64 without SSE4.1 has no floor instruction);
 /// saturates like `as` for out-of-range values.
@@ -39,6 +41,21 @@ pub fn exp_neg(x: f32) -> f32 {
     // Scale by 2^n through the exponent bits (n ∈ [−126, 0]).
     let bits = ((n + 127) as u32) << 23;
     p * f32::from_bits(bits)
+}
+
+/// An orthonormal tangent basis (t1, t2) of a unit normal.
+#[inline]
+pub fn tangent_frame(n: &Vec3) -> (Vec3, Vec3) {
+    let a = if n.x.abs() < 0.6 {
+        Vec3::x()
+    } else if n.y.abs() < 0.6 {
+        Vec3::y()
+    } else {
+        Vec3::z()
+    };
+    let t1 = (a - n * n.dot(&a)).normalize();
+    let t2 = n.cross(&t1);
+    (t1, t2)
 }
 
 #[cfg(test)]

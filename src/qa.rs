@@ -7,7 +7,7 @@ use crate::levelset::NarrowBand;
 use crate::obstacles::{ObstacleSpec, Obstacles, Solids};
 use crate::params::Resolved;
 use crate::surface::band::{levels, CoarseField};
-use crate::surface::SurfacePoints;
+use crate::surface::points::SurfacePoints;
 use crate::{CoarseFrame, Vec3};
 use rayon::prelude::*;
 use serde::Serialize;

@@ -15,7 +15,7 @@
 use crate::error::{Result, UpresError};
 use crate::params::Params;
 use crate::surface::advect::PrevFrame;
-use crate::surface::SurfacePoints;
+use crate::surface::points::SurfacePoints;
 use crate::Vec3;
 use std::path::Path;
 

@@ -9,7 +9,7 @@
 use crate::frame::SurfaceFrame;
 use crate::grid::Grid;
 use crate::kernel::tri;
-use crate::surface::tangent_frame;
+use crate::math::tangent_frame;
 use crate::Vec3;
 use rayon::prelude::*;
 

@@ -385,10 +385,10 @@ impl BandCache {
             grad,
         } = self;
         rayon::scope(|s| {
-            s.spawn(|_| super::retain_flagged(at, keep));
-            s.spawn(|_| super::retain_flagged(phi, keep));
-            s.spawn(|_| super::retain_flagged(slope, keep));
-            s.spawn(|_| super::retain_flagged(grad, keep));
+            s.spawn(|_| super::flags::retain_flagged(at, keep));
+            s.spawn(|_| super::flags::retain_flagged(phi, keep));
+            s.spawn(|_| super::flags::retain_flagged(slope, keep));
+            s.spawn(|_| super::flags::retain_flagged(grad, keep));
         });
     }
 }

@@ -384,7 +384,7 @@ mod tests {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             let n = Vec3::new(0.1, 1.0, -0.05).normalize();
-            let (t1, t2) = crate::surface::tangent_frame(&n);
+            let (t1, t2) = crate::math::tangent_frame(&n);
             let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
             for (m, seed) in [(0, 1), (1, 6), (5, 2), (8, 3), (29, 4), (64, 5)] {
                 let (a, nb) = hood(m, 0.5, seed, Vec3::new(0.3, -1.0, 2.0));

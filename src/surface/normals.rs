@@ -4,8 +4,11 @@
 //! Neighbours whose normal faces away (dot < 0) are left out of both the fit and the average,
 //! so the two sides of a sheet thinner than λc do not mix.
 
+use super::cloud::Cloud;
+use super::near;
+use super::near::Near;
 use super::verlet::Verlet;
-use super::{near, tangent_frame, Cloud, Near};
+use crate::math::tangent_frame;
 use crate::obstacles::Obstacles;
 use crate::Vec3;
 use nalgebra::{Matrix3, Vector3};
@@ -72,7 +75,7 @@ pub fn normals_and_cloud<'a>(
     // point outside it would use its own fit just to tell front-facing neighbours from the
     // others, which its initial normal g (line 2, within 90° of any fit) tells as well: only
     // the members are fitted (22% of the points on the medium bench scene, 10% on the large).
-    let member = subset.map(|s| crate::surface::flags_at(s, x.len()));
+    let member = subset.map(|s| crate::surface::flags::flags_at(s, x.len()));
     let fitted: Vec<Vec3> = x
         .par_iter()
         .zip(g.par_iter())
@@ -142,7 +145,8 @@ mod tests {
     fn points_outside_the_subset_get_averaged_normals_from_rough_guesses() {
         let x = crate::surface::init::fibonacci_sphere(6000, 0.0);
         let ids: Vec<u64> = (0..x.len() as u64).collect();
-        let subset = crate::surface::representatives(&x, &ids, 0.06, 0.03).expect("a subset");
+        let subset =
+            crate::surface::resample::representatives(&x, &ids, 0.06, 0.03).expect("a subset");
         assert!(
             subset.len() * 2 < x.len(),
             "{} of {}",
@@ -165,7 +169,7 @@ mod tests {
                 .map(|i| n[i].dot(&x[i]).clamp(-1.0, 1.0).acos().to_degrees())
                 .fold(0.0f32, f32::max)
         };
-        let member = crate::surface::flags_at(&subset, x.len());
+        let member = crate::surface::flags::flags_at(&subset, x.len());
         let obst = Obstacles::default();
         let n = normals_and_cloud(&x, &guess, Some(&subset), &obst, 0.2, None).0;
         let (inside, outside) = (worst(&n, &|i| member[i]), worst(&n, &|i| !member[i]));

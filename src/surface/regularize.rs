@@ -11,7 +11,9 @@
 //!
 //! Both displacements are computed from the same positions and applied together.
 
-use super::{near, Cloud, Near};
+use super::cloud::Cloud;
+use super::near;
+use super::near::Near;
 use crate::params::Resolved;
 use crate::Vec3;
 use rayon::prelude::*;
@@ -112,8 +114,8 @@ pub struct Push {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::math::tangent_frame;
     use crate::obstacles::Obstacles;
-    use crate::surface::tangent_frame;
 
     #[test]
     fn sphere_is_a_fixed_point_of_the_normal_step() {

@@ -12,11 +12,14 @@
 //! 2λf — the reference implementation interpolates over λf, where by construction no old
 //! point exists, so its new points always start with zero wave state.
 
+use super::cloud::Cloud;
+use super::flags::flagged;
+use super::near::Near;
+use super::points::SurfacePoints;
 use super::regularize::{tangent_push_near, Push};
-use super::Near;
-use super::{tangent_frame, Cloud, SurfacePoints};
 use crate::grid::Grid;
 use crate::kernel::tri;
+use crate::math::tangent_frame;
 use crate::obstacles::Obstacles;
 use crate::Vec3;
 use rayon::prelude::*;
@@ -27,7 +30,7 @@ pub fn thin(x: &[Vec3], id: &[u64], delete_distance: f32) -> Vec<bool> {
     let grid = Grid::build(x, delete_distance);
     // Parallel: the older points that close to each point (most points have none when
     // thinning at the deletion distance; a handful when choosing representatives).
-    let older = super::Lists::from_rows(x.len(), |i, out| {
+    let older = super::lists::Lists::from_rows(x.len(), |i, out| {
         let base = out.len();
         grid.collect_within(&x[i], delete_distance, out);
         // Branch-free filter (about half the neighbours are older).
@@ -316,6 +319,19 @@ pub fn births(
             }
         })
         .collect()
+}
+
+/// The representative subset for λc-scale neighbourhoods (the paper's Section 5 proposal):
+/// a Poisson-disk subset with spacing `spacing`, chosen greedily in id order (older points
+/// first, so the choice is stable over time and independent of the storage order), or every point (`None`) when `spacing` is not
+/// larger than `lambda_f`. A blue-noise subset keeps the quadrature of the λc sums unbiased;
+/// picking one point per grid cell biases them along the cell planes.
+pub fn representatives(x: &[Vec3], id: &[u64], spacing: f32, lambda_f: f32) -> Option<Vec<u32>> {
+    if spacing <= lambda_f || x.is_empty() {
+        return None;
+    }
+    let keep = thin(x, id, spacing);
+    Some(flagged(&keep))
 }
 
 #[cfg(test)]

@@ -18,7 +18,7 @@
 //! index, and with a subset it is the index of the member in a cloud over that subset (given in
 //! rank order), so a cloud walks the lists without a translation.
 
-use super::Lists;
+use super::lists::Lists;
 use crate::grid::Grid;
 use crate::Vec3;
 use rayon::prelude::*;
@@ -246,7 +246,7 @@ impl Verlet {
         }
         self.index_extra();
         let r2 = self.reach * self.reach;
-        let moved = super::flags_at(&movers, x.len());
+        let moved = super::flags::flags_at(&movers, x.len());
         // (point, rank) additions: a moved point's row keeps its old entries (farther ones
         // are filtered out by distance anyway) and gains the new ones; the rows of the points
         // near a moved member gain the member. Each pair comes from one mover only (a row
@@ -380,7 +380,7 @@ impl Verlet {
         if next as usize == keep.len() {
             return;
         }
-        super::retain_flagged(&mut self.x0, keep);
+        super::flags::retain_flagged(&mut self.x0, keep);
         // Old rank → new rank (DEAD: the member went).
         let rmap: Vec<u32> = match &mut self.rank_point {
             None => pmap.clone(),
@@ -411,7 +411,7 @@ impl Verlet {
         }
         let remap = |r: u32| if r == DEAD { DEAD } else { rmap[r as usize] };
         let kept_ranks: Vec<bool> = rmap.iter().map(|&r| r != DEAD).collect();
-        super::retain_flagged(&mut self.rank_slot, &kept_ranks);
+        super::flags::retain_flagged(&mut self.rank_slot, &kept_ranks);
         for s in self.slot_rank.iter_mut() {
             *s = remap(*s);
         }
@@ -623,18 +623,18 @@ impl Rows {
                 *sp = (*sp as usize + gone).min(255) as u8;
                 *l = (w - s) as u32;
             });
-        super::retain_flagged(&mut self.start, keep);
-        super::retain_flagged(&mut self.len, keep);
-        super::retain_flagged(&mut self.spare, keep);
+        super::flags::retain_flagged(&mut self.start, keep);
+        super::flags::retain_flagged(&mut self.len, keep);
+        super::flags::retain_flagged(&mut self.spare, keep);
         self.reclaim();
     }
 
     /// Keeps the rows whose flag is true, their entries as they are (no member went).
     fn retain_rows(&mut self, keep: &[bool]) {
         debug_assert_eq!(keep.len(), self.start.len());
-        super::retain_flagged(&mut self.start, keep);
-        super::retain_flagged(&mut self.len, keep);
-        super::retain_flagged(&mut self.spare, keep);
+        super::flags::retain_flagged(&mut self.start, keep);
+        super::flags::retain_flagged(&mut self.len, keep);
+        super::flags::retain_flagged(&mut self.spare, keep);
         self.reclaim();
     }
 
@@ -823,8 +823,8 @@ mod tests {
                     .collect();
                 v.retain(&keep);
                 all.retain(&keep);
-                super::super::retain_flagged(&mut x, &keep);
-                super::super::retain_flagged(&mut member, &keep);
+                super::super::flags::retain_flagged(&mut x, &keep);
+                super::super::flags::retain_flagged(&mut member, &keep);
                 let from = x.len();
                 // Closer to each other than the radius (their rows hold each other), and to
                 // the ones born at the step before.

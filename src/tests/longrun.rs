@@ -5,7 +5,7 @@ use crate::levelset::{build_level_set, LevelSetSettings};
 use crate::obstacles::Obstacles;
 use crate::qa::FrameQa;
 use crate::sim::{Preset, SceneSpec, Solver, DEFAULT_FPS};
-use crate::surface::Cloud;
+use crate::surface::cloud::Cloud;
 use crate::waves::laplacian::Laplacian;
 use crate::{CoarseFrame, Engine, Params, SurfaceFrame};
 

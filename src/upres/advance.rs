@@ -2,8 +2,8 @@
 //! are sampled from them on a first frame; the band field over the particles near the points;
 //! and what the end of the frame keeps of the coarse frame.
 
+use super::stats::FrameStats;
 use super::validate::check_count;
-use super::FrameStats;
 use crate::error::{Result, UpresError};
 use crate::frame::CoarseFrame;
 use crate::obstacles::Obstacles;
@@ -11,7 +11,8 @@ use crate::params::Resolved;
 use crate::state::State;
 use crate::surface::advect::{self, Carried, Correspondence};
 use crate::surface::band::{self, CoarseField};
-use crate::surface::{coverage, init, SurfacePoints};
+use crate::surface::points::SurfacePoints;
+use crate::surface::{coverage, init};
 use crate::Vec3;
 use std::borrow::Cow;
 use std::time::Instant;

@@ -6,6 +6,7 @@
 
 mod advance;
 mod maintain;
+mod stats;
 mod validate;
 
 use crate::error::{Result, UpresError};
@@ -13,54 +14,19 @@ use crate::frame::{CoarseFrame, SurfaceFrame};
 use crate::obstacles::{Obstacles, Sdf};
 use crate::params::{Params, Resolved};
 use crate::state::State;
-use crate::surface::advect::{self, Correspondence, PrevFrame};
-use crate::surface::{Cloud, SurfacePoints};
+use crate::surface::advect::{self, PrevFrame};
+use crate::surface::cloud::Cloud;
+use crate::surface::points::SurfacePoints;
 use crate::waves::curvature::{curvature, smooth_abs};
 use crate::waves::evolve;
 use crate::waves::laplacian::Laplacian;
 use advance::{advect_surface, start_surface, Tail, FIELD_MARGIN_LC};
 use maintain::maintain_frame;
+pub use stats::FrameStats;
 use std::borrow::Cow;
 use std::sync::Arc;
 use std::time::Instant;
 use validate::validate_frame;
-
-/// Per-stage wall-clock seconds of the last frame (Table 1 layout) and counts.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct FrameStats {
-    /// Seconds advecting the surface with the coarse motion (eq 4).
-    pub advection: f64,
-    /// Seconds of the maintenance iterations (band, normals, regularization, resampling).
-    pub regularization: f64,
-    /// Seconds computing curvatures and seeding.
-    pub curvature: f64,
-    /// Seconds building the Laplacian.
-    pub laplacian: f64,
-    /// Seconds evolving the waves.
-    pub waves: f64,
-    /// Seconds of the whole frame.
-    pub total: f64,
-    /// Maintenance iterations run.
-    pub iterations: u32,
-    /// Wave substeps taken.
-    pub substeps: u32,
-    /// Surface points at the end of the frame.
-    pub surface_points: usize,
-    /// Coarse particles of the frame.
-    pub coarse_particles: usize,
-    /// Stored Laplacian coefficients.
-    pub laplacian_nnz: usize,
-    /// How the coarse particles were matched with the previous frame (`None` on the first frame).
-    pub correspondence: Option<Correspondence>,
-    /// True when the surface was initialized from the coarse particles this frame.
-    pub initialized: bool,
-    /// Surface points seeded on new liquid this frame (`surface::coverage`).
-    pub seeded: usize,
-    /// Surface points born during the frame (seeding and insertion).
-    pub births: usize,
-    /// Surface points deleted during the frame.
-    pub deletions: usize,
-}
 
 /// The up-res engine: parameters, obstacles and the state between frames.
 pub struct Engine {

@@ -3,7 +3,7 @@
 //! out). It is a length; Appendix A gives 0.15 λc on a drop and 0.0771 λc on a sheet rim.
 
 use crate::kernel::WeightSet;
-use crate::surface::Cloud;
+use crate::surface::cloud::Cloud;
 use crate::Vec3;
 use rayon::prelude::*;
 

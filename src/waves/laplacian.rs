@@ -16,8 +16,9 @@
 //! moment correction would not: it brings back the instability of quadratic fits that the
 //! paper shows in Figure 7).
 
-use super::super::surface::{tangent_frame, Cloud};
 use crate::kernel::WeightSet;
+use crate::math::tangent_frame;
+use crate::surface::cloud::Cloud;
 use crate::Vec3;
 use nalgebra::{Matrix2, Vector2};
 use rayon::prelude::*;

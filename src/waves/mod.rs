@@ -5,7 +5,7 @@ pub mod laplacian;
 
 use crate::kernel::smoothstep;
 use crate::params::Resolved;
-use crate::surface::SurfacePoints;
+use crate::surface::points::SurfacePoints;
 use laplacian::Laplacian;
 use rayon::prelude::*;
 

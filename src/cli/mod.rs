@@ -444,7 +444,7 @@ pub fn main() -> ExitCode {
     logging::init(cli.verbose, cli.quiet);
     #[cfg(feature = "vdb")]
     if let Command::VdbWorker { job } = &cli.command {
-        return crate::vdb::worker::worker_main(job);
+        return crate::vdb::child::worker_main(job);
     }
     log::info!(
         "upres {} ({})",

@@ -337,12 +337,12 @@ pub fn info_text(path: &Path, grids: &[shim::GridInfo]) -> String {
                 );
             }
             let has = |n: &str| g.attributes.iter().any(|a| a.name == n);
-            if !has("v") && has(crate::vdb::worker::BLENDER_VELOCITY) {
+            if !has("v") && has(crate::vdb::wire::BLENDER_VELOCITY) {
                 let _ = writeln!(
                     s,
                     "  Blender liquid cache: velocities '{}' in mantaflow units, read as \
                      world units per second (x voxel size x 2.5); λc = the voxel size {}",
-                    crate::vdb::worker::BLENDER_VELOCITY,
+                    crate::vdb::wire::BLENDER_VELOCITY,
                     num(g.voxel_size[0])
                 );
             }

@@ -9,9 +9,13 @@
 //!
 //! This code lives in the binary only: the library (and libupres.so) never links OpenVDB.
 
+pub mod child;
+pub mod decode;
 pub mod ffi;
 pub mod mesh;
 pub mod shim;
+pub mod supervise;
+pub mod wire;
 pub mod worker;
 
 #[cfg(test)]
@@ -299,7 +303,7 @@ pub const BLENDER_TIME_UNITS_PER_SECOND: f64 = 2.5;
 /// from a point grid of a VDB file, in a child process, validated.
 ///
 /// A Blender liquid cache (grid `particles`, no `v`) has its velocities in
-/// [`worker::BLENDER_VELOCITY`], in mantaflow's units: grid cells per mantaflow time unit.
+/// [`wire::BLENDER_VELOCITY`], in mantaflow's units: grid cells per mantaflow time unit.
 /// They are converted to world units per second of animation, `v · voxel · 2.5` (for a bake
 /// with Blender's Time Scale s, multiply by s: `upres run --velocity-scale s`), so that
 /// `v/fps` is the motion over one frame. Blender stores no ids. Attributes of unknown types
@@ -314,7 +318,7 @@ pub fn read_coarse_points(
     warn_skipped(path, &d.grid, &d.skipped);
     let mask = d.floats.into_iter().next().map(|(_, v)| v);
     let mut velocities = d.velocities;
-    if d.velocity_attr.as_deref() == Some(worker::BLENDER_VELOCITY) {
+    if d.velocity_attr.as_deref() == Some(wire::BLENDER_VELOCITY) {
         let k = (d.voxel_size * BLENDER_TIME_UNITS_PER_SECOND) as f32;
         for v in velocities.iter_mut().flatten() {
             *v *= k;

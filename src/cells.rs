@@ -16,7 +16,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 /// The cell of `p` for cells of size `1 / inv` (cells are absolute: `floor(p · inv)`).
 #[inline]
-pub fn cell_of(p: &Vec3, inv: f32) -> [i32; 3] {
+pub(crate) fn cell_of(p: &Vec3, inv: f32) -> [i32; 3] {
     // Saturating float→int casts keep far-away (but finite) points from overflowing.
     [
         floor_i32(p.x * inv),
@@ -27,14 +27,14 @@ pub fn cell_of(p: &Vec3, inv: f32) -> [i32; 3] {
 
 /// A box of cells, `lo..=hi` in each axis (empty when some `lo > hi`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct CellBox {
-    pub lo: [i32; 3],
-    pub hi: [i32; 3],
+pub(crate) struct CellBox {
+    pub(crate) lo: [i32; 3],
+    pub(crate) hi: [i32; 3],
 }
 
 impl CellBox {
     /// The smallest box holding the cells (of size `1/inv`) of `points` (empty without).
-    pub fn around(points: &[Vec3], inv: f32) -> CellBox {
+    pub(crate) fn around(points: &[Vec3], inv: f32) -> CellBox {
         let empty = CellBox {
             lo: [i32::MAX; 3],
             hi: [i32::MIN; 3],
@@ -60,7 +60,7 @@ impl CellBox {
     }
 
     /// The box grown by `r` cells on every side (saturating).
-    pub fn grown(&self, r: i32) -> CellBox {
+    pub(crate) fn grown(&self, r: i32) -> CellBox {
         if self.is_empty() {
             return *self;
         }
@@ -71,12 +71,12 @@ impl CellBox {
     }
 
     /// True when the box holds no cell.
-    pub fn is_empty(&self) -> bool {
+    pub(crate) fn is_empty(&self) -> bool {
         (0..3).any(|a| self.lo[a] > self.hi[a])
     }
 
     /// Number of cells in the box.
-    pub fn volume(&self) -> u64 {
+    pub(crate) fn volume(&self) -> u64 {
         if self.is_empty() {
             return 0;
         }
@@ -87,7 +87,7 @@ impl CellBox {
 
     /// Whether cell `c` lies in the box.
     #[inline]
-    pub fn contains(&self, c: &[i32; 3]) -> bool {
+    pub(crate) fn contains(&self, c: &[i32; 3]) -> bool {
         (0..3).all(|a| c[a] >= self.lo[a] && c[a] <= self.hi[a])
     }
 }
@@ -106,7 +106,7 @@ fn dense_limit(members: usize) -> u64 {
 
 /// A set of cells of one box (see the module documentation).
 #[derive(Clone, Debug)]
-pub struct CellSet {
+pub(crate) struct CellSet {
     bounds: CellBox,
     repr: Repr,
 }
@@ -123,7 +123,7 @@ enum Repr {
 
 impl CellSet {
     /// An empty set over `bounds`, sized for about `members` cells.
-    pub fn new(bounds: CellBox, members: usize) -> CellSet {
+    pub(crate) fn new(bounds: CellBox, members: usize) -> CellSet {
         CellSet::with_limit(bounds, members, dense_limit(members))
     }
 
@@ -151,7 +151,7 @@ impl CellSet {
     }
 
     /// The cells (of size `1/inv`) of `points` that lie in `bounds`.
-    pub fn of_points(points: &[Vec3], inv: f32, bounds: CellBox) -> CellSet {
+    pub(crate) fn of_points(points: &[Vec3], inv: f32, bounds: CellBox) -> CellSet {
         CellSet::of_points_limited(points, inv, bounds, None)
     }
 
@@ -197,7 +197,7 @@ impl CellSet {
 
     /// Adds cell `c` (nothing when it lies outside the box).
     #[inline]
-    pub fn insert(&mut self, c: [i32; 3]) {
+    pub(crate) fn insert(&mut self, c: [i32; 3]) {
         if !self.bounds.contains(&c) {
             return;
         }
@@ -211,7 +211,7 @@ impl CellSet {
 
     /// Whether cell `c` is in the set (false outside the box).
     #[inline]
-    pub fn contains(&self, c: &[i32; 3]) -> bool {
+    pub(crate) fn contains(&self, c: &[i32; 3]) -> bool {
         if !self.bounds.contains(c) {
             return false;
         }
@@ -222,7 +222,7 @@ impl CellSet {
     }
 
     /// The cells in the set (in no particular order).
-    pub fn cells(&self) -> Vec<[i32; 3]> {
+    pub(crate) fn cells(&self) -> Vec<[i32; 3]> {
         match &self.repr {
             Repr::Dense { dims, flags } => {
                 let lo = self.bounds.lo;
@@ -244,7 +244,7 @@ impl CellSet {
 
     /// Every cell within `r` cells of a member in each axis (a cube of side `2r + 1` around
     /// each), clipped to the box. Done one axis at a time.
-    pub fn dilated(&self, r: i32) -> CellSet {
+    pub(crate) fn dilated(&self, r: i32) -> CellSet {
         let r = r.max(0);
         match &self.repr {
             Repr::Dense { dims, flags } => {

@@ -56,7 +56,7 @@ enum Rows {
 
 /// A uniform grid over a point set. Queries may use any radius.
 #[derive(Clone, Debug)]
-pub struct Grid {
+pub(crate) struct Grid {
     cell: f32,
     inv_cell: f32,
     /// Lowest cell of the bounding box.
@@ -74,7 +74,7 @@ pub struct Grid {
 
 impl Grid {
     /// Builds a grid with the given cell size (> 0) over `points` (all finite).
-    pub fn build(points: &[Vec3], cell: f32) -> Grid {
+    pub(crate) fn build(points: &[Vec3], cell: f32) -> Grid {
         assert!(
             cell > 0.0 && cell.is_finite(),
             "grid cell size must be positive"
@@ -200,14 +200,14 @@ impl Grid {
     }
 
     /// Number of points in the grid.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.order.len()
     }
 
     /// Calls `f(j, |p − x_j|²)` for every point `j` with `|p − x_j| < radius`, in a
     /// deterministic order.
     #[inline]
-    pub fn for_each_within<F: FnMut(u32, f32)>(&self, p: &Vec3, radius: f32, mut f: F) {
+    pub(crate) fn for_each_within<F: FnMut(u32, f32)>(&self, p: &Vec3, radius: f32, mut f: F) {
         self.scan(p, radius, |j, d2| {
             f(j, d2);
             false
@@ -217,7 +217,7 @@ impl Grid {
     /// Like [`Grid::for_each_within`], stopping as soon as `f` returns true; returns whether
     /// it did.
     #[inline]
-    pub fn scan<F: FnMut(u32, f32) -> bool>(&self, p: &Vec3, radius: f32, mut f: F) -> bool {
+    pub(crate) fn scan<F: FnMut(u32, f32) -> bool>(&self, p: &Vec3, radius: f32, mut f: F) -> bool {
         let r2 = radius * radius;
         self.ranges(p, radius, |s, e| {
             for k in s..e {
@@ -242,7 +242,7 @@ impl Grid {
     /// anchor, so its ball lies inside the anchor's with a margin of 0.034 of the side, far
     /// above rounding, and every cell its query visits (a cell meeting its ball) meets the
     /// anchor's.
-    pub fn slots_near(&self, points: &[Vec3], radius: f32) -> Vec<AtomicBool> {
+    pub(crate) fn slots_near(&self, points: &[Vec3], radius: f32) -> Vec<AtomicBool> {
         let flags: Vec<AtomicBool> = (0..self.len()).map(|_| AtomicBool::new(false)).collect();
         let side = radius * ANCHOR_CELL;
         let inv = 1.0 / side;
@@ -283,7 +283,12 @@ impl Grid {
     /// within `radius` of `p` (and some farther ones), in a deterministic order; stops when `f`
     /// returns true. Slots index [`Grid::sorted_x`] etc. and [`Grid::order`].
     #[inline(always)]
-    pub fn ranges<F: FnMut(usize, usize) -> bool>(&self, p: &Vec3, radius: f32, mut f: F) -> bool {
+    pub(crate) fn ranges<F: FnMut(usize, usize) -> bool>(
+        &self,
+        p: &Vec3,
+        radius: f32,
+        mut f: F,
+    ) -> bool {
         if self.order.is_empty() {
             return false;
         }
@@ -368,7 +373,12 @@ impl Grid {
     /// the positions; chunks of eight with none within the radius are skipped (they would add
     /// exact zeros). Generic over the lane type: callers build it for AVX2 and portably.
     #[inline(always)]
-    pub fn lanes_sum<V: Lanes, K: LaneKernel>(&self, p: &Vec3, radius: f32, kern: &K) -> f32 {
+    pub(crate) fn lanes_sum<V: Lanes, K: LaneKernel>(
+        &self,
+        p: &Vec3,
+        radius: f32,
+        kern: &K,
+    ) -> f32 {
         let r2 = V::splat(radius * radius);
         let p3 = [V::splat(p.x), V::splat(p.y), V::splat(p.z)];
         let pos = [&self.sx[..], &self.sy[..], &self.sz[..]];
@@ -390,7 +400,7 @@ impl Grid {
 
     /// The slot ranges of [`Grid::ranges`], collected (on the stack while they are few).
     #[inline(always)]
-    pub fn rows(&self, p: &Vec3, radius: f32) -> Rows32 {
+    pub(crate) fn rows(&self, p: &Vec3, radius: f32) -> Rows32 {
         let mut rows = Rows32 {
             head: [(0, 0); ROWS_ON_STACK],
             len: 0,
@@ -404,22 +414,22 @@ impl Grid {
     }
 
     /// Sorted x coordinates (slot order).
-    pub fn sorted_x(&self) -> &[f32] {
+    pub(crate) fn sorted_x(&self) -> &[f32] {
         &self.sx
     }
 
     /// Sorted y coordinates (slot order).
-    pub fn sorted_y(&self) -> &[f32] {
+    pub(crate) fn sorted_y(&self) -> &[f32] {
         &self.sy
     }
 
     /// Sorted z coordinates (slot order).
-    pub fn sorted_z(&self) -> &[f32] {
+    pub(crate) fn sorted_z(&self) -> &[f32] {
         &self.sz
     }
 
     /// Point index of each slot.
-    pub fn order(&self) -> &[u32] {
+    pub(crate) fn order(&self) -> &[u32] {
         &self.order
     }
 
@@ -429,7 +439,7 @@ impl Grid {
     /// points at a time, the ones within packed to the front of a vector store (the same
     /// distances, computed in the same order: the same lists).
     #[inline]
-    pub fn collect_within(&self, p: &Vec3, radius: f32, out: &mut Vec<u32>) {
+    pub(crate) fn collect_within(&self, p: &Vec3, radius: f32, out: &mut Vec<u32>) {
         #[cfg(target_arch = "x86_64")]
         {
             if std::arch::is_x86_feature_detected!("avx2") {
@@ -518,13 +528,13 @@ impl Grid {
     }
 
     /// True when some point lies strictly within `radius` of `p`.
-    pub fn any_within(&self, p: &Vec3, radius: f32) -> bool {
+    pub(crate) fn any_within(&self, p: &Vec3, radius: f32) -> bool {
         self.scan(p, radius, |_, _| true)
     }
 
     /// Indices of the points within `radius` of `p`, in query order.
     #[cfg(test)]
-    pub fn within(&self, p: &Vec3, radius: f32) -> Vec<u32> {
+    pub(crate) fn within(&self, p: &Vec3, radius: f32) -> Vec<u32> {
         let mut v = Vec::new();
         self.for_each_within(p, radius, |j, _| v.push(j));
         v
@@ -555,7 +565,7 @@ static PACK: [[u32; 8]; 256] = {
 const ROWS_ON_STACK: usize = 32;
 
 /// Slot ranges of a query (see [`Grid::rows`]).
-pub struct Rows32 {
+pub(crate) struct Rows32 {
     head: [(u32, u32); ROWS_ON_STACK],
     len: usize,
     /// All of them once there are more than fit on the stack.
@@ -578,7 +588,7 @@ impl Rows32 {
 
     /// The ranges in query order.
     #[inline(always)]
-    pub fn as_slice(&self) -> &[(u32, u32)] {
+    pub(crate) fn as_slice(&self) -> &[(u32, u32)] {
         if self.len <= ROWS_ON_STACK {
             &self.head[..self.len]
         } else {

@@ -4,7 +4,7 @@ use crate::math::exp_neg;
 
 /// Triangular kernel `K^δ(d) = 1 − d/δ` for `d < δ`, else 0 (eq 1), from a distance.
 #[inline]
-pub fn tri(dist: f32, delta: f32) -> f32 {
+pub(crate) fn tri(dist: f32, delta: f32) -> f32 {
     if dist < delta {
         1.0 - dist / delta
     } else {
@@ -15,7 +15,7 @@ pub fn tri(dist: f32, delta: f32) -> f32 {
 /// Local densities `ρ_j^δ = Σ_k K_j^δ(x_k)` (eq 2) of every point of `points`, summed over the
 /// same set (the point itself included, contributing 1).
 #[cfg(test)]
-pub fn densities(points: &[crate::Vec3], grid: &crate::grid::Grid, delta: f32) -> Vec<f32> {
+pub(crate) fn densities(points: &[crate::Vec3], grid: &crate::grid::Grid, delta: f32) -> Vec<f32> {
     use rayon::prelude::*;
     points
         .par_iter()
@@ -32,17 +32,17 @@ pub fn densities(points: &[crate::Vec3], grid: &crate::grid::Grid, delta: f32) -
 /// Push every neighbour with its kernel value and its density; `weights()` returns them divided
 /// by their sum, so they sum to one whenever at least one neighbour has a positive kernel value.
 #[derive(Default, Clone, Debug)]
-pub struct WeightSet {
+pub(crate) struct WeightSet {
     /// Neighbour indices (into whatever set the caller queried).
-    pub idx: Vec<u32>,
+    pub(crate) idx: Vec<u32>,
     /// Unnormalized density-normalized weights `w = K/ρ`.
-    pub w: Vec<f32>,
+    pub(crate) w: Vec<f32>,
     sum: f32,
 }
 
 impl WeightSet {
     /// Empties the set, keeping its allocation.
-    pub fn clear(&mut self) {
+    pub(crate) fn clear(&mut self) {
         self.idx.clear();
         self.w.clear();
         self.sum = 0.0;
@@ -50,7 +50,7 @@ impl WeightSet {
 
     /// Adds neighbour `j` with kernel value `k` and local density `rho`.
     #[inline]
-    pub fn push(&mut self, j: u32, k: f32, rho: f32) {
+    pub(crate) fn push(&mut self, j: u32, k: f32, rho: f32) {
         if k > 0.0 && rho > 0.0 {
             let w = k / rho;
             self.idx.push(j);
@@ -60,17 +60,17 @@ impl WeightSet {
     }
 
     /// Number of neighbours with a positive weight.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.idx.len()
     }
 
     /// True when no neighbour has a positive weight.
-    pub fn is_empty(&self) -> bool {
+    pub(crate) fn is_empty(&self) -> bool {
         self.idx.is_empty()
     }
 
     /// Iterates `(j, W_ij)` with the weights normalized to sum to one.
-    pub fn normalized(&self) -> impl Iterator<Item = (u32, f32)> + '_ {
+    pub(crate) fn normalized(&self) -> impl Iterator<Item = (u32, f32)> + '_ {
         let inv = if self.sum > 0.0 { 1.0 / self.sum } else { 0.0 };
         self.idx
             .iter()
@@ -81,20 +81,20 @@ impl WeightSet {
 
 /// Metaball falloff between coarse particles, `D(z) = exp(−2 (z/λc)²)` (eq 6).
 #[inline(always)]
-pub fn metaball_density_kernel(dist2: f32, lambda_c: f32) -> f32 {
+pub(crate) fn metaball_density_kernel(dist2: f32, lambda_c: f32) -> f32 {
     exp_neg(-2.0 * dist2 / (lambda_c * lambda_c))
 }
 
 /// The falloff `a` of the band metaballs (eq 8): two particles `µ` apart merge their inner
 /// unions at the midpoint.
-pub fn band_falloff(inner: f32, mu: f32, lambda_c: f32) -> f32 {
+pub(crate) fn band_falloff(inner: f32, mu: f32, lambda_c: f32) -> f32 {
     let d_mu = metaball_density_kernel(mu * mu, lambda_c);
     (2.0 / (1.0 + d_mu)).ln() / ((mu * 0.5) * (mu * 0.5) - inner * inner)
 }
 
 /// Smoothstep from `e0` to `e1` (cubic Hermite), clamped.
 #[inline]
-pub fn smoothstep(x: f32, e0: f32, e1: f32) -> f32 {
+pub(crate) fn smoothstep(x: f32, e0: f32, e1: f32) -> f32 {
     if e1 <= e0 {
         return if x < e0 { 0.0 } else { 1.0 };
     }

@@ -11,13 +11,13 @@
 use crate::Vec3;
 
 /// Lanes of the sums (one AVX2 register of f32).
-pub const LANES: usize = 8;
+pub(crate) const LANES: usize = 8;
 
 /// Eight f32 lanes: the vector operations the sums need, implemented with AVX
 /// instructions (`Avx`) and lane by lane ([`Portable`]). Each operation is IEEE
 /// element-wise (no fused multiply-add), so both give the same bits. Masks are lanes of all
 /// ones or all zeros, applied by a bitwise and.
-pub trait Lanes: Copy {
+pub(crate) trait Lanes: Copy {
     fn splat(x: f32) -> Self;
     fn add(self, o: Self) -> Self;
     fn sub(self, o: Self) -> Self;
@@ -118,7 +118,7 @@ pub trait Lanes: Copy {
 
 /// [`Lanes`] lane by lane.
 #[derive(Clone, Copy)]
-pub struct Portable([f32; LANES]);
+pub(crate) struct Portable([f32; LANES]);
 
 impl Portable {
     #[inline(always)]
@@ -469,14 +469,14 @@ mod avx {
 }
 
 /// A radial kernel summed in lanes: its value at squared distance `d2`.
-pub trait LaneKernel {
+pub(crate) trait LaneKernel {
     fn eval<V: Lanes>(&self, d2: V) -> V;
 }
 
 /// The metaball falloff `D` of eq 6 (`kernel::metaball_density_kernel`, the same
 /// operations).
-pub struct Metaball {
-    pub lambda_c: f32,
+pub(crate) struct Metaball {
+    pub(crate) lambda_c: f32,
 }
 
 impl LaneKernel for Metaball {
@@ -488,8 +488,8 @@ impl LaneKernel for Metaball {
 }
 
 /// The triangular kernel `1 − d/δ` of eq 1, given `1/δ`.
-pub struct Tri {
-    pub inv_delta: f32,
+pub(crate) struct Tri {
+    pub(crate) inv_delta: f32,
 }
 
 impl LaneKernel for Tri {

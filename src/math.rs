@@ -6,7 +6,7 @@ use crate::Vec3;
 /// `floor(x) as i32` without a libm call (x86-64 without SSE4.1 has no floor instruction);
 /// saturates like `as` for out-of-range values.
 #[inline(always)]
-pub fn floor_i32(x: f32) -> i32 {
+pub(crate) fn floor_i32(x: f32) -> i32 {
     let i = x as i32;
     if (i as f32) > x {
         // Saturating: below i32::MIN the cast gives MIN, which must stay MIN (not wrap).
@@ -20,7 +20,7 @@ pub fn floor_i32(x: f32) -> i32 {
 /// branches (the band sums evaluate hundreds of these per point, in vectorized loops).
 /// Arguments below −87 give `exp(−87)` (≈ 1.6e-38) instead of underflowing.
 #[inline(always)]
-pub fn exp_neg(x: f32) -> f32 {
+pub(crate) fn exp_neg(x: f32) -> f32 {
     // Round x·log2(e) to the nearest integer n with the 1.5·2²³ trick: adding it leaves n in
     // the low mantissa bits, so every step is a plain float or integer operation (the loops
     // calling this vectorize).
@@ -45,7 +45,7 @@ pub fn exp_neg(x: f32) -> f32 {
 
 /// An orthonormal tangent basis (t1, t2) of a unit normal.
 #[inline]
-pub fn tangent_frame(n: &Vec3) -> (Vec3, Vec3) {
+pub(crate) fn tangent_frame(n: &Vec3) -> (Vec3, Vec3) {
     let a = if n.x.abs() < 0.6 {
         Vec3::x()
     } else if n.y.abs() < 0.6 {

@@ -20,12 +20,12 @@ const FPS: f32 = 24.0;
 const GRAVITY: f32 = 9.81 / 0.025;
 
 /// A synthetic scene: frames generated on demand, plus its obstacles. λc = 1.
-pub struct BenchScene {
+pub(crate) struct BenchScene {
     /// Name for the report.
-    pub name: &'static str,
+    pub(crate) name: &'static str,
     kind: Kind,
     /// Obstacles (walls) of the scene.
-    pub obstacles: Vec<ObstacleSpec>,
+    pub(crate) obstacles: Vec<ObstacleSpec>,
 }
 
 enum Kind {
@@ -43,7 +43,7 @@ enum Kind {
 
 impl BenchScene {
     /// Builds `scene` at `size` for `frames` frames.
-    pub fn new(scene: Scene, size: Size, frames: usize) -> BenchScene {
+    pub(crate) fn new(scene: Scene, size: Size, frames: usize) -> BenchScene {
         match scene {
             Scene::DoubleDrop => {
                 // Tank L × H × L and two balls of radius r (8 particles per λc³).
@@ -98,7 +98,7 @@ impl BenchScene {
     }
 
     /// Coarse frame `k` (0-based).
-    pub fn frame(&self, k: usize) -> CoarseFrame {
+    pub(crate) fn frame(&self, k: usize) -> CoarseFrame {
         match &self.kind {
             Kind::Static(f) => f.clone(),
             Kind::Frames(v) => v[k.min(v.len() - 1)].clone(),
@@ -377,7 +377,7 @@ fn step(
 
 /// Default up-res factor per size: on the double-drop scene medium gives ~66k and large
 /// ~350k surface points (the count grows with the square of the factor).
-pub fn default_factor(size: Size) -> f32 {
+pub(crate) fn default_factor(size: Size) -> f32 {
     match size {
         Size::Small => 4.0,
         Size::Medium => 4.75,
@@ -448,7 +448,7 @@ fn compute_reference() -> f64 {
 }
 
 /// `upres bench`.
-pub fn bench(a: &BenchArgs) -> Result<(), CliError> {
+pub(crate) fn bench(a: &BenchArgs) -> Result<(), CliError> {
     // Resident memory before any engine work: the executable and its shared libraries (in the
     // `upres` binary mostly libopenvdb's symbol tables, read at load time: clean file pages).
     // Their code is made resident first: otherwise the pages of code the run executes for the

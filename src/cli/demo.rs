@@ -22,7 +22,7 @@ use upres::{CoarseFrame, Engine, Params};
 
 /// The demo scenes (the solver's presets).
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum DemoScene {
+pub(crate) enum DemoScene {
     /// Two balls of liquid falling into a shallow pool.
     DoubleDrop,
     /// A column of liquid collapsing from a corner against a block.
@@ -43,50 +43,50 @@ impl DemoScene {
 
 /// Arguments of `upres demo`.
 #[derive(Args, Debug, Clone)]
-pub struct DemoArgs {
+pub(crate) struct DemoArgs {
     /// Scene to simulate.
     #[arg(long, value_enum, default_value = "double-drop")]
-    pub scene: DemoScene,
+    pub(crate) scene: DemoScene,
     /// Number of frames (24 fps).
     #[arg(long, value_name = "N", default_value_t = 100, value_parser = clap::value_parser!(u32).range(1..=10000))]
-    pub frames: u32,
+    pub(crate) frames: u32,
     /// Output directory.
     #[arg(long, value_name = "DIR", default_value = "demo")]
-    pub out: PathBuf,
+    pub(crate) out: PathBuf,
     /// Coarse grid cells along the longest side of the domain (the solver's resolution).
     #[arg(long, value_name = "CELLS", default_value_t = 48, value_parser = clap::value_parser!(u32).range(8..=256))]
-    pub resolution: u32,
+    pub(crate) resolution: u32,
     /// Up-res factor λc/λf (λc is the solver's cell size).
     #[arg(long, value_name = "K", default_value_t = DEMO_UPRES_FACTOR)]
-    pub upres_factor: f32,
+    pub(crate) upres_factor: f32,
     /// Size of each half of the preview images.
     #[arg(long, value_name = "WxH", default_value = "480x360")]
-    pub size: String,
+    pub(crate) size: String,
     #[command(flatten)]
-    pub camera: CameraArgs,
+    pub(crate) camera: CameraArgs,
     /// Also write the surface points as PLY (`surface/surface.NNNN.ply`, the layout of
     /// `upres run`), for tools without VDB support.
     #[arg(long)]
-    pub ply: bool,
+    pub(crate) ply: bool,
     /// Worker threads (default: RAYON_NUM_THREADS, else one per core).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
-    pub threads: Option<u16>,
+    pub(crate) threads: Option<u16>,
 }
 
 /// The demo's up-res factor: about 60k surface points on the default double-drop, so the
 /// whole demo stays within minutes on 2 cores.
-pub const DEMO_UPRES_FACTOR: f32 = 2.5;
+pub(crate) const DEMO_UPRES_FACTOR: f32 = 2.5;
 
 /// What the demo did (for tests and the summary line).
 #[derive(Clone, Debug, Default)]
-pub struct DemoSummary {
-    pub frames: usize,
-    pub coarse_particles: usize,
-    pub surface_points: usize,
-    pub seconds: f64,
-    pub sim_seconds: f64,
-    pub upres_seconds: f64,
-    pub output_seconds: f64,
+pub(crate) struct DemoSummary {
+    pub(crate) frames: usize,
+    pub(crate) coarse_particles: usize,
+    pub(crate) surface_points: usize,
+    pub(crate) seconds: f64,
+    pub(crate) sim_seconds: f64,
+    pub(crate) upres_seconds: f64,
+    pub(crate) output_seconds: f64,
 }
 
 fn io_err(path: &Path, e: impl std::fmt::Display) -> CliError {
@@ -98,7 +98,7 @@ fn vdb_err(what: &str, e: impl std::fmt::Display) -> CliError {
 }
 
 /// `upres demo`.
-pub fn demo(a: &DemoArgs, quiet: bool) -> Result<DemoSummary, CliError> {
+pub(crate) fn demo(a: &DemoArgs, quiet: bool) -> Result<DemoSummary, CliError> {
     let t_all = Instant::now();
     super::init_threads(a.threads)?;
     let (w, h) = super::vdb::parse_size(&a.size)?;

@@ -9,7 +9,7 @@ use upres::UpresError;
 /// Process exit codes (a subset of BSD sysexits; 2 is clap's usage error).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[repr(u8)]
-pub enum Exit {
+pub(crate) enum Exit {
     /// A parameter or argument value is invalid (EX_USAGE).
     Usage = 64,
     /// The input data is invalid (EX_DATAERR).
@@ -30,16 +30,16 @@ pub enum Exit {
 
 /// An error with the exit code it maps to.
 #[derive(Debug)]
-pub struct CliError {
+pub(crate) struct CliError {
     /// The exit code.
-    pub exit: Exit,
+    pub(crate) exit: Exit,
     /// The error chain (printed with `{:#}`).
-    pub error: anyhow::Error,
+    pub(crate) error: anyhow::Error,
 }
 
 impl CliError {
     /// An error with a message.
-    pub fn new(exit: Exit, msg: impl Display) -> CliError {
+    pub(crate) fn new(exit: Exit, msg: impl Display) -> CliError {
         CliError {
             exit,
             error: anyhow::anyhow!("{msg}"),
@@ -47,7 +47,7 @@ impl CliError {
     }
 
     /// Adds context in front of the message (keeps the exit code).
-    pub fn context(self, ctx: impl Display + Send + Sync + 'static) -> CliError {
+    pub(crate) fn context(self, ctx: impl Display + Send + Sync + 'static) -> CliError {
         CliError {
             exit: self.exit,
             error: self.error.context(ctx),
@@ -55,12 +55,12 @@ impl CliError {
     }
 
     /// A bad parameter / argument value (64).
-    pub fn usage(msg: impl Display) -> CliError {
+    pub(crate) fn usage(msg: impl Display) -> CliError {
         CliError::new(Exit::Usage, msg)
     }
 
     /// An I/O-layer error while reading inputs.
-    pub fn read(e: IoError) -> CliError {
+    pub(crate) fn read(e: IoError) -> CliError {
         let exit = match &e {
             IoError::Os { source, .. } if source.kind() == std::io::ErrorKind::NotFound => {
                 Exit::NoInput
@@ -80,7 +80,7 @@ impl CliError {
     }
 
     /// An I/O-layer error while writing outputs.
-    pub fn write(e: IoError) -> CliError {
+    pub(crate) fn write(e: IoError) -> CliError {
         use std::io::ErrorKind as K;
         let exit = match &e {
             IoError::Os { source, action, .. } => {
@@ -110,7 +110,7 @@ impl CliError {
     }
 
     /// An engine error.
-    pub fn engine(e: UpresError) -> CliError {
+    pub(crate) fn engine(e: UpresError) -> CliError {
         let exit = match &e {
             UpresError::Param(_) => Exit::Usage,
             UpresError::InvalidInput(_) => Exit::DataErr,
@@ -133,14 +133,14 @@ static DOING: Mutex<String> = Mutex::new(String::new());
 static PANIC: Mutex<Option<String>> = Mutex::new(None);
 
 /// Records what is being done (shown if a panic happens).
-pub fn set_doing(s: impl Into<String>) {
+pub(crate) fn set_doing(s: impl Into<String>) {
     if let Ok(mut d) = DOING.lock() {
         *d = s.into();
     }
 }
 
 /// Runs `f`, turning a panic into an internal error (exit 70) instead of a crash.
-pub fn catch_internal<F: FnOnce() -> Result<(), CliError>>(f: F) -> Result<(), CliError> {
+pub(crate) fn catch_internal<F: FnOnce() -> Result<(), CliError>>(f: F) -> Result<(), CliError> {
     let previous = std::panic::take_hook();
     std::panic::set_hook(Box::new(|info| {
         let msg = if let Some(s) = info.payload().downcast_ref::<&str>() {

@@ -12,17 +12,17 @@ use rustc_hash::FxHashMap;
 use upres::Vec3;
 
 /// Particles sampled for the estimate.
-pub const SAMPLE: usize = 4096;
+pub(crate) const SAMPLE: usize = 4096;
 
 /// The estimate: λc and the median spacing it came from.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Estimate {
+pub(crate) struct Estimate {
     /// Estimated λc (2 × median spacing).
-    pub lambda_c: f32,
+    pub(crate) lambda_c: f32,
     /// The median nearest-neighbour distance.
-    pub median_spacing: f32,
+    pub(crate) median_spacing: f32,
     /// Particles that entered the median.
-    pub samples: usize,
+    pub(crate) samples: usize,
 }
 
 type Cell = (i32, i32, i32);
@@ -34,7 +34,7 @@ fn cell_of(p: &Vec3, min: &Vec3, h: f32) -> Cell {
 
 /// Estimates λc from particle positions; `Err` says why it cannot (too few or coincident
 /// particles).
-pub fn estimate_lambda_c(positions: &[Vec3]) -> Result<Estimate, String> {
+pub(crate) fn estimate_lambda_c(positions: &[Vec3]) -> Result<Estimate, String> {
     let pts: Vec<Vec3> = positions
         .iter()
         .copied()

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use upres::io::pattern::FramePattern;
 
 /// Compact list of frames, e.g. "3, 7-9, 12".
-pub fn compact(frames: &[i64]) -> String {
+pub(crate) fn compact(frames: &[i64]) -> String {
     let mut parts = Vec::new();
     let mut i = 0;
     while i < frames.len() {
@@ -31,7 +31,7 @@ pub fn compact(frames: &[i64]) -> String {
 }
 
 /// Fails when an output path of the run designates one of its inputs.
-pub fn check_outputs(frames: &[(i64, PathBuf)], out: &FramePattern) -> Result<(), CliError> {
+pub(crate) fn check_outputs(frames: &[(i64, PathBuf)], out: &FramePattern) -> Result<(), CliError> {
     let canon: HashSet<PathBuf> = frames
         .iter()
         .filter_map(|(_, p)| std::fs::canonicalize(p).ok())
@@ -73,7 +73,7 @@ pub fn check_outputs(frames: &[(i64, PathBuf)], out: &FramePattern) -> Result<()
 
 /// The command line of this process with `extra` appended (unless already there), quoted for
 /// a POSIX shell: how to continue after a stop.
-pub fn command_line_with(extra: &str) -> String {
+pub(crate) fn command_line_with(extra: &str) -> String {
     let quote = |s: &str| {
         if !s.is_empty()
             && s.bytes()
@@ -100,7 +100,7 @@ pub fn command_line_with(extra: &str) -> String {
 }
 
 /// Removes the temporaries that dead writers of `targets` left (logged one by one).
-pub fn clean_stale(targets: Vec<PathBuf>) {
+pub(crate) fn clean_stale(targets: Vec<PathBuf>) {
     for p in upres::io::atomic::remove_stale_temporaries(targets) {
         log::info!(
             "removed {}: a temporary file left by an upres process that no longer exists",

@@ -36,7 +36,7 @@ impl Log for BarLogger {
 
 /// Installs the logger: default level warn, `-v` info, `-vv` debug, `-vvv` trace, `-q` error;
 /// without `-v`/`-q`, `RUST_LOG` is honoured.
-pub fn init(verbose: u8, quiet: bool) {
+pub(crate) fn init(verbose: u8, quiet: bool) {
     let mut b = env_logger::Builder::new();
     let level = match (quiet, verbose) {
         (true, _) => LevelFilter::Error,
@@ -63,7 +63,7 @@ pub fn init(verbose: u8, quiet: bool) {
 
 /// A progress bar over `len` frames on stderr; hidden when stderr is not a terminal (render
 /// farm logs) or when `quiet`.
-pub fn progress(len: u64, quiet: bool) -> ProgressBar {
+pub(crate) fn progress(len: u64, quiet: bool) -> ProgressBar {
     let visible = !quiet && std::io::stderr().is_terminal();
     let target = if visible {
         ProgressDrawTarget::stderr()
@@ -85,7 +85,7 @@ pub fn progress(len: u64, quiet: bool) -> ProgressBar {
 }
 
 /// Removes the progress bar (clears it from the terminal).
-pub fn clear_progress() {
+pub(crate) fn clear_progress() {
     if let Some(b) = BAR.lock().ok().and_then(|mut b| b.take()) {
         b.finish_and_clear();
     }

@@ -4,35 +4,35 @@
 //! The binary (`src/main.rs`) only calls [`main`]; everything else lives here so it can be
 //! tested and reused.
 
-pub mod bench;
+pub(crate) mod bench;
 #[cfg(feature = "vdb")]
 mod complete;
 #[cfg(feature = "vdb")]
-pub mod demo;
-pub mod error;
-pub mod estimate;
-pub mod frames;
-pub mod logging;
-pub mod outputs;
-pub mod params;
-pub mod report;
-pub mod run;
-pub mod signals;
+pub(crate) mod demo;
+pub(crate) mod error;
+pub(crate) mod estimate;
+pub(crate) mod frames;
+pub(crate) mod logging;
+pub(crate) mod outputs;
+pub(crate) mod params;
+pub(crate) mod report;
+pub(crate) mod run;
+pub(crate) mod signals;
 #[cfg(feature = "vdb")]
-pub mod surface;
+pub(crate) mod surface;
 #[cfg(feature = "vdb")]
-pub mod vdb;
+pub(crate) mod vdb;
 #[cfg(all(feature = "vdb", feature = "test-hooks"))]
-pub mod vdb_fixture;
+pub(crate) mod vdb_fixture;
 
 use clap::{ArgAction, Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-pub use error::{CliError, Exit};
+pub(crate) use error::{CliError, Exit};
 
 /// Exit codes, shown in `--help` and the README.
-pub const EXIT_CODES_HELP: &str = "\
+pub(crate) const EXIT_CODES_HELP: &str = "\
 Exit codes:
   0   success
   2   usage error (unknown flag, missing argument: reported by the argument parser)
@@ -67,21 +67,21 @@ const VDB: &str = "OpenVDB, level set and mesh";
     after_help = EXIT_CODES_HELP,
     propagate_version = true
 )]
-pub struct Cli {
+pub(crate) struct Cli {
     /// More log output: -v info (one line per frame), -vv debug, -vvv trace. Without -v/-q,
     /// RUST_LOG is honoured (default: warnings and errors).
     #[arg(short, long, action = ArgAction::Count, global = true)]
-    pub verbose: u8,
+    pub(crate) verbose: u8,
     /// Only print errors (no progress bar, no summary).
     #[arg(short, long, global = true, conflicts_with = "verbose")]
-    pub quiet: bool,
+    pub(crate) quiet: bool,
     #[command(subcommand)]
-    pub command: Command,
+    pub(crate) command: Command,
 }
 
 /// The subcommands.
 #[derive(Subcommand, Debug)]
-pub enum Command {
+pub(crate) enum Command {
     /// Up-res a sequence of coarse particle frames (PLY or VDB points) into surface point
     /// frames (PLY or VDB points), level sets and meshes.
     #[command(after_help = RUN_HELP)]
@@ -153,84 +153,84 @@ SIGTERM (see `upres --help`).";
 
 /// Engine parameters: a file, generic `--set key=value` patches and dedicated flags.
 #[derive(Args, Debug, Clone, Default)]
-pub struct ParamArgs {
+pub(crate) struct ParamArgs {
     /// Parameter file (.json or .toml; keys as in docs/parameters.md).
     #[arg(long = "params", value_name = "FILE", help_heading = PARAMS)]
-    pub params_file: Option<PathBuf>,
+    pub(crate) params_file: Option<PathBuf>,
     /// Set any parameter, e.g. --set wave_speed=4 --set octaves=3 (values are JSON;
     /// repeatable; applied after the file, before the dedicated flags).
     #[arg(long = "set", value_name = "KEY=VALUE", action = ArgAction::Append, help_heading = PARAMS)]
-    pub set: Vec<String>,
+    pub(crate) set: Vec<String>,
     /// Coarse length λc in world units (the FLIP cell size). Estimated from the first frame
     /// when neither given here nor in the parameter file.
     #[arg(long, value_name = "LEN", help_heading = PARAMS)]
-    pub lambda_c: Option<f32>,
+    pub(crate) lambda_c: Option<f32>,
     /// Fine spacing λf in world units (exclusive with --upres-factor).
     #[arg(long, value_name = "LEN", conflicts_with = "upres_factor", help_heading = PARAMS)]
-    pub lambda_f: Option<f32>,
+    pub(crate) lambda_f: Option<f32>,
     /// Up-res factor λc/λf (default 4).
     #[arg(long, value_name = "K", help_heading = PARAMS)]
-    pub upres_factor: Option<f32>,
+    pub(crate) upres_factor: Option<f32>,
     /// Frames per second of the input sequence (default 24).
     #[arg(long, value_name = "F", help_heading = PARAMS)]
-    pub fps: Option<f32>,
+    pub(crate) fps: Option<f32>,
     /// Maintenance iterations per frame after the first (default 5).
     #[arg(long, value_name = "N", help_heading = PARAMS)]
-    pub iterations: Option<u32>,
+    pub(crate) iterations: Option<u32>,
     /// Maintenance iterations on the first frame (default 30).
     #[arg(long, value_name = "N", help_heading = PARAMS)]
-    pub iterations_first: Option<u32>,
+    pub(crate) iterations_first: Option<u32>,
     /// Wave speed (× λc per second; default 8).
     #[arg(long, value_name = "C", help_heading = PARAMS)]
-    pub wave_speed: Option<f32>,
+    pub(crate) wave_speed: Option<f32>,
     /// Maximum oscillator amplitude, `seed_amplitude` (× λc; default 0.125).
     #[arg(long, value_name = "A", help_heading = PARAMS)]
-    pub amplitude: Option<f32>,
+    pub(crate) amplitude: Option<f32>,
     /// Number of seeding octaves (default 2).
     #[arg(long, value_name = "N", help_heading = PARAMS)]
-    pub octaves: Option<u32>,
+    pub(crate) octaves: Option<u32>,
 }
 
 /// OpenVDB options of `upres run` (usable with the `vdb` feature, which is on by default).
 #[derive(Args, Debug, Clone, Default)]
-pub struct VdbRunArgs {
+pub(crate) struct VdbRunArgs {
     /// Point grid read from .vdb inputs (default: the first PointDataGrid, usually `points`).
     #[arg(long, value_name = "NAME", help_heading = VDB)]
-    pub points_grid: Option<String>,
+    pub(crate) points_grid: Option<String>,
     /// Output pattern for the surface as a narrow-band level set (.vdb, grid `surface`).
     #[arg(long, value_name = "PATTERN", help_heading = VDB)]
-    pub levelset_out: Option<String>,
+    pub(crate) levelset_out: Option<String>,
     /// Output pattern for a mesh of that level set (.obj or .ply).
     #[arg(long, value_name = "PATTERN", help_heading = VDB)]
-    pub mesh_out: Option<String>,
+    pub(crate) mesh_out: Option<String>,
     /// Colliders: a FloatGrid level set per frame ('col.$F4.vdb') or one static .vdb file
     /// (inside negative = solid); used with the parameter file's obstacles.
     #[arg(long, value_name = "PATTERN|FILE", help_heading = VDB)]
-    pub colliders: Option<String>,
+    pub(crate) colliders: Option<String>,
     /// Voxel size of the level set (default λf/2).
     #[arg(long, value_name = "LEN", help_heading = VDB)]
-    pub voxel_size: Option<f32>,
+    pub(crate) voxel_size: Option<f32>,
     /// Narrow-band half-width in voxels (default 3).
     #[arg(long, value_name = "N", help_heading = VDB)]
-    pub half_width: Option<f32>,
+    pub(crate) half_width: Option<f32>,
     /// Mesh adaptivity, 0 (uniform) to 1 (default 0).
     #[arg(long, value_name = "A", help_heading = VDB)]
-    pub adaptivity: Option<f64>,
+    pub(crate) adaptivity: Option<f64>,
     /// Also write the coarse particles' surface (grid `coarse`, smoothed as an artist
     /// would: particle spheres of radius (r + R)/2 + λc/4, eroded by λc/4, one Gaussian
     /// pass) into the --levelset-out files, e.g. to compare in `upres preview`.
     #[arg(long, help_heading = VDB)]
-    pub coarse_grid: bool,
+    pub(crate) coarse_grid: bool,
     /// Keep the level set's specks: inside components smaller than half a coarse particle
     /// (a ball of radius λc/2), which are removed by default.
     #[arg(long, help_heading = VDB)]
-    pub keep_specks: bool,
+    pub(crate) keep_specks: bool,
 }
 
 impl VdbRunArgs {
     /// True when any VDB option is given (they need the `vdb` feature).
     #[cfg(not(feature = "vdb"))]
-    pub fn any(&self) -> bool {
+    pub(crate) fn any(&self) -> bool {
         self.points_grid.is_some()
             || self.levelset_out.is_some()
             || self.mesh_out.is_some()
@@ -247,50 +247,50 @@ impl VdbRunArgs {
 #[derive(Args, Debug, Clone)]
 #[command(group(clap::ArgGroup::new("outputs").required(true).multiple(true)
     .args(["points_out", "levelset_out", "mesh_out"])))]
-pub struct RunArgs {
+pub(crate) struct RunArgs {
     /// Coarse particle frames: PLY (x y z, optional vx vy vz, id) or VDB points (P, optional
     /// v, id), e.g. 'flip/p.$F4.ply'.
     #[arg(value_name = "INPUT_PATTERN", help_heading = IO)]
-    pub input: String,
+    pub(crate) input: String,
     /// Output pattern for the surface points (.ply, or .vdb: grid `points` with P, rest, N,
     /// wave, curvature, amp, id), formatted with the input's frame numbers.
     #[arg(long, short = 'o', value_name = "PATTERN", help_heading = IO)]
-    pub points_out: Option<String>,
+    pub(crate) points_out: Option<String>,
     /// Frames to process (default: every frame found, which must be consecutive).
     #[arg(long, short = 'f', value_name = "RANGE", help_heading = IO)]
-    pub frames: Option<String>,
+    pub(crate) frames: Option<String>,
     /// Per-particle vertex property scaling the wave seeding (0 = no waves).
     #[arg(long, value_name = "NAME", help_heading = IO)]
-    pub mask_attr: Option<String>,
+    pub(crate) mask_attr: Option<String>,
     /// Multiplies the input velocities (default 1), e.g. by the Time Scale of a Blender bake.
     #[arg(long, value_name = "S", value_parser = positive_f32, help_heading = IO)]
-    pub velocity_scale: Option<f32>,
+    pub(crate) velocity_scale: Option<f32>,
     /// Save a checkpoint DIR/state.<frame>.upst after every frame (all are kept, one per
     /// frame, unless --keep-checkpoints).
     #[arg(long, value_name = "DIR", help_heading = EXEC)]
-    pub state: Option<PathBuf>,
+    pub(crate) state: Option<PathBuf>,
     /// Keep only the N newest checkpoints in --state DIR (older ones are removed as the run
     /// goes; default: every frame's).
     #[arg(long, value_name = "N", requires = "state",
           value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..),
           help_heading = EXEC)]
-    pub keep_checkpoints: Option<usize>,
+    pub(crate) keep_checkpoints: Option<usize>,
     /// Continue after the newest checkpoint in --state DIR whose frame's output exists;
     /// frames already done are skipped (starts from the first frame when there is none).
     #[arg(long, requires = "state", help_heading = EXEC)]
-    pub resume: bool,
+    pub(crate) resume: bool,
     /// Writes a per-frame quality report (JSON) to FILE and its summary to stderr: where the
     /// surface sits relative to the coarse particles, its spacing and its waves (see
     /// docs/qa.md).
     #[arg(long, value_name = "FILE", help_heading = EXEC)]
-    pub report: Option<PathBuf>,
+    pub(crate) report: Option<PathBuf>,
     /// Worker threads (default: RAYON_NUM_THREADS, else one per core).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..), help_heading = EXEC)]
-    pub threads: Option<u16>,
+    pub(crate) threads: Option<u16>,
     #[command(flatten)]
-    pub vdb: VdbRunArgs,
+    pub(crate) vdb: VdbRunArgs,
     #[command(flatten)]
-    pub params: ParamArgs,
+    pub(crate) params: ParamArgs,
 }
 
 /// A finite number > 0.
@@ -303,7 +303,7 @@ fn positive_f32(s: &str) -> Result<f32, String> {
 
 /// Benchmark scene sizes.
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Size {
+pub(crate) enum Size {
     /// ~50k coarse particles
     Small,
     /// ~400k coarse particles, ~66k surface points
@@ -314,7 +314,7 @@ pub enum Size {
 
 /// Benchmark scenes.
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Scene {
+pub(crate) enum Scene {
     /// A tank (walls as obstacles) with two balls falling into it; sized by --size.
     DoubleDrop,
     /// A kinematic pool with a falling drop (fixed size, ~19k particles).
@@ -325,52 +325,52 @@ pub enum Scene {
 
 /// Arguments of `upres bench`.
 #[derive(Args, Debug, Clone)]
-pub struct BenchArgs {
+pub(crate) struct BenchArgs {
     /// Synthetic scene.
     #[arg(long, value_enum, default_value = "double-drop")]
-    pub scene: Scene,
+    pub(crate) scene: Scene,
     /// Scene size.
     #[arg(long, value_enum, default_value = "small")]
-    pub size: Size,
+    pub(crate) size: Size,
     /// Frames to run (the first one initializes and is reported separately).
     #[arg(long, value_name = "N", default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..=1000))]
-    pub frames: u32,
+    pub(crate) frames: u32,
     /// Up-res factor λc/λf (default: 4 for small, 4.75 for medium, 7.25 for large, which
     /// give ~66k and ~350k surface points on double-drop).
     #[arg(long, value_name = "K")]
-    pub upres_factor: Option<f32>,
+    pub(crate) upres_factor: Option<f32>,
     /// Also write the results as JSON to FILE.
     #[arg(long, value_name = "FILE")]
-    pub json: Option<PathBuf>,
+    pub(crate) json: Option<PathBuf>,
     /// Also print the result as a Markdown table (header and one row: the mean of the frames
     /// after the first, the lowest run's with --repeat), as in docs/benchmarks.md.
     #[arg(long)]
-    pub markdown: bool,
+    pub(crate) markdown: bool,
     /// Also time the level set of every frame: with the coarse particles closing it and the
     /// scene's walls cutting it, as `upres run --levelset-out` builds it, and from the surface
     /// points alone (columns "LS walls" and "LS points"; the peak memory then includes the
     /// level sets).
     #[arg(long)]
-    pub surfacing: bool,
+    pub(crate) surfacing: bool,
     /// Also run the first frame at λf and λf/√2 (twice the surface points) and print the
     /// cost ratio.
     #[arg(long)]
-    pub compare_lambda: bool,
+    pub(crate) compare_lambda: bool,
     /// Set any engine parameter (as for `run`), e.g. --set iterations=3.
     #[arg(long = "set", value_name = "KEY=VALUE", action = ArgAction::Append)]
-    pub set: Vec<String>,
+    pub(crate) set: Vec<String>,
     /// Worker threads (default: RAYON_NUM_THREADS, else one per core).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
-    pub threads: Option<u16>,
+    pub(crate) threads: Option<u16>,
     /// Run the frames N times, each time with a new engine (the same output), and report
     /// every run's mean beside the lowest and the median.
     #[arg(long, value_name = "N", default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=100))]
-    pub repeat: u32,
+    pub(crate) repeat: u32,
 }
 
 /// Builds the global rayon pool with `threads` workers (rayon itself honours
 /// RAYON_NUM_THREADS when `None`).
-pub fn init_threads(threads: Option<u16>) -> Result<(), CliError> {
+pub(crate) fn init_threads(threads: Option<u16>) -> Result<(), CliError> {
     if let Some(n) = threads {
         if let Err(e) = rayon::ThreadPoolBuilder::new()
             .num_threads(n as usize)
@@ -414,7 +414,7 @@ fn tune_allocator() {
 /// larger ones every buffer between 128 KiB and a few MiB would otherwise be mapped, faulted
 /// in page by page and unmapped (a cross-core TLB flush) each frame (medium bench scene: page
 /// faults per 6-frame run ~285k → ~94k). The price is the arena's holes, within the budget.
-pub fn tune_allocator_for(particles: usize) {
+pub(crate) fn tune_allocator_for(particles: usize) {
     let mmap = (2 * particles).clamp(128 << 10, 4 << 20);
     let trim = (16 * particles).clamp(1 << 20, 64 << 20);
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
@@ -431,7 +431,7 @@ pub fn tune_allocator_for(particles: usize) {
 }
 
 /// Entry point of the binary: parses `std::env::args`, runs, returns the exit code.
-pub fn main() -> ExitCode {
+pub(crate) fn main() -> ExitCode {
     tune_allocator();
     let cli = match Cli::try_parse() {
         Ok(c) => c,

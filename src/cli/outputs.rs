@@ -15,7 +15,7 @@ use upres::Resolved;
 use upres::{CoarseFrame, SurfaceFrame};
 
 /// True when `path` names a `.vdb` file (case-insensitive extension).
-pub fn is_vdb(path: &Path) -> bool {
+pub(crate) fn is_vdb(path: &Path) -> bool {
     path.extension()
         .and_then(|e| e.to_str())
         .is_some_and(|e| e.eq_ignore_ascii_case("vdb"))
@@ -23,7 +23,7 @@ pub fn is_vdb(path: &Path) -> bool {
 
 /// The error for VDB options in a build without the `vdb` feature.
 #[cfg(not(feature = "vdb"))]
-pub fn without_vdb() -> CliError {
+pub(crate) fn without_vdb() -> CliError {
     CliError::new(
         super::error::Exit::Usage,
         "this upres was built without OpenVDB support (cargo feature `vdb`): .vdb inputs and \
@@ -33,32 +33,32 @@ pub fn without_vdb() -> CliError {
 
 /// What a frame's level set is closed and cut with besides its surface points.
 #[derive(Clone, Copy)]
-pub struct Closure<'a> {
+pub(crate) struct Closure<'a> {
     /// The coarse particles (when known): they close the level set where the surface has
     /// no points, and give the `coarse` grid.
-    pub coarse: Option<&'a CoarseFrame>,
+    pub(crate) coarse: Option<&'a CoarseFrame>,
     /// The frame's colliders: the level set is cut at them as at the obstacles.
-    pub colliders: &'a Solids,
+    pub(crate) colliders: &'a Solids,
 }
 
 /// Level-set and mesh settings of `run` and `surface`.
 #[derive(Clone, Debug, Default)]
-pub struct SurfaceOpts {
+pub(crate) struct SurfaceOpts {
     /// Voxel size (default λf/2).
-    pub voxel_size: Option<f32>,
+    pub(crate) voxel_size: Option<f32>,
     /// Half-width in voxels (default 3).
-    pub half_width: Option<f32>,
+    pub(crate) half_width: Option<f32>,
     /// Mesh adaptivity 0..1.
-    pub adaptivity: f64,
+    pub(crate) adaptivity: f64,
     /// Add the coarse particles' level set as grid `coarse`.
-    pub coarse_grid: bool,
+    pub(crate) coarse_grid: bool,
     /// The run's analytic obstacles: the level set continues into them a little and is cut
     /// there (a clean contact line).
-    pub obstacles: Vec<upres::obstacles::ObstacleSpec>,
+    pub(crate) obstacles: Vec<upres::obstacles::ObstacleSpec>,
     /// Keep the level set's specks (inside components under half a coarse particle).
-    pub keep_specks: bool,
+    pub(crate) keep_specks: bool,
     /// Measure the level set's offset from the coarse particles' surface (for the report).
-    pub measure_offset: bool,
+    pub(crate) measure_offset: bool,
 }
 
 impl SurfaceOpts {
@@ -88,30 +88,30 @@ impl SurfaceOpts {
 }
 
 /// The per-frame outputs: surface points (PLY or VDB), level set (VDB), mesh (OBJ / PLY).
-pub struct Outputs {
+pub(crate) struct Outputs {
     /// `--points-out`.
-    pub points: Option<FramePattern>,
+    pub(crate) points: Option<FramePattern>,
     /// `--levelset-out`.
-    pub levelset: Option<FramePattern>,
+    pub(crate) levelset: Option<FramePattern>,
     /// `--mesh-out`.
-    pub mesh: Option<FramePattern>,
+    pub(crate) mesh: Option<FramePattern>,
     /// Level set and mesh settings.
-    pub opts: SurfaceOpts,
+    pub(crate) opts: SurfaceOpts,
 }
 
 /// Seconds spent on the outputs of a frame.
 #[derive(Clone, Copy, Debug, Default)]
-pub struct OutputTimes {
+pub(crate) struct OutputTimes {
     /// Writing the points.
-    pub points: f64,
+    pub(crate) points: f64,
     /// Building the level set (band + OpenVDB grid).
-    pub levelset: f64,
+    pub(crate) levelset: f64,
     /// Meshing.
-    pub mesh: f64,
+    pub(crate) mesh: f64,
     /// Writing level set and mesh files.
-    pub write: f64,
+    pub(crate) write: f64,
     /// The level set's offset from the coarse surface, when `measure_offset` asked for it.
-    pub surface_offset: Option<upres::qa::Percentiles>,
+    pub(crate) surface_offset: Option<upres::qa::Percentiles>,
 }
 
 fn pattern(flag: &str, s: Option<&str>, exts: &[&str]) -> Result<Option<FramePattern>, CliError> {
@@ -142,7 +142,7 @@ fn pattern(flag: &str, s: Option<&str>, exts: &[&str]) -> Result<Option<FramePat
 
 impl Outputs {
     /// From the options of `run` (or `surface`, without points).
-    pub fn new(
+    pub(crate) fn new(
         points_out: Option<&str>,
         levelset_out: Option<&str>,
         mesh_out: Option<&str>,
@@ -192,7 +192,7 @@ impl Outputs {
     }
 
     /// The output patterns in use.
-    pub fn patterns(&self) -> Vec<&FramePattern> {
+    pub(crate) fn patterns(&self) -> Vec<&FramePattern> {
         [&self.points, &self.levelset, &self.mesh]
             .into_iter()
             .flatten()
@@ -200,13 +200,13 @@ impl Outputs {
     }
 
     /// True when a level set is needed (level set or mesh output).
-    pub fn needs_levelset(&self) -> bool {
+    pub(crate) fn needs_levelset(&self) -> bool {
         self.levelset.is_some() || self.mesh.is_some()
     }
 
     /// Writes the outputs of `frame`; the level set is closed and cut by `closure`; `inputs`
     /// are never overwritten.
-    pub fn write(
+    pub(crate) fn write(
         &self,
         frame: i64,
         surface: &SurfaceFrame,
@@ -245,7 +245,7 @@ impl Outputs {
     }
 
     /// Voxel size and half-width in use.
-    pub fn band_size(&self, res: &Resolved) -> (f32, f32) {
+    pub(crate) fn band_size(&self, res: &Resolved) -> (f32, f32) {
         (
             self.opts.voxel_size.unwrap_or(0.5 * res.lambda_f),
             self.opts.half_width.unwrap_or(3.0),
@@ -255,7 +255,7 @@ impl Outputs {
 
 #[cfg(feature = "vdb")]
 /// The level-set and mesh outputs of a frame (see [`Outputs::write`]).
-pub fn write_surface_outputs(
+pub(crate) fn write_surface_outputs(
     o: &Outputs,
     frame: i64,
     surface: &SurfaceFrame,

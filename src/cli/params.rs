@@ -9,15 +9,15 @@ use upres::Params;
 
 /// Parameters as assembled from the command line.
 #[derive(Clone, Debug)]
-pub struct CliParams {
+pub(crate) struct CliParams {
     /// The parameters (`lambda_c` is 0 when it was given nowhere).
-    pub params: Params,
+    pub(crate) params: Params,
     /// True when λc was given (file, --set or --lambda-c).
-    pub lambda_c_given: bool,
+    pub(crate) lambda_c_given: bool,
 }
 
 /// The parameter names (the keys of the parameter file), sorted.
-pub fn valid_keys() -> Vec<String> {
+pub(crate) fn valid_keys() -> Vec<String> {
     match serde_json::to_value(Params::default()) {
         Ok(Value::Object(m)) => m.keys().cloned().collect(),
         _ => Vec::new(),
@@ -39,7 +39,7 @@ fn to_map(p: &Params) -> Result<Map<String, Value>, CliError> {
 }
 
 /// Applies `key=value` patches; returns the keys that were set.
-pub fn apply_sets(p: &mut Params, sets: &[String]) -> Result<Vec<String>, CliError> {
+pub(crate) fn apply_sets(p: &mut Params, sets: &[String]) -> Result<Vec<String>, CliError> {
     let mut map = to_map(p)?;
     let mut keys = Vec::new();
     for s in sets {
@@ -75,7 +75,7 @@ pub fn apply_sets(p: &mut Params, sets: &[String]) -> Result<Vec<String>, CliErr
 
 /// Assembles the parameters: file < `--set` < dedicated flags. Setting one of `lambda_f` /
 /// `upres_factor` on the command line clears the other one if it came from the file.
-pub fn build(a: &ParamArgs) -> Result<CliParams, CliError> {
+pub(crate) fn build(a: &ParamArgs) -> Result<CliParams, CliError> {
     let mut p = match &a.params_file {
         Some(f) => {
             if !f.exists() {
@@ -144,7 +144,7 @@ pub fn build(a: &ParamArgs) -> Result<CliParams, CliError> {
 
 /// Validates everything that does not depend on λc before any frame is read (with a
 /// placeholder λc when it is still to be estimated). Errors name the parameter (exit 64).
-pub fn prevalidate(cp: &CliParams) -> Result<(), CliError> {
+pub(crate) fn prevalidate(cp: &CliParams) -> Result<(), CliError> {
     let mut p = cp.params.clone();
     if !cp.lambda_c_given {
         // Any λc compatible with λf will do: the other checks are relative.
@@ -165,7 +165,7 @@ pub fn prevalidate(cp: &CliParams) -> Result<(), CliError> {
 }
 
 /// The keys whose values differ between two parameter sets, with both values.
-pub fn diff(a: &Params, b: &Params) -> Vec<(String, String, String)> {
+pub(crate) fn diff(a: &Params, b: &Params) -> Vec<(String, String, String)> {
     let (Ok(ma), Ok(mb)) = (to_map(a), to_map(b)) else {
         return vec![("?".into(), format!("{a:?}"), format!("{b:?}"))];
     };

@@ -25,7 +25,7 @@ struct Doc<'a> {
 
 /// The report of a run: rewritten (atomically) after every frame, so that a stopped run
 /// leaves the frames it finished.
-pub struct Report {
+pub(crate) struct Report {
     path: PathBuf,
     lambda_c: f32,
     lambda_f: f32,
@@ -33,7 +33,7 @@ pub struct Report {
 }
 
 impl Report {
-    pub fn new(path: &Path, lambda_c: f32, lambda_f: f32) -> Report {
+    pub(crate) fn new(path: &Path, lambda_c: f32, lambda_f: f32) -> Report {
         Report {
             path: path.to_path_buf(),
             lambda_c,
@@ -43,7 +43,7 @@ impl Report {
     }
 
     /// Adds frame `frame` and rewrites the file.
-    pub fn add(&mut self, frame: i64, qa: FrameQa) -> Result<(), CliError> {
+    pub(crate) fn add(&mut self, frame: i64, qa: FrameQa) -> Result<(), CliError> {
         self.frames.push(Entry { frame, qa });
         let doc = Doc {
             units:
@@ -56,7 +56,7 @@ impl Report {
     }
 
     /// The lines of the stderr summary: each measure's worst frame.
-    pub fn summary(&self) -> Vec<String> {
+    pub(crate) fn summary(&self) -> Vec<String> {
         let f = &self.frames;
         if f.is_empty() {
             return Vec::new();
@@ -119,7 +119,7 @@ impl Report {
 
 /// Writes `value` as pretty JSON to `path` (atomically): the demo's parameter file, the QA
 /// report.
-pub fn write_json_file<T: serde::Serialize>(
+pub(crate) fn write_json_file<T: serde::Serialize>(
     path: &std::path::Path,
     value: &T,
 ) -> Result<(), CliError> {

@@ -16,25 +16,25 @@ use upres::{state, CoarseFrame, Engine, Params, State};
 
 /// What a run did.
 #[derive(Clone, Debug, Default)]
-pub struct RunSummary {
+pub(crate) struct RunSummary {
     /// Frames processed by this invocation.
-    pub frames_done: usize,
+    pub(crate) frames_done: usize,
     /// Frames skipped because a checkpoint covered them.
-    pub frames_skipped: usize,
+    pub(crate) frames_skipped: usize,
     /// Surface points of the last frame.
-    pub last_surface_points: usize,
+    pub(crate) last_surface_points: usize,
     /// Wall-clock seconds.
-    pub seconds: f64,
+    pub(crate) seconds: f64,
 }
 
 /// The checkpoint file of `frame` in `dir`: `state.<frame, 6 digits>.upst`.
-pub fn checkpoint_path(dir: &Path, frame: i64) -> PathBuf {
+pub(crate) fn checkpoint_path(dir: &Path, frame: i64) -> PathBuf {
     let sign = if frame < 0 { "-" } else { "" };
     dir.join(format!("state.{sign}{:06}.upst", frame.unsigned_abs()))
 }
 
 /// The checkpoints in `dir`, sorted by frame.
-pub fn list_checkpoints(dir: &Path) -> Vec<(i64, PathBuf)> {
+pub(crate) fn list_checkpoints(dir: &Path) -> Vec<(i64, PathBuf)> {
     let Ok(rd) = std::fs::read_dir(dir) else {
         return Vec::new();
     };
@@ -216,7 +216,7 @@ fn find_resume(
 }
 
 /// Peak resident memory of the process in bytes (VmHWM), when the OS tells.
-pub fn peak_memory_bytes() -> Option<u64> {
+pub(crate) fn peak_memory_bytes() -> Option<u64> {
     let s = std::fs::read_to_string("/proc/self/status").ok()?;
     let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
     let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
@@ -279,7 +279,7 @@ fn stopped(a: &RunArgs, sig: i32, p: &Progress) -> CliError {
 /// after the engine step and between its outputs. A frame that is stopped there is
 /// abandoned; a frame whose outputs are all written is finished (its checkpoint takes
 /// milliseconds). See `signals` for the second signal.
-pub fn run(a: &RunArgs, quiet: bool) -> Result<RunSummary, CliError> {
+pub(crate) fn run(a: &RunArgs, quiet: bool) -> Result<RunSummary, CliError> {
     signals::install();
     let mut progress = Progress::default();
     let r = run_frames(a, quiet, &mut progress);

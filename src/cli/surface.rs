@@ -18,57 +18,57 @@ const SURF: &str = "Level set and mesh";
 #[derive(Args, Debug, Clone)]
 #[command(group(clap::ArgGroup::new("surface_outputs").required(true).multiple(true)
     .args(["levelset_out", "mesh_out"])))]
-pub struct SurfaceArgs {
+pub(crate) struct SurfaceArgs {
     /// Surface point frames with normals: PLY written by `upres run` or VDB points with `N`
     /// (e.g. 'surf/surf.$F4.vdb').
     #[arg(value_name = "POINTS_PATTERN", help_heading = IO)]
-    pub input: String,
+    pub(crate) input: String,
     /// Output pattern for the level sets (.vdb, grid `surface`).
     #[arg(long, value_name = "PATTERN", help_heading = IO)]
-    pub levelset_out: Option<String>,
+    pub(crate) levelset_out: Option<String>,
     /// Output pattern for the meshes (.obj or .ply).
     #[arg(long, value_name = "PATTERN", help_heading = IO)]
-    pub mesh_out: Option<String>,
+    pub(crate) mesh_out: Option<String>,
     /// Frames to process (default: every frame found); each frame is independent, so a farm
     /// can run chunks in parallel.
     #[arg(long, short = 'f', value_name = "RANGE", help_heading = IO)]
-    pub frames: Option<String>,
+    pub(crate) frames: Option<String>,
     /// Point grid of .vdb inputs (default: the first PointDataGrid).
     #[arg(long, value_name = "NAME", help_heading = IO)]
-    pub points_grid: Option<String>,
+    pub(crate) points_grid: Option<String>,
     /// The coarse particles of the same frames (PLY or VDB points, e.g.
     /// 'flip/flip.$F4.vdb'): they close the surface where it has no points (at obstacles),
     /// as `upres run` does. Without them the surface points must enclose the liquid.
     #[arg(long, value_name = "PATTERN", help_heading = IO)]
-    pub coarse: Option<String>,
+    pub(crate) coarse: Option<String>,
     /// Voxel size of the level set (default λf/2).
     #[arg(long, value_name = "LEN", help_heading = SURF)]
-    pub voxel_size: Option<f32>,
+    pub(crate) voxel_size: Option<f32>,
     /// Narrow-band half-width in voxels (default 3).
     #[arg(long, value_name = "N", help_heading = SURF)]
-    pub half_width: Option<f32>,
+    pub(crate) half_width: Option<f32>,
     /// Mesh adaptivity, 0 (uniform) to 1.
     #[arg(long, value_name = "A", default_value_t = 0.0, help_heading = SURF)]
-    pub adaptivity: f64,
+    pub(crate) adaptivity: f64,
     /// Keep the level set's specks: inside components smaller than half a coarse particle
     /// (a ball of radius λc/2), which are removed by default.
     #[arg(long, help_heading = SURF)]
-    pub keep_specks: bool,
+    pub(crate) keep_specks: bool,
     /// Skip the frames whose outputs all exist and are complete (read back: the level set
     /// by OpenVDB, meshes against their counts), so that a farm chunk re-run after a
     /// preemption only does what is missing.
     #[arg(long, help_heading = IO)]
-    pub skip_existing: bool,
+    pub(crate) skip_existing: bool,
     /// Worker threads (default: RAYON_NUM_THREADS, else one per core).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
-    pub threads: Option<u16>,
+    pub(crate) threads: Option<u16>,
     #[command(flatten)]
-    pub params: ParamArgs,
+    pub(crate) params: ParamArgs,
 }
 
 /// `upres surface`. SIGINT / SIGTERM stop it at the next safe point (before a frame, after
 /// reading it, between its outputs); the frame in flight is abandoned.
-pub fn surface(a: &SurfaceArgs, quiet: bool) -> Result<(), CliError> {
+pub(crate) fn surface(a: &SurfaceArgs, quiet: bool) -> Result<(), CliError> {
     super::signals::install();
     let mut done = Vec::new();
     let mut in_flight = None;

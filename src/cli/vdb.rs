@@ -20,7 +20,7 @@ use upres::Resolved;
 use upres::{CoarseFrame, SurfaceFrame};
 
 /// A read failure as a CLI error (66 missing, 65 unusable or damaged, 70 internal).
-pub fn read_err(e: ReadError) -> CliError {
+pub(crate) fn read_err(e: ReadError) -> CliError {
     let exit = match &e {
         ReadError::Missing(_) | ReadError::Os(_) => Exit::NoInput,
         ReadError::Unusable(_) | ReadError::Corrupt(_) => Exit::DataErr,
@@ -30,7 +30,7 @@ pub fn read_err(e: ReadError) -> CliError {
 }
 
 /// A write failure as a CLI error (73 cannot create, 74 I/O, 70 for data OpenVDB refused).
-pub fn write_err(e: WriteError) -> CliError {
+pub(crate) fn write_err(e: WriteError) -> CliError {
     match e {
         WriteError::Io(e) => CliError::write(e),
         WriteError::Vdb(v) => {
@@ -47,7 +47,7 @@ pub fn write_err(e: WriteError) -> CliError {
 // Inputs
 
 /// Reads one coarse frame from a PLY or a VDB points file (by extension).
-pub fn read_coarse_frame(
+pub(crate) fn read_coarse_frame(
     path: &Path,
     points_grid: Option<&str>,
     mask: Option<&str>,
@@ -61,7 +61,7 @@ pub fn read_coarse_frame(
 
 /// Reads surface points (positions and normals required) from a PLY written by `upres run`
 /// or a VDB point grid with `N` (and optionally `rest`, `wave`, `curvature`, `amp`, `id`).
-pub fn read_surface_frame(
+pub(crate) fn read_surface_frame(
     path: &Path,
     points_grid: Option<&str>,
 ) -> Result<SurfaceFrame, CliError> {
@@ -72,7 +72,7 @@ pub fn read_surface_frame(
 }
 
 /// Colliders of a run: none, one static level set, or one per frame.
-pub enum Colliders {
+pub(crate) enum Colliders {
     /// No VDB collider.
     None,
     /// One file for every frame.
@@ -83,7 +83,7 @@ pub enum Colliders {
 
 impl Colliders {
     /// From `--colliders`: a pattern with a frame token, or one file.
-    pub fn from_arg(arg: Option<&str>) -> Result<Colliders, CliError> {
+    pub(crate) fn from_arg(arg: Option<&str>) -> Result<Colliders, CliError> {
         let Some(a) = arg else {
             return Ok(Colliders::None);
         };
@@ -105,7 +105,7 @@ impl Colliders {
     }
 
     /// The colliders of `frame` (empty with none).
-    pub fn for_frame(&self, frame: i64) -> Result<Vec<Arc<dyn Sdf>>, CliError> {
+    pub(crate) fn for_frame(&self, frame: i64) -> Result<Vec<Arc<dyn Sdf>>, CliError> {
         match self {
             Colliders::None => Ok(Vec::new()),
             Colliders::Static(s, _) => Ok(vec![s.clone()]),
@@ -120,7 +120,7 @@ impl Colliders {
     }
 
     /// The collider files (to keep outputs off them).
-    pub fn paths(&self, frames: &[i64]) -> Vec<PathBuf> {
+    pub(crate) fn paths(&self, frames: &[i64]) -> Vec<PathBuf> {
         match self {
             Colliders::PerFrame(p) => frames.iter().map(|&f| p.format(f)).collect(),
             Colliders::Static(_, p) => vec![p.clone()],
@@ -146,19 +146,19 @@ fn require_vdb(p: &Path, flag: &str) -> Result<(), CliError> {
 /// Spheres of the coarse surface: the middle of the band the up-resed surface lives in
 /// (between the inner and outer radii r and R), so before and after differ by detail, not
 /// by size.
-pub fn coarse_radius(res: &Resolved) -> f32 {
+pub(crate) fn coarse_radius(res: &Resolved) -> f32 {
     0.5 * (res.inner + res.outer)
 }
 
 /// Gaussian passes of [`coarse_surface`].
-pub const COARSE_SMOOTH_PASSES: u32 = 1;
+pub(crate) const COARSE_SMOOTH_PASSES: u32 = 1;
 
 /// The coarse particles' surface (grid `coarse`, the demo's "before"), made as an artist makes
 /// one from a FLIP cache (VDB from Particles, dilate, erode, smooth): OpenVDB's particle
 /// rasterization with spheres of [`coarse_radius`] + λc/4 (λc at the default radii),
 /// redistanced and eroded by λc/4 back to the radius (a closing: the dents between particles
 /// fill), then one Gaussian pass of its LevelSetFilter.
-pub fn coarse_surface(
+pub(crate) fn coarse_surface(
     positions: &[upres::Vec3],
     res: &Resolved,
     voxel: f32,
@@ -178,7 +178,7 @@ pub fn coarse_surface(
 
 /// Meshes a level set with outward-facing (counter-clockwise seen from outside) faces and
 /// outward unit vertex normals.
-pub fn mesh_of(ls: &LevelSet, adaptivity: f64) -> Result<Mesh, CliError> {
+pub(crate) fn mesh_of(ls: &LevelSet, adaptivity: f64) -> Result<Mesh, CliError> {
     let mut m = ls
         .mesh(adaptivity)
         .map_err(|e| CliError::new(Exit::Software, format!("mesh: {e}")))?;
@@ -189,7 +189,7 @@ pub fn mesh_of(ls: &LevelSet, adaptivity: f64) -> Result<Mesh, CliError> {
 
 /// The level-set settings of a run: `res`'s defaults with the run's obstacles and the
 /// frame's colliders, the voxel size and the half-width.
-pub fn band_settings(
+pub(crate) fn band_settings(
     res: &Resolved,
     obstacles: &[upres::obstacles::ObstacleSpec],
     colliders: &Solids,
@@ -207,7 +207,7 @@ pub fn band_settings(
 
 /// The one call into the level-set construction of the library (`upres::levelset`): the
 /// narrow band of the displaced surface, closed with the coarse particles where given.
-pub fn build_band(
+pub(crate) fn build_band(
     surface: &SurfaceFrame,
     coarse: Option<&CoarseFrame>,
     settings: &LevelSetSettings,
@@ -240,16 +240,16 @@ pub fn build_band(
 
 /// Arguments of `upres info`.
 #[derive(Args, Debug, Clone)]
-pub struct InfoArgs {
+pub(crate) struct InfoArgs {
     /// A .vdb file.
     #[arg(value_name = "FILE")]
-    pub file: PathBuf,
+    pub(crate) file: PathBuf,
     /// Print JSON instead of text.
     #[arg(long)]
-    pub json: bool,
+    pub(crate) json: bool,
     /// Run OpenVDB's level set diagnostics (tools::checkLevelSet) on level-set grids.
     #[arg(long)]
-    pub check: bool,
+    pub(crate) check: bool,
 }
 
 /// A length for display: the shortest decimal of its f32 (voxel sizes are f32 quantities).
@@ -266,7 +266,7 @@ fn fmt_v3(v: [f64; 3]) -> String {
 }
 
 /// Text report of a file's grids.
-pub fn info_text(path: &Path, grids: &[shim::GridInfo]) -> String {
+pub(crate) fn info_text(path: &Path, grids: &[shim::GridInfo]) -> String {
     use std::fmt::Write;
     let mut s = String::new();
     let _ = writeln!(
@@ -360,7 +360,7 @@ pub fn info_text(path: &Path, grids: &[shim::GridInfo]) -> String {
 }
 
 /// `upres info`.
-pub fn info(a: &InfoArgs) -> Result<(), CliError> {
+pub(crate) fn info(a: &InfoArgs) -> Result<(), CliError> {
     require_vdb(&a.file, "upres info")?;
     let grids = crate::vdb::worker::read_info(&a.file, a.check).map_err(read_err)?;
     if a.json {
@@ -382,25 +382,25 @@ const CAMERA: &str = "Camera";
 
 /// The camera options of `upres preview` and `upres demo`.
 #[derive(Args, Debug, Clone, Default)]
-pub struct CameraArgs {
+pub(crate) struct CameraArgs {
     /// Camera position, world units (default: in front, to the right and above, far enough
     /// to show the whole surface).
     #[arg(long, value_name = "X,Y,Z", value_parser = parse_point, allow_hyphen_values = true,
           help_heading = CAMERA)]
-    pub eye: Option<[f64; 3]>,
+    pub(crate) eye: Option<[f64; 3]>,
     /// The point the camera looks at (default: the centre of the surface's bounding box).
     #[arg(long, value_name = "X,Y,Z", value_parser = parse_point, allow_hyphen_values = true,
           help_heading = CAMERA)]
-    pub look_at: Option<[f64; 3]>,
+    pub(crate) look_at: Option<[f64; 3]>,
     /// Horizontal field of view in degrees, between 1 and 170 (default 44.8, a 50 mm lens on
     /// a 35 mm back).
     #[arg(long, value_name = "DEG", value_parser = parse_fov, help_heading = CAMERA)]
-    pub fov: Option<f64>,
+    pub(crate) fov: Option<f64>,
 }
 
 impl CameraArgs {
     /// The camera, checked: the eye and the look-at point must differ.
-    pub fn camera(&self) -> Result<shim::Camera, CliError> {
+    pub(crate) fn camera(&self) -> Result<shim::Camera, CliError> {
         if let (Some(e), Some(l)) = (self.eye, self.look_at) {
             if e == l {
                 return Err(CliError::usage(format!(
@@ -443,25 +443,25 @@ fn parse_fov(s: &str) -> Result<f64, String> {
 
 /// Arguments of `upres preview`.
 #[derive(Args, Debug, Clone)]
-pub struct PreviewArgs {
+pub(crate) struct PreviewArgs {
     /// A .vdb file with a level set.
     #[arg(value_name = "FILE")]
-    pub file: PathBuf,
+    pub(crate) file: PathBuf,
     /// Output PNG.
     #[arg(long, short = 'o', value_name = "PNG")]
-    pub out: PathBuf,
+    pub(crate) out: PathBuf,
     /// Level set grid to render (default: `surface`, else the first level set).
     #[arg(long, value_name = "NAME")]
-    pub grid: Option<String>,
+    pub(crate) grid: Option<String>,
     /// Image size.
     #[arg(long, value_name = "WxH", default_value = "640x480")]
-    pub size: String,
+    pub(crate) size: String,
     #[command(flatten)]
-    pub camera: CameraArgs,
+    pub(crate) camera: CameraArgs,
 }
 
 /// Parses "WxH".
-pub fn parse_size(s: &str) -> Result<(u32, u32), CliError> {
+pub(crate) fn parse_size(s: &str) -> Result<(u32, u32), CliError> {
     let bad = || {
         CliError::usage(format!(
             "--size '{s}': expected WIDTHxHEIGHT, e.g. 640x480, each between 1 and 16384"
@@ -477,7 +477,7 @@ pub fn parse_size(s: &str) -> Result<(u32, u32), CliError> {
 }
 
 /// Encodes RGB8 rows as a PNG file, atomically.
-pub fn write_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<(), CliError> {
+pub(crate) fn write_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<(), CliError> {
     write_atomic(path, |w| {
         let mut enc = png::Encoder::new(w, width, height);
         enc.set_color(png::ColorType::Rgb);
@@ -499,7 +499,7 @@ impl From<upres::io::IoError> for CliError {
 }
 
 /// `upres preview`.
-pub fn preview(a: &PreviewArgs, quiet: bool) -> Result<(), CliError> {
+pub(crate) fn preview(a: &PreviewArgs, quiet: bool) -> Result<(), CliError> {
     let (w, h) = parse_size(&a.size)?;
     let camera = a.camera.camera()?;
     require_vdb(&a.file, "upres preview")?;
@@ -531,20 +531,20 @@ pub fn preview(a: &PreviewArgs, quiet: bool) -> Result<(), CliError> {
 
 /// Arguments of `upres convert`.
 #[derive(Args, Debug, Clone)]
-pub struct ConvertArgs {
+pub(crate) struct ConvertArgs {
     /// Particle file (.ply with x y z [vx vy vz] [id], or .vdb points with P [v] [id]).
     #[arg(value_name = "IN")]
-    pub input: PathBuf,
+    pub(crate) input: PathBuf,
     /// Output (.ply or .vdb): the same particles, P/v/id (VDB: grid `points`, P fxpt16).
     #[arg(value_name = "OUT")]
-    pub output: PathBuf,
+    pub(crate) output: PathBuf,
     /// Point grid of a .vdb input (default: the first PointDataGrid).
     #[arg(long, value_name = "NAME")]
-    pub points_grid: Option<String>,
+    pub(crate) points_grid: Option<String>,
 }
 
 /// `upres convert`.
-pub fn convert(a: &ConvertArgs, quiet: bool) -> Result<(), CliError> {
+pub(crate) fn convert(a: &ConvertArgs, quiet: bool) -> Result<(), CliError> {
     let out_ext = a
         .output
         .extension()

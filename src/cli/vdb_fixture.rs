@@ -13,7 +13,7 @@ use upres::Vec3;
 
 /// Fixture kinds of `__vdb-fixture` (tests only).
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum FixtureKind {
+pub(crate) enum FixtureKind {
     /// Houdini-style VDB points from a PLY (--from): see [`fixture`].
     HoudiniPoints,
     /// The first point grid of --from with attribute --attr renamed to `<attr>_renamed`
@@ -30,38 +30,38 @@ pub enum FixtureKind {
 
 /// Arguments of the hidden `__vdb-fixture`.
 #[derive(Args, Debug, Clone)]
-pub struct FixtureArgs {
+pub(crate) struct FixtureArgs {
     /// What to write.
     #[arg(value_enum)]
-    pub kind: FixtureKind,
+    pub(crate) kind: FixtureKind,
     /// Output file.
-    pub out: PathBuf,
+    pub(crate) out: PathBuf,
     /// Source file.
     #[arg(long)]
-    pub from: Option<PathBuf>,
+    pub(crate) from: Option<PathBuf>,
     /// Attribute name.
     #[arg(long)]
-    pub attr: Option<String>,
+    pub(crate) attr: Option<String>,
     /// Voxel size.
     #[arg(long, default_value_t = 0.05)]
-    pub voxel: f64,
+    pub(crate) voxel: f64,
     /// Sphere radius.
     #[arg(long, default_value_t = 1.0)]
-    pub radius: f32,
+    pub(crate) radius: f32,
     /// Sphere centre "x,y,z".
     #[arg(long, default_value = "0,0,0")]
-    pub center: String,
+    pub(crate) center: String,
     /// Half-width in voxels.
     #[arg(long, default_value_t = 3.0)]
-    pub half_width: f32,
+    pub(crate) half_width: f32,
     /// Position codec of houdini-points (fxpt16, fxpt8 or null).
     #[arg(long, default_value = "fxpt16")]
-    pub codec: String,
+    pub(crate) codec: String,
 }
 
 /// The narrow band of a sphere, computed analytically: voxels within `half_width` voxels of
 /// the surface, signed distance |x − c| − r (inside negative).
-pub fn sphere_band(center: Vec3, radius: f32, voxel: f32, half_width: f32) -> NarrowBand {
+pub(crate) fn sphere_band(center: Vec3, radius: f32, voxel: f32, half_width: f32) -> NarrowBand {
     let bg = half_width * voxel;
     let reach = ((radius + bg) / voxel).ceil() as i32 + 1;
     let c = center / voxel;
@@ -95,7 +95,7 @@ pub fn sphere_band(center: Vec3, radius: f32, voxel: f32, half_width: f32) -> Na
 /// without value compression (codec `null`), `id` as `int32`; here with a given voxel size
 /// (Houdini's "voxel size only" mode) and a translated transform so that index and world
 /// space differ.
-pub fn fixture(a: &FixtureArgs) -> Result<(), CliError> {
+pub(crate) fn fixture(a: &FixtureArgs) -> Result<(), CliError> {
     let bad = |m: String| CliError::new(Exit::Usage, m);
     let fail = |e: shim::VdbError| CliError::new(Exit::DataErr, e);
     let from = || {

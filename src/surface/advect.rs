@@ -33,10 +33,10 @@ pub enum Correspondence {
 
 /// The coarse motion between two frames: previous positions and displacements of the
 /// particles that exist in both.
-pub struct Motion {
-    pub from: Vec<Vec3>,
-    pub disp: Vec<Vec3>,
-    pub method: Correspondence,
+pub(crate) struct Motion {
+    pub(crate) from: Vec<Vec3>,
+    pub(crate) disp: Vec<Vec3>,
+    pub(crate) method: Correspondence,
 }
 
 /// What advection needs of the previous coarse frame: only the particles near the surface.
@@ -46,23 +46,23 @@ pub struct Motion {
 /// the radius of the surface points determine the result exactly. Keeping only those (a thin
 /// shell of a deep FLIP pool) saves most of a frame's memory and makes checkpoints small.
 #[derive(Clone, Debug, Default, PartialEq)]
-pub struct PrevFrame {
+pub(crate) struct PrevFrame {
     /// Particle count of the whole previous frame (for matching by index).
-    pub count: usize,
+    pub(crate) count: usize,
     /// Indices of the kept particles in the previous frame, ascending.
-    pub index: Vec<u32>,
+    pub(crate) index: Vec<u32>,
     /// Their positions.
-    pub positions: Vec<Vec3>,
+    pub(crate) positions: Vec<Vec3>,
     /// Their velocities, when the frame had them.
-    pub velocities: Option<Vec<Vec3>>,
+    pub(crate) velocities: Option<Vec<Vec3>>,
     /// Their ids, when the frame had them.
-    pub ids: Option<Vec<i64>>,
+    pub(crate) ids: Option<Vec<i64>>,
 }
 
 impl PrevFrame {
     /// The particles of `frame` within `radius` of any of `points` (cells of `radius`, so a
     /// few more are kept; never fewer).
-    pub fn near(frame: &CoarseFrame, points: &[Vec3], radius: f32) -> PrevFrame {
+    pub(crate) fn near(frame: &CoarseFrame, points: &[Vec3], radius: f32) -> PrevFrame {
         let near = near_mask(&frame.positions, points, radius);
         let index = flagged(&near);
         PrevFrame::subset(frame, index)
@@ -70,7 +70,7 @@ impl PrevFrame {
 
     /// All particles of `frame`.
     #[cfg(test)]
-    pub fn whole(frame: &CoarseFrame) -> PrevFrame {
+    pub(crate) fn whole(frame: &CoarseFrame) -> PrevFrame {
         PrevFrame::subset(frame, (0..frame.len() as u32).collect())
     }
 
@@ -85,7 +85,7 @@ impl PrevFrame {
     }
 
     /// Number of kept particles.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.positions.len()
     }
 }
@@ -101,9 +101,9 @@ impl PrevFrame {
 /// keeps every particle the final selection can take, and [`Carried::prev_near`] selects the
 /// same particles as [`PrevFrame::near`] over the whole frame would.
 #[derive(Clone, Debug, Default)]
-pub struct Carried {
+pub(crate) struct Carried {
     /// The kept particles (positions, velocities, ids; no mask).
-    pub sub: PrevFrame,
+    pub(crate) sub: PrevFrame,
     /// Inverse cell size of the selection (that of [`PrevFrame::near`]'s cells).
     inv: f32,
     /// The anchors' cells dilated by the margin's cells: the cells of the points whose
@@ -114,7 +114,12 @@ pub struct Carried {
 impl Carried {
     /// The particles of `frame` that a [`PrevFrame::near`] with `radius` can flag for points
     /// within `margin` of one of `anchors`.
-    pub fn around(frame: &CoarseFrame, anchors: &[Vec3], radius: f32, margin: f32) -> Carried {
+    pub(crate) fn around(
+        frame: &CoarseFrame,
+        anchors: &[Vec3],
+        radius: f32,
+        margin: f32,
+    ) -> Carried {
         let inv = 2.0 / radius;
         let extra = (margin * inv).ceil().clamp(0.0, 64.0) as i32;
         let (flags, reach) = if anchors.is_empty() {
@@ -137,7 +142,7 @@ impl Carried {
     /// How many of `points` lie outside the cells where the selection is exact (farther
     /// than the margin from every anchor, along some axis): 0 when [`Carried::prev_near`] is
     /// exact for them.
-    pub fn uncovered(&self, points: &[Vec3]) -> usize {
+    pub(crate) fn uncovered(&self, points: &[Vec3]) -> usize {
         match &self.reach {
             None => points.len(),
             Some(r) => points
@@ -149,7 +154,7 @@ impl Carried {
 
     /// What [`PrevFrame::near`] over the whole frame gives for `points` within the margin
     /// (see [`Carried::uncovered`]); the radius must be the one the subset was made with.
-    pub fn prev_near(&self, points: &[Vec3], radius: f32) -> PrevFrame {
+    pub(crate) fn prev_near(&self, points: &[Vec3], radius: f32) -> PrevFrame {
         debug_assert_eq!(2.0 / radius, self.inv);
         let near = near_mask(&self.sub.positions, points, radius);
         let keep = flagged(&near);
@@ -166,7 +171,7 @@ impl Carried {
 
 /// Flags the `positions` within `radius` of any of `points` (a superset: whole cells of
 /// `radius / 2` are kept, so a few up to 1.5 × `radius` away are flagged too).
-pub fn near_mask(positions: &[Vec3], points: &[Vec3], radius: f32) -> Vec<bool> {
+pub(crate) fn near_mask(positions: &[Vec3], points: &[Vec3], radius: f32) -> Vec<bool> {
     let inv = 2.0 / radius;
     let bounds = CellBox::around(points, inv).grown(2);
     in_cells(
@@ -185,7 +190,7 @@ fn in_cells(positions: &[Vec3], cells: &CellSet, inv: f32) -> Vec<bool> {
 }
 
 /// Matches the particles of `prev` and `cur` (frame time `dt`).
-pub fn correspond(prev: &PrevFrame, cur: &CoarseFrame, dt: f32) -> Motion {
+pub(crate) fn correspond(prev: &PrevFrame, cur: &CoarseFrame, dt: f32) -> Motion {
     if let (Some(pi), Some(ci)) = (&prev.ids, &cur.ids) {
         // Caches usually keep their particle order between frames: try the same index first,
         // then look the rest up by id (a map over the few unmatched ids, not the whole frame).
@@ -254,7 +259,12 @@ pub fn correspond(prev: &PrevFrame, cur: &CoarseFrame, dt: f32) -> Motion {
 
 /// Density-normalized weighted averages (eq 3 with coarse particles, radius `radius`) of
 /// per-particle `values` at the points `x`; `None` where no particle lies within the radius.
-pub fn weighted_average<T>(x: &[Vec3], from: &[Vec3], values: &[T], radius: f32) -> Vec<Option<T>>
+pub(crate) fn weighted_average<T>(
+    x: &[Vec3],
+    from: &[Vec3],
+    values: &[T],
+    radius: f32,
+) -> Vec<Option<T>>
 where
     T: Copy + Send + Sync + Default + std::ops::Add<Output = T> + std::ops::Mul<f32, Output = T>,
 {
@@ -294,7 +304,7 @@ where
 /// The corrected scheme reproduces every affine motion (rigid ones included) exactly. The
 /// correction is limited to the spread of the neighbours' displacements, and degenerate
 /// directions (a single particle, a one-layer sheet) get none.
-pub fn advect(x: &mut [Vec3], motion: &Motion, radius: f32, affine: bool) -> Vec<bool> {
+pub(crate) fn advect(x: &mut [Vec3], motion: &Motion, radius: f32, affine: bool) -> Vec<bool> {
     if motion.method == Correspondence::None {
         return vec![true; x.len()];
     }
@@ -593,7 +603,7 @@ fn advect_one(y: &Vec3, grid: &Grid, slots: &Slots, radius: f32, affine: bool) -
 
 /// A per-particle scalar carried to the points with the advection weights (1 where no
 /// particle is near).
-pub fn interpolate(x: &[Vec3], from: &[Vec3], values: &[f32], radius: f32) -> Vec<f32> {
+pub(crate) fn interpolate(x: &[Vec3], from: &[Vec3], values: &[f32], radius: f32) -> Vec<f32> {
     weighted_average(x, from, values, radius)
         .into_iter()
         .map(|v| v.unwrap_or(1.0))

@@ -66,11 +66,11 @@ fn band_lanes<V: Lanes>(this: &CoarseField, y: &Vec3, prepared: bool) -> [f32; 4
 }
 
 /// The coarse particles of one frame with everything the band constraint needs.
-pub struct CoarseField {
+pub(crate) struct CoarseField {
     /// Grid slot of each particle (the positions live in the grid's sorted arrays only).
     slot_of: Vec<u32>,
     /// Grid over `pos` (cell = R).
-    pub grid: Grid,
+    pub(crate) grid: Grid,
     /// `1/ψ_k` in grid slot order, NaN where not computed yet (filled on demand).
     inv_psi: Vec<AtomicU32>,
     /// A plain copy of `inv_psi` taken by [`CoarseField::prepare`] (empty before): the
@@ -86,21 +86,21 @@ pub struct CoarseField {
 
 /// The band function at one point.
 #[derive(Clone, Copy, Debug)]
-pub struct BandSample {
+pub(crate) struct BandSample {
     /// φ (0 on the inner union, 1 on the outer union); `+∞` far from every particle.
-    pub phi: f32,
+    pub(crate) phi: f32,
     /// Unit outward direction `−∇f/|∇f|` (zero when undefined).
-    pub grad: Vec3,
+    pub(crate) grad: Vec3,
     /// The metaball sum f (read by the tests).
     #[cfg_attr(not(test), allow(dead_code))]
-    pub f: f32,
+    pub(crate) f: f32,
     /// `|∇φ|` (φ per unit length); `+∞` where φ is flat or undefined (f ≥ 1, far away).
-    pub slope: f32,
+    pub(crate) slope: f32,
 }
 
 impl CoarseField {
     /// Builds the field over the given particle positions.
-    pub fn new(pos: &[Vec3], p: &Resolved) -> CoarseField {
+    pub(crate) fn new(pos: &[Vec3], p: &Resolved) -> CoarseField {
         let grid = Grid::build(pos, p.outer);
         let n = pos.len();
         let mut slot_of = vec![0u32; n];
@@ -121,13 +121,13 @@ impl CoarseField {
     }
 
     /// Number of particles.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.grid.len()
     }
 
     /// Position of particle `k`.
     #[inline]
-    pub fn position(&self, k: usize) -> Vec3 {
+    pub(crate) fn position(&self, k: usize) -> Vec3 {
         let s = self.slot_of[k] as usize;
         Vec3::new(
             self.grid.sorted_x()[s],
@@ -138,7 +138,7 @@ impl CoarseField {
 
     /// Computes ψ in parallel for the particles near `points` (the others are computed on
     /// demand during `eval`, with the same result).
-    pub fn prepare(&mut self, points: &[Vec3]) {
+    pub(crate) fn prepare(&mut self, points: &[Vec3]) {
         // Flags are per grid slot (a superset: whole rows of cells). The points move during
         // the frame (regularization, projection, births λf away): a margin keeps their
         // evaluations on the fast path (most of them: the rest compute what they miss).
@@ -167,7 +167,7 @@ impl CoarseField {
     /// `1/ψ` of the particle in grid slot `slot`, computed and cached on first use. The value
     /// depends only on the particles, so which thread computes it first does not matter.
     #[inline]
-    pub fn inverse_density(&self, slot: usize) -> f32 {
+    pub(crate) fn inverse_density(&self, slot: usize) -> f32 {
         let v = self.inv_psi(slot);
         if !v.is_nan() {
             return v;
@@ -178,7 +178,7 @@ impl CoarseField {
     }
 
     /// Evaluates φ and its outward direction at `y`.
-    pub fn eval(&self, y: &Vec3) -> BandSample {
+    pub(crate) fn eval(&self, y: &Vec3) -> BandSample {
         let sums = if self.psi_plain.is_empty() {
             None
         } else {
@@ -229,7 +229,7 @@ impl CoarseField {
 
     /// `y` moved along the band direction to where φ is `level` (clamped into the band),
     /// by Newton steps on φ; `y` itself where the band is undefined.
-    pub fn to_level(&self, y: &Vec3, level: f32) -> Vec3 {
+    pub(crate) fn to_level(&self, y: &Vec3, level: f32) -> Vec3 {
         let target = level.clamp(0.0, 1.0);
         let w = self.outer - self.inner;
         let mut y = *y;
@@ -252,7 +252,7 @@ impl CoarseField {
 
     /// Projects `y` into the band (eq 9) given its sample.
     #[inline]
-    pub fn project(&self, y: &Vec3, s: &BandSample) -> Vec3 {
+    pub(crate) fn project(&self, y: &Vec3, s: &BandSample) -> Vec3 {
         let w = self.outer - self.inner;
         if s.phi < 0.0 {
             y - s.grad * (w * s.phi)
@@ -265,7 +265,7 @@ impl CoarseField {
 }
 
 /// The band levels of `x` (φ, `+∞` out of reach), evaluated in parallel.
-pub fn levels(x: &[Vec3], field: &CoarseField) -> Vec<f32> {
+pub(crate) fn levels(x: &[Vec3], field: &CoarseField) -> Vec<f32> {
     x.par_iter()
         .with_max_len(crate::par::GRAIN)
         .map(|y| field.eval(y).phi)
@@ -280,7 +280,7 @@ const LEVEL_STEPS: usize = 2;
 /// taking the error that the particles' rearrangement gives its offset (the coarse surface is
 /// not material), which otherwise accumulates over a shot until the points sit on the band's
 /// inner bound. Points without a level (out of reach in the last frame) are left as they are.
-pub fn hold_levels(x: &mut [Vec3], level: &[f32], field: &CoarseField) {
+pub(crate) fn hold_levels(x: &mut [Vec3], level: &[f32], field: &CoarseField) {
     debug_assert_eq!(x.len(), level.len());
     x.par_iter_mut()
         .zip(level)
@@ -298,7 +298,7 @@ const PREPARE_MARGIN_LC: f32 = 0.25;
 
 /// Points within this many λf of their band sample are projected with φ taken to first order
 /// from it (see [`project_all`]).
-pub const LIN_MOVE: f32 = 0.02;
+pub(crate) const LIN_MOVE: f32 = 0.02;
 
 /// Adds the terms `w = exp(−a d²)/ψ` (d² < r2) of the grid row of slots `s..e` to the lane
 /// accumulators `[f, Σ dx w, Σ dy w, Σ dz w]`: the slots are taken `LANES` at a time, slot `i`
@@ -346,22 +346,22 @@ fn lane_total(l: &[f32; LANES]) -> f32 {
 /// iterations (the coarse particles do not move during them): where it was taken, φ, `|∇φ|`
 /// and the outward direction. Aligned with the points.
 #[derive(Clone, Debug, Default)]
-pub struct BandCache {
-    pub at: Vec<Vec3>,
-    pub phi: Vec<f32>,
-    pub slope: Vec<f32>,
+pub(crate) struct BandCache {
+    pub(crate) at: Vec<Vec3>,
+    pub(crate) phi: Vec<f32>,
+    pub(crate) slope: Vec<f32>,
     /// The outward band directions (Algorithm 1's initial normals).
-    pub grad: Vec<Vec3>,
+    pub(crate) grad: Vec<Vec3>,
 }
 
 impl BandCache {
     /// Number of points.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.at.len()
     }
 
     /// Room for `more` samples, exactly.
-    pub fn reserve_exact(&mut self, more: usize) {
+    pub(crate) fn reserve_exact(&mut self, more: usize) {
         self.at.reserve_exact(more);
         self.phi.reserve_exact(more);
         self.slope.reserve_exact(more);
@@ -369,7 +369,7 @@ impl BandCache {
     }
 
     /// Appends the sample `s` taken at `y`.
-    pub fn push(&mut self, y: Vec3, s: &BandSample) {
+    pub(crate) fn push(&mut self, y: Vec3, s: &BandSample) {
         self.at.push(y);
         self.phi.push(s.phi);
         self.slope.push(s.slope);
@@ -377,7 +377,7 @@ impl BandCache {
     }
 
     /// Keeps the entries whose flag is true.
-    pub fn retain(&mut self, keep: &[bool]) {
+    pub(crate) fn retain(&mut self, keep: &[bool]) {
         let BandCache {
             at,
             phi,
@@ -395,12 +395,12 @@ impl BandCache {
 
 /// How [`project_all`] reuses the points' last samples: the distances in world units.
 #[derive(Clone, Copy, Debug)]
-pub struct Reuse {
+pub(crate) struct Reuse {
     /// Points that moved at most this far from their sample, and whose φ cannot have reached
     /// a bound, keep it.
-    pub max_move: f32,
+    pub(crate) max_move: f32,
     /// Points within this distance of their sample take φ to first order from it (0: off).
-    pub lin_move: f32,
+    pub(crate) lin_move: f32,
 }
 
 /// Whether the point now at `y`, sampled at `at` with `phi` and `slope`, is still certainly
@@ -440,7 +440,7 @@ fn still_inside(
 /// first order itself: at `lin_move` = 0.02 λf the two projections differ by about 1e-4 λf,
 /// where a fresh one still leaves points up to 0.006 λf outside the band (see the test).
 /// A point whose first-order φ leaves `[low, high]` is evaluated as before.
-pub fn project_all(
+pub(crate) fn project_all(
     x: &mut [Vec3],
     field: &CoarseField,
     low: f32,

@@ -14,36 +14,36 @@ use rayon::prelude::*;
 
 /// A neighbour set for one pass: a subset of the surface points plus the ghosts obstacles
 /// reflect from them, with a grid and the local densities of eq 2 at one radius.
-pub struct Cloud<'a> {
+pub(crate) struct Cloud<'a> {
     /// Positions (real first, then ghosts).
-    pub pos: Vec<Vec3>,
+    pub(crate) pos: Vec<Vec3>,
     /// Normals (mirrored for ghosts).
-    pub nrm: Vec<Vec3>,
+    pub(crate) nrm: Vec<Vec3>,
     /// Index of the source surface point of each entry.
-    pub src: Vec<u32>,
+    pub(crate) src: Vec<u32>,
     /// Per ghost (entry `n_real + k`): the real entry it mirrors and the obstacle's unit
     /// gradient there (its normal is mirrored again from these when the normals change).
-    pub mirror: Vec<(u32, Vec3)>,
+    pub(crate) mirror: Vec<(u32, Vec3)>,
     /// Number of real (non-ghost) entries.
-    pub n_real: usize,
+    pub(crate) n_real: usize,
     /// Grid over `pos` (over the ghosts only, entry `n_real + k` at slot index `k`, when
     /// `ghost_grid` is set: the real entries are then found through the frame's candidates).
-    pub grid: Grid,
+    pub(crate) grid: Grid,
     /// Whether `grid` holds the ghosts only (see [`Cloud::build_verlet`]).
-    pub ghost_grid: bool,
+    pub(crate) ghost_grid: bool,
     /// ρ^δ of every entry over the cloud.
-    pub rho: Vec<f32>,
+    pub(crate) rho: Vec<f32>,
     /// `1/ρ` of every entry (0 where ρ is not positive), for the lane sums.
-    pub irho: Vec<f32>,
+    pub(crate) irho: Vec<f32>,
     /// The radius δ of the densities and of the queries.
-    pub radius: f32,
+    pub(crate) radius: f32,
     /// Per surface point, the entries within `radius` of it (see [`Cloud::build_listed`] and
     /// [`Cloud::build_verlet`]).
-    pub lists: Option<Listing<'a>>,
+    pub(crate) lists: Option<Listing<'a>>,
 }
 
 /// How a cloud lists the entries near each surface point.
-pub enum Listing<'a> {
+pub(crate) enum Listing<'a> {
     /// Lists of their own.
     Own(Lists),
     /// The frame's candidates (entry = member rank), filtered by distance while walked, then
@@ -58,7 +58,7 @@ pub enum Listing<'a> {
 
 impl Cloud<'static> {
     /// Builds a cloud from the surface points listed in `subset` (all when `None`).
-    pub fn build(
+    pub(crate) fn build(
         x: &[Vec3],
         n: &[Vec3],
         subset: Option<&[u32]>,
@@ -72,7 +72,7 @@ impl Cloud<'static> {
     /// the passes that query the cloud at the points themselves (while `x` is unchanged) walk
     /// a list instead of the grid, and the densities come from the same lists. Every result is
     /// the same as through the grid, bit for bit.
-    pub fn build_listed(
+    pub(crate) fn build_listed(
         x: &[Vec3],
         n: &[Vec3],
         subset: Option<&[u32]>,
@@ -159,7 +159,7 @@ impl<'a> Cloud<'a> {
     /// ghosts only; queries away from the points then go through [`Cloud::for_each_within`]
     /// with `all`.
     #[allow(clippy::too_many_arguments)]
-    pub fn build_verlet(
+    pub(crate) fn build_verlet(
         x: &[Vec3],
         n: &[Vec3],
         subset: Option<&[u32]>,
@@ -190,7 +190,7 @@ impl<'a> Cloud<'a> {
     }
 
     /// The same cloud with lists of its own (no borrowed candidates).
-    pub fn into_owned(self, x: &[Vec3]) -> Cloud<'static> {
+    pub(crate) fn into_owned(self, x: &[Vec3]) -> Cloud<'static> {
         let listed = matches!(self.lists, Some(Listing::Frame { .. })).then(|| {
             Lists::from_rows(x.len(), |i, out| {
                 self.near(Some(i), &x[i], |e, _| out.push(e))
@@ -246,7 +246,7 @@ impl<'a> Cloud<'a> {
     }
 
     /// Replaces the normals from per-surface-point normals (mirroring ghosts).
-    pub fn set_normals(&mut self, n: &[Vec3]) {
+    pub(crate) fn set_normals(&mut self, n: &[Vec3]) {
         let src = &self.src[..self.n_real];
         self.nrm[..self.n_real]
             .par_iter_mut()
@@ -262,14 +262,14 @@ impl<'a> Cloud<'a> {
     /// (eq 3), keeping only those for which `keep(entry)` holds.
     #[inline]
     #[cfg(test)]
-    pub fn weights<F: Fn(u32) -> bool>(&self, p: &Vec3, ws: &mut WeightSet, keep: F) {
+    pub(crate) fn weights<F: Fn(u32) -> bool>(&self, p: &Vec3, ws: &mut WeightSet, keep: F) {
         self.weights_at(None, p, ws, keep)
     }
 
     /// [`Cloud::weights`] at surface point `at` (its position `p`), through its list when the
     /// cloud has lists.
     #[inline]
-    pub fn weights_at<F: Fn(u32) -> bool>(
+    pub(crate) fn weights_at<F: Fn(u32) -> bool>(
         &self,
         at: Option<usize>,
         p: &Vec3,
@@ -289,7 +289,7 @@ impl<'a> Cloud<'a> {
     /// (a cloud with a ghost grid) real entries through `all` (the frame's candidates over
     /// every point, fitting the positions), then the ghosts.
     #[inline]
-    pub fn for_each_within<F: FnMut(u32, f32)>(
+    pub(crate) fn for_each_within<F: FnMut(u32, f32)>(
         &self,
         all: Option<&verlet::Verlet>,
         p: &Vec3,
@@ -304,13 +304,13 @@ impl<'a> Cloud<'a> {
 
     /// True when some entry lies strictly within `radius` of `p` (see
     /// [`Cloud::for_each_within`]).
-    pub fn any_within(&self, all: Option<&verlet::Verlet>, p: &Vec3, radius: f32) -> bool {
+    pub(crate) fn any_within(&self, all: Option<&verlet::Verlet>, p: &Vec3, radius: f32) -> bool {
         self.scan(all, p, radius, |_, _| true)
     }
 
     /// [`Cloud::for_each_within`] until `f` returns true; returns whether it did.
     #[inline]
-    pub fn scan<F: FnMut(u32, f32) -> bool>(
+    pub(crate) fn scan<F: FnMut(u32, f32) -> bool>(
         &self,
         all: Option<&verlet::Verlet>,
         p: &Vec3,
@@ -330,7 +330,7 @@ impl<'a> Cloud<'a> {
     /// [`near`]: [`Cloud::near`]'s entries in its order, plus (listed from the frame's
     /// candidates) candidates beyond the radius, which the sums weigh zero (`at`: the surface
     /// point at `p`, whose list is walked when the cloud has lists).
-    pub fn gather(&self, at: Option<usize>, p: &Vec3, out: &mut Near) {
+    pub(crate) fn gather(&self, at: Option<usize>, p: &Vec3, out: &mut Near) {
         out.start(p, self.radius);
         match (at, &self.lists) {
             (Some(at), Some(Listing::Own(l))) => out.extend(l.of(at)),
@@ -362,7 +362,7 @@ impl<'a> Cloud<'a> {
     /// The ghost entries listed next to surface point `at` (a superset of those within the
     /// radius) when the cloud walks the frame's candidates, else `None`.
     #[inline]
-    pub fn frame_ghosts(&self, at: usize) -> Option<&[u32]> {
+    pub(crate) fn frame_ghosts(&self, at: usize) -> Option<&[u32]> {
         match &self.lists {
             Some(Listing::Frame {
                 ghost_start,
@@ -379,7 +379,7 @@ impl<'a> Cloud<'a> {
 
     /// The arrays the lane sums read.
     #[inline]
-    pub fn src(&self) -> near::Src<'_> {
+    pub(crate) fn src(&self) -> near::Src<'_> {
         near::Src {
             pos: &self.pos,
             nrm: &self.nrm,
@@ -391,7 +391,7 @@ impl<'a> Cloud<'a> {
     /// list of surface point `at` (whose position must be `p`) when there are lists, else
     /// through the grid.
     #[inline]
-    pub fn near<F: FnMut(u32, f32)>(&self, at: Option<usize>, p: &Vec3, mut f: F) {
+    pub(crate) fn near<F: FnMut(u32, f32)>(&self, at: Option<usize>, p: &Vec3, mut f: F) {
         match (at, &self.lists) {
             (Some(i), Some(Listing::Own(l))) => {
                 for &j in l.of(i) {

@@ -20,7 +20,12 @@ const COVERED_CELLS: i32 = 2;
 
 /// Indices (ascending) of the `positions` on the coarse surface with no surface point
 /// (`points`) nearby; `h` is the cell size (λc).
-pub fn uncovered(positions: &[Vec3], points: &[Vec3], h: f32, obstacles: &Obstacles) -> Vec<u32> {
+pub(crate) fn uncovered(
+    positions: &[Vec3],
+    points: &[Vec3],
+    h: f32,
+    obstacles: &Obstacles,
+) -> Vec<u32> {
     if positions.is_empty() {
         return Vec::new();
     }

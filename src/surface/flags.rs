@@ -4,7 +4,7 @@
 use rayon::prelude::*;
 
 /// Keeps the elements whose flag is true (order preserved).
-pub fn retain_flagged<T: Copy>(v: &mut Vec<T>, keep: &[bool]) {
+pub(crate) fn retain_flagged<T: Copy>(v: &mut Vec<T>, keep: &[bool]) {
     // Everything before the first deletion stays where it is.
     let Some(first) = keep[..v.len()].iter().position(|&k| !k) else {
         return;
@@ -20,7 +20,7 @@ pub fn retain_flagged<T: Copy>(v: &mut Vec<T>, keep: &[bool]) {
 }
 
 /// The indices of the true flags, ascending (found in parallel).
-pub fn flagged(flags: &[bool]) -> Vec<u32> {
+pub(crate) fn flagged(flags: &[bool]) -> Vec<u32> {
     (0..flags.len() as u32)
         .into_par_iter()
         .filter(|&i| flags[i as usize])
@@ -28,7 +28,7 @@ pub fn flagged(flags: &[bool]) -> Vec<u32> {
 }
 
 /// `n` flags, true at the given indices (the inverse of [`flagged`]).
-pub fn flags_at(index: &[u32], n: usize) -> Vec<bool> {
+pub(crate) fn flags_at(index: &[u32], n: usize) -> Vec<bool> {
     let mut flags = vec![false; n];
     for &i in index {
         flags[i as usize] = true;
@@ -37,6 +37,6 @@ pub fn flags_at(index: &[u32], n: usize) -> Vec<bool> {
 }
 
 /// `v[k]` for each `k` of `index`, gathered in parallel.
-pub fn gather_at<T: Copy + Send + Sync>(v: &[T], index: &[u32]) -> Vec<T> {
+pub(crate) fn gather_at<T: Copy + Send + Sync>(v: &[T], index: &[u32]) -> Vec<T> {
     index.par_iter().map(|&k| v[k as usize]).collect()
 }

@@ -22,7 +22,7 @@ pub fn fibonacci_sphere(n: usize, twist: f32) -> Vec<Vec3> {
 
 /// Direction `i` of [`fibonacci_sphere`]`(n, twist)`.
 #[inline]
-pub fn fibonacci_direction(i: usize, n: usize, twist: f32) -> Vec3 {
+pub(crate) fn fibonacci_direction(i: usize, n: usize, twist: f32) -> Vec3 {
     let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
     let y = 1.0 - (2.0 * i as f64 + 1.0) / n as f64;
     let r = (1.0 - y * y).max(0.0).sqrt();
@@ -31,7 +31,7 @@ pub fn fibonacci_direction(i: usize, n: usize, twist: f32) -> Vec3 {
 }
 
 /// Number of samples on a sphere of radius `radius` for a hexagonal spacing `spacing`.
-pub fn samples_for(radius: f32, spacing: f32) -> usize {
+pub(crate) fn samples_for(radius: f32, spacing: f32) -> usize {
     let area_per_point = 0.5 * 3f32.sqrt() * spacing * spacing;
     ((4.0 * std::f32::consts::PI * radius * radius / area_per_point).ceil() as usize).max(8)
 }
@@ -39,8 +39,8 @@ pub fn samples_for(radius: f32, spacing: f32) -> usize {
 /// The directions of a sphere that another sphere of the same radius contains: those within
 /// `acos(cos)` of `dir` (strictly).
 pub(crate) struct Cap {
-    pub dir: Vec3,
-    pub cos: f32,
+    pub(crate) dir: Vec3,
+    pub(crate) cos: f32,
 }
 
 /// The caps the neighbours of particle `k` within `search` cut out of its sphere of `radius`,
@@ -81,7 +81,7 @@ pub(crate) fn covered(dir: &Vec3, caps: &[Cap]) -> bool {
 }
 
 /// Initial samples (positions, outward normals), deterministic order.
-pub fn sample_surface(
+pub(crate) fn sample_surface(
     field: &CoarseField,
     p: &Resolved,
     obstacles: &Obstacles,
@@ -92,7 +92,7 @@ pub fn sample_surface(
 
 /// [`sample_surface`] around the field particles `particles` only (new liquid, see
 /// [`crate::surface::coverage`]); the other particles still cover samples.
-pub fn sample_around(
+pub(crate) fn sample_around(
     field: &CoarseField,
     particles: &[u32],
     p: &Resolved,

@@ -6,14 +6,14 @@ use rayon::prelude::*;
 
 /// Neighbour lists in compressed rows: for each query point, the indices of the points of a
 /// grid within a radius, in the grid's (deterministic) query order.
-pub struct Lists {
+pub(crate) struct Lists {
     pub(super) start: Vec<u32>,
     pub(super) idx: Vec<u32>,
 }
 
 impl Lists {
     /// The lists of every point of `queries` over `grid` at `radius`.
-    pub fn build(grid: &Grid, queries: &[Vec3], radius: f32) -> Lists {
+    pub(crate) fn build(grid: &Grid, queries: &[Vec3], radius: f32) -> Lists {
         Lists::from_rows(queries.len(), |i, out| {
             grid.collect_within(&queries[i], radius, out)
         })
@@ -22,7 +22,7 @@ impl Lists {
     /// Lists of rows `0..n`, row `i` appended to `out` by `row(i, out)`. Rows are made in
     /// parallel blocks, a few blocks at a time appended in order (the same lists whatever the
     /// threads; the blocks in flight are the only copy besides the result).
-    pub fn from_rows<F: Fn(usize, &mut Vec<u32>) + Sync>(n: usize, row: F) -> Lists {
+    pub(crate) fn from_rows<F: Fn(usize, &mut Vec<u32>) + Sync>(n: usize, row: F) -> Lists {
         const BLOCK: usize = 1024;
         const WAVE: usize = 8 * BLOCK;
         let mut start = Vec::with_capacity(n + 1);
@@ -83,7 +83,7 @@ impl Lists {
 
     /// The list of query point `i`.
     #[inline]
-    pub fn of(&self, i: usize) -> &[u32] {
+    pub(crate) fn of(&self, i: usize) -> &[u32] {
         &self.idx[self.start[i] as usize..self.start[i + 1] as usize]
     }
 }

@@ -1,15 +1,15 @@
 //! Surface construction and maintenance (Section 3): the oriented point set and its passes.
 
-pub mod advect;
-pub mod band;
-pub mod cloud;
-pub mod coverage;
-pub mod flags;
-pub mod init;
-pub mod lists;
-pub mod near;
-pub mod normals;
-pub mod points;
-pub mod regularize;
-pub mod resample;
-pub mod verlet;
+pub(crate) mod advect;
+pub(crate) mod band;
+pub(crate) mod cloud;
+pub(crate) mod coverage;
+pub(crate) mod flags;
+pub(crate) mod init;
+pub(crate) mod lists;
+pub(crate) mod near;
+pub(crate) mod normals;
+pub(crate) mod points;
+pub(crate) mod regularize;
+pub(crate) mod resample;
+pub(crate) mod verlet;

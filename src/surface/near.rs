@@ -19,21 +19,21 @@ use crate::Vec3;
 /// The sums read the entries' positions, normals and inverse densities from the cloud, eight
 /// at a time.
 #[derive(Default)]
-pub struct Near {
+pub(crate) struct Near {
     n: usize,
     /// The query point.
-    pub p: Vec3,
+    pub(crate) p: Vec3,
     /// The squared radius, and the inverse radius (the kernel's `1/δ`).
-    pub r2: f32,
-    pub inv_r: f32,
+    pub(crate) r2: f32,
+    pub(crate) inv_r: f32,
     /// Entry indices (`len()` of them, then padding).
-    pub e: Vec<u32>,
+    pub(crate) e: Vec<u32>,
 }
 
 impl Near {
     /// Number of entries (candidates, some possibly beyond the radius).
     #[inline]
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.n
     }
 
@@ -76,10 +76,10 @@ impl Near {
 }
 
 /// The arrays of a cloud the sums read.
-pub struct Src<'a> {
-    pub pos: &'a [Vec3],
-    pub nrm: &'a [Vec3],
-    pub irho: &'a [f32],
+pub(crate) struct Src<'a> {
+    pub(crate) pos: &'a [Vec3],
+    pub(crate) nrm: &'a [Vec3],
+    pub(crate) irho: &'a [f32],
 }
 
 /// One chunk of a gathered neighbourhood.
@@ -162,7 +162,7 @@ lane_fn! {
     /// (`n_j·n0 > 0`) with eq 3's unnormalized weights `w = K/ρ`, in the tangent frame
     /// `(t1, t2, n0)` with offsets in units of the radius: `[Σw uu, Σw uv, Σw u, Σw vv, Σw v, Σw,
     /// Σw hu, Σw hv, Σw h]` and the number of neighbours weighed.
-    pub fn fit_sums, fit_sums_avx2 = fit_lanes(src: &Src<'_>, nb: &Near, n0: &Vec3, t: (&Vec3, &Vec3)) -> ([f32; 9], u32)
+    pub(crate) fn fit_sums, fit_sums_avx2 = fit_lanes(src: &Src<'_>, nb: &Near, n0: &Vec3, t: (&Vec3, &Vec3)) -> ([f32; 9], u32)
 }
 
 #[inline(always)]
@@ -199,7 +199,7 @@ fn fit_lanes<V: Lanes>(src: &Src<'_>, nb: &Near, n0: &Vec3, t: (&Vec3, &Vec3)) -
 lane_fn! {
     /// `Σ w n_j` and `Σ w` over the neighbours facing `nf` (`n_j·nf > 0`), `w = K/ρ` (eq 3,
     /// unnormalized): the normal average of Algorithm 1.
-    pub fn normal_average, average_avx2 = average_lanes(src: &Src<'_>, nb: &Near, nf: &Vec3) -> (Vec3, f32)
+    pub(crate) fn normal_average, average_avx2 = average_lanes(src: &Src<'_>, nb: &Near, nf: &Vec3) -> (Vec3, f32)
 }
 
 #[inline(always)]
@@ -219,7 +219,7 @@ fn average_lanes<V: Lanes>(src: &Src<'_>, nb: &Near, nf: &Vec3) -> (Vec3, f32) {
 
 lane_fn! {
     /// `Σ K(|x_j − p|)` over the neighbourhood (eq 2's density at the query point).
-    pub fn density, density_avx2 = density_lanes(src: &Src<'_>, nb: &Near) -> f32
+    pub(crate) fn density, density_avx2 = density_lanes(src: &Src<'_>, nb: &Near) -> f32
 }
 
 #[inline(always)]
@@ -240,7 +240,7 @@ lane_fn! {
     /// distance along `n` to the circle through both points orthogonal to `n` and to `n*_j` (`n_j`
     /// projected onto the plane of `n` and `x_j − x_i`); pairs whose `n*_j` faces away are left
     /// out. See the `regularize` module.
-    pub fn normal_offset_sums, offset_avx2 = offset_lanes(src: &Src<'_>, nb: &Near, n: &Vec3) -> (f32, f32)
+    pub(crate) fn normal_offset_sums, offset_avx2 = offset_lanes(src: &Src<'_>, nb: &Near, n: &Vec3) -> (f32, f32)
 }
 
 #[inline(always)]
@@ -288,7 +288,7 @@ lane_fn! {
     /// The tangent regularization's sums (eq 12) over the neighbourhood of a point with normal
     /// `n`: `Σ w T(x_i − x_j)` (T: the unit tangential part, zero when it vanishes), `Σ w` and the
     /// number of neighbours weighed, over the neighbours facing `n` with eq 3's weights `w = K/ρ`.
-    pub fn tangent_sums, tangent_avx2 = tangent_lanes(src: &Src<'_>, nb: &Near, n: &Vec3) -> (Vec3, f32, u32)
+    pub(crate) fn tangent_sums, tangent_avx2 = tangent_lanes(src: &Src<'_>, nb: &Near, n: &Vec3) -> (Vec3, f32, u32)
 }
 
 #[inline(always)]

@@ -16,7 +16,7 @@ use rayon::prelude::*;
 
 /// The plane-fit normal at a point with initial normal `n0` over its gathered neighbourhood
 /// `nb` in the cloud (whose normals are the initial normals of its entries).
-pub fn fit_plane_near(cloud: &Cloud, nb: &Near, n0: &Vec3) -> Vec3 {
+pub(crate) fn fit_plane_near(cloud: &Cloud, nb: &Near, n0: &Vec3) -> Vec3 {
     if n0.norm_squared() < 0.5 {
         return *n0;
     }
@@ -58,7 +58,7 @@ pub fn fit_plane_near(cloud: &Cloud, nb: &Near, n0: &Vec3) -> Vec3 {
 /// them set, and with its neighbour lists (the normal regularization and the curvature reuse
 /// its grid, densities and lists). `verlet`: the frame's candidates over `subset` and over
 /// every point, fitting `x` (see [`Cloud::build_verlet`]); else the lists come from the grid.
-pub fn normals_and_cloud<'a>(
+pub(crate) fn normals_and_cloud<'a>(
     x: &[Vec3],
     g: &[Vec3],
     subset: Option<&[u32]>,

@@ -6,43 +6,43 @@ use rayon::prelude::*;
 
 /// The surface points and their per-point state, structure of arrays.
 #[derive(Clone, Debug, Default, PartialEq)]
-pub struct SurfacePoints {
+pub(crate) struct SurfacePoints {
     /// Rest positions x.
-    pub x: Vec<Vec3>,
+    pub(crate) x: Vec<Vec3>,
     /// Normals n.
-    pub n: Vec<Vec3>,
+    pub(crate) n: Vec<Vec3>,
     /// Displayed wave height d.
-    pub d: Vec<f32>,
+    pub(crate) d: Vec<f32>,
     /// Wave velocity v.
-    pub v: Vec<f32>,
+    pub(crate) v: Vec<f32>,
     /// Oscillator amplitude a.
-    pub a: Vec<f32>,
+    pub(crate) a: Vec<f32>,
     /// Curvature of eq 13 (signed, world units).
-    pub c: Vec<f32>,
+    pub(crate) c: Vec<f32>,
     /// Art-direction mask sampled from the coarse particles (1 without a mask).
-    pub mask: Vec<f32>,
+    pub(crate) mask: Vec<f32>,
     /// Stable ids.
-    pub id: Vec<u64>,
+    pub(crate) id: Vec<u64>,
     /// The band level φ the point keeps from frame to frame (see
     /// [`band::hold_levels`]): set at the end of its first frame, inherited at birth; NaN
     /// until then.
-    pub level: Vec<f32>,
+    pub(crate) level: Vec<f32>,
 }
 
 impl SurfacePoints {
     /// Number of points.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.x.len()
     }
 
     /// True when there is no point.
-    pub fn is_empty(&self) -> bool {
+    pub(crate) fn is_empty(&self) -> bool {
         self.x.is_empty()
     }
 
     /// Room for `more` points in every array, exactly (points born one by one would grow the
     /// arrays by doubling: up to twice their memory for the rest of the run).
-    pub fn reserve_exact(&mut self, more: usize) {
+    pub(crate) fn reserve_exact(&mut self, more: usize) {
         self.x.reserve_exact(more);
         self.n.reserve_exact(more);
         self.d.reserve_exact(more);
@@ -56,7 +56,7 @@ impl SurfacePoints {
 
     /// Appends a point.
     #[allow(clippy::too_many_arguments)]
-    pub fn push(
+    pub(crate) fn push(
         &mut self,
         x: Vec3,
         n: Vec3,
@@ -79,7 +79,7 @@ impl SurfacePoints {
     /// Reorders the points along a Morton (Z-order) curve of cells of size `cell`, ties by
     /// id, so that neighbours in space are neighbours in memory. Deterministic; ids and all
     /// results are unaffected (every pass that depends on an order uses the ids).
-    pub fn sort_spatially(&mut self, cell: f32) {
+    pub(crate) fn sort_spatially(&mut self, cell: f32) {
         if self.len() < 2 || cell.is_nan() || cell <= 0.0 {
             return;
         }
@@ -125,7 +125,7 @@ impl SurfacePoints {
     }
 
     /// Keeps the points whose flag is true (order preserved).
-    pub fn retain(&mut self, keep: &[bool]) {
+    pub(crate) fn retain(&mut self, keep: &[bool]) {
         debug_assert_eq!(keep.len(), self.len());
         // One array per task (each is compacted in place, serially).
         let SurfacePoints {

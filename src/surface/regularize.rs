@@ -21,7 +21,7 @@ use rayon::prelude::*;
 /// Unit tangential part of `v` w.r.t. unit `n` (zero when `v` is (nearly) normal or zero).
 #[inline]
 #[cfg(test)]
-pub fn tangential_unit(v: &Vec3, n: &Vec3) -> Vec3 {
+pub(crate) fn tangential_unit(v: &Vec3, n: &Vec3) -> Vec3 {
     let t = v - n * v.dot(n);
     let len = t.norm();
     if len > 1e-12 {
@@ -35,7 +35,7 @@ pub fn tangential_unit(v: &Vec3, n: &Vec3) -> Vec3 {
 ///
 /// `at`: the index of the surface point at `p`, whose list is walked when the cloud has lists.
 #[cfg(test)]
-pub fn tangent_push(cloud: &Cloud, at: Option<usize>, p: &Vec3, n: &Vec3) -> Vec3 {
+pub(crate) fn tangent_push(cloud: &Cloud, at: Option<usize>, p: &Vec3, n: &Vec3) -> Vec3 {
     let mut nb = Near::default();
     cloud.gather(at, p, &mut nb);
     tangent_push_near(cloud, &nb, n).0
@@ -43,7 +43,7 @@ pub fn tangent_push(cloud: &Cloud, at: Option<usize>, p: &Vec3, n: &Vec3) -> Vec
 
 /// [`tangent_push`] over the gathered neighbourhood `nb` of the point, with the number of
 /// neighbours weighed.
-pub fn tangent_push_near(cloud: &Cloud, nb: &Near, n: &Vec3) -> (Vec3, u32) {
+pub(crate) fn tangent_push_near(cloud: &Cloud, nb: &Near, n: &Vec3) -> (Vec3, u32) {
     let (acc, sw, count) = near::tangent_sums(&cloud.src(), nb, n);
     if sw > 0.0 {
         (acc / sw, count)
@@ -56,14 +56,14 @@ pub fn tangent_push_near(cloud: &Cloud, nb: &Near, n: &Vec3) -> (Vec3, u32) {
 ///
 /// `at`: the index of the surface point at `p`, whose list is walked when the cloud has lists.
 #[cfg(test)]
-pub fn normal_offset(cloud: &Cloud, at: Option<usize>, p: &Vec3, n: &Vec3) -> Vec3 {
+pub(crate) fn normal_offset(cloud: &Cloud, at: Option<usize>, p: &Vec3, n: &Vec3) -> Vec3 {
     let mut nb = Near::default();
     cloud.gather(at, p, &mut nb);
     normal_offset_near(cloud, &nb, n)
 }
 
 /// [`normal_offset`] over the gathered neighbourhood `nb` of the point.
-pub fn normal_offset_near(cloud: &Cloud, nb: &Near, n: &Vec3) -> Vec3 {
+pub(crate) fn normal_offset_near(cloud: &Cloud, nb: &Near, n: &Vec3) -> Vec3 {
     // Σ w·offset and Σ w with w = K/ρ (eq 3's weights, normalized at the end).
     let (swo, sw) = near::normal_offset_sums(&cloud.src(), nb, n);
     if sw > 0.0 {
@@ -77,7 +77,7 @@ pub fn normal_offset_near(cloud: &Cloud, nb: &Near, n: &Vec3) -> Vec3 {
 /// (eq 12's weighted sum before the step length, and the number of neighbours it weighed;
 /// zero for the points without a normal). Insertion probes along that direction
 /// (`resample::births`).
-pub fn regularize(
+pub(crate) fn regularize(
     x: &[Vec3],
     n: &[Vec3],
     normal_cloud: &Cloud,
@@ -106,9 +106,9 @@ pub fn regularize(
 /// A point's tangent repulsion (eq 12 without the step length) and how many neighbours it
 /// weighed.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct Push {
-    pub push: Vec3,
-    pub count: u32,
+pub(crate) struct Push {
+    pub(crate) push: Vec3,
+    pub(crate) count: u32,
 }
 
 #[cfg(test)]

@@ -26,7 +26,7 @@ use rayon::prelude::*;
 use rustc_hash::FxHashMap;
 
 /// Flags which points survive the thinning (`keep[i]`).
-pub fn thin(x: &[Vec3], id: &[u64], delete_distance: f32) -> Vec<bool> {
+pub(crate) fn thin(x: &[Vec3], id: &[u64], delete_distance: f32) -> Vec<bool> {
     let grid = Grid::build(x, delete_distance);
     // Parallel: the older points that close to each point (most points have none when
     // thinning at the deletion distance; a handful when choosing representatives).
@@ -71,7 +71,7 @@ fn id_order_pass(
 /// [`thin`] over the frame's candidate lists (`v`, every point a member, fitting `x`), among
 /// the points flagged `alive` (the others are gone already and block nothing). The same
 /// decisions as `thin` over the alive points.
-pub fn thin_listed(
+pub(crate) fn thin_listed(
     x: &[Vec3],
     id: &[u64],
     delete_distance: f32,
@@ -104,17 +104,17 @@ pub fn thin_listed(
 
 /// A point to be born.
 #[derive(Clone, Debug)]
-pub struct Birth {
-    pub x: Vec3,
-    pub n: Vec3,
-    pub d: f32,
-    pub v: f32,
-    pub a: f32,
-    pub mask: f32,
+pub(crate) struct Birth {
+    pub(crate) x: Vec3,
+    pub(crate) n: Vec3,
+    pub(crate) d: f32,
+    pub(crate) v: f32,
+    pub(crate) a: f32,
+    pub(crate) mask: f32,
     /// The point whose probe found the hole.
-    pub parent: u32,
+    pub(crate) parent: u32,
     /// The band level interpolated like the wave state (NaN where no neighbour has one).
-    pub level: f32,
+    pub(crate) level: f32,
 }
 
 /// cos/sin of 60°, 120°, …, 300°.
@@ -141,7 +141,7 @@ fn cell(p: &Vec3, inv: f32) -> [i32; 3] {
 /// ([`super::regularize::regularize`], before the points moved by a fraction of λf): the
 /// probes go along them instead of sums over the cloud (the maintenance loop's case; the
 /// cloud's neighbour sums were a tenth of a pass's time, for a few dozen births in 66k points).
-pub fn births(
+pub(crate) fn births(
     pts: &SurfacePoints,
     cloud: &Cloud,
     insert_distance: f32,
@@ -326,7 +326,12 @@ pub fn births(
 /// first, so the choice is stable over time and independent of the storage order), or every point (`None`) when `spacing` is not
 /// larger than `lambda_f`. A blue-noise subset keeps the quadrature of the λc sums unbiased;
 /// picking one point per grid cell biases them along the cell planes.
-pub fn representatives(x: &[Vec3], id: &[u64], spacing: f32, lambda_f: f32) -> Option<Vec<u32>> {
+pub(crate) fn representatives(
+    x: &[Vec3],
+    id: &[u64],
+    spacing: f32,
+    lambda_f: f32,
+) -> Option<Vec<u32>> {
     if spacing <= lambda_f || x.is_empty() {
         return None;
     }

@@ -32,7 +32,7 @@ const DEAD: u32 = u32::MAX;
 const MOVERS_PER_REBUILD: usize = 20;
 
 /// Candidate neighbour lists of every point over a set of members.
-pub struct Verlet {
+pub(crate) struct Verlet {
     /// Radius plus skin: the candidate radius at the references.
     reach: f32,
     /// Largest displacement from the references the lists stay exact for.
@@ -56,14 +56,14 @@ pub struct Verlet {
     /// The candidates (ranks) of every point.
     lists: Rows,
     /// How many times the set was built, and the seconds it took (for the logs).
-    pub builds: u32,
-    pub build_secs: f64,
+    pub(crate) builds: u32,
+    pub(crate) build_secs: f64,
 }
 
 impl Verlet {
     /// The candidates within `radius + skin` of every point of `x` among `members` (distinct;
     /// every point when `None`, and then points added later are members too).
-    pub fn new(x: &[Vec3], members: Option<&[u32]>, radius: f32, skin: f32) -> Verlet {
+    pub(crate) fn new(x: &[Vec3], members: Option<&[u32]>, radius: f32, skin: f32) -> Verlet {
         let mut v = Verlet {
             reach: radius + skin,
             half_skin: 0.5 * skin,
@@ -84,7 +84,7 @@ impl Verlet {
     }
 
     /// Builds the lists again at the current positions (the members given again).
-    pub fn rebuild(&mut self, x: &[Vec3], members: Option<&[u32]>) {
+    pub(crate) fn rebuild(&mut self, x: &[Vec3], members: Option<&[u32]>) {
         debug_assert!(members.is_none_or(|m| {
             let mut seen = vec![false; x.len()];
             m.iter()
@@ -142,19 +142,19 @@ impl Verlet {
     }
 
     /// Number of members.
-    pub fn members(&self) -> usize {
+    pub(crate) fn members(&self) -> usize {
         self.rank_point.as_ref().map_or(self.x0.len(), |r| r.len())
     }
 
     /// The members' points by rank (`None`: every point is a member).
-    pub fn member_points(&self) -> Option<&[u32]> {
+    pub(crate) fn member_points(&self) -> Option<&[u32]> {
         self.rank_point.as_deref()
     }
 
     /// True when some member lies within `radius` (at most the set's radius) of point `i` at
     /// the positions `x` (which must fit): found among the point's candidates.
     #[inline]
-    pub fn covered(&self, x: &[Vec3], i: usize, radius: f32) -> bool {
+    pub(crate) fn covered(&self, x: &[Vec3], i: usize, radius: f32) -> bool {
         debug_assert!(radius <= self.reach - 2.0 * self.half_skin + 1e-6);
         let (p, r2) = (&x[i], radius * radius);
         self.candidates(i)
@@ -166,7 +166,7 @@ impl Verlet {
     /// the ranks after the existing ones in the order given: each joins the lists of the
     /// points whose references lie within the reach of its own reference (found through
     /// `all`, a set over every point fitting `x`), as a moved member would.
-    pub fn add_members(&mut self, x: &[Vec3], new: &[u32], all: &Verlet) {
+    pub(crate) fn add_members(&mut self, x: &[Vec3], new: &[u32], all: &Verlet) {
         let (Some(rank_point), Some(rank_of)) = (&mut self.rank_point, &mut self.rank_of) else {
             panic!("members are added to a set over a subset only");
         };
@@ -203,7 +203,7 @@ impl Verlet {
     /// True when every point of `x` is within half the skin of its reference (the lists are
     /// exact for `x`; [`Verlet::refresh`] makes it so).
     #[cfg(test)]
-    pub fn fits(&self, x: &[Vec3]) -> bool {
+    pub(crate) fn fits(&self, x: &[Vec3]) -> bool {
         if x.len() != self.x0.len() {
             return false;
         }
@@ -218,7 +218,7 @@ impl Verlet {
     /// candidates, and (members) a place in the lists of the points now near them; when many
     /// moved, everything is built again. `all`: a set over every point fitting `x` (finds the
     /// points near a moved member when this set's members are a subset; unused otherwise).
-    pub fn refresh(&mut self, x: &[Vec3], all: Option<&Verlet>) {
+    pub(crate) fn refresh(&mut self, x: &[Vec3], all: Option<&Verlet>) {
         debug_assert_eq!(x.len(), self.x0.len());
         let lim = self.half_skin * self.half_skin;
         let movers: Vec<u32> = (0..x.len() as u32)
@@ -329,14 +329,20 @@ impl Verlet {
     /// The candidates of point `i`: the ranks of the members within the reach of its
     /// reference (its own when it is a member).
     #[inline]
-    pub fn candidates(&self, i: usize) -> &[u32] {
+    pub(crate) fn candidates(&self, i: usize) -> &[u32] {
         self.lists.of(i)
     }
 
     /// Calls `f(rank, |p − x|²)` for every member with `|p − x| < radius` at the current
     /// positions `x` (which must fit), for any `p`: slots first, then added members.
     #[inline]
-    pub fn for_each_within<F: FnMut(u32, f32)>(&self, x: &[Vec3], p: &Vec3, radius: f32, mut f: F) {
+    pub(crate) fn for_each_within<F: FnMut(u32, f32)>(
+        &self,
+        x: &[Vec3],
+        p: &Vec3,
+        radius: f32,
+        mut f: F,
+    ) {
         self.scan(x, p, radius, |r, d2| {
             f(r, d2);
             false
@@ -345,14 +351,14 @@ impl Verlet {
 
     /// True when some member lies strictly within `radius` of `p` at the positions `x`.
     #[cfg(test)]
-    pub fn any_within(&self, x: &[Vec3], p: &Vec3, radius: f32) -> bool {
+    pub(crate) fn any_within(&self, x: &[Vec3], p: &Vec3, radius: f32) -> bool {
         self.scan(x, p, radius, |_, _| true)
     }
 
     /// Like [`Verlet::for_each_within`], stopping as soon as `f` returns true; returns whether
     /// it did.
     #[inline]
-    pub fn scan<F: FnMut(u32, f32) -> bool>(
+    pub(crate) fn scan<F: FnMut(u32, f32) -> bool>(
         &self,
         x: &[Vec3],
         p: &Vec3,
@@ -367,7 +373,7 @@ impl Verlet {
     }
 
     /// Drops the points whose flag is false (the surface's `retain` with the same flags).
-    pub fn retain(&mut self, keep: &[bool]) {
+    pub(crate) fn retain(&mut self, keep: &[bool]) {
         debug_assert_eq!(keep.len(), self.x0.len());
         let mut pmap = vec![DEAD; keep.len()];
         let mut next = 0u32;
@@ -429,7 +435,7 @@ impl Verlet {
     /// Adds the points `x[from..]` (born since the last call), with references at their
     /// positions: their own candidates, and (when every point is a member) themselves in the
     /// lists of their candidates. Points added to a set of chosen members are not members.
-    pub fn add(&mut self, x: &[Vec3], from: usize) {
+    pub(crate) fn add(&mut self, x: &[Vec3], from: usize) {
         let n_old = self.x0.len();
         debug_assert_eq!(from, n_old);
         if x.len() == n_old {

@@ -23,7 +23,7 @@ pub(super) fn check_count(n: usize, p: &Resolved) -> Result<()> {
 }
 
 /// Checks a coarse frame: non-empty, finite, consistent lengths, unique ids.
-pub fn validate_frame(frame: &CoarseFrame, p: &Resolved) -> Result<()> {
+pub(crate) fn validate_frame(frame: &CoarseFrame, p: &Resolved) -> Result<()> {
     let n = frame.len();
     if n == 0 {
         return Err(UpresError::InvalidInput(

@@ -235,7 +235,7 @@ fn execute<W: Write>(job: &Job, w: W) -> Result<(), VdbError> {
 }
 
 /// Entry point of the hidden `__vdb-worker JOB` subcommand (JOB is JSON).
-pub fn worker_main(job_json: &str) -> ExitCode {
+pub(crate) fn worker_main(job_json: &str) -> ExitCode {
     let job: Job = match serde_json::from_str(job_json) {
         Ok(j) => j,
         Err(e) => {

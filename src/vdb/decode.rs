@@ -7,25 +7,25 @@ use upres::Vec3;
 
 /// A point grid as read by the worker, validated.
 #[derive(Clone, Debug, Default, PartialEq)]
-pub struct PointsData {
+pub(crate) struct PointsData {
     /// Name of the grid read.
-    pub grid: String,
+    pub(crate) grid: String,
     /// World positions (finite).
-    pub positions: Vec<Vec3>,
+    pub(crate) positions: Vec<Vec3>,
     /// `v` when the grid has it, else Blender's [`BLENDER_VELOCITY`] (finite), as stored.
-    pub velocities: Option<Vec<Vec3>>,
+    pub(crate) velocities: Option<Vec<Vec3>>,
     /// The attribute the velocities were read from.
-    pub velocity_attr: Option<String>,
+    pub(crate) velocity_attr: Option<String>,
     /// Voxel size of the point grid's transform.
-    pub voxel_size: f64,
+    pub(crate) voxel_size: f64,
     /// Attributes of a type or codec OpenVDB does not know, read past.
-    pub skipped: Vec<shim::AttrInfo>,
+    pub(crate) skipped: Vec<shim::AttrInfo>,
     /// `id` when the grid has it (unique).
-    pub ids: Option<Vec<i64>>,
+    pub(crate) ids: Option<Vec<i64>>,
     /// The requested float attributes (finite).
-    pub floats: Vec<(String, Vec<f32>)>,
+    pub(crate) floats: Vec<(String, Vec<f32>)>,
     /// The requested vec3 attributes (finite).
-    pub vec3s: Vec<(String, Vec<Vec3>)>,
+    pub(crate) vec3s: Vec<(String, Vec<Vec3>)>,
 }
 
 pub(super) fn decode_points(r: &Reply) -> Result<PointsData, String> {
@@ -155,19 +155,19 @@ pub(super) fn decode_points(r: &Reply) -> Result<PointsData, String> {
 
 /// A level set as a dense block (for colliders), validated.
 #[derive(Clone, Debug, PartialEq)]
-pub struct DenseLevelSet {
+pub(crate) struct DenseLevelSet {
     /// Name of the grid read.
-    pub grid: String,
+    pub(crate) grid: String,
     /// Voxel size.
-    pub voxel_size: f32,
+    pub(crate) voxel_size: f32,
     /// World position of the first sample.
-    pub origin: Vec3,
+    pub(crate) origin: Vec3,
     /// Samples per axis.
-    pub dims: [usize; 3],
+    pub(crate) dims: [usize; 3],
     /// Values, x fastest (finite).
-    pub values: Vec<f32>,
+    pub(crate) values: Vec<f32>,
     /// Background of the grid.
-    pub background: f32,
+    pub(crate) background: f32,
 }
 
 pub(super) fn decode_dense(r: &Reply) -> Result<DenseLevelSet, String> {

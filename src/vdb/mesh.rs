@@ -10,7 +10,7 @@ use upres::io::IoError;
 
 /// Mesh file formats.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum MeshFormat {
+pub(crate) enum MeshFormat {
     /// Wavefront OBJ.
     Obj,
     /// Binary PLY.
@@ -19,7 +19,7 @@ pub enum MeshFormat {
 
 impl MeshFormat {
     /// The format of a path by its extension (`.obj` / `.ply`, case-insensitive).
-    pub fn of(path: &Path) -> Option<MeshFormat> {
+    pub(crate) fn of(path: &Path) -> Option<MeshFormat> {
         let e = path.extension()?.to_str()?.to_ascii_lowercase();
         match e.as_str() {
             "obj" => Some(MeshFormat::Obj),
@@ -34,7 +34,7 @@ fn werr(path: &Path, e: std::io::Error) -> IoError {
 }
 
 /// Writes `mesh` to `path` in the format of its extension.
-pub fn write_mesh(path: &Path, mesh: &Mesh) -> Result<(), IoError> {
+pub(crate) fn write_mesh(path: &Path, mesh: &Mesh) -> Result<(), IoError> {
     let format = MeshFormat::of(path)
         .ok_or_else(|| IoError::data(path, "mesh output must end in .obj or .ply"))?;
     let n = mesh.positions.len() as u64;
@@ -139,7 +139,7 @@ fn write_ply<W: Write>(w: &mut W, m: &Mesh) -> std::io::Result<()> {
 
 /// Signed volume enclosed by the mesh (positive when faces wind counter-clockwise seen from
 /// outside).
-pub fn signed_volume(m: &Mesh) -> f64 {
+pub(crate) fn signed_volume(m: &Mesh) -> f64 {
     let p = |i: u32| {
         let v = m.positions[i as usize];
         [v[0] as f64, v[1] as f64, v[2] as f64]
@@ -160,7 +160,7 @@ pub fn signed_volume(m: &Mesh) -> f64 {
 }
 
 /// Reverses the winding of every face.
-pub fn flip(m: &mut Mesh) {
+pub(crate) fn flip(m: &mut Mesh) {
     for t in &mut m.tris {
         t.swap(1, 2);
     }
@@ -199,7 +199,7 @@ fn face_areas(m: &Mesh) -> impl Iterator<Item = (&[u32], [f64; 3])> + '_ {
 /// set's outward gradient) say: flips them when their area vectors point against the normals
 /// on the whole. Without normals the signed volume decides. Vertices without a normal (a
 /// vanishing gradient) then get the mean of their faces' normals.
-pub fn orient_outward(m: &mut Mesh) {
+pub(crate) fn orient_outward(m: &mut Mesh) {
     let agreement: f64 = if m.normals.len() == m.positions.len() {
         face_areas(m)
             .map(|(f, a)| {

@@ -9,14 +9,14 @@
 //!
 //! This code lives in the binary only: the library (and libupres.so) never links OpenVDB.
 
-pub mod child;
-pub mod decode;
-pub mod ffi;
-pub mod mesh;
-pub mod shim;
-pub mod supervise;
-pub mod wire;
-pub mod worker;
+pub(crate) mod child;
+pub(crate) mod decode;
+pub(crate) mod ffi;
+pub(crate) mod mesh;
+pub(crate) mod shim;
+pub(crate) mod supervise;
+pub(crate) mod wire;
+pub(crate) mod worker;
 
 #[cfg(test)]
 mod tests;
@@ -31,7 +31,7 @@ use upres::{CoarseFrame, SurfaceFrame};
 use worker::ReadError;
 
 /// True when `path` names a `.vdb` file (case-insensitive extension).
-pub fn is_vdb(path: &Path) -> bool {
+pub(crate) fn is_vdb(path: &Path) -> bool {
     path.extension()
         .and_then(|e| e.to_str())
         .is_some_and(|e| e.eq_ignore_ascii_case("vdb"))
@@ -39,7 +39,7 @@ pub fn is_vdb(path: &Path) -> bool {
 
 /// An error of writing a VDB output.
 #[derive(Debug)]
-pub enum WriteError {
+pub(crate) enum WriteError {
     /// Creating / moving the file failed.
     Io(IoError),
     /// OpenVDB refused the data or could not write.
@@ -63,7 +63,7 @@ impl From<IoError> for WriteError {
 
 /// Writes a VDB file atomically: OpenVDB writes (by path) the temporary file that
 /// [`write_atomic`] created, which is then synced and renamed over `path`.
-pub fn write_vdb_atomic<F>(path: &Path, write: F) -> Result<(), WriteError>
+pub(crate) fn write_vdb_atomic<F>(path: &Path, write: F) -> Result<(), WriteError>
 where
     F: FnOnce(&Path) -> Result<(), VdbError>,
 {
@@ -198,7 +198,7 @@ fn format_uuid(h: u128) -> String {
 }
 
 /// Grid metadata written with every upres output.
-pub fn standard_meta(frame: Option<i64>) -> Vec<(String, String)> {
+pub(crate) fn standard_meta(frame: Option<i64>) -> Vec<(String, String)> {
     let mut m = vec![(
         "creator".to_string(),
         format!("upres {}", env!("CARGO_PKG_VERSION")),
@@ -212,7 +212,7 @@ pub fn standard_meta(frame: Option<i64>) -> Vec<(String, String)> {
 /// Writes an up-resed surface as a PointDataGrid `points` (Houdini's convention): `P`
 /// (displaced, fxpt16), `rest`, `N`, `wave`, `curvature`, `amp`, `id` (int64), about 8 points
 /// per voxel, Blosc-compressed. Returns the voxel size used.
-pub fn write_surface_points(
+pub(crate) fn write_surface_points(
     path: &Path,
     s: &SurfaceFrame,
     meta: Vec<(String, String)>,
@@ -260,7 +260,7 @@ fn ids_i64(path: &Path, ids: &[u64]) -> Result<Vec<i64>, WriteError> {
 
 /// Writes coarse particles as a PointDataGrid `points`: `P` (fxpt16), `v` when present, `id`
 /// (int64) when present, plus the mask as float `mask`.
-pub fn write_coarse_points(
+pub(crate) fn write_coarse_points(
     path: &Path,
     c: &CoarseFrame,
     meta: Vec<(String, String)>,
@@ -297,7 +297,7 @@ pub fn write_coarse_points(
 
 /// Mantaflow time units per second of animation in Blender (its frame length is
 /// 0.1 · 25/fps · time scale units), at time scale 1.
-pub const BLENDER_TIME_UNITS_PER_SECOND: f64 = 2.5;
+pub(crate) const BLENDER_TIME_UNITS_PER_SECOND: f64 = 2.5;
 
 /// Reads coarse particles (`P`, `v`, `id`, and the float attribute `mask_attr` when given)
 /// from a point grid of a VDB file, in a child process, validated.
@@ -308,7 +308,7 @@ pub const BLENDER_TIME_UNITS_PER_SECOND: f64 = 2.5;
 /// with Blender's Time Scale s, multiply by s: `upres run --velocity-scale s`), so that
 /// `v/fps` is the motion over one frame. Blender stores no ids. Attributes of unknown types
 /// are skipped with one warning per grid layout.
-pub fn read_coarse_points(
+pub(crate) fn read_coarse_points(
     path: &Path,
     grid: Option<&str>,
     mask_attr: Option<&str>,
@@ -359,7 +359,10 @@ fn warn_skipped(path: &Path, grid: &str, skipped: &[shim::AttrInfo]) {
 /// Reads surface points from a VDB point grid: `P` and `N` required; `rest` (default: `P`),
 /// `wave`, `curvature`, `amp` (default 0) and `id` (default: the point index) when present —
 /// the layout [`write_surface_points`] writes.
-pub fn read_surface_points(path: &Path, grid: Option<&str>) -> Result<SurfaceFrame, ReadError> {
+pub(crate) fn read_surface_points(
+    path: &Path,
+    grid: Option<&str>,
+) -> Result<SurfaceFrame, ReadError> {
     let d = worker::read_points(
         path,
         grid,
@@ -411,11 +414,11 @@ pub fn read_surface_points(path: &Path, grid: Option<&str>) -> Result<SurfaceFra
 }
 
 /// Samples of padding around a collider's active voxels.
-pub const COLLIDER_PAD: u32 = 2;
+pub(crate) const COLLIDER_PAD: u32 = 2;
 
 /// Reads a collider: a FloatGrid level set (inside negative = inside the solid), copied into a
 /// dense [`GridSdf`] (trilinear sampling) so the engine stays OpenVDB-free.
-pub fn read_collider(path: &Path, grid: Option<&str>) -> Result<Arc<dyn Sdf>, ReadError> {
+pub(crate) fn read_collider(path: &Path, grid: Option<&str>) -> Result<Arc<dyn Sdf>, ReadError> {
     let d = worker::read_collider(path, grid, COLLIDER_PAD, worker::MAX_COLLIDER_VOXELS)?;
     log::debug!(
         "collider {} grid '{}': {}x{}x{} samples, voxel {}",
@@ -437,7 +440,7 @@ pub fn read_collider(path: &Path, grid: Option<&str>) -> Result<Arc<dyn Sdf>, Re
 }
 
 /// Writes level sets (grids named by their names, e.g. `surface` and `coarse`) atomically.
-pub fn write_levelsets(
+pub(crate) fn write_levelsets(
     path: &Path,
     grids: &[&LevelSet],
     meta: &[(String, String)],

@@ -13,7 +13,7 @@ use upres::Vec3;
 
 /// Kind of a shim failure.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Status {
+pub(crate) enum Status {
     /// Cannot open / read / write, or not a VDB file.
     Io,
     /// Missing grid or attribute.
@@ -32,11 +32,11 @@ pub enum Status {
 
 /// An error of the shim with OpenVDB's (or the shim's) message.
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub struct VdbError {
+pub(crate) struct VdbError {
     /// What kind of failure.
-    pub status: Status,
+    pub(crate) status: Status,
     /// The message.
-    pub message: String,
+    pub(crate) message: String,
 }
 
 impl fmt::Display for VdbError {
@@ -49,7 +49,7 @@ impl std::error::Error for VdbError {}
 
 impl VdbError {
     /// An error raised on the Rust side of the bridge.
-    pub fn new(status: Status, message: impl Into<String>) -> VdbError {
+    pub(crate) fn new(status: Status, message: impl Into<String>) -> VdbError {
         VdbError {
             status,
             message: message.into(),
@@ -126,7 +126,7 @@ fn to_vec3(v: Vec<f32>) -> Vec<Vec3> {
 }
 
 /// The OpenVDB version the program was built against, e.g. "10.0.1 (ABI 10)".
-pub fn openvdb_version() -> String {
+pub(crate) fn openvdb_version() -> String {
     // SAFETY: returns a static NUL-terminated string.
     str_of(unsafe { ffi::uv_openvdb_version() })
 }
@@ -136,7 +136,7 @@ pub fn openvdb_version() -> String {
 
 /// Value kinds of point attributes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub enum AttrKind {
+pub(crate) enum AttrKind {
     /// Absent.
     None,
     /// float (or double).
@@ -168,7 +168,7 @@ impl AttrKind {
 }
 
 /// A PointDataGrid read from a file.
-pub struct Points(NonNull<ffi::UvPoints>);
+pub(crate) struct Points(NonNull<ffi::UvPoints>);
 
 impl Drop for Points {
     fn drop(&mut self) {
@@ -179,7 +179,7 @@ impl Drop for Points {
 
 impl Points {
     /// Reads the point grid `grid` (default: the first PointDataGrid) of `path`.
-    pub fn read(path: &Path, grid: Option<&str>) -> Result<Points, VdbError> {
+    pub(crate) fn read(path: &Path, grid: Option<&str>) -> Result<Points, VdbError> {
         let p = cpath(path)?;
         let g = opt_cstring(grid, "grid name")?;
         let mut out = std::ptr::null_mut();
@@ -191,19 +191,19 @@ impl Points {
     }
 
     /// The grid's name.
-    pub fn grid_name(&self) -> String {
+    pub(crate) fn grid_name(&self) -> String {
         // SAFETY: live handle.
         str_of(unsafe { ffi::uv_points_grid_name(self.0.as_ptr()) })
     }
 
     /// Number of points.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         // SAFETY: live handle.
         unsafe { ffi::uv_points_count(self.0.as_ptr()) as usize }
     }
 
     /// Kind and value type name of an attribute.
-    pub fn attr_kind(&self, name: &str) -> (AttrKind, String) {
+    pub(crate) fn attr_kind(&self, name: &str) -> (AttrKind, String) {
         let Ok(c) = CString::new(name) else {
             return (AttrKind::None, String::new());
         };
@@ -214,13 +214,13 @@ impl Points {
     }
 
     /// Voxel size of the grid's transform (x axis).
-    pub fn voxel_size(&self) -> f64 {
+    pub(crate) fn voxel_size(&self) -> f64 {
         // SAFETY: live handle.
         unsafe { ffi::uv_points_voxel_size(self.0.as_ptr()) }
     }
 
     /// The grid's attributes, in the descriptor's order.
-    pub fn attributes(&self) -> Result<Vec<AttrInfo>, VdbError> {
+    pub(crate) fn attributes(&self) -> Result<Vec<AttrInfo>, VdbError> {
         // SAFETY: live handle.
         let n = unsafe { ffi::uv_points_attr_count(self.0.as_ptr()) };
         (0..n)
@@ -235,7 +235,7 @@ impl Points {
     }
 
     /// World positions.
-    pub fn positions(&self) -> Result<Vec<Vec3>, VdbError> {
+    pub(crate) fn positions(&self) -> Result<Vec<Vec3>, VdbError> {
         let n = self.len();
         let mut v = vec![0f32; 3 * n];
         // SAFETY: the buffer holds 3n floats.
@@ -244,7 +244,7 @@ impl Points {
     }
 
     /// A float attribute.
-    pub fn attr_f32(&self, name: &str) -> Result<Vec<f32>, VdbError> {
+    pub(crate) fn attr_f32(&self, name: &str) -> Result<Vec<f32>, VdbError> {
         let n = self.len();
         let c = cstring(name, "attribute name")?;
         let mut v = vec![0f32; n];
@@ -256,7 +256,7 @@ impl Points {
     }
 
     /// A vec3 attribute.
-    pub fn attr_vec3(&self, name: &str) -> Result<Vec<Vec3>, VdbError> {
+    pub(crate) fn attr_vec3(&self, name: &str) -> Result<Vec<Vec3>, VdbError> {
         let n = self.len();
         let c = cstring(name, "attribute name")?;
         let mut v = vec![0f32; 3 * n];
@@ -268,7 +268,7 @@ impl Points {
     }
 
     /// An int32 or int64 attribute.
-    pub fn attr_int(&self, name: &str) -> Result<Vec<i64>, VdbError> {
+    pub(crate) fn attr_int(&self, name: &str) -> Result<Vec<i64>, VdbError> {
         let n = self.len();
         let c = cstring(name, "attribute name")?;
         let mut v = vec![0i64; n];
@@ -282,7 +282,7 @@ impl Points {
 
 /// Data of one point attribute to write.
 #[derive(Clone, Copy, Debug)]
-pub enum AttrData<'a> {
+pub(crate) enum AttrData<'a> {
     /// float.
     F32(&'a [f32]),
     /// vec3s.
@@ -308,7 +308,7 @@ impl AttrData<'_> {
 
 /// Position codec of written point grids.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum PosCodec {
+pub(crate) enum PosCodec {
     /// 16-bit fixed point (Houdini's default).
     Fxpt16,
     /// Full float (the tests' fixtures).
@@ -321,28 +321,28 @@ pub enum PosCodec {
 
 /// A point grid to write.
 #[derive(Clone, Debug)]
-pub struct PointsOut<'a> {
+pub(crate) struct PointsOut<'a> {
     /// Grid name ("points" is Houdini's convention).
-    pub grid_name: &'a str,
+    pub(crate) grid_name: &'a str,
     /// World positions.
-    pub positions: &'a [Vec3],
+    pub(crate) positions: &'a [Vec3],
     /// Position codec.
-    pub codec: PosCodec,
+    pub(crate) codec: PosCodec,
     /// Voxel size; None: OpenVDB's computeVoxelSize for `points_per_voxel`.
-    pub voxel_size: Option<f64>,
+    pub(crate) voxel_size: Option<f64>,
     /// Target points per voxel of the automatic voxel size.
-    pub points_per_voxel: u32,
+    pub(crate) points_per_voxel: u32,
     /// Translation of the transform.
-    pub translation: [f64; 3],
+    pub(crate) translation: [f64; 3],
     /// Further attributes, each as long as `positions`.
-    pub attrs: Vec<(&'a str, AttrData<'a>)>,
+    pub(crate) attrs: Vec<(&'a str, AttrData<'a>)>,
     /// Grid metadata (strings).
-    pub meta: Vec<(String, String)>,
+    pub(crate) meta: Vec<(String, String)>,
 }
 
 /// Writes a file with one PointDataGrid (non-atomically: see [`super::write_vdb_atomic`]);
 /// returns the voxel size used.
-pub fn write_points(path: &Path, d: &PointsOut<'_>) -> Result<f64, VdbError> {
+pub(crate) fn write_points(path: &Path, d: &PointsOut<'_>) -> Result<f64, VdbError> {
     let n = d.positions.len();
     for (name, a) in &d.attrs {
         if a.len() != n {
@@ -419,7 +419,7 @@ pub fn write_points(path: &Path, d: &PointsOut<'_>) -> Result<f64, VdbError> {
 /// Test fixtures: copies the first point grid of `src` to `dst` with attribute `name` renamed
 /// to `new_name`.
 #[cfg(any(test, feature = "test-hooks"))]
-pub fn rename_attribute(
+pub(crate) fn rename_attribute(
     src: &Path,
     name: &str,
     new_name: &str,
@@ -439,7 +439,7 @@ pub fn rename_attribute(
 
 /// Test fixtures: copies the first point grid of `src` to `dst` with a vec3i attribute `name`.
 #[cfg(any(test, feature = "test-hooks"))]
-pub fn add_vec3i_attribute(src: &Path, name: &str, dst: &Path) -> Result<(), VdbError> {
+pub(crate) fn add_vec3i_attribute(src: &Path, name: &str, dst: &Path) -> Result<(), VdbError> {
     let (s, n, d) = (cpath(src)?, cstring(name, "name")?, cpath(dst)?);
     // SAFETY: valid C strings.
     check(unsafe { ffi::uv_points_add_vec3i_attribute(s.as_ptr(), n.as_ptr(), d.as_ptr()) })
@@ -448,7 +448,11 @@ pub fn add_vec3i_attribute(src: &Path, name: &str, dst: &Path) -> Result<(), Vdb
 /// Test fixtures: copies the first point grid of `src` to `dst` with a float attribute `name`
 /// of a codec OpenVDB does not register by default (so other processes cannot decode it).
 #[cfg(any(test, feature = "test-hooks"))]
-pub fn add_unregistered_attribute(src: &Path, name: &str, dst: &Path) -> Result<(), VdbError> {
+pub(crate) fn add_unregistered_attribute(
+    src: &Path,
+    name: &str,
+    dst: &Path,
+) -> Result<(), VdbError> {
     let (s, n, d) = (cpath(src)?, cstring(name, "name")?, cpath(dst)?);
     // SAFETY: valid C strings.
     check(unsafe { ffi::uv_points_add_unregistered_attribute(s.as_ptr(), n.as_ptr(), d.as_ptr()) })
@@ -459,15 +463,15 @@ pub fn add_unregistered_attribute(src: &Path, name: &str, dst: &Path) -> Result<
 
 /// One attribute of a point grid.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct AttrInfo {
+pub(crate) struct AttrInfo {
     /// Name.
-    pub name: String,
+    pub(crate) name: String,
     /// OpenVDB value type ("vec3s", "float", "int32", ...).
-    pub value_type: String,
+    pub(crate) value_type: String,
     /// Codec ("fxpt16", "null", ...).
-    pub codec: String,
+    pub(crate) codec: String,
     /// How this bridge reads it.
-    pub kind: AttrKind,
+    pub(crate) kind: AttrKind,
 }
 
 impl AttrInfo {
@@ -481,47 +485,47 @@ impl AttrInfo {
     }
 
     /// "name (value_codec)", as OpenVDB names the type.
-    pub fn label(&self) -> String {
+    pub(crate) fn label(&self) -> String {
         format!("'{}' ({}_{})", self.name, self.value_type, self.codec)
     }
 }
 
 /// One grid of a file.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct GridInfo {
+pub(crate) struct GridInfo {
     /// Grid name.
-    pub name: String,
+    pub(crate) name: String,
     /// OpenVDB grid type.
-    pub grid_type: String,
+    pub(crate) grid_type: String,
     /// Value type.
-    pub value_type: String,
+    pub(crate) value_type: String,
     /// Grid class ("level set", "fog volume", ...).
-    pub grid_class: String,
+    pub(crate) grid_class: String,
     /// Voxel size per axis.
-    pub voxel_size: [f64; 3],
+    pub(crate) voxel_size: [f64; 3],
     /// World position of index (0,0,0).
-    pub origin: [f64; 3],
+    pub(crate) origin: [f64; 3],
     /// Linear transform.
-    pub linear: bool,
+    pub(crate) linear: bool,
     /// Active voxels.
-    pub active_voxels: u64,
+    pub(crate) active_voxels: u64,
     /// Index bounding box of the active voxels (None when empty).
-    pub bbox: Option<([i32; 3], [i32; 3])>,
+    pub(crate) bbox: Option<([i32; 3], [i32; 3])>,
     /// Bytes in memory.
-    pub memory_bytes: u64,
+    pub(crate) memory_bytes: u64,
     /// For point grids: the point count.
-    pub points: Option<u64>,
+    pub(crate) points: Option<u64>,
     /// For point grids: the attributes.
-    pub attributes: Vec<AttrInfo>,
+    pub(crate) attributes: Vec<AttrInfo>,
     /// For float grids: the background value.
-    pub background: Option<f32>,
+    pub(crate) background: Option<f32>,
     /// For float grids checked with tools::checkLevelSet: "" when valid, else the problem.
-    pub levelset_check: Option<String>,
+    pub(crate) levelset_check: Option<String>,
 }
 
 /// Reads every grid of a file (eagerly) and describes them; `check` runs
 /// tools::checkLevelSet on level-set float grids.
-pub fn file_info(path: &Path, check_levelsets: bool) -> Result<Vec<GridInfo>, VdbError> {
+pub(crate) fn file_info(path: &Path, check_levelsets: bool) -> Result<Vec<GridInfo>, VdbError> {
     struct File(*mut ffi::UvFile);
     impl Drop for File {
         fn drop(&mut self) {
@@ -583,36 +587,36 @@ pub fn file_info(path: &Path, check_levelsets: bool) -> Result<Vec<GridInfo>, Vd
 
 /// Summary of a level set grid.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct LevelSetInfo {
+pub(crate) struct LevelSetInfo {
     /// Voxel size (x axis).
-    pub voxel_size: f64,
+    pub(crate) voxel_size: f64,
     /// World position of index (0,0,0).
-    pub origin: [f64; 3],
+    pub(crate) origin: [f64; 3],
     /// Background value.
-    pub background: f32,
+    pub(crate) background: f32,
     /// Class is "level set".
-    pub is_level_set: bool,
+    pub(crate) is_level_set: bool,
     /// Linear, uniformly scaled, not rotated.
-    pub axis_aligned: bool,
+    pub(crate) axis_aligned: bool,
     /// Active voxels.
-    pub active_voxels: u64,
+    pub(crate) active_voxels: u64,
     /// Index bounding box of the active voxels (None when empty).
-    pub bbox: Option<([i32; 3], [i32; 3])>,
+    pub(crate) bbox: Option<([i32; 3], [i32; 3])>,
 }
 
 /// A world-space box (min corner, max corner).
-pub type WorldBox = ([f64; 3], [f64; 3]);
+pub(crate) type WorldBox = ([f64; 3], [f64; 3]);
 
 /// The camera of a rendered preview; `None` parts take the defaults of the framing camera
 /// (front right, above, far enough to show the framing box; looking at its centre; 44.8°).
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Camera {
+pub(crate) struct Camera {
     /// Position of the camera (world).
-    pub eye: Option<[f64; 3]>,
+    pub(crate) eye: Option<[f64; 3]>,
     /// The point the camera looks at (world).
-    pub look_at: Option<[f64; 3]>,
+    pub(crate) look_at: Option<[f64; 3]>,
     /// Horizontal field of view in degrees, in (1, 170).
-    pub fov: Option<f64>,
+    pub(crate) fov: Option<f64>,
 }
 
 impl Camera {
@@ -628,7 +632,7 @@ impl Camera {
 }
 
 /// A FloatGrid level set.
-pub struct LevelSet(NonNull<ffi::UvLevelSet>);
+pub(crate) struct LevelSet(NonNull<ffi::UvLevelSet>);
 
 // SAFETY: the handle owns its grid; it is used from one thread at a time (&mut for writes,
 // and the read-only calls do not mutate shared state).
@@ -649,21 +653,21 @@ fn wrap_ls(h: *mut ffi::UvLevelSet) -> Result<LevelSet, VdbError> {
 
 /// A polygon mesh.
 #[derive(Clone, Debug, Default, PartialEq)]
-pub struct Mesh {
+pub(crate) struct Mesh {
     /// Vertex positions (world).
-    pub positions: Vec<[f32; 3]>,
+    pub(crate) positions: Vec<[f32; 3]>,
     /// Unit vertex normals, outward (empty, or one per position).
-    pub normals: Vec<[f32; 3]>,
+    pub(crate) normals: Vec<[f32; 3]>,
     /// Triangles (vertex indices).
-    pub tris: Vec<[u32; 3]>,
+    pub(crate) tris: Vec<[u32; 3]>,
     /// Quads (vertex indices).
-    pub quads: Vec<[u32; 4]>,
+    pub(crate) quads: Vec<[u32; 4]>,
 }
 
 impl LevelSet {
     /// A level set from a sparse narrow band (index space: voxel (i,j,k) at world
     /// (i,j,k)·voxel_size), signed flood filled and pruned; named "surface".
-    pub fn from_band(
+    pub(crate) fn from_band(
         voxel_size: f64,
         background: f32,
         coords: &[[i32; 3]],
@@ -697,7 +701,7 @@ impl LevelSet {
     /// A smoothed particle surface (named "coarse"): spheres of `radius + dilation`,
     /// redistanced, eroded by `dilation`, then `passes` Gaussian passes of OpenVDB's
     /// LevelSetFilter.
-    pub fn from_particles_smooth(
+    pub(crate) fn from_particles_smooth(
         points: &[Vec3],
         radius: f32,
         dilation: f32,
@@ -723,7 +727,7 @@ impl LevelSet {
     }
 
     /// Reads a float grid (default: the first level set) of `path` in this process.
-    pub fn read(path: &Path, grid: Option<&str>) -> Result<LevelSet, VdbError> {
+    pub(crate) fn read(path: &Path, grid: Option<&str>) -> Result<LevelSet, VdbError> {
         let p = cpath(path)?;
         let g = opt_cstring(grid, "grid name")?;
         let mut h = std::ptr::null_mut();
@@ -733,21 +737,21 @@ impl LevelSet {
     }
 
     /// The grid name.
-    pub fn name(&self) -> String {
+    pub(crate) fn name(&self) -> String {
         // SAFETY: live handle.
         str_of(unsafe { ffi::uv_levelset_name(self.0.as_ptr()) })
     }
 
     /// Renames the grid.
     #[cfg(test)]
-    pub fn set_name(&mut self, name: &str) -> Result<(), VdbError> {
+    pub(crate) fn set_name(&mut self, name: &str) -> Result<(), VdbError> {
         let c = cstring(name, "grid name")?;
         // SAFETY: live handle, valid string.
         check(unsafe { ffi::uv_levelset_set_name(self.0.as_ptr(), c.as_ptr()) })
     }
 
     /// Adds string metadata to the grid.
-    pub fn set_meta(&mut self, key: &str, value: &str) -> Result<(), VdbError> {
+    pub(crate) fn set_meta(&mut self, key: &str, value: &str) -> Result<(), VdbError> {
         let (k, v) = (
             cstring(key, "metadata key")?,
             cstring(value, "metadata value")?,
@@ -757,7 +761,7 @@ impl LevelSet {
     }
 
     /// Summary.
-    pub fn info(&self) -> Result<LevelSetInfo, VdbError> {
+    pub(crate) fn info(&self) -> Result<LevelSetInfo, VdbError> {
         let mut i = ffi::UvLevelSetInfo::default();
         // SAFETY: live handle, out struct.
         check(unsafe { ffi::uv_levelset_info(self.0.as_ptr(), &mut i) })?;
@@ -776,7 +780,7 @@ impl LevelSet {
     /// OpenVDB's tools::checkLevelSet: None when valid, else the problem (`upres info
     /// --check` runs it on files, in the reader process).
     #[cfg(test)]
-    pub fn check(&mut self) -> Result<Option<String>, VdbError> {
+    pub(crate) fn check(&mut self) -> Result<Option<String>, VdbError> {
         let mut r = std::ptr::null();
         // SAFETY: live handle, out pointer.
         check(unsafe { ffi::uv_levelset_check(self.0.as_ptr(), &mut r) })?;
@@ -786,7 +790,7 @@ impl LevelSet {
 
     /// Trilinear samples at world positions.
     #[cfg(test)]
-    pub fn sample(&self, points: &[Vec3]) -> Result<Vec<f32>, VdbError> {
+    pub(crate) fn sample(&self, points: &[Vec3]) -> Result<Vec<f32>, VdbError> {
         let mut out = vec![0f32; points.len()];
         // SAFETY: 3n floats in, n floats out.
         check(unsafe {
@@ -801,7 +805,7 @@ impl LevelSet {
     }
 
     /// Dense copy of the index box `min .. min + dims` (x fastest).
-    pub fn dense(&self, min: [i32; 3], dims: [u32; 3]) -> Result<Vec<f32>, VdbError> {
+    pub(crate) fn dense(&self, min: [i32; 3], dims: [u32; 3]) -> Result<Vec<f32>, VdbError> {
         let n = (dims[0] as usize)
             .checked_mul(dims[1] as usize)
             .and_then(|v| v.checked_mul(dims[2] as usize))
@@ -820,7 +824,7 @@ impl LevelSet {
     }
 
     /// Meshes the zero crossing with OpenVDB's volumeToMesh.
-    pub fn mesh(&self, adaptivity: f64) -> Result<Mesh, VdbError> {
+    pub(crate) fn mesh(&self, adaptivity: f64) -> Result<Mesh, VdbError> {
         struct M(*mut ffi::UvMesh);
         impl Drop for M {
             fn drop(&mut self) {
@@ -872,7 +876,7 @@ impl LevelSet {
     /// Renders the level set (ray traced): RGB8 rows from the top. The default camera parts
     /// frame the world box `frame` (default: the grid's active bounding box), so several grids
     /// can be shown from the same view.
-    pub fn render(
+    pub(crate) fn render(
         &self,
         width: u32,
         height: u32,
@@ -902,7 +906,7 @@ impl LevelSet {
     }
 
     /// World bounding box of the active voxels (None when empty).
-    pub fn world_bbox(&self) -> Result<Option<WorldBox>, VdbError> {
+    pub(crate) fn world_bbox(&self) -> Result<Option<WorldBox>, VdbError> {
         let i = self.info()?;
         Ok(i.bbox.map(|(a, b)| {
             let w = |c: i32, k: usize, d: f64| i.origin[k] + (c as f64 + d) * i.voxel_size;
@@ -916,7 +920,7 @@ impl LevelSet {
 
 /// Writes level sets (by their names) into one file (non-atomically: see
 /// [`super::write_vdb_atomic`]).
-pub fn write_levelsets(
+pub(crate) fn write_levelsets(
     path: &Path,
     grids: &[&LevelSet],
     meta: &[(String, String)],

@@ -6,19 +6,19 @@ use std::time::{Duration, Instant};
 
 /// What a child process did.
 #[derive(Debug)]
-pub struct ChildOutcome {
+pub(crate) struct ChildOutcome {
     /// Exit code, None when killed by a signal.
-    pub code: Option<i32>,
+    pub(crate) code: Option<i32>,
     /// Signal that ended the child.
-    pub signal: Option<i32>,
+    pub(crate) signal: Option<i32>,
     /// Its stdout (at most the cap).
-    pub stdout: Vec<u8>,
+    pub(crate) stdout: Vec<u8>,
     /// True when stdout exceeded the cap (the child was killed).
-    pub overflow: bool,
+    pub(crate) overflow: bool,
     /// Its stderr (the first 64 KiB).
-    pub stderr: String,
+    pub(crate) stderr: String,
     /// True when the time limit ended it.
-    pub timed_out: bool,
+    pub(crate) timed_out: bool,
 }
 
 fn read_capped<R: Read>(mut r: R, cap: u64) -> (Vec<u8>, bool) {
@@ -44,7 +44,7 @@ fn read_capped<R: Read>(mut r: R, cap: u64) -> (Vec<u8>, bool) {
 }
 
 /// Runs `cmd` with an address-space limit, a timeout and captured output.
-pub fn supervise(
+pub(crate) fn supervise(
     mut cmd: Command,
     memory: u64,
     limit: Duration,

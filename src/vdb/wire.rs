@@ -10,14 +10,14 @@ use upres::Vec3;
 
 /// The particle velocity attribute of Blender's liquid caches (mantaflow's `pVel`), read
 /// when a grid has no `v`; in mantaflow's units (see [`crate::vdb::read_coarse_points`]).
-pub const BLENDER_VELOCITY: &str = "particles_velocity";
+pub(crate) const BLENDER_VELOCITY: &str = "particles_velocity";
 
 pub(super) const MAGIC: &[u8; 4] = b"UPVW";
 pub(super) const VERSION: u32 = 1;
 pub(super) const ERROR_PREFIX: &str = "upres-worker-error: ";
 
 /// A parsed reply: records in order.
-pub struct Reply {
+pub(crate) struct Reply {
     records: Vec<([u8; 4], Vec<u8>)>,
 }
 
@@ -38,7 +38,7 @@ impl Reply {
 }
 
 /// Parses a reply; any inconsistency is an error.
-pub fn parse_reply(buf: &[u8]) -> Result<Reply, String> {
+pub(crate) fn parse_reply(buf: &[u8]) -> Result<Reply, String> {
     if buf.len() < 8 || &buf[..4] != MAGIC {
         return Err(format!(
             "the reader's reply is not in the expected format ({} bytes)",

@@ -23,18 +23,18 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 /// Name of the hidden subcommand.
-pub const WORKER_COMMAND: &str = "__vdb-worker";
+pub(crate) const WORKER_COMMAND: &str = "__vdb-worker";
 /// Environment variable: the child's address-space limit in MiB.
-pub const ENV_MEMORY: &str = "UPRES_VDB_MEMORY_MB";
+pub(crate) const ENV_MEMORY: &str = "UPRES_VDB_MEMORY_MB";
 /// Environment variable: the child's time limit in seconds.
-pub const ENV_TIMEOUT: &str = "UPRES_VDB_TIMEOUT";
+pub(crate) const ENV_TIMEOUT: &str = "UPRES_VDB_TIMEOUT";
 /// Default time limit of one read.
-pub const DEFAULT_TIMEOUT_S: f64 = 600.0;
+pub(crate) const DEFAULT_TIMEOUT_S: f64 = 600.0;
 
 /// What the child does.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(tag = "job", rename_all = "snake_case")]
-pub enum Job {
+pub(crate) enum Job {
     /// Read a point grid: P (world), v and id when present, the named float / vec3 attributes
     /// (which must exist unless listed in `optional`).
     Points {
@@ -77,7 +77,7 @@ impl Job {
 
 /// Why a read failed.
 #[derive(Debug, Clone, PartialEq)]
-pub enum ReadError {
+pub(crate) enum ReadError {
     /// The file does not exist.
     Missing(String),
     /// The file exists but cannot be opened (permissions, ...).
@@ -114,7 +114,7 @@ fn corrupt(path: &Path, why: impl std::fmt::Display) -> ReadError {
 
 /// The child's address-space limit in bytes: $UPRES_VDB_MEMORY_MB, else 3/4 of the physical
 /// memory (at least 2 GiB).
-pub fn memory_limit() -> u64 {
+pub(crate) fn memory_limit() -> u64 {
     if let Some(mb) = std::env::var(ENV_MEMORY)
         .ok()
         .and_then(|s| s.trim().parse::<u64>().ok())
@@ -134,7 +134,7 @@ pub fn memory_limit() -> u64 {
 }
 
 /// The time limit of one read: $UPRES_VDB_TIMEOUT seconds, else 600 s.
-pub fn timeout() -> Duration {
+pub(crate) fn timeout() -> Duration {
     let s = std::env::var(ENV_TIMEOUT)
         .ok()
         .and_then(|s| s.trim().parse::<f64>().ok())
@@ -144,7 +144,7 @@ pub fn timeout() -> Duration {
 }
 
 /// Runs `job` in a child process and returns its parsed reply.
-pub fn run(job: &Job) -> Result<Reply, ReadError> {
+pub(crate) fn run(job: &Job) -> Result<Reply, ReadError> {
     let path = job.path();
     match std::fs::File::open(path) {
         Ok(_) => {}
@@ -255,7 +255,7 @@ pub fn run(job: &Job) -> Result<Reply, ReadError> {
 }
 
 /// Reads a point grid in a child process (see the module doc) and validates it.
-pub fn read_points(
+pub(crate) fn read_points(
     path: &Path,
     grid: Option<&str>,
     float_attrs: &[&str],
@@ -275,11 +275,11 @@ pub fn read_points(
 }
 
 /// Largest dense collider block by default (voxels; 1 GiB of floats).
-pub const MAX_COLLIDER_VOXELS: u64 = 1 << 28;
+pub(crate) const MAX_COLLIDER_VOXELS: u64 = 1 << 28;
 
 /// Reads a float level set in a child process as a dense block padded by `pad` voxels around
 /// its active voxels.
-pub fn read_collider(
+pub(crate) fn read_collider(
     path: &Path,
     grid: Option<&str>,
     pad: u32,
@@ -296,7 +296,7 @@ pub fn read_collider(
 }
 
 /// Describes every grid of a file (in a child process).
-pub fn read_info(path: &Path, check: bool) -> Result<Vec<shim::GridInfo>, ReadError> {
+pub(crate) fn read_info(path: &Path, check: bool) -> Result<Vec<shim::GridInfo>, ReadError> {
     let r = run(&Job::Info {
         path: path.to_path_buf(),
         check,
@@ -309,7 +309,7 @@ pub fn read_info(path: &Path, check: bool) -> Result<Vec<shim::GridInfo>, ReadEr
 
 /// Renders a level set of a file (in a child process) with `camera` (its defaults framed on
 /// the grid): (grid name, RGB8 rows).
-pub fn render(
+pub(crate) fn render(
     path: &Path,
     grid: Option<&str>,
     width: u32,

@@ -9,7 +9,7 @@ use rayon::prelude::*;
 
 /// Eq 13 at every point `x[i]` over the λc cloud (whose normals must be the final normals; its
 /// lists, if any, those of `x`).
-pub fn curvature(x: &[Vec3], n: &[Vec3], cloud: &Cloud) -> Vec<f32> {
+pub(crate) fn curvature(x: &[Vec3], n: &[Vec3], cloud: &Cloud) -> Vec<f32> {
     let self_r2 = (cloud.radius * 0.01) * (cloud.radius * 0.01);
     x.par_iter()
         .zip(n.par_iter())
@@ -30,7 +30,7 @@ pub fn curvature(x: &[Vec3], n: &[Vec3], cloud: &Cloud) -> Vec<f32> {
 }
 
 /// One smoothing pass of |c| over the λc cloud (as the reference does before seeding).
-pub fn smooth_abs(x: &[Vec3], n: &[Vec3], c: &[f32], cloud: &Cloud) -> Vec<f32> {
+pub(crate) fn smooth_abs(x: &[Vec3], n: &[Vec3], c: &[f32], cloud: &Cloud) -> Vec<f32> {
     x.par_iter()
         .zip(n.par_iter())
         .with_max_len(crate::par::GRAIN)

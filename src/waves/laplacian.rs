@@ -25,7 +25,7 @@ use rayon::prelude::*;
 
 /// Sparse coefficients of the Laplacian.
 #[derive(Clone, Debug, Default)]
-pub struct Laplacian {
+pub(crate) struct Laplacian {
     offsets: Vec<u32>,
     idx: Vec<u32>,
     coef: Vec<f32>,
@@ -174,7 +174,7 @@ where
 impl Laplacian {
     /// Builds the operator for points `x` with normals `n` over the 2λf cloud. With
     /// `correct`, the fourth-order bias correction is on.
-    pub fn build(x: &[Vec3], n: &[Vec3], cloud: &Cloud, correct: bool) -> Laplacian {
+    pub(crate) fn build(x: &[Vec3], n: &[Vec3], cloud: &Cloud, correct: bool) -> Laplacian {
         let (offsets, idx, coef, gamma) = csr_rows(x.len(), |i, sc: &mut Scratch, idx, coef| {
             let g = row(cloud, i, &x[i], &n[i], sc, idx, coef);
             if correct {
@@ -293,17 +293,17 @@ impl Laplacian {
     }
 
     /// Number of rows.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.offsets.len().saturating_sub(1)
     }
 
     /// Stored coefficients (memory accounting).
-    pub fn nnz(&self) -> usize {
+    pub(crate) fn nnz(&self) -> usize {
         self.idx.len()
     }
 
     /// The raw operator of eq 15: `out_i = Σ_j L_ij (h_j − h_i)`.
-    pub fn apply_raw(&self, h: &[f32], out: &mut [f32]) {
+    pub(crate) fn apply_raw(&self, h: &[f32], out: &mut [f32]) {
         out.par_iter_mut().enumerate().for_each(|(i, o)| {
             let (s, e) = (self.offsets[i] as usize, self.offsets[i + 1] as usize);
             let hi = h[i];
@@ -317,7 +317,7 @@ impl Laplacian {
 
     /// The Laplacian with the bias correction: `L(h − γ ⊙ L h)` (= `L h − L Γ L h`, which
     /// keeps the operator self-adjoint and its eigenvalues non-positive); `tmp` is scratch.
-    pub fn apply_with(&self, h: &[f32], out: &mut [f32], tmp: &mut [f32]) {
+    pub(crate) fn apply_with(&self, h: &[f32], out: &mut [f32], tmp: &mut [f32]) {
         if self.gamma.iter().all(|&g| g == 0.0) {
             self.apply_raw(h, out);
             return;
@@ -332,14 +332,14 @@ impl Laplacian {
 
     /// [`Laplacian::apply_with`] with its own scratch buffer.
     #[cfg(test)]
-    pub fn apply(&self, h: &[f32], out: &mut [f32]) {
+    pub(crate) fn apply(&self, h: &[f32], out: &mut [f32]) {
         let mut tmp = vec![0.0f32; h.len()];
         self.apply_with(h, out, &mut tmp);
     }
 
     /// An upper bound of the spectral radius of the corrected operator (Gershgorin on the raw
     /// operator: ρ ≤ 2 max_i Σ_j |L_ij|, then ρ + γ_max ρ²).
-    pub fn spectral_bound(&self) -> f32 {
+    pub(crate) fn spectral_bound(&self) -> f32 {
         let rho = (0..self.len())
             .into_par_iter()
             .map(|i| {

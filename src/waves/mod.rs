@@ -1,7 +1,7 @@
 //! Turbulence creation and evolution (Section 4): curvature, seeding, Laplacian, waves.
 
-pub mod curvature;
-pub mod laplacian;
+pub(crate) mod curvature;
+pub(crate) mod laplacian;
 
 use crate::kernel::smoothstep;
 use crate::params::Resolved;
@@ -15,7 +15,7 @@ const MAX_SUBSTEPS: f32 = 16384.0;
 
 /// Number of wave substeps for one frame: `c·Δt ≤ cfl·λf`, and never above the explicit
 /// scheme's stability bound for this Laplacian (Gershgorin estimate of its spectrum).
-pub fn substeps(p: &Resolved, frame_time: f32, lap: &Laplacian) -> u32 {
+pub(crate) fn substeps(p: &Resolved, frame_time: f32, lap: &Laplacian) -> u32 {
     let c = p.wave_speed;
     if c <= 0.0 || frame_time <= 0.0 {
         return 1;
@@ -30,7 +30,7 @@ pub fn substeps(p: &Resolved, frame_time: f32, lap: &Laplacian) -> u32 {
 /// The oscillator of Algorithm 2 line 6 with `octaves` octaves for a unit amplitude:
 /// `Σ_o cos(t ω 2^o) / 2^o` (amplitude halves and frequency doubles per octave). It depends
 /// only on the time, so one value per step serves every point (`s_i = a_i · oscillator`).
-pub fn oscillator(t: f64, omega: f64, octaves: u32) -> f64 {
+pub(crate) fn oscillator(t: f64, omega: f64, octaves: u32) -> f64 {
     let mut s = 0.0f64;
     let mut amp = 1.0f64;
     let mut w = omega;
@@ -48,7 +48,7 @@ pub fn oscillator(t: f64, omega: f64, octaves: u32) -> f64 {
 /// Damping acts on the displayed height `d` and on `v` (not on `h = d + s`): damping `h`
 /// would leak a fraction of the seed into `d` and make isolated droplets pulse, the very
 /// artefact the seeding scheme exists to avoid.
-pub fn evolve(
+pub(crate) fn evolve(
     pts: &mut SurfacePoints,
     lap: &Laplacian,
     curv: &[f32],

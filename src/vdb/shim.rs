@@ -340,7 +340,7 @@ pub(crate) struct PointsOut<'a> {
     pub(crate) meta: Vec<(String, String)>,
 }
 
-/// Writes a file with one PointDataGrid (non-atomically: see [`super::write_vdb_atomic`]);
+/// Writes a file with one PointDataGrid (non-atomically: see `vdb::write_vdb_atomic`);
 /// returns the voxel size used.
 pub(crate) fn write_points(path: &Path, d: &PointsOut<'_>) -> Result<f64, VdbError> {
     let n = d.positions.len();
@@ -919,7 +919,7 @@ impl LevelSet {
 }
 
 /// Writes level sets (by their names) into one file (non-atomically: see
-/// [`super::write_vdb_atomic`]).
+/// `vdb::write_vdb_atomic`).
 pub(crate) fn write_levelsets(
     path: &Path,
     grids: &[&LevelSet],

@@ -18,11 +18,12 @@
 #![allow(clippy::missing_safety_doc)]
 
 use crate::frame::{CoarseFrame, SurfaceFrame};
+use crate::math::Vec3;
 use crate::obstacles::{GridSdf, ObstacleSpec, Sdf};
 use crate::params::Params;
 use crate::state::State;
 use crate::upres::Engine;
-use crate::{UpresError, Vec3};
+use crate::UpresError;
 use std::cell::RefCell;
 use std::ffi::{c_char, CStr};
 use std::panic::{catch_unwind, AssertUnwindSafe};

@@ -9,7 +9,7 @@
 //! instead. Both answer every query the same way, so callers never see which one they got.
 
 use crate::math::floor_i32;
-use crate::Vec3;
+use crate::math::Vec3;
 use rayon::prelude::*;
 use rustc_hash::FxHashSet;
 use std::sync::atomic::{AtomicBool, Ordering};

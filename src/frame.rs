@@ -1,6 +1,6 @@
 //! Plain data exchanged with the engine: one coarse input frame, one surface output frame.
 
-use crate::Vec3;
+use crate::math::Vec3;
 
 /// One frame of coarse particles (FLIP / SPH / ...), structure of arrays.
 #[derive(Clone, Debug, Default, PartialEq)]

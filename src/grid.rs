@@ -10,7 +10,7 @@
 use crate::cells::{cell_of, CellBox, CellSet};
 use crate::lanes::{LaneKernel, Lanes, LANES};
 use crate::math::floor_i32;
-use crate::Vec3;
+use crate::math::Vec3;
 use rayon::prelude::*;
 use rustc_hash::FxHashMap;
 use std::borrow::Cow;

@@ -15,7 +15,11 @@ pub(crate) fn tri(dist: f32, delta: f32) -> f32 {
 /// Local densities `ρ_j^δ = Σ_k K_j^δ(x_k)` (eq 2) of every point of `points`, summed over the
 /// same set (the point itself included, contributing 1).
 #[cfg(test)]
-pub(crate) fn densities(points: &[crate::Vec3], grid: &crate::grid::Grid, delta: f32) -> Vec<f32> {
+pub(crate) fn densities(
+    points: &[crate::math::Vec3],
+    grid: &crate::grid::Grid,
+    delta: f32,
+) -> Vec<f32> {
     use rayon::prelude::*;
     points
         .par_iter()
@@ -106,7 +110,7 @@ pub(crate) fn smoothstep(x: f32, e0: f32, e1: f32) -> f32 {
 mod tests {
     use super::*;
     use crate::grid::Grid;
-    use crate::Vec3;
+    use crate::math::Vec3;
 
     #[test]
     fn triangular_kernel_values() {

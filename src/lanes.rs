@@ -8,7 +8,7 @@
 //! neither on threads nor on the build. `lane_fn!` writes a sum's entry point, which
 //! [`dispatch`]es to one build or the other.
 
-use crate::Vec3;
+use crate::math::Vec3;
 
 /// Lanes of the sums (one AVX2 register of f32).
 pub(crate) const LANES: usize = 8;
@@ -286,7 +286,7 @@ mod avx {
     // it is `run_avx2`, compiled with AVX2 and called only with an `Avx2` token (this CPU
     // has AVX2); every load reads in-bounds memory (indices checked by slicing).
     use super::{Lanes, LANES};
-    use crate::Vec3;
+    use crate::math::Vec3;
     use std::arch::x86_64::*;
 
     /// [`Lanes`] in one AVX register; only used inside `run_avx2`, compiled with AVX2.

@@ -49,14 +49,12 @@ pub(crate) mod waves;
 #[cfg(test)]
 mod tests;
 
-/// Storage vector type of the engine.
-pub type Vec3 = nalgebra::Vector3<f32>;
-
 // `crate::`: the tests' dev-dependency on this crate (feature `test-hooks`) also names an
 // extern crate `upres`, whose `#[no_mangle]` symbols would clash with the unit tests' own.
 pub use crate::state::State;
 pub use crate::upres::{Engine, FrameStats};
 pub use error::{Result, UpresError};
 pub use frame::{CoarseFrame, SurfaceFrame};
+pub use math::Vec3;
 pub use params::{ParamError, Params, Resolved, DEFAULT_UPRES_FACTOR};
 pub use surface::advect::Correspondence;

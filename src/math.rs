@@ -1,7 +1,8 @@
 //! Small math helpers: scalar float functions without libm calls (shared by the kernels, the
 //! cells, the grid and the SIMD lanes) and the tangent basis of a normal.
 
-use crate::Vec3;
+/// Storage vector type of the engine.
+pub type Vec3 = nalgebra::Vector3<f32>;
 
 /// `floor(x) as i32` without a libm call (x86-64 without SSE4.1 has no floor instruction);
 /// saturates like `as` for out-of-range values.

@@ -5,7 +5,7 @@
 //! image `y − 2 s(y) ∇s(y)`; its normal is mirrored the same way and it carries the wave value
 //! of its source (a Neumann condition: waves reflect).
 
-use crate::Vec3;
+use crate::math::Vec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;

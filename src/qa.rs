@@ -4,11 +4,12 @@
 
 use crate::grid::Grid;
 use crate::levelset::NarrowBand;
+use crate::math::Vec3;
 use crate::obstacles::{ObstacleSpec, Obstacles, Solids};
 use crate::params::Resolved;
 use crate::surface::band::{levels, CoarseField};
 use crate::surface::points::SurfacePoints;
-use crate::{CoarseFrame, Vec3};
+use crate::CoarseFrame;
 use rayon::prelude::*;
 use serde::Serialize;
 

@@ -3,7 +3,7 @@
 //! jitter deterministic.
 
 use crate::frame::CoarseFrame;
-use crate::Vec3;
+use crate::math::Vec3;
 
 pub use crate::surface::init::fibonacci_sphere;
 

@@ -13,10 +13,10 @@
 //! a wrong resume.
 
 use crate::error::{Result, UpresError};
+use crate::math::Vec3;
 use crate::params::Params;
 use crate::surface::advect::PrevFrame;
 use crate::surface::points::SurfacePoints;
-use crate::Vec3;
 use std::path::Path;
 
 /// What persists between frames.

@@ -40,7 +40,7 @@ use ply_rs_bw::writer::Writer;
 use super::atomic::write_atomic;
 use super::IoError;
 use crate::frame::{CoarseFrame, SurfaceFrame};
-use crate::Vec3;
+use crate::math::Vec3;
 
 /// The header may not be longer than this (it is text; real headers are a few hundred bytes).
 const MAX_HEADER_BYTES: u64 = 1 << 20;

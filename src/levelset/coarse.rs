@@ -3,10 +3,10 @@
 use super::LevelSetSettings;
 use crate::frame::SurfaceFrame;
 use crate::grid::Grid;
+use crate::math::Vec3;
 use crate::surface::band::CoarseField;
 use crate::surface::init::{caps_into, covered, fibonacci_sphere, samples_for};
 use crate::surface::resample::thin;
-use crate::Vec3;
 use rayon::prelude::*;
 
 /// Surface points of φ sampled for the level `φ0`.

@@ -10,7 +10,7 @@ use crate::frame::SurfaceFrame;
 use crate::grid::Grid;
 use crate::kernel::tri;
 use crate::math::tangent_frame;
-use crate::Vec3;
+use crate::math::Vec3;
 use rayon::prelude::*;
 
 /// Unit normals of the displaced surface from the rest positions, the rest normals `n` and

@@ -3,8 +3,8 @@
 use super::{LevelSetSettings, BRICK};
 use crate::grid::Grid;
 use crate::lanes::{self, Lanes};
+use crate::math::Vec3;
 use crate::obstacles::Obstacles;
-use crate::Vec3;
 
 /// Neighbours count up to this many σ beyond the nearest point (weight ≥ e^−6.25 ≈ 0.002).
 const KERNEL_CUTOFF: f32 = 2.5;

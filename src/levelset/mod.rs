@@ -73,10 +73,10 @@ use crate::error::{Result, UpresError};
 use crate::frame::{CoarseFrame, SurfaceFrame};
 use crate::grid::Grid;
 use crate::math::floor_i32;
+use crate::math::Vec3;
 use crate::obstacles::{mirror_point, ObstacleSpec, Obstacles, Solids};
 use crate::params::{ParamError, Params, Resolved};
 use crate::surface::band::CoarseField;
-use crate::Vec3;
 use rayon::prelude::*;
 use std::time::Instant;
 

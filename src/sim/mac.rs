@@ -7,7 +7,7 @@
 //! `origin + dx·(i, j + ½, k + ½)`, so the face grid of component `a` has `n[a] + 1` samples
 //! along `a` and `n[b]` along the other axes.
 
-use crate::Vec3;
+use crate::math::Vec3;
 use rayon::prelude::*;
 
 /// Three face arrays, one per velocity component.

@@ -5,9 +5,10 @@ use super::pressure::{Poisson, SolveStats, NONE};
 use super::spec::{Liquid, SceneSpec, Settings, MAX_PARTICLES};
 use crate::frame::CoarseFrame;
 use crate::hash::{hash3, splitmix64 as mix, unit};
+use crate::math::Vec3;
 use crate::obstacles::{ObstacleSpec, Sdf};
 use crate::params::ParamError;
-use crate::{Result, UpresError, Vec3};
+use crate::{Result, UpresError};
 use rayon::prelude::*;
 use std::sync::Arc;
 

@@ -7,8 +7,8 @@
 
 use crate::grid::Grid;
 use crate::lanes::{lane_fn, Lanes, Metaball, LANES};
+use crate::math::Vec3;
 use crate::params::Resolved;
-use crate::Vec3;
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicU32, Ordering};
 

@@ -8,8 +8,8 @@ use super::near::{self, Near};
 use super::verlet;
 use crate::grid::Grid;
 use crate::kernel::{tri, WeightSet};
+use crate::math::Vec3;
 use crate::obstacles::{mirror_normal, mirror_point, Obstacles};
-use crate::Vec3;
 use rayon::prelude::*;
 
 /// A neighbour set for one pass: a subset of the surface points plus the ghosts obstacles

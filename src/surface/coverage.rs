@@ -11,8 +11,8 @@
 
 use crate::cells::cell_of as cell;
 use crate::cells::{CellBox, CellSet};
+use crate::math::Vec3;
 use crate::obstacles::Obstacles;
-use crate::Vec3;
 use rayon::prelude::*;
 
 /// Cells (of `h`) around surface points within which particles count as covered.

@@ -9,10 +9,10 @@
 //! by insertion during the first frame's maintenance). Directions come from a Fibonacci
 //! lattice, which covers the whole sphere, poles included.
 
+use crate::math::Vec3;
 use crate::obstacles::Obstacles;
 use crate::params::Resolved;
 use crate::surface::band::CoarseField;
-use crate::Vec3;
 use rayon::prelude::*;
 
 /// `n` Fibonacci-lattice unit directions, rotated by `twist` radians about the pole.

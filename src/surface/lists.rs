@@ -1,7 +1,7 @@
 //! Neighbour lists in compressed rows (the clouds' own lists and the frame's candidate lists).
 
 use crate::grid::Grid;
-use crate::Vec3;
+use crate::math::Vec3;
 use rayon::prelude::*;
 
 /// Neighbour lists in compressed rows: for each query point, the indices of the points of a

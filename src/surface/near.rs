@@ -11,7 +11,7 @@
 #[cfg(test)]
 use crate::lanes::Portable;
 use crate::lanes::{lane_fn, Lanes, LANES};
-use crate::Vec3;
+use crate::math::Vec3;
 
 /// A gathered neighbourhood: the indices of the cloud entries near a query point (the
 /// candidates of [`Cloud::gather`](super::Cloud::gather), some possibly beyond the radius:

@@ -9,8 +9,8 @@ use super::near;
 use super::near::Near;
 use super::verlet::Verlet;
 use crate::math::tangent_frame;
+use crate::math::Vec3;
 use crate::obstacles::Obstacles;
-use crate::Vec3;
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
 

@@ -1,7 +1,7 @@
 //! The surface points: positions, normals and wave state per point, structure of arrays.
 
 use super::flags::retain_flagged;
-use crate::Vec3;
+use crate::math::Vec3;
 use rayon::prelude::*;
 
 /// The surface points and their per-point state, structure of arrays.

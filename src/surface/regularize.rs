@@ -14,8 +14,8 @@
 use super::cloud::Cloud;
 use super::near;
 use super::near::Near;
+use crate::math::Vec3;
 use crate::params::Resolved;
-use crate::Vec3;
 use rayon::prelude::*;
 
 /// Unit tangential part of `v` w.r.t. unit `n` (zero when `v` is (nearly) normal or zero).

@@ -20,8 +20,8 @@ use super::regularize::{tangent_push_near, Push};
 use crate::grid::Grid;
 use crate::kernel::tri;
 use crate::math::tangent_frame;
+use crate::math::Vec3;
 use crate::obstacles::Obstacles;
-use crate::Vec3;
 use rayon::prelude::*;
 use rustc_hash::FxHashMap;
 

@@ -20,7 +20,7 @@
 
 use super::lists::Lists;
 use crate::grid::Grid;
-use crate::Vec3;
+use crate::math::Vec3;
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicU32, Ordering};
 

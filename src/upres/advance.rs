@@ -6,6 +6,7 @@ use super::stats::FrameStats;
 use super::validate::check_count;
 use crate::error::{Result, UpresError};
 use crate::frame::CoarseFrame;
+use crate::math::Vec3;
 use crate::obstacles::Obstacles;
 use crate::params::Resolved;
 use crate::state::State;
@@ -13,7 +14,6 @@ use crate::surface::advect::{self, Carried, Correspondence};
 use crate::surface::band::{self, CoarseField};
 use crate::surface::points::SurfacePoints;
 use crate::surface::{coverage, init};
-use crate::Vec3;
 use std::borrow::Cow;
 use std::time::Instant;
 

@@ -3,6 +3,7 @@
 
 use super::validate::check_count;
 use crate::error::Result;
+use crate::math::Vec3;
 use crate::obstacles::Obstacles;
 use crate::params::Resolved;
 use crate::state::State;
@@ -17,7 +18,6 @@ use crate::surface::regularize::{regularize, Push};
 use crate::surface::resample::representatives;
 use crate::surface::resample::{births, thin, thin_listed};
 use crate::surface::verlet::Verlet;
-use crate::Vec3;
 use rayon::prelude::*;
 use std::time::Instant;
 

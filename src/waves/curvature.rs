@@ -3,8 +3,8 @@
 //! out). It is a length; Appendix A gives 0.15 λc on a drop and 0.0771 λc on a sheet rim.
 
 use crate::kernel::WeightSet;
+use crate::math::Vec3;
 use crate::surface::cloud::Cloud;
-use crate::Vec3;
 use rayon::prelude::*;
 
 /// Eq 13 at every point `x[i]` over the λc cloud (whose normals must be the final normals; its

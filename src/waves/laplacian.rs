@@ -18,8 +18,8 @@
 
 use crate::kernel::WeightSet;
 use crate::math::tangent_frame;
+use crate::math::Vec3;
 use crate::surface::cloud::Cloud;
-use crate::Vec3;
 use nalgebra::{Matrix2, Vector2};
 use rayon::prelude::*;
 

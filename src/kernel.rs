@@ -1,8 +1,10 @@
 //! Weights of the method (eqs 1–3) and the metaball kernels of the band constraint (eqs 5–6).
 
+use crate::math::exp_neg;
+
 /// Triangular kernel `K^δ(d) = 1 − d/δ` for `d < δ`, else 0 (eq 1), from a distance.
 #[inline]
-pub fn tri(dist: f32, delta: f32) -> f32 {
+pub(crate) fn tri(dist: f32, delta: f32) -> f32 {
     if dist < delta {
         1.0 - dist / delta
     } else {
@@ -13,7 +15,11 @@ pub fn tri(dist: f32, delta: f32) -> f32 {
 /// Local densities `ρ_j^δ = Σ_k K_j^δ(x_k)` (eq 2) of every point of `points`, summed over the
 /// same set (the point itself included, contributing 1).
 #[cfg(test)]
-pub fn densities(points: &[crate::Vec3], grid: &crate::grid::Grid, delta: f32) -> Vec<f32> {
+pub(crate) fn densities(
+    points: &[crate::math::Vec3],
+    grid: &crate::grid::Grid,
+    delta: f32,
+) -> Vec<f32> {
     use rayon::prelude::*;
     points
         .par_iter()
@@ -30,17 +36,17 @@ pub fn densities(points: &[crate::Vec3], grid: &crate::grid::Grid, delta: f32) -
 /// Push every neighbour with its kernel value and its density; `weights()` returns them divided
 /// by their sum, so they sum to one whenever at least one neighbour has a positive kernel value.
 #[derive(Default, Clone, Debug)]
-pub struct WeightSet {
+pub(crate) struct WeightSet {
     /// Neighbour indices (into whatever set the caller queried).
-    pub idx: Vec<u32>,
+    pub(crate) idx: Vec<u32>,
     /// Unnormalized density-normalized weights `w = K/ρ`.
-    pub w: Vec<f32>,
+    pub(crate) w: Vec<f32>,
     sum: f32,
 }
 
 impl WeightSet {
     /// Empties the set, keeping its allocation.
-    pub fn clear(&mut self) {
+    pub(crate) fn clear(&mut self) {
         self.idx.clear();
         self.w.clear();
         self.sum = 0.0;
@@ -48,7 +54,7 @@ impl WeightSet {
 
     /// Adds neighbour `j` with kernel value `k` and local density `rho`.
     #[inline]
-    pub fn push(&mut self, j: u32, k: f32, rho: f32) {
+    pub(crate) fn push(&mut self, j: u32, k: f32, rho: f32) {
         if k > 0.0 && rho > 0.0 {
             let w = k / rho;
             self.idx.push(j);
@@ -58,17 +64,17 @@ impl WeightSet {
     }
 
     /// Number of neighbours with a positive weight.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.idx.len()
     }
 
     /// True when no neighbour has a positive weight.
-    pub fn is_empty(&self) -> bool {
+    pub(crate) fn is_empty(&self) -> bool {
         self.idx.is_empty()
     }
 
     /// Iterates `(j, W_ij)` with the weights normalized to sum to one.
-    pub fn normalized(&self) -> impl Iterator<Item = (u32, f32)> + '_ {
+    pub(crate) fn normalized(&self) -> impl Iterator<Item = (u32, f32)> + '_ {
         let inv = if self.sum > 0.0 { 1.0 / self.sum } else { 0.0 };
         self.idx
             .iter()
@@ -77,62 +83,22 @@ impl WeightSet {
     }
 }
 
-/// `floor(x) as i32` without a libm call (x86-64 without SSE4.1 has no floor instruction);
-/// saturates like `as` for out-of-range values.
-#[inline(always)]
-pub fn floor_i32(x: f32) -> i32 {
-    let i = x as i32;
-    if (i as f32) > x {
-        // Saturating: below i32::MIN the cast gives MIN, which must stay MIN (not wrap).
-        i.saturating_sub(1)
-    } else {
-        i
-    }
-}
-
-/// `exp(x)` for `x ≤ 0` to about 3e-7 relative error, without a libm call and without
-/// branches (the band sums evaluate hundreds of these per point, in vectorized loops).
-/// Arguments below −87 give `exp(−87)` (≈ 1.6e-38) instead of underflowing.
-#[inline(always)]
-pub fn exp_neg(x: f32) -> f32 {
-    // Round x·log2(e) to the nearest integer n with the 1.5·2²³ trick: adding it leaves n in
-    // the low mantissa bits, so every step is a plain float or integer operation (the loops
-    // calling this vectorize).
-    const MAGIC: f32 = 12_582_912.0;
-    let x = x.max(-87.0);
-    let r = x * std::f32::consts::LOG2_E + MAGIC;
-    let n = (r.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
-    let nf = r - MAGIC;
-    // y = x − n ln 2 in two steps (Cody–Waite) keeps the reduction exact to f32 precision.
-    const LN2_HI: f32 = 0.693_145_75;
-    const LN2_LO: f32 = 1.428_606_8e-6;
-    let y = (x - nf * LN2_HI) - nf * LN2_LO; // |y| ≤ 0.35
-                                             // e^y: the degree-6 Taylor polynomial is within 1.2e-7 on |y| ≤ 0.35.
-    let p = 1.0
-        + y * (1.0
-            + y * (0.5
-                + y * (1.0 / 6.0 + y * (1.0 / 24.0 + y * (1.0 / 120.0 + y * (1.0 / 720.0))))));
-    // Scale by 2^n through the exponent bits (n ∈ [−126, 0]).
-    let bits = ((n + 127) as u32) << 23;
-    p * f32::from_bits(bits)
-}
-
 /// Metaball falloff between coarse particles, `D(z) = exp(−2 (z/λc)²)` (eq 6).
 #[inline(always)]
-pub fn metaball_density_kernel(dist2: f32, lambda_c: f32) -> f32 {
+pub(crate) fn metaball_density_kernel(dist2: f32, lambda_c: f32) -> f32 {
     exp_neg(-2.0 * dist2 / (lambda_c * lambda_c))
 }
 
 /// The falloff `a` of the band metaballs (eq 8): two particles `µ` apart merge their inner
 /// unions at the midpoint.
-pub fn band_falloff(inner: f32, mu: f32, lambda_c: f32) -> f32 {
+pub(crate) fn band_falloff(inner: f32, mu: f32, lambda_c: f32) -> f32 {
     let d_mu = metaball_density_kernel(mu * mu, lambda_c);
     (2.0 / (1.0 + d_mu)).ln() / ((mu * 0.5) * (mu * 0.5) - inner * inner)
 }
 
 /// Smoothstep from `e0` to `e1` (cubic Hermite), clamped.
 #[inline]
-pub fn smoothstep(x: f32, e0: f32, e1: f32) -> f32 {
+pub(crate) fn smoothstep(x: f32, e0: f32, e1: f32) -> f32 {
     if e1 <= e0 {
         return if x < e0 { 0.0 } else { 1.0 };
     }
@@ -144,7 +110,7 @@ pub fn smoothstep(x: f32, e0: f32, e1: f32) -> f32 {
 mod tests {
     use super::*;
     use crate::grid::Grid;
-    use crate::Vec3;
+    use crate::math::Vec3;
 
     #[test]
     fn triangular_kernel_values() {
@@ -194,21 +160,6 @@ mod tests {
         let a = band_falloff(r, mu, lc);
         let expect = (2.0f32 / (1.0 + (-4.5f32).exp())).ln() / (0.75 * 0.75 - 0.25);
         assert!((a - expect).abs() < 1e-6);
-    }
-
-    #[test]
-    fn fast_exp_and_floor() {
-        for i in 0..20000 {
-            let x = -(i as f32) * 0.0043;
-            let (a, b) = (exp_neg(x), x.exp());
-            assert!((a - b).abs() <= 4e-7 * b + 1e-37, "exp({x}) = {a} vs {b}");
-        }
-        assert!(exp_neg(-100.0) < 1e-37);
-        for x in [
-            -2.5f32, -2.0, -0.1, 0.0, 0.3, 7.0, -1e-9, -1e30, 1e30, -3e9, 3e9,
-        ] {
-            assert_eq!(floor_i32(x), x.floor() as i32);
-        }
     }
 
     #[test]

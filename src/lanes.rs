@@ -8,16 +8,16 @@
 //! neither on threads nor on the build. `lane_fn!` writes a sum's entry point, which
 //! [`dispatch`]es to one build or the other.
 
-use crate::Vec3;
+use crate::math::Vec3;
 
 /// Lanes of the sums (one AVX2 register of f32).
-pub const LANES: usize = 8;
+pub(crate) const LANES: usize = 8;
 
 /// Eight f32 lanes: the vector operations the sums need, implemented with AVX
 /// instructions (`Avx`) and lane by lane ([`Portable`]). Each operation is IEEE
 /// element-wise (no fused multiply-add), so both give the same bits. Masks are lanes of all
 /// ones or all zeros, applied by a bitwise and.
-pub trait Lanes: Copy {
+pub(crate) trait Lanes: Copy {
     fn splat(x: f32) -> Self;
     fn add(self, o: Self) -> Self;
     fn sub(self, o: Self) -> Self;
@@ -49,7 +49,7 @@ pub trait Lanes: Copy {
     fn min(self, o: Self) -> Self;
     /// True when some lane of a mask is set.
     fn any(self) -> bool;
-    /// [`crate::kernel::exp_neg`] of every lane (the same operations: the same bits).
+    /// [`crate::math::exp_neg`] of every lane (the same operations: the same bits).
     fn exp_neg(self) -> Self;
 
     /// The values `v[i..e]` of a row's last chunk (fewer than eight), read in place when `v`
@@ -118,7 +118,7 @@ pub trait Lanes: Copy {
 
 /// [`Lanes`] lane by lane.
 #[derive(Clone, Copy)]
-pub struct Portable([f32; LANES]);
+pub(crate) struct Portable([f32; LANES]);
 
 impl Portable {
     #[inline(always)]
@@ -215,7 +215,7 @@ impl Lanes for Portable {
     }
     #[inline(always)]
     fn exp_neg(self) -> Self {
-        Portable(self.0.map(crate::kernel::exp_neg))
+        Portable(self.0.map(crate::math::exp_neg))
     }
 }
 
@@ -286,7 +286,7 @@ mod avx {
     // it is `run_avx2`, compiled with AVX2 and called only with an `Avx2` token (this CPU
     // has AVX2); every load reads in-bounds memory (indices checked by slicing).
     use super::{Lanes, LANES};
-    use crate::Vec3;
+    use crate::math::Vec3;
     use std::arch::x86_64::*;
 
     /// [`Lanes`] in one AVX register; only used inside `run_avx2`, compiled with AVX2.
@@ -443,7 +443,7 @@ mod avx {
         }
         #[inline(always)]
         fn exp_neg(self) -> Self {
-            // kernel::exp_neg step by step (see there).
+            // math::exp_neg step by step (see there).
             // SAFETY: AVX2 on registers (see the note at the top of this module).
             unsafe {
                 let c = |v: f32| _mm256_set1_ps(v);
@@ -469,14 +469,14 @@ mod avx {
 }
 
 /// A radial kernel summed in lanes: its value at squared distance `d2`.
-pub trait LaneKernel {
+pub(crate) trait LaneKernel {
     fn eval<V: Lanes>(&self, d2: V) -> V;
 }
 
-/// The metaball falloff `D` of eq 6 ([`crate::kernel::metaball_density_kernel`], the same
+/// The metaball falloff `D` of eq 6 (`kernel::metaball_density_kernel`, the same
 /// operations).
-pub struct Metaball {
-    pub lambda_c: f32,
+pub(crate) struct Metaball {
+    pub(crate) lambda_c: f32,
 }
 
 impl LaneKernel for Metaball {
@@ -488,8 +488,8 @@ impl LaneKernel for Metaball {
 }
 
 /// The triangular kernel `1 − d/δ` of eq 1, given `1/δ`.
-pub struct Tri {
-    pub inv_delta: f32,
+pub(crate) struct Tri {
+    pub(crate) inv_delta: f32,
 }
 
 impl LaneKernel for Tri {
@@ -557,7 +557,7 @@ mod tests {
             let p = Portable(a);
             let want = p.exp_neg().to_array();
             for l in 0..LANES {
-                assert_eq!(want[l].to_bits(), crate::kernel::exp_neg(a[l]).to_bits());
+                assert_eq!(want[l].to_bits(), crate::math::exp_neg(a[l]).to_bits());
             }
             let b: [f32; LANES] = std::array::from_fn(|l| xs[(k * 7 + l * 13) % xs.len()]);
             let q = Portable(b);

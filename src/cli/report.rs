@@ -1,6 +1,6 @@
 //! `upres run --report`: the per-frame quality report (JSON) and its summary on stderr.
 
-use super::error::CliError;
+use super::error::{CliError, Exit};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use upres::qa::FrameQa;
@@ -25,7 +25,7 @@ struct Doc<'a> {
 
 /// The report of a run: rewritten (atomically) after every frame, so that a stopped run
 /// leaves the frames it finished.
-pub struct Report {
+pub(crate) struct Report {
     path: PathBuf,
     lambda_c: f32,
     lambda_f: f32,
@@ -33,7 +33,7 @@ pub struct Report {
 }
 
 impl Report {
-    pub fn new(path: &Path, lambda_c: f32, lambda_f: f32) -> Report {
+    pub(crate) fn new(path: &Path, lambda_c: f32, lambda_f: f32) -> Report {
         Report {
             path: path.to_path_buf(),
             lambda_c,
@@ -43,7 +43,7 @@ impl Report {
     }
 
     /// Adds frame `frame` and rewrites the file.
-    pub fn add(&mut self, frame: i64, qa: FrameQa) -> Result<(), CliError> {
+    pub(crate) fn add(&mut self, frame: i64, qa: FrameQa) -> Result<(), CliError> {
         self.frames.push(Entry { frame, qa });
         let doc = Doc {
             units:
@@ -52,11 +52,11 @@ impl Report {
             lambda_f: self.lambda_f,
             frames: &self.frames,
         };
-        super::run::write_json_file(&self.path, &doc).map_err(|e| e.context("report"))
+        write_json_file(&self.path, &doc).map_err(|e| e.context("report"))
     }
 
     /// The lines of the stderr summary: each measure's worst frame.
-    pub fn summary(&self) -> Vec<String> {
+    pub(crate) fn summary(&self) -> Vec<String> {
         let f = &self.frames;
         if f.is_empty() {
             return Vec::new();
@@ -115,4 +115,19 @@ impl Report {
         }
         lines
     }
+}
+
+/// Writes `value` as pretty JSON to `path` (atomically): the demo's parameter file, the QA
+/// report.
+pub(crate) fn write_json_file<T: serde::Serialize>(
+    path: &std::path::Path,
+    value: &T,
+) -> Result<(), CliError> {
+    let json = serde_json::to_string_pretty(value).map_err(|e| CliError::new(Exit::Software, e))?;
+    upres::io::atomic::write_atomic(path, |w| {
+        use std::io::Write;
+        w.write_all(json.as_bytes())
+            .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", path.display()))
+    })
+    .map_err(|e: anyhow::Error| CliError::new(Exit::CantCreat, format!("{e:#}")))
 }

@@ -9,8 +9,8 @@
 use crate::frame::SurfaceFrame;
 use crate::grid::Grid;
 use crate::kernel::tri;
-use crate::surface::tangent_frame;
-use crate::Vec3;
+use crate::math::tangent_frame;
+use crate::math::Vec3;
 use rayon::prelude::*;
 
 /// Unit normals of the displaced surface from the rest positions, the rest normals `n` and

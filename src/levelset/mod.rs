@@ -75,11 +75,11 @@ mod tests;
 use crate::error::{Result, UpresError};
 use crate::frame::{CoarseFrame, SurfaceFrame};
 use crate::grid::Grid;
-use crate::kernel::floor_i32;
+use crate::math::floor_i32;
+use crate::math::Vec3;
 use crate::obstacles::{mirror_point, ObstacleSpec, Obstacles, Solids};
 use crate::params::{ParamError, Params, Resolved};
 use crate::surface::band::CoarseField;
-use crate::Vec3;
 use rayon::prelude::*;
 use std::time::Instant;
 
@@ -756,9 +756,9 @@ fn assemble(bricks: &[fit::Brick]) -> (Vec<[i32; 3]>, Vec<f32>) {
     let total: usize = sizes.iter().sum();
     let mut coords = vec![[0i32; 3]; total];
     let mut values = vec![0.0f32; total];
-    let slices = crate::split_lens(&mut coords, sizes.iter().copied())
+    let slices = crate::par::split_lens(&mut coords, sizes.iter().copied())
         .into_iter()
-        .zip(crate::split_lens(&mut values, sizes.iter().copied()));
+        .zip(crate::par::split_lens(&mut values, sizes.iter().copied()));
     groups
         .par_iter()
         .zip(slices.collect::<Vec<_>>())

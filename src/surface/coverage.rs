@@ -9,10 +9,10 @@
 //! sampling runs around those particles only. In steady state the set is empty and the check
 //! costs one pass over the particles' cells.
 
+use crate::cells::cell_of as cell;
 use crate::cells::{CellBox, CellSet};
-use crate::grid::cell_of as cell;
+use crate::math::Vec3;
 use crate::obstacles::Obstacles;
-use crate::Vec3;
 use rayon::prelude::*;
 
 /// Cells (of `h`) around surface points within which particles count as covered.
@@ -20,7 +20,12 @@ const COVERED_CELLS: i32 = 2;
 
 /// Indices (ascending) of the `positions` on the coarse surface with no surface point
 /// (`points`) nearby; `h` is the cell size (λc).
-pub fn uncovered(positions: &[Vec3], points: &[Vec3], h: f32, obstacles: &Obstacles) -> Vec<u32> {
+pub(crate) fn uncovered(
+    positions: &[Vec3],
+    points: &[Vec3],
+    h: f32,
+    obstacles: &Obstacles,
+) -> Vec<u32> {
     if positions.is_empty() {
         return Vec::new();
     }

@@ -4,16 +4,19 @@
 //! Neighbours whose normal faces away (dot < 0) are left out of both the fit and the average,
 //! so the two sides of a sheet thinner than λc do not mix.
 
+use super::cloud::Cloud;
+use super::near;
+use super::near::Near;
 use super::verlet::Verlet;
-use super::{near, tangent_frame, Cloud, Near};
+use crate::math::tangent_frame;
+use crate::math::Vec3;
 use crate::obstacles::Obstacles;
-use crate::Vec3;
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
 
 /// The plane-fit normal at a point with initial normal `n0` over its gathered neighbourhood
 /// `nb` in the cloud (whose normals are the initial normals of its entries).
-pub fn fit_plane_near(cloud: &Cloud, nb: &Near, n0: &Vec3) -> Vec3 {
+pub(crate) fn fit_plane_near(cloud: &Cloud, nb: &Near, n0: &Vec3) -> Vec3 {
     if n0.norm_squared() < 0.5 {
         return *n0;
     }
@@ -55,7 +58,7 @@ pub fn fit_plane_near(cloud: &Cloud, nb: &Near, n0: &Vec3) -> Vec3 {
 /// them set, and with its neighbour lists (the normal regularization and the curvature reuse
 /// its grid, densities and lists). `verlet`: the frame's candidates over `subset` and over
 /// every point, fitting `x` (see [`Cloud::build_verlet`]); else the lists come from the grid.
-pub fn normals_and_cloud<'a>(
+pub(crate) fn normals_and_cloud<'a>(
     x: &[Vec3],
     g: &[Vec3],
     subset: Option<&[u32]>,
@@ -72,11 +75,11 @@ pub fn normals_and_cloud<'a>(
     // point outside it would use its own fit just to tell front-facing neighbours from the
     // others, which its initial normal g (line 2, within 90° of any fit) tells as well: only
     // the members are fitted (22% of the points on the medium bench scene, 10% on the large).
-    let member = subset.map(|s| crate::surface::flags_at(s, x.len()));
+    let member = subset.map(|s| crate::surface::flags::flags_at(s, x.len()));
     let fitted: Vec<Vec3> = x
         .par_iter()
         .zip(g.par_iter())
-        .with_max_len(crate::GRAIN)
+        .with_max_len(crate::par::GRAIN)
         .enumerate()
         .map_init(Near::default, |nb, (i, (p, n0))| {
             if n0.norm_squared() < 0.5 || member.as_ref().is_some_and(|m| !m[i]) {
@@ -90,7 +93,7 @@ pub fn normals_and_cloud<'a>(
     let normals: Vec<Vec3> = x
         .par_iter()
         .zip(fitted.par_iter())
-        .with_max_len(crate::GRAIN)
+        .with_max_len(crate::par::GRAIN)
         .enumerate()
         .map_init(Near::default, |nb, (i, (p, nf))| {
             if nf.norm_squared() < 0.5 {
@@ -142,7 +145,8 @@ mod tests {
     fn points_outside_the_subset_get_averaged_normals_from_rough_guesses() {
         let x = crate::surface::init::fibonacci_sphere(6000, 0.0);
         let ids: Vec<u64> = (0..x.len() as u64).collect();
-        let subset = crate::surface::representatives(&x, &ids, 0.06, 0.03).expect("a subset");
+        let subset =
+            crate::surface::resample::representatives(&x, &ids, 0.06, 0.03).expect("a subset");
         assert!(
             subset.len() * 2 < x.len(),
             "{} of {}",
@@ -165,7 +169,7 @@ mod tests {
                 .map(|i| n[i].dot(&x[i]).clamp(-1.0, 1.0).acos().to_degrees())
                 .fold(0.0f32, f32::max)
         };
-        let member = crate::surface::flags_at(&subset, x.len());
+        let member = crate::surface::flags::flags_at(&subset, x.len());
         let obst = Obstacles::default();
         let n = normals_and_cloud(&x, &guess, Some(&subset), &obst, 0.2, None).0;
         let (inside, outside) = (worst(&n, &|i| member[i]), worst(&n, &|i| !member[i]));

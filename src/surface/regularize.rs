@@ -11,15 +11,17 @@
 //!
 //! Both displacements are computed from the same positions and applied together.
 
-use super::{near, Cloud, Near};
+use super::cloud::Cloud;
+use super::near;
+use super::near::Near;
+use crate::math::Vec3;
 use crate::params::Resolved;
-use crate::Vec3;
 use rayon::prelude::*;
 
 /// Unit tangential part of `v` w.r.t. unit `n` (zero when `v` is (nearly) normal or zero).
 #[inline]
 #[cfg(test)]
-pub fn tangential_unit(v: &Vec3, n: &Vec3) -> Vec3 {
+pub(crate) fn tangential_unit(v: &Vec3, n: &Vec3) -> Vec3 {
     let t = v - n * v.dot(n);
     let len = t.norm();
     if len > 1e-12 {
@@ -33,7 +35,7 @@ pub fn tangential_unit(v: &Vec3, n: &Vec3) -> Vec3 {
 ///
 /// `at`: the index of the surface point at `p`, whose list is walked when the cloud has lists.
 #[cfg(test)]
-pub fn tangent_push(cloud: &Cloud, at: Option<usize>, p: &Vec3, n: &Vec3) -> Vec3 {
+pub(crate) fn tangent_push(cloud: &Cloud, at: Option<usize>, p: &Vec3, n: &Vec3) -> Vec3 {
     let mut nb = Near::default();
     cloud.gather(at, p, &mut nb);
     tangent_push_near(cloud, &nb, n).0
@@ -41,7 +43,7 @@ pub fn tangent_push(cloud: &Cloud, at: Option<usize>, p: &Vec3, n: &Vec3) -> Vec
 
 /// [`tangent_push`] over the gathered neighbourhood `nb` of the point, with the number of
 /// neighbours weighed.
-pub fn tangent_push_near(cloud: &Cloud, nb: &Near, n: &Vec3) -> (Vec3, u32) {
+pub(crate) fn tangent_push_near(cloud: &Cloud, nb: &Near, n: &Vec3) -> (Vec3, u32) {
     let (acc, sw, count) = near::tangent_sums(&cloud.src(), nb, n);
     if sw > 0.0 {
         (acc / sw, count)
@@ -54,14 +56,14 @@ pub fn tangent_push_near(cloud: &Cloud, nb: &Near, n: &Vec3) -> (Vec3, u32) {
 ///
 /// `at`: the index of the surface point at `p`, whose list is walked when the cloud has lists.
 #[cfg(test)]
-pub fn normal_offset(cloud: &Cloud, at: Option<usize>, p: &Vec3, n: &Vec3) -> Vec3 {
+pub(crate) fn normal_offset(cloud: &Cloud, at: Option<usize>, p: &Vec3, n: &Vec3) -> Vec3 {
     let mut nb = Near::default();
     cloud.gather(at, p, &mut nb);
     normal_offset_near(cloud, &nb, n)
 }
 
 /// [`normal_offset`] over the gathered neighbourhood `nb` of the point.
-pub fn normal_offset_near(cloud: &Cloud, nb: &Near, n: &Vec3) -> Vec3 {
+pub(crate) fn normal_offset_near(cloud: &Cloud, nb: &Near, n: &Vec3) -> Vec3 {
     // Σ w·offset and Σ w with w = K/ρ (eq 3's weights, normalized at the end).
     let (swo, sw) = near::normal_offset_sums(&cloud.src(), nb, n);
     if sw > 0.0 {
@@ -74,8 +76,8 @@ pub fn normal_offset_near(cloud: &Cloud, nb: &Near, n: &Vec3) -> Vec3 {
 /// One regularization pass: returns the new positions and each point's tangent repulsion
 /// (eq 12's weighted sum before the step length, and the number of neighbours it weighed;
 /// zero for the points without a normal). Insertion probes along that direction
-/// ([`super::resample::births`]).
-pub fn regularize(
+/// (`resample::births`).
+pub(crate) fn regularize(
     x: &[Vec3],
     n: &[Vec3],
     normal_cloud: &Cloud,
@@ -86,7 +88,7 @@ pub fn regularize(
     let ts = p.tangent_strength * p.lambda_f;
     x.par_iter()
         .zip(n.par_iter())
-        .with_max_len(crate::GRAIN)
+        .with_max_len(crate::par::GRAIN)
         .enumerate()
         .map_init(Near::default, |nb, (i, (xi, ni))| {
             if ni.norm_squared() < 0.5 {
@@ -104,16 +106,16 @@ pub fn regularize(
 /// A point's tangent repulsion (eq 12 without the step length) and how many neighbours it
 /// weighed.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct Push {
-    pub push: Vec3,
-    pub count: u32,
+pub(crate) struct Push {
+    pub(crate) push: Vec3,
+    pub(crate) count: u32,
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::math::tangent_frame;
     use crate::obstacles::Obstacles;
-    use crate::surface::tangent_frame;
 
     #[test]
     fn sphere_is_a_fixed_point_of_the_normal_step() {

@@ -3,17 +3,17 @@
 //! out). It is a length; Appendix A gives 0.15 λc on a drop and 0.0771 λc on a sheet rim.
 
 use crate::kernel::WeightSet;
-use crate::surface::Cloud;
-use crate::Vec3;
+use crate::math::Vec3;
+use crate::surface::cloud::Cloud;
 use rayon::prelude::*;
 
 /// Eq 13 at every point `x[i]` over the λc cloud (whose normals must be the final normals; its
 /// lists, if any, those of `x`).
-pub fn curvature(x: &[Vec3], n: &[Vec3], cloud: &Cloud) -> Vec<f32> {
+pub(crate) fn curvature(x: &[Vec3], n: &[Vec3], cloud: &Cloud) -> Vec<f32> {
     let self_r2 = (cloud.radius * 0.01) * (cloud.radius * 0.01);
     x.par_iter()
         .zip(n.par_iter())
-        .with_max_len(crate::GRAIN)
+        .with_max_len(crate::par::GRAIN)
         .enumerate()
         .map_init(WeightSet::default, |ws, (i, (xi, ni))| {
             cloud.weights_at(Some(i), xi, ws, |j| {
@@ -30,10 +30,10 @@ pub fn curvature(x: &[Vec3], n: &[Vec3], cloud: &Cloud) -> Vec<f32> {
 }
 
 /// One smoothing pass of |c| over the λc cloud (as the reference does before seeding).
-pub fn smooth_abs(x: &[Vec3], n: &[Vec3], c: &[f32], cloud: &Cloud) -> Vec<f32> {
+pub(crate) fn smooth_abs(x: &[Vec3], n: &[Vec3], c: &[f32], cloud: &Cloud) -> Vec<f32> {
     x.par_iter()
         .zip(n.par_iter())
-        .with_max_len(crate::GRAIN)
+        .with_max_len(crate::par::GRAIN)
         .enumerate()
         .map_init(WeightSet::default, |ws, (i, (xi, ni))| {
             cloud.weights_at(Some(i), xi, ws, |j| cloud.nrm[j as usize].dot(ni) >= 0.0);

@@ -221,8 +221,9 @@ pub(crate) struct VdbRunArgs {
     /// pass) into the --levelset-out files, e.g. to compare in `upres preview`.
     #[arg(long, help_heading = VDB)]
     pub(crate) coarse_grid: bool,
-    /// Keep the level set's specks: inside components smaller than half a coarse particle
-    /// (a ball of radius λc/2), which are removed by default.
+    /// Keep the level set's specks and bubbles: inside components, and enclosed outside
+    /// ones, smaller than half a coarse particle (a ball of radius λc/2), which are removed
+    /// by default.
     #[arg(long, help_heading = VDB)]
     pub(crate) keep_specks: bool,
 }

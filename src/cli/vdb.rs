@@ -225,11 +225,12 @@ pub(crate) fn build_band(
         stats.coarse_samples,
         stats.seconds_total
     );
-    if stats.specks_removed > 0 {
+    if stats.specks_removed > 0 || stats.bubbles_filled > 0 {
         log::info!(
-            "level set: removed {} specks (inside components under half a coarse particle; \
-             --keep-specks keeps them)",
-            stats.specks_removed
+            "level set: removed {} specks and filled {} bubbles (components of inside or \
+             enclosed outside under half a coarse particle; --keep-specks keeps them)",
+            stats.specks_removed,
+            stats.bubbles_filled
         );
     }
     Ok(band)

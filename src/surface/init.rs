@@ -85,10 +85,11 @@ pub(crate) fn buried(field: &CoarseField, radius: f32) -> Vec<bool> {
     if n == 0 || radius.is_nan() || radius <= 0.0 {
         return vec![false; n];
     }
-    let pos: Vec<Vec3> = (0..n).map(|k| field.position(k)).collect();
-    let (lo, hi) = pos.iter().fold(
+    // (The positions are read from the field each time: a copy would add 12 bytes per
+    // particle to the first frame's peak memory.)
+    let (lo, hi) = (0..n).map(|k| field.position(k)).fold(
         (Vec3::repeat(f32::INFINITY), Vec3::repeat(f32::NEG_INFINITY)),
-        |(lo, hi), p| (lo.inf(p), hi.sup(p)),
+        |(lo, hi), p| (lo.inf(&p), hi.sup(&p)),
     );
     // Slightly over radius/2, so that the sphere spans at most two cells on each side of its
     // centre's cell even with rounding.
@@ -111,7 +112,7 @@ pub(crate) fn buried(field: &CoarseField, radius: f32) -> Vec<bool> {
     // marking at once slow each other down.
     let mut full = vec![false; cells];
     let r2 = inner * inner;
-    for p in &pos {
+    for p in (0..n).map(|k| field.position(k)) {
         // Per axis: the cells whose centre is within `inner`, and the squared offsets.
         let mut axes = [[(0usize, 0f32); 4]; 3];
         let mut counts = [0usize; 3];
@@ -147,27 +148,31 @@ pub(crate) fn buried(field: &CoarseField, radius: f32) -> Vec<bool> {
             1 => dims[2],
             _ => 1,
         };
-        let mut next = vec![false; cells];
         for start in 0..cells {
             if (start / stride) % len != 0 {
                 continue;
             }
             // Runs of full cells along the axis: a cell stays full when the run around it
-            // reaches 2 cells either way.
+            // reaches 2 cells either way. In place: a run's ends are cleared once the scan
+            // has passed it.
             let mut run_start = 0;
             for t in 0..=len {
-                let f = t < len && full[start + t * stride];
-                if !f {
-                    for u in (run_start + 2)..t.saturating_sub(2) {
-                        next[start + u * stride] = true;
-                    }
-                    run_start = t + 1;
+                if t < len && full[start + t * stride] {
+                    continue;
                 }
+                let keep = (run_start + 2)..t.saturating_sub(2);
+                for u in run_start..t {
+                    if !keep.contains(&u) {
+                        full[start + u * stride] = false;
+                    }
+                }
+                run_start = t + 1;
             }
         }
-        full = next;
     }
-    pos.iter().map(|p| full[flat(index(p))]).collect()
+    (0..n)
+        .map(|k| full[flat(index(&field.position(k)))])
+        .collect()
 }
 
 /// Whether direction `dir` of the sphere lies inside one of `caps`.

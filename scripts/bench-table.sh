@@ -33,7 +33,7 @@ replace() {
     local tmp
     tmp="$(mktemp "$doc.XXXXXX")"
     TABLE="$2" BEGIN="<!-- $1:begin -->" END="<!-- $1:end -->" awk '
-        $0 == ENVIRON["END"] { printf "%s", ENVIRON["TABLE"]; skip = 0 }
+        $0 == ENVIRON["END"] { printf "%s\n", ENVIRON["TABLE"]; skip = 0 }
         !skip { print }
         $0 == ENVIRON["BEGIN"] { skip = 1 }
     ' "$doc" >"$tmp"

@@ -108,8 +108,8 @@ pub(crate) fn buried(field: &CoarseField, radius: f32) -> Vec<bool> {
     let flat = |i: [usize; 3]| (i[0] * dims[1] + i[1]) * dims[2] + i[2];
     // Cells strictly inside a sphere, with a margin far above the caps test's rounding.
     let inner = radius * 0.9999 - h * 0.5 * 3f32.sqrt();
-    // One thread: the particles of neighbouring cells mark the same cache lines, so threads
-    // marking at once slow each other down.
+    // One thread: neighbouring particles mark the same cells, which threads would have to
+    // share atomically; the pass is a small part of the sampling it saves.
     let mut full = vec![false; cells];
     let r2 = inner * inner;
     for p in (0..n).map(|k| field.position(k)) {

@@ -4,6 +4,7 @@ use super::LevelSetSettings;
 use crate::frame::SurfaceFrame;
 use crate::grid::Grid;
 use crate::math::Vec3;
+use crate::obstacles::Obstacles;
 use crate::surface::band::CoarseField;
 use crate::surface::init::{buried, caps_into, covered, fibonacci_sphere, samples_for};
 use crate::surface::resample::thin;
@@ -30,14 +31,13 @@ fn quantile(v: &mut [f32], q: f32) -> f32 {
     v[((v.len() - 1) as f32 * q).round() as usize]
 }
 
-/// Samples the coarse surface `φ = φ0` where `surface` has no points. `solid` gives the
-/// signed distance to the solids (+∞ without), and the caller keeps no sample deeper in a
-/// solid than `kept_depth`: samples far deeper than that are not made.
+/// Samples the coarse surface `φ = φ0` where `surface` has no points. The caller keeps no
+/// sample deeper in `solids` than `kept_depth`: samples far deeper than that are not made.
 pub(crate) fn samples(
     surface: &SurfaceFrame,
     field: &CoarseField,
     s: &LevelSetSettings,
-    solid: &(dyn Fn(&Vec3) -> f32 + Sync),
+    solids: &Obstacles,
     kept_depth: f32,
 ) -> CoarseSamples {
     let band = &s.band;
@@ -95,8 +95,8 @@ pub(crate) fn samples(
         field,
         band.outer,
         s.coarse_spacing,
-        |y| (pre > 0.0 && near_real(y, pre)) || solid(y) < too_deep,
-        |c, r| (pre > 0.0 && near_real(c, r + pre)) || solid(c) - r < too_deep,
+        |y| (pre > 0.0 && near_real(y, pre)) || solids.min_distance(y) < too_deep,
+        |c, r| (pre > 0.0 && near_real(c, r + pre)) || solids.min_distance(c) - r < too_deep,
     );
     let projected: Vec<(Vec3, Vec3)> = raw
         .par_iter()
@@ -139,9 +139,10 @@ pub(crate) fn samples(
 /// Samples of the union of the coarse particles' spheres of radius `radius` at spacing about
 /// `spacing` (the engine's initialization, §3.2: Fibonacci directions per particle, kept when
 /// no other sphere contains them), skipping the samples for which `drop` holds, in a
-/// deterministic order. Particles are skipped early when [`buried`], or when a probe of 64 directions finds their
-/// sphere covered by their neighbours (deep inside) or every uncovered probe dropped (next to
-/// the up-resed surface, the usual case: only its holes need coarse samples).
+/// deterministic order. Particles are skipped early when [`buried`], or when a probe of 64
+/// directions finds their sphere covered by their neighbours (deep inside) or every uncovered
+/// probe dropped (next to the up-resed surface, the usual case: only its holes need coarse
+/// samples).
 fn sphere_union_samples<D: Fn(&Vec3) -> bool + Sync, F: Fn(&Vec3, f32) -> bool + Sync>(
     field: &CoarseField,
     radius: f32,

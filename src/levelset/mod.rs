@@ -365,14 +365,7 @@ pub fn build_level_set_with_stats(
             retain_flagged(&mut marks, &keep);
         }
         let field = CoarseField::new(&particles, &band);
-        let solid = |y: &Vec3| {
-            if obstacles.is_empty() {
-                f32::INFINITY
-            } else {
-                obstacles.min_distance(y)
-            }
-        };
-        let mut cs = coarse::samples(surface, &field, settings, &solid, depth + bg);
+        let mut cs = coarse::samples(surface, &field, settings, &obstacles, depth + bg);
         if !obstacles.is_empty() {
             // Deeper in a solid than the cut's band (cut away anyway), or facing a solid.
             let mut keep = not_facing(&cs.pos, &cs.nrm);

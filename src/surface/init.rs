@@ -131,10 +131,9 @@ pub(crate) fn buried(field: &CoarseField, radius: f32) -> Vec<bool> {
                 if dx + dy >= r2 {
                     continue;
                 }
-                let row = (i * dims[1] + j) * dims[2];
                 for &(k, dz) in &axes[2][..counts[2]] {
                     if dx + dy + dz < r2 {
-                        full[row + k] = true;
+                        full[flat([i, j, k])] = true;
                     }
                 }
             }
@@ -148,23 +147,21 @@ pub(crate) fn buried(field: &CoarseField, radius: f32) -> Vec<bool> {
             1 => dims[2],
             _ => 1,
         };
-        for start in 0..cells {
-            if (start / stride) % len != 0 {
-                continue;
-            }
+        // The lines along the axis start at the cells whose coordinate on it is 0.
+        let starts = (0..cells / (len * stride))
+            .flat_map(|outer| (0..stride).map(move |inner| outer * len * stride + inner));
+        for start in starts {
             // Runs of full cells along the axis: a cell stays full when the run around it
-            // reaches 2 cells either way. In place: a run's ends are cleared once the scan
-            // has passed it.
+            // reaches 2 cells either way. In place: a run's two end cells on each side are
+            // cleared once the scan has passed it.
             let mut run_start = 0;
             for t in 0..=len {
                 if t < len && full[start + t * stride] {
                     continue;
                 }
-                let keep = (run_start + 2)..t.saturating_sub(2);
-                for u in run_start..t {
-                    if !keep.contains(&u) {
-                        full[start + u * stride] = false;
-                    }
+                let run = run_start..t;
+                for u in run.clone().take(2).chain(run.rev().take(2)) {
+                    full[start + u * stride] = false;
                 }
                 run_start = t + 1;
             }

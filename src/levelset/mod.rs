@@ -552,14 +552,17 @@ fn remove_specks(coords: &mut Vec<[i32; 3]>, values: &mut Vec<f32>, min: usize) 
         }
     });
     // Component numbers in place of the parents (in index order, a parent is numbered
-    // before its children), the components' sizes, and whether one lacks a neighbour.
+    // before its children), the components' sizes, signs (their roots'), and whether one
+    // lacks a neighbour.
     let mut size: Vec<u32> = Vec::new();
     let mut open: Vec<bool> = Vec::new();
+    let mut sign_inside: Vec<bool> = Vec::new();
     for i in 0..n {
         let p = parent[i];
         parent[i] = if p as usize == i {
             size.push(0);
             open.push(false);
+            sign_inside.push(inside(i));
             size.len() as u32 - 1
         } else {
             parent[p as usize]
@@ -569,11 +572,6 @@ fn remove_specks(coords: &mut Vec<[i32; 3]>, values: &mut Vec<f32>, min: usize) 
         open[c] |= edges[i] != 0b11_1111;
     }
     drop(edges);
-    // A component's sign is its root's, the first of its voxels in index order.
-    let mut sign_inside = vec![false; size.len()];
-    for i in (0..n).rev() {
-        sign_inside[parent[i] as usize] = inside(i);
-    }
     let small = |c: usize| (size[c] as usize) < min;
     let speck = |c: usize| small(c) && sign_inside[c];
     let bubble = |c: usize| small(c) && !sign_inside[c] && !open[c];

@@ -51,6 +51,10 @@ pub struct Params {
     pub band_delete_low: f32,
     /// Points whose band value stays above this after projection are deleted.
     pub band_delete_high: f32,
+    /// Scales the band sum f for the particles' bulk density, so that a flat surface of them
+    /// has φ = 0 at the inner radius and φ = 1 near the outer one, as a single particle has;
+    /// false gives eq 5 exactly.
+    pub band_calibration: bool,
 
     /// Advection neighbourhood (× λc). Paper: 2.
     pub advection_radius: f32,
@@ -143,6 +147,7 @@ impl Default for Params {
             band_cutoff: 2.0,
             band_delete_low: -0.2,
             band_delete_high: 1.2,
+            band_calibration: true,
             advection_radius: 2.0,
             advection_affine: true,
             hold_levels: true,
@@ -203,6 +208,8 @@ pub struct Resolved {
     pub band_delete_low: f32,
     /// [`Params::band_delete_high`].
     pub band_delete_high: f32,
+    /// [`Params::band_calibration`].
+    pub band_calibration: bool,
     /// Advection neighbourhood radius.
     pub advection_radius: f32,
     /// [`Params::advection_affine`].
@@ -475,6 +482,7 @@ impl Params {
             band_cutoff,
             band_delete_low: low,
             band_delete_high: high,
+            band_calibration: self.band_calibration,
             advection_radius: positive("advection_radius", self.advection_radius)? * lc,
             advection_affine: self.advection_affine,
             hold_levels: self.hold_levels,

@@ -79,7 +79,7 @@ use crate::math::floor_i32;
 use crate::math::Vec3;
 use crate::obstacles::{mirror_point, ObstacleSpec, Obstacles, Solids};
 use crate::params::{ParamError, Params, Resolved};
-use crate::surface::band::CoarseField;
+use crate::surface::band::{density_scale, CoarseField};
 use rayon::prelude::*;
 use std::time::Instant;
 
@@ -364,7 +364,9 @@ pub fn build_level_set_with_stats(
             let keep = crate::surface::resample::thin(&marks, &ids, 0.75 * settings.coarse_spacing);
             retain_flagged(&mut marks, &keep);
         }
-        let field = CoarseField::new(&particles, &band);
+        // Calibrated for the frame's particles (the mirrors would count the walls' too).
+        let scale = density_scale(&c.positions, &band);
+        let field = CoarseField::with_scale(&particles, &band, scale);
         let mut cs = coarse::samples(surface, &field, settings, &obstacles, depth + bg);
         if !obstacles.is_empty() {
             // Deeper in a solid than the cut's band (cut away anyway), or facing a solid.

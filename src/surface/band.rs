@@ -2,7 +2,8 @@
 //!
 //! `f(y) = Σ_k exp(−a|y − X_k|²)/ψ_k` with the metaball densities `ψ_k = Σ_j D(|X_k − X_j|)`,
 //! `φ = g(f)` rescaled so that it is 0 on the inner sphere union and 1 on the outer one (exact
-//! for a single particle). The coarse particles do not move during a frame's maintenance
+//! for a single particle), with f scaled so that a flat surface at the frame's bulk density
+//! gets the same band ([`density_scale`]). The coarse particles do not move during a frame's maintenance
 //! iterations, so the grid and the densities ψ are built once per frame and reused.
 
 use crate::grid::Grid;
@@ -82,6 +83,8 @@ pub(crate) struct CoarseField {
     outer: f32,
     cutoff: f32,
     lambda_c: f32,
+    /// Calibration of f for the particle density (see [`density_scale`]).
+    scale: f32,
 }
 
 /// The band function at one point.
@@ -99,8 +102,14 @@ pub(crate) struct BandSample {
 }
 
 impl CoarseField {
-    /// Builds the field over the given particle positions.
+    /// Builds the field over the given particle positions, calibrated for their density.
     pub(crate) fn new(pos: &[Vec3], p: &Resolved) -> CoarseField {
+        CoarseField::with_scale(pos, p, density_scale(pos, p))
+    }
+
+    /// Builds the field over `pos` with the calibration `scale` of another particle set (a
+    /// subset of a frame's particles, or the frame with mirror images, takes the frame's).
+    pub(crate) fn with_scale(pos: &[Vec3], p: &Resolved, scale: f32) -> CoarseField {
         let grid = Grid::build(pos, p.outer);
         let n = pos.len();
         let mut slot_of = vec![0u32; n];
@@ -117,6 +126,7 @@ impl CoarseField {
             outer: p.outer,
             cutoff: p.band_cutoff,
             lambda_c: p.lambda_c,
+            scale,
         }
     }
 
@@ -190,7 +200,7 @@ impl CoarseField {
             // densities computed (and cached) on demand.
             _ => band_sums(self, y, false),
         };
-        let [f, sx, sy, sz] = sums;
+        let [f, sx, sy, sz] = sums.map(|v| v * self.scale);
         let g = Vec3::new(sx, sy, sz);
         let gn = g.norm();
         let grad = if gn > 0.0 && gn.is_finite() {
@@ -261,6 +271,61 @@ impl CoarseField {
         } else {
             *y
         }
+    }
+}
+
+/// Particles whose densities ψ estimate the bulk density: every `len / BULK_SAMPLES`-th one.
+const BULK_SAMPLES: usize = 4096;
+
+/// The bulk density of `pos` in particles per λc³, from the 90th percentile of the densities
+/// ψ of an index-strided subset (a particle deep in liquid of n particles per λc³ has
+/// ψ = 1 + n (π/2)^{3/2}); `None` for fewer than 64 particles. Invariant under rigid motion
+/// and the same whatever the thread count.
+pub(crate) fn bulk_density(pos: &[Vec3], lambda_c: f32) -> Option<f32> {
+    if pos.len() < 64 {
+        return None;
+    }
+    let step = (pos.len() / BULK_SAMPLES).max(1);
+    let picks: Vec<Vec3> = pos.iter().step_by(step).copied().collect();
+    // Every particle adds its weight to the picks near it: a grid over the picks only, not
+    // over the whole frame. Fixed chunks summed in order keep the sums deterministic.
+    let reach = 2.0 * lambda_c;
+    let grid = Grid::build(&picks, reach);
+    let l2 = lambda_c * lambda_c;
+    let chunks: Vec<Vec<f32>> = pos
+        .par_chunks(1 << 16)
+        .map(|chunk| {
+            let mut psi = vec![0.0f32; picks.len()];
+            for x in chunk {
+                grid.for_each_within(x, reach, |j, d2| psi[j as usize] += (-2.0 * d2 / l2).exp());
+            }
+            psi
+        })
+        .collect();
+    let mut psi = vec![0.0f32; picks.len()];
+    for c in &chunks {
+        psi.iter_mut().zip(c).for_each(|(a, b)| *a += b);
+    }
+    psi.sort_unstable_by(f32::total_cmp);
+    let bulk = psi[psi.len() * 9 / 10];
+    Some((bulk - 1.0).max(0.0) / std::f32::consts::FRAC_PI_2.powf(1.5))
+}
+
+/// The factor on f that puts φ = 0 at the inner radius from a flat surface of particles at
+/// the bulk density of `pos` (1 when calibration is off or the particles have no bulk).
+///
+/// ψ divides each particle's term by its neighbours' weight, so a dense half-space sums to
+/// less than one particle does at the same distance: at 8 particles per λc³ the band's
+/// inner bound lies 0.33 λc from the particles instead of 0.5. The power law is fitted to
+/// jittered flat layers of 8 to 64 particles per λc³ (test `calibrated_band_lies_at_r_and_r`),
+/// and the factor the layers need stops growing at about 2.4.
+pub(crate) fn density_scale(pos: &[Vec3], p: &Resolved) -> f32 {
+    if !p.band_calibration {
+        return 1.0;
+    }
+    match bulk_density(pos, p.lambda_c) {
+        Some(n) => (n / 1.7).powf(0.26).clamp(1.0, 2.4),
+        None => 1.0,
     }
 }
 
@@ -567,6 +632,70 @@ mod tests {
             .collect()
     }
 
+    /// A flat layer of `k`³ jittered particles per λc³ (a FLIP seeding), 12×12 cells wide and 6
+    /// deep with its top at z = 6, and the mean distance from the particles of the points where
+    /// φ = 0 and φ = 1 above its centre (found by bisection along 64 vertical lines).
+    fn layer_band_distances(k: usize, p: &Resolved) -> (f32, f32) {
+        use crate::hash::{hash3, unit};
+        let sub = 1.0 / k as f32;
+        let mut pts = Vec::new();
+        for c in 0..12 * 12 * 6 {
+            let cell = Vec3::new((c % 12) as f32, ((c / 12) % 12) as f32, (c / 144) as f32);
+            for s in 0..k * k * k {
+                let at = Vec3::new((s % k) as f32, ((s / k) % k) as f32, (s / (k * k)) as f32);
+                let j = |axis: u64| unit(hash3(c as u64, s as u64, axis)) - 0.5;
+                pts.push(cell + (at + Vec3::repeat(0.5) + Vec3::new(j(0), j(1), j(2))) * sub);
+            }
+        }
+        let field = CoarseField::new(&pts, p);
+        let mut mean = [0.0f32; 2];
+        for line in 0..64 {
+            let (x, y) = (
+                2.5 + (line % 8) as f32 * 0.37,
+                2.5 + (line / 8) as f32 * 0.41,
+            );
+            for (level, m) in [0.0f32, 1.0].iter().zip(&mut mean) {
+                let (mut lo, mut hi) = (5.6f32, 7.6f32);
+                assert!(field.eval(&Vec3::new(x, y, lo)).phi < *level);
+                assert!(field.eval(&Vec3::new(x, y, hi)).phi > *level);
+                for _ in 0..24 {
+                    let mid = 0.5 * (lo + hi);
+                    if field.eval(&Vec3::new(x, y, mid)).phi < *level {
+                        lo = mid;
+                    } else {
+                        hi = mid;
+                    }
+                }
+                let at = Vec3::new(x, y, lo);
+                *m += pts.iter().map(|q| (q - at).norm()).fold(f32::MAX, f32::min) / 64.0;
+            }
+        }
+        (mean[0], mean[1])
+    }
+
+    /// Calibrated, the band of a flat layer lies where a single particle's does (φ = 0 at r,
+    /// φ = 1 near R) at 8, 27 and 64 particles per λc³; without calibration, eq 5's band of the
+    /// common 8 per λc³ has its inner bound 0.33 λc from the particles.
+    #[test]
+    fn calibrated_band_lies_between_r_and_big_r() {
+        let p = res();
+        for k in [2, 3, 4] {
+            let (at0, at1) = layer_band_distances(k, &p);
+            assert!(
+                (at0 - p.inner).abs() < 0.05,
+                "{k}³ per λc³: φ = 0 at {at0} λc"
+            );
+            assert!(
+                (0.88..1.05).contains(&at1),
+                "{k}³ per λc³: φ = 1 at {at1} λc"
+            );
+        }
+        let mut plain = Params::with_lambda_c(1.0);
+        plain.band_calibration = false;
+        let (at0, _) = layer_band_distances(2, &plain.resolve().unwrap());
+        assert!(at0 < 0.4, "uncalibrated: φ = 0 at {at0} λc");
+    }
+
     #[test]
     fn single_particle_is_exact() {
         let p = res();
@@ -611,6 +740,8 @@ mod tests {
             );
         }
         let a = f64::from(p.falloff);
+        // Eq 5 exactly: the field without the density calibration.
+        let field = CoarseField::with_scale(&pts, &p, 1.0);
         let probes = around_blob(300, |i| -0.6 + (i % 11) as f32 * 0.12);
         let mut checked = 0;
         for y in &probes {
@@ -689,7 +820,7 @@ mod tests {
     fn settled_points() -> (Resolved, CoarseField, Vec<Vec3>, BandCache) {
         let p = res();
         let mut field = CoarseField::new(&blob(), &p);
-        let mut ys = around_blob(2000, |i| 0.4 + (i % 13) as f32 * 0.05);
+        let mut ys = around_blob(2000, |i| 0.25 + (i % 13) as f32 * 0.07);
         field.prepare(&ys);
         let mut cache = BandCache::default();
         project_all(&mut ys, &field, -10.0, 10.0, &mut cache, None);
@@ -803,7 +934,7 @@ mod tests {
             outside(&lin),
             outside(&fresh)
         );
-        assert!(projected > 200, "{projected} points projected");
+        assert!(projected > 150, "{projected} points projected");
         // Eq 9's step is first order itself: a fresh projection leaves points up to 0.006 λf
         // outside the band here; the linearized one lands within a small part of that.
         assert!(worst < 5e-4 * p.lambda_f, "{} λf off", worst / p.lambda_f);

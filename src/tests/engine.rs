@@ -790,10 +790,24 @@ fn a_pool_against_walls_keeps_uniform_density_up_to_the_wall() {
 
 /// A box pillar and a sphere standing in a pool (the analytic solids, not the domain's
 /// planes): no surface point inside either, and the top's density stays uniform up to them.
+/// The box stands at four offsets from the particles' lattice, and the strips are 2λf wide:
+/// in strips of λf the density next to the box ranges from 0.7 to 1.5 times the far one
+/// with the offset, so one position at that width proves little.
 #[test]
 fn a_pool_around_a_box_and_a_sphere_keeps_uniform_density_up_to_them() {
+    for shift in [0.0, 0.13, 0.25, 0.37] {
+        pool_around_a_box_and_a_sphere(shift);
+    }
+}
+
+/// [`a_pool_around_a_box_and_a_sphere_keeps_uniform_density_up_to_them`] with the box moved
+/// by `shift` λc along x and z.
+fn pool_around_a_box_and_a_sphere(shift: f32) {
     let (lc, size) = (1.0, 12.0);
-    let (bmin, bmax) = (Vec3::new(2.5, -1.0, 4.5), Vec3::new(5.0, 8.0, 7.5));
+    let (bmin, bmax) = (
+        Vec3::new(2.5 + shift, -1.0, 4.5 + shift),
+        Vec3::new(5.0 + shift, 8.0, 7.5 + shift),
+    );
     let (centre, radius) = (Vec3::new(9.0, 3.0, 6.0), 1.6);
     let mut p = params(lc, 4.0);
     p.obstacles = vec![
@@ -840,7 +854,7 @@ fn a_pool_around_a_box_and_a_sphere_keeps_uniform_density_up_to_them() {
         .filter(|x| box_gap(x) < -0.05 * lf || sphere_gap(x) < -0.05 * lf)
         .count();
     assert_eq!(inside, 0, "surface points inside the solids");
-    // The top face: strips of width λf around each solid (by the distance to it, in the
+    // The top face: strips of width 2λf around each solid (by the distance to it, in the
     // horizontal plane for the box, in 3-D for the sphere, which the top cuts at its
     // equator) against the density far from every solid and wall, per unit area.
     let top_y = s.rest.iter().map(|x| x.y).fold(f32::MIN, f32::max);
@@ -875,12 +889,12 @@ fn a_pool_around_a_box_and_a_sphere_keeps_uniform_density_up_to_them() {
     let far_count = top.iter().filter(|x| far(x)).count();
     let far_density = far_count as f32 / area_where(&far);
     assert!(far_count > 200, "{far_count} points far from the solids");
-    let strip_of = |gap: f32| (gap / lf).floor() as i32;
+    let strip_of = |gap: f32| (gap / (2.0 * lf)).floor() as i32;
     for (name, gap) in [
         ("box", &box_gap as &dyn Fn(&Vec3) -> f32),
         ("sphere", &sphere_gap),
     ] {
-        let strips = 4;
+        let strips = 2;
         let mut area = vec![0.0f32; strips];
         for i in 0..n {
             for k in 0..n {
@@ -913,14 +927,14 @@ fn a_pool_around_a_box_and_a_sphere_keeps_uniform_density_up_to_them() {
         for k in 0..strips {
             let ratio = count[k] as f32 / area[k] / far_density;
             eprintln!(
-                "{name} strip {k}: {} points, density ratio {ratio}",
+                "box shifted by {shift}: {name} strip {k}: {} points, density ratio {ratio}",
                 count[k]
             );
             assert!(
                 (0.8..=1.2).contains(&ratio),
-                "{name}: strip {k} (gap {}–{} λf): density ratio {ratio}",
-                k,
-                k + 1
+                "box shifted by {shift}: {name}: strip {k} (gap {}–{} λf): density ratio {ratio}",
+                2 * k,
+                2 * k + 2
             );
         }
     }

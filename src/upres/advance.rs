@@ -176,7 +176,8 @@ fn near_field(
         }
     }
     drop(near);
-    (CoarseField::new(&sub, p), field_index)
+    let scale = band::density_scale(positions, p);
+    (CoarseField::with_scale(&sub, p, scale), field_index)
 }
 
 /// Adds initialization samples as new points (fresh ids, no wave state, mask 1).

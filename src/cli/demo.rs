@@ -5,13 +5,14 @@
 //! `id`, the kind of cache a studio brings), the up-resed surface points
 //! (`surface/surface.NNNN.vdb`), a level-set file with the up-resed surface (grid `surface`)
 //! and the coarse surface (grid `coarse`: a smoothed particle surface, see
-//! [`super::vdb::coarse_surface`]) in `levelset/levelset.NNNN.vdb`, and a PNG
+//! [`super::formats::vdb::coarse_surface`]) in `levelset/levelset.NNNN.vdb`, and a PNG
 //! (`preview/preview.NNNN.png`) with the coarse surface on the left and the up-resed one on
 //! the right, seen from the same camera (`--eye`, `--look-at`, `--fov`).
 
 use super::error::{set_doing, CliError, Exit};
+use super::formats::vdb::{band_settings, build_band, coarse_surface, write_err};
 use super::logging;
-use super::vdb::{band_settings, build_band, coarse_surface, write_png, CameraArgs};
+use super::vdb::{write_png, CameraArgs};
 use crate::vdb::shim::LevelSet;
 use crate::vdb::{self as bridge};
 use clap::{Args, ValueEnum};
@@ -166,9 +167,9 @@ pub(crate) fn demo(a: &DemoArgs, quiet: bool) -> Result<DemoSummary, CliError> {
         let meta = bridge::standard_meta(Some(k));
         let name = |d: usize, stem: &str, ext: &str| dirs[d].join(format!("{stem}.{k:04}.{ext}"));
         bridge::write_coarse_points(&name(0, "coarse", "vdb"), &coarse, meta.clone())
-            .map_err(super::vdb::write_err)?;
+            .map_err(write_err)?;
         bridge::write_surface_points(&name(1, "surface", "vdb"), &surface, meta.clone())
-            .map_err(super::vdb::write_err)?;
+            .map_err(write_err)?;
         if a.ply {
             upres::io::ply::write_surface_ply(&name(1, "surface", "ply"), &surface)
                 .map_err(CliError::write)?;
@@ -191,7 +192,7 @@ pub(crate) fn demo(a: &DemoArgs, quiet: bool) -> Result<DemoSummary, CliError> {
             .map_err(|e| vdb_err("coarse level set", e))?;
         let t_render = Instant::now();
         bridge::write_levelsets(&name(2, "levelset", "vdb"), &[&up, &co], &meta)
-            .map_err(super::vdb::write_err)?;
+            .map_err(write_err)?;
         // One camera for the whole sequence, framed on the first frame's coarse surface
         // (grown a little so splashes stay in view).
         if view.is_none() {

@@ -11,6 +11,7 @@ mod complete;
 pub(crate) mod demo;
 pub(crate) mod error;
 pub(crate) mod estimate;
+pub(crate) mod formats;
 pub(crate) mod frames;
 pub(crate) mod logging;
 pub(crate) mod outputs;
@@ -20,6 +21,9 @@ pub(crate) mod run;
 pub(crate) mod signals;
 #[cfg(feature = "vdb")]
 pub(crate) mod surface;
+// Without the `vdb` feature the level-set settings are checked but no level set is made.
+#[cfg_attr(not(feature = "vdb"), allow(dead_code))]
+pub(crate) mod surfacing;
 #[cfg(feature = "vdb")]
 pub(crate) mod vdb;
 #[cfg(all(feature = "vdb", feature = "test-hooks"))]
@@ -230,7 +234,6 @@ pub(crate) struct VdbRunArgs {
 
 impl VdbRunArgs {
     /// True when any VDB option is given (they need the `vdb` feature).
-    #[cfg(not(feature = "vdb"))]
     pub(crate) fn any(&self) -> bool {
         self.points_grid.is_some()
             || self.levelset_out.is_some()

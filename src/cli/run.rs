@@ -3,15 +3,16 @@
 
 use super::error::{set_doing, CliError, Exit};
 use super::estimate::estimate_lambda_c;
+use super::formats::{self, vdb};
 use super::frames::{check_outputs, clean_stale, command_line_with, compact};
-use super::outputs::{is_vdb, Outputs, SurfaceOpts};
+use super::outputs::Outputs;
 use super::params::{build, diff, prevalidate, CliParams};
+use super::surfacing::{Closure, SurfaceOpts};
 use super::{init_threads, logging, signals, RunArgs};
 use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use upres::io::pattern::{FramePattern, FrameRange};
-use upres::io::ply::read_coarse_ply;
 use upres::{state, CoarseFrame, Engine, Params, State};
 
 /// What a run did.
@@ -77,19 +78,9 @@ fn frame_ctx(frame: i64, path: &Path) -> String {
 fn read_frame(frame: i64, path: &Path, a: &RunArgs) -> Result<CoarseFrame, CliError> {
     set_doing(frame_ctx(frame, path));
     let (mask, points_grid) = (a.mask_attr.as_deref(), a.vdb.points_grid.as_deref());
-    let mut c = if is_vdb(path) {
-        #[cfg(feature = "vdb")]
-        {
-            super::vdb::read_coarse_frame(path, points_grid, mask)
-                .map_err(|e| e.context(format!("frame {frame}")))?
-        }
-        #[cfg(not(feature = "vdb"))]
-        return Err(super::outputs::without_vdb());
-    } else {
-        let _ = points_grid;
-        read_coarse_ply(path, mask)
-            .map_err(|e| CliError::read(e).context(format!("frame {frame}")))?
-    };
+    let mut c = formats::for_path(path)?
+        .read_coarse(path, points_grid, mask)
+        .map_err(|e| e.context(format!("frame {frame}")))?;
     if let (Some(k), Some(v)) = (a.velocity_scale, c.velocities.as_mut()) {
         v.iter_mut().for_each(|x| *x *= k);
     }
@@ -384,8 +375,7 @@ struct Plan {
     /// The pattern whose files mark a frame as done (for --resume) and that the summary shows.
     out_pat: FramePattern,
     frames: Vec<(i64, PathBuf)>,
-    #[cfg(feature = "vdb")]
-    colliders: super::vdb::Colliders,
+    colliders: vdb::Colliders,
     collider_files: Vec<PathBuf>,
 }
 
@@ -413,26 +403,18 @@ impl Plan {
                 measure_offset: a.report.is_some(),
             },
         )?;
-        #[cfg(not(feature = "vdb"))]
-        if a.vdb.any() {
-            return Err(super::outputs::without_vdb());
-        }
+        vdb::ensure_supported(a.vdb.any())?;
         let out_pat = outputs.patterns()[0].clone();
         let frames = select_frames(&in_pat, a.frames.as_deref())?;
         for p in outputs.patterns() {
             check_outputs(&frames, p)?;
         }
-        #[cfg(feature = "vdb")]
-        let colliders = super::vdb::Colliders::from_arg(a.vdb.colliders.as_deref())?;
-        #[cfg(feature = "vdb")]
+        let colliders = vdb::Colliders::from_arg(a.vdb.colliders.as_deref())?;
         let collider_files = colliders.paths(&frames.iter().map(|f| f.0).collect::<Vec<_>>());
-        #[cfg(not(feature = "vdb"))]
-        let collider_files: Vec<PathBuf> = Vec::new();
         Ok(Plan {
             outputs,
             out_pat,
             frames,
-            #[cfg(feature = "vdb")]
             colliders,
             collider_files,
         })
@@ -619,19 +601,16 @@ impl FrameRun<'_> {
             }
         };
         // The frame's colliders: the engine's solids, and the level set's cut.
-        #[cfg(feature = "vdb")]
         let frame_colliders = {
             let colliders = &self.plan.colliders;
             let t = Instant::now();
             let c = colliders.for_frame(f)?;
             engine.set_colliders(c.clone());
-            if !matches!(colliders, super::vdb::Colliders::None) {
+            if !matches!(colliders, vdb::Colliders::None) {
                 log::debug!("frame {f}: colliders in {:.2} s", t.elapsed().as_secs_f64());
             }
             upres::obstacles::Solids(c)
         };
-        #[cfg(not(feature = "vdb"))]
-        let frame_colliders = upres::obstacles::Solids::default();
         if k == 0 {
             super::tune_allocator_for(coarse.len());
         }
@@ -643,7 +622,7 @@ impl FrameRun<'_> {
         signals::check()?;
         let t_io = Instant::now();
         // The coarse particles close the level set where the surface points leave gaps.
-        let closure = super::outputs::Closure {
+        let closure = Closure {
             coarse: Some(&coarse),
             colliders: &frame_colliders,
         };

@@ -2,8 +2,9 @@
 //! `upres run` or another tool.
 
 use super::error::{set_doing, CliError, Exit};
-use super::outputs::{Closure, Outputs, SurfaceOpts};
-use super::vdb::{read_coarse_frame, read_surface_frame};
+use super::formats;
+use super::outputs::Outputs;
+use super::surfacing::{Closure, SurfaceOpts};
 use super::{init_threads, logging, ParamArgs};
 use clap::Args;
 use std::path::{Path, PathBuf};
@@ -207,7 +208,7 @@ fn surface_frames_loop(
             .flat_map(|(f, _)| outputs.patterns().into_iter().map(move |p| p.format(*f)))
             .collect(),
     );
-    let (voxel, hw) = outputs.band_size(&res);
+    let (voxel, hw) = outputs.opts.band_size(&res);
     log::info!("level set: voxel size {voxel}, half-width {hw} voxels");
     let bar = logging::progress(todo.len() as u64, quiet);
     for (f, path) in todo.iter().copied() {
@@ -215,13 +216,15 @@ fn surface_frames_loop(
         *in_flight = Some(*f);
         set_doing(format!("frame {f} ({})", path.display()));
         let t = Instant::now();
-        let s = read_surface_frame(path, a.points_grid.as_deref())
+        let s = formats::for_path(path)
+            .and_then(|fmt| fmt.read_surface(path, a.points_grid.as_deref()))
             .map_err(|e| e.context(format!("frame {f}")))?;
         let coarse = coarse_pat
             .as_ref()
             .map(|p| {
                 let cp = p.format(*f);
-                read_coarse_frame(&cp, None, None)
+                formats::for_path(&cp)
+                    .and_then(|fmt| fmt.read_coarse(&cp, None, None))
                     .map_err(|e| e.context(format!("frame {f}: coarse particles {}", cp.display())))
             })
             .transpose()?;

@@ -1,240 +1,16 @@
-//! The OpenVDB side of the command line (feature `vdb`): reading `.vdb` caches and colliders,
-//! the level sets and meshes written per frame, and the subcommands `info`, `preview` and
+//! The OpenVDB subcommands of the command line (feature `vdb`): `info`, `preview` and
 //! `convert`.
 
 use super::error::{CliError, Exit};
-use crate::vdb::mesh;
-use crate::vdb::shim::{self, LevelSet, Mesh};
-use crate::vdb::worker::ReadError;
-use crate::vdb::{self as bridge, WriteError};
+use super::formats::{
+    self,
+    vdb::{read_err, require_vdb},
+};
+use crate::vdb::shim;
 use clap::Args;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::Instant;
 use upres::io::atomic::{ensure_not_input, write_atomic};
-use upres::io::pattern::FramePattern;
-use upres::io::ply::{read_coarse_ply, read_surface_ply, write_coarse_ply};
-use upres::levelset::{LevelSetSettings, NarrowBand};
-use upres::obstacles::{Sdf, Solids};
-use upres::Resolved;
-use upres::{CoarseFrame, SurfaceFrame};
-
-/// A read failure as a CLI error (66 missing, 65 unusable or damaged, 70 internal).
-pub(crate) fn read_err(e: ReadError) -> CliError {
-    let exit = match &e {
-        ReadError::Missing(_) | ReadError::Os(_) => Exit::NoInput,
-        ReadError::Unusable(_) | ReadError::Corrupt(_) => Exit::DataErr,
-        ReadError::Internal(_) => Exit::Software,
-    };
-    CliError::new(exit, e)
-}
-
-/// A write failure as a CLI error (73 cannot create, 74 I/O, 70 for data OpenVDB refused).
-pub(crate) fn write_err(e: WriteError) -> CliError {
-    match e {
-        WriteError::Io(e) => CliError::write(e),
-        WriteError::Vdb(v) => {
-            let exit = match v.status {
-                shim::Status::Io => Exit::CantCreat,
-                _ => Exit::Software,
-            };
-            CliError::new(exit, v)
-        }
-    }
-}
-
-// ---------------------------------------------------------------------------------------------
-// Inputs
-
-/// Reads one coarse frame from a PLY or a VDB points file (by extension).
-pub(crate) fn read_coarse_frame(
-    path: &Path,
-    points_grid: Option<&str>,
-    mask: Option<&str>,
-) -> Result<CoarseFrame, CliError> {
-    if bridge::is_vdb(path) {
-        bridge::read_coarse_points(path, points_grid, mask).map_err(read_err)
-    } else {
-        read_coarse_ply(path, mask).map_err(CliError::read)
-    }
-}
-
-/// Reads surface points (positions and normals required) from a PLY written by `upres run`
-/// or a VDB point grid with `N` (and optionally `rest`, `wave`, `curvature`, `amp`, `id`).
-pub(crate) fn read_surface_frame(
-    path: &Path,
-    points_grid: Option<&str>,
-) -> Result<SurfaceFrame, CliError> {
-    if !bridge::is_vdb(path) {
-        return read_surface_ply(path).map_err(CliError::read);
-    }
-    bridge::read_surface_points(path, points_grid).map_err(read_err)
-}
-
-/// Colliders of a run: none, one static level set, or one per frame.
-pub(crate) enum Colliders {
-    /// No VDB collider.
-    None,
-    /// One file for every frame.
-    Static(Arc<dyn Sdf>, PathBuf),
-    /// A file per frame.
-    PerFrame(FramePattern),
-}
-
-impl Colliders {
-    /// From `--colliders`: a pattern with a frame token, or one file.
-    pub(crate) fn from_arg(arg: Option<&str>) -> Result<Colliders, CliError> {
-        let Some(a) = arg else {
-            return Ok(Colliders::None);
-        };
-        let pat = FramePattern::parse(a).map_err(CliError::read)?;
-        if pat.has_token() {
-            return Ok(Colliders::PerFrame(pat));
-        }
-        let p = PathBuf::from(a);
-        require_vdb(&p, "--colliders")?;
-        let t = Instant::now();
-        let sdf =
-            bridge::read_collider(&p, None).map_err(|e| read_err(e).context("--colliders"))?;
-        log::info!(
-            "static collider {} read in {:.2} s",
-            p.display(),
-            t.elapsed().as_secs_f64()
-        );
-        Ok(Colliders::Static(sdf, p))
-    }
-
-    /// The colliders of `frame` (empty with none).
-    pub(crate) fn for_frame(&self, frame: i64) -> Result<Vec<Arc<dyn Sdf>>, CliError> {
-        match self {
-            Colliders::None => Ok(Vec::new()),
-            Colliders::Static(s, _) => Ok(vec![s.clone()]),
-            Colliders::PerFrame(p) => {
-                let path = p.format(frame);
-                require_vdb(&path, "--colliders")?;
-                let sdf = bridge::read_collider(&path, None)
-                    .map_err(|e| read_err(e).context(format!("frame {frame}: collider")))?;
-                Ok(vec![sdf])
-            }
-        }
-    }
-
-    /// The collider files (to keep outputs off them).
-    pub(crate) fn paths(&self, frames: &[i64]) -> Vec<PathBuf> {
-        match self {
-            Colliders::PerFrame(p) => frames.iter().map(|&f| p.format(f)).collect(),
-            Colliders::Static(_, p) => vec![p.clone()],
-            Colliders::None => Vec::new(),
-        }
-    }
-}
-
-fn require_vdb(p: &Path, flag: &str) -> Result<(), CliError> {
-    if bridge::is_vdb(p) {
-        Ok(())
-    } else {
-        Err(CliError::usage(format!(
-            "{flag} {}: expected a .vdb file",
-            p.display()
-        )))
-    }
-}
-
-// ---------------------------------------------------------------------------------------------
-// The coarse surface, meshes and the level-set construction
-
-/// Spheres of the coarse surface: the middle of the band the up-resed surface lives in
-/// (between the inner and outer radii r and R), so before and after differ by detail, not
-/// by size.
-pub(crate) fn coarse_radius(res: &Resolved) -> f32 {
-    0.5 * (res.inner + res.outer)
-}
-
-/// Gaussian passes of [`coarse_surface`].
-pub(crate) const COARSE_SMOOTH_PASSES: u32 = 1;
-
-/// The coarse particles' surface (grid `coarse`, the demo's "before"), made as an artist makes
-/// one from a FLIP cache (VDB from Particles, dilate, erode, smooth): OpenVDB's particle
-/// rasterization with spheres of [`coarse_radius`] + λc/4 (λc at the default radii),
-/// redistanced and eroded by λc/4 back to the radius (a closing: the dents between particles
-/// fill), then one Gaussian pass of its LevelSetFilter.
-pub(crate) fn coarse_surface(
-    positions: &[upres::Vec3],
-    res: &Resolved,
-    voxel: f32,
-    half_width: f32,
-) -> Result<LevelSet, shim::VdbError> {
-    let dilation = 0.25 * res.lambda_c;
-    let radius = coarse_radius(res).max(1.5 * voxel - dilation);
-    LevelSet::from_particles_smooth(
-        positions,
-        radius,
-        dilation,
-        COARSE_SMOOTH_PASSES,
-        voxel as f64,
-        half_width,
-    )
-}
-
-/// Meshes a level set with outward-facing (counter-clockwise seen from outside) faces and
-/// outward unit vertex normals.
-pub(crate) fn mesh_of(ls: &LevelSet, adaptivity: f64) -> Result<Mesh, CliError> {
-    let mut m = ls
-        .mesh(adaptivity)
-        .map_err(|e| CliError::new(Exit::Software, format!("mesh: {e}")))?;
-    // OpenVDB's faces wind clockwise seen from outside the level set (inside negative).
-    mesh::orient_outward(&mut m);
-    Ok(m)
-}
-
-/// The level-set settings of a run: `res`'s defaults with the run's obstacles and the
-/// frame's colliders, the voxel size and the half-width.
-pub(crate) fn band_settings(
-    res: &Resolved,
-    obstacles: &[upres::obstacles::ObstacleSpec],
-    colliders: &Solids,
-    voxel: f32,
-    half_width: f32,
-) -> LevelSetSettings {
-    LevelSetSettings {
-        obstacles: obstacles.to_vec(),
-        colliders: colliders.clone(),
-        voxel_size: voxel,
-        half_width,
-        ..LevelSetSettings::from_resolved(res)
-    }
-}
-
-/// The one call into the level-set construction of the library (`upres::levelset`): the
-/// narrow band of the displaced surface, closed with the coarse particles where given.
-pub(crate) fn build_band(
-    surface: &SurfaceFrame,
-    coarse: Option<&CoarseFrame>,
-    settings: &LevelSetSettings,
-) -> Result<NarrowBand, CliError> {
-    let mut settings = settings.clone();
-    if surface.rest.len() != surface.len() {
-        settings.displaced_normals = false;
-    }
-    let (band, stats) = upres::levelset::build_level_set_with_stats(surface, coarse, &settings)
-        .map_err(|e| CliError::engine(e).context("level set"))?;
-    log::debug!(
-        "level set: {} voxels from {} surface points and {} coarse samples in {:.2} s",
-        stats.voxels,
-        stats.surface_points,
-        stats.coarse_samples,
-        stats.seconds_total
-    );
-    if stats.specks_removed > 0 || stats.bubbles_filled > 0 {
-        log::info!(
-            "level set: removed {} specks and filled {} bubbles (components of inside or \
-             enclosed outside under half a coarse particle; --keep-specks keeps them)",
-            stats.specks_removed,
-            stats.bubbles_filled
-        );
-    }
-    Ok(band)
-}
 
 // ---------------------------------------------------------------------------------------------
 // upres info
@@ -559,14 +335,9 @@ pub(crate) fn convert(a: &ConvertArgs, quiet: bool) -> Result<(), CliError> {
     }
     ensure_not_input(&a.output, [&a.input]).map_err(CliError::write)?;
     let t = Instant::now();
-    let c = read_coarse_frame(&a.input, a.points_grid.as_deref(), None)?;
+    let c = formats::for_path(&a.input)?.read_coarse(&a.input, a.points_grid.as_deref(), None)?;
     let read = t.elapsed().as_secs_f64();
-    if bridge::is_vdb(&a.output) {
-        bridge::write_coarse_points(&a.output, &c, bridge::standard_meta(None))
-            .map_err(write_err)?;
-    } else {
-        write_coarse_ply(&a.output, &c).map_err(CliError::write)?;
-    }
+    formats::for_path(&a.output)?.write_coarse(&a.output, &c)?;
     if !quiet {
         let total = t.elapsed().as_secs_f64();
         eprintln!(

@@ -2,7 +2,7 @@
 //! builds): writes the VDB fixtures of `tests/vdb.rs` through the OpenVDB bridge.
 
 use super::error::{CliError, Exit};
-use super::vdb::write_err;
+use super::formats::vdb::write_err;
 use crate::vdb as bridge;
 use crate::vdb::shim::{self, LevelSet};
 use clap::{Args, ValueEnum};

@@ -12,7 +12,7 @@
 use super::error::{set_doing, CliError, Exit};
 use super::formats::vdb::{band_settings, build_band, coarse_surface, write_err};
 use super::logging;
-use super::vdb::{write_png, CameraArgs};
+use super::preview::{parse_size, write_png, CameraArgs};
 use crate::vdb::shim::LevelSet;
 use crate::vdb::{self as bridge};
 use clap::{Args, ValueEnum};
@@ -102,7 +102,7 @@ fn vdb_err(what: &str, e: impl std::fmt::Display) -> CliError {
 pub(crate) fn demo(a: &DemoArgs, quiet: bool) -> Result<DemoSummary, CliError> {
     let t_all = Instant::now();
     super::init_threads(a.threads)?;
-    let (w, h) = super::vdb::parse_size(&a.size)?;
+    let (w, h) = parse_size(&a.size)?;
     let camera = a.camera.camera()?;
     if !(a.upres_factor.is_finite() && a.upres_factor > 1.0) {
         return Err(CliError::usage(format!(

@@ -185,6 +185,13 @@ pub(crate) fn catch_internal<F: FnOnce() -> Result<(), CliError>>(f: F) -> Resul
     }
 }
 
+/// An I/O-layer error inside an atomic write is a write error ([`CliError::write`]).
+impl From<IoError> for CliError {
+    fn from(e: IoError) -> Self {
+        CliError::write(e)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -8,14 +8,20 @@ pub(crate) mod bench;
 #[cfg(feature = "vdb")]
 mod complete;
 #[cfg(feature = "vdb")]
+pub(crate) mod convert;
+#[cfg(feature = "vdb")]
 pub(crate) mod demo;
 pub(crate) mod error;
 pub(crate) mod estimate;
 pub(crate) mod formats;
 pub(crate) mod frames;
+#[cfg(feature = "vdb")]
+pub(crate) mod info;
 pub(crate) mod logging;
 pub(crate) mod outputs;
 pub(crate) mod params;
+#[cfg(feature = "vdb")]
+pub(crate) mod preview;
 pub(crate) mod report;
 pub(crate) mod run;
 pub(crate) mod signals;
@@ -24,8 +30,6 @@ pub(crate) mod surface;
 // Without the `vdb` feature the level-set settings are checked but no level set is made.
 #[cfg_attr(not(feature = "vdb"), allow(dead_code))]
 pub(crate) mod surfacing;
-#[cfg(feature = "vdb")]
-pub(crate) mod vdb;
 #[cfg(all(feature = "vdb", feature = "test-hooks"))]
 pub(crate) mod vdb_fixture;
 
@@ -114,13 +118,13 @@ pub(crate) enum Command {
     Surface(surface::SurfaceArgs),
     /// List the grids of a .vdb file: types, classes, voxel sizes, point counts, attributes.
     #[cfg(feature = "vdb")]
-    Info(vdb::InfoArgs),
+    Info(info::InfoArgs),
     /// Render a level set .vdb to a PNG with OpenVDB's ray tracer.
     #[cfg(feature = "vdb")]
-    Preview(vdb::PreviewArgs),
+    Preview(preview::PreviewArgs),
     /// Convert a particle file between PLY and VDB points (P, v, id).
     #[cfg(feature = "vdb")]
-    Convert(vdb::ConvertArgs),
+    Convert(convert::ConvertArgs),
     /// Internal: reads a .vdb file in an isolated process for the parent `upres`.
     #[cfg(feature = "vdb")]
     #[command(name = "__vdb-worker", hide = true)]
@@ -463,11 +467,11 @@ pub(crate) fn main() -> ExitCode {
         #[cfg(feature = "vdb")]
         Command::Surface(a) => surface::surface(a, cli.quiet),
         #[cfg(feature = "vdb")]
-        Command::Info(a) => vdb::info(a),
+        Command::Info(a) => info::info(a),
         #[cfg(feature = "vdb")]
-        Command::Preview(a) => vdb::preview(a, cli.quiet),
+        Command::Preview(a) => preview::preview(a, cli.quiet),
         #[cfg(feature = "vdb")]
-        Command::Convert(a) => vdb::convert(a, cli.quiet),
+        Command::Convert(a) => convert::convert(a, cli.quiet),
         #[cfg(feature = "vdb")]
         Command::VdbWorker { .. } => Ok(()), // dispatched above
         #[cfg(all(feature = "vdb", feature = "test-hooks"))]

@@ -13,6 +13,7 @@
 //! a wrong resume.
 
 use crate::error::{Result, UpresError};
+use crate::io::bytes::{self, ByteReader, PutLe};
 use crate::math::Vec3;
 use crate::params::Params;
 use crate::surface::advect::PrevFrame;
@@ -45,37 +46,8 @@ const MAGIC: &[u8; 8] = b"UPRESST\0";
 /// Current checkpoint format version.
 pub const FORMAT_VERSION: u32 = 3;
 
-struct W(Vec<u8>);
-
-impl W {
-    fn u8(&mut self, v: u8) {
-        self.0.push(v);
-    }
-    fn u32(&mut self, v: u32) {
-        self.0.extend_from_slice(&v.to_le_bytes());
-    }
-    fn u64(&mut self, v: u64) {
-        self.0.extend_from_slice(&v.to_le_bytes());
-    }
-    fn f64(&mut self, v: f64) {
-        self.0.extend_from_slice(&v.to_le_bytes());
-    }
-    fn f32s(&mut self, v: &[f32]) {
-        for x in v {
-            self.0.extend_from_slice(&x.to_le_bytes());
-        }
-    }
-    fn v3s(&mut self, v: &[Vec3]) {
-        for p in v {
-            self.f32s(p.as_slice());
-        }
-    }
-}
-
-struct R<'a> {
-    b: &'a [u8],
-    at: usize,
-}
+/// The checkpoint reader: [`ByteReader`] with errors naming what is damaged.
+struct R<'a>(ByteReader<'a>);
 
 fn corrupt(what: &str) -> UpresError {
     UpresError::State(format!("checkpoint is damaged or truncated ({what})"))
@@ -83,45 +55,31 @@ fn corrupt(what: &str) -> UpresError {
 
 impl<'a> R<'a> {
     fn take(&mut self, n: usize, what: &str) -> Result<&'a [u8]> {
-        let end = self.at.checked_add(n).ok_or_else(|| corrupt(what))?;
-        if end > self.b.len() {
-            return Err(corrupt(what));
-        }
-        let s = &self.b[self.at..end];
-        self.at = end;
-        Ok(s)
+        self.0.take(n).ok_or_else(|| corrupt(what))
     }
     fn u8(&mut self, what: &str) -> Result<u8> {
-        Ok(self.take(1, what)?[0])
+        self.0.u8().ok_or_else(|| corrupt(what))
     }
     fn u32(&mut self, what: &str) -> Result<u32> {
-        let mut a = [0u8; 4];
-        a.copy_from_slice(self.take(4, what)?);
-        Ok(u32::from_le_bytes(a))
+        self.0.u32().ok_or_else(|| corrupt(what))
     }
     fn u64(&mut self, what: &str) -> Result<u64> {
-        let mut a = [0u8; 8];
-        a.copy_from_slice(self.take(8, what)?);
-        Ok(u64::from_le_bytes(a))
+        self.0.u64().ok_or_else(|| corrupt(what))
     }
     fn f64(&mut self, what: &str) -> Result<f64> {
-        Ok(f64::from_bits(self.u64(what)?))
+        self.0.f64().ok_or_else(|| corrupt(what))
     }
     /// A count whose elements take `elem` bytes each; bounded by what is left in the file.
     fn count(&mut self, elem: usize, what: &str) -> Result<usize> {
         let n = self.u64(what)?;
-        let left = (self.b.len() - self.at) as u64;
+        let left = self.0.remaining() as u64;
         if n.checked_mul(elem as u64).is_none_or(|b| b > left) {
             return Err(corrupt(what));
         }
         Ok(n as usize)
     }
     fn f32s(&mut self, n: usize, what: &str) -> Result<Vec<f32>> {
-        let s = self.take(n * 4, what)?;
-        let v: Vec<f32> = s
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect();
+        let v = bytes::f32s(self.take(n * 4, what)?);
         if v.iter().any(|x| !x.is_finite()) {
             return Err(corrupt(&format!("{what}: non-finite value")));
         }
@@ -135,19 +93,10 @@ impl<'a> R<'a> {
     }
     fn u32s(&mut self, n: usize, what: &str) -> Result<Vec<u32>> {
         let s = self.take(n.checked_mul(4).ok_or_else(|| corrupt(what))?, what)?;
-        Ok(s.chunks_exact(4)
-            .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect())
+        Ok(bytes::u32s(s))
     }
     fn u64s(&mut self, n: usize, what: &str) -> Result<Vec<u64>> {
-        let s = self.take(n * 8, what)?;
-        Ok(s.chunks_exact(8)
-            .map(|c| {
-                let mut a = [0u8; 8];
-                a.copy_from_slice(c);
-                u64::from_le_bytes(a)
-            })
-            .collect())
+        Ok(bytes::u64s(self.take(n * 8, what)?))
     }
 }
 
@@ -158,63 +107,63 @@ pub fn to_bytes(state: &State, params: &Params) -> Vec<u8> {
 
 /// The checkpoint in format `version` (older ones for the tests of their loading).
 fn encode(state: &State, params: &Params, version: u32) -> Vec<u8> {
-    let mut w = W(Vec::new());
-    w.0.extend_from_slice(MAGIC);
-    w.u32(version);
+    let mut w: Vec<u8> = Vec::new();
+    w.extend_from_slice(MAGIC);
+    w.put_u32(version);
     let pj = serde_json::to_vec(params).unwrap_or_default();
-    w.u64(pj.len() as u64);
-    w.0.extend_from_slice(&pj);
-    w.u64(state.frames_done);
-    w.f64(state.time);
-    w.u64(state.next_id);
+    w.put_u64(pj.len() as u64);
+    w.extend_from_slice(&pj);
+    w.put_u64(state.frames_done);
+    w.put_f64(state.time);
+    w.put_u64(state.next_id);
     let p = &state.points;
-    w.u64(p.len() as u64);
-    w.v3s(&p.x);
-    w.v3s(&p.n);
-    w.f32s(&p.d);
-    w.f32s(&p.v);
-    w.f32s(&p.a);
-    w.f32s(&p.c);
-    w.f32s(&p.mask);
+    w.put_u64(p.len() as u64);
+    w.put_vec3s(&p.x);
+    w.put_vec3s(&p.n);
+    w.put_f32s(&p.d);
+    w.put_f32s(&p.v);
+    w.put_f32s(&p.a);
+    w.put_f32s(&p.c);
+    w.put_f32s(&p.mask);
     for id in &p.id {
-        w.u64(*id);
+        w.put_u64(*id);
     }
     if version >= 3 {
-        w.f32s(&p.level);
+        w.put_f32s(&p.level);
     }
     match &state.prev {
-        None => w.u8(0),
+        None => w.put_u8(0),
         Some(f) => {
-            w.u8(1);
-            w.u64(f.len() as u64);
-            w.v3s(&f.positions);
+            w.put_u8(1);
+            w.put_u64(f.len() as u64);
+            w.put_vec3s(&f.positions);
             match &f.velocities {
                 Some(v) => {
-                    w.u8(1);
-                    w.v3s(v);
+                    w.put_u8(1);
+                    w.put_vec3s(v);
                 }
-                None => w.u8(0),
+                None => w.put_u8(0),
             }
             match &f.ids {
                 Some(ids) => {
-                    w.u8(1);
+                    w.put_u8(1);
                     for id in ids {
-                        w.u64(*id as u64);
+                        w.put_u64(*id as u64);
                     }
                 }
-                None => w.u8(0),
+                None => w.put_u8(0),
             }
             if version >= 2 {
-                w.u64(f.count as u64);
+                w.put_u64(f.count as u64);
                 for k in &f.index {
-                    w.u32(*k);
+                    w.put_u32(*k);
                 }
             }
         }
     }
-    let crc = crc32fast::hash(&w.0);
-    w.u32(crc);
-    w.0
+    let crc = crc32fast::hash(&w);
+    w.put_u32(crc);
+    w
 }
 
 /// Parses a checkpoint; returns the state and the parameters it was made with.
@@ -227,7 +176,8 @@ pub fn from_bytes(b: &[u8]) -> Result<(State, Params)> {
     let body = &b[..b.len() - 4];
     let mut crc = [0u8; 4];
     crc.copy_from_slice(&b[b.len() - 4..]);
-    let mut r = R { b: body, at: 8 };
+    let mut r = R(ByteReader::new(body));
+    r.take(MAGIC.len(), "magic")?;
     let version = r.u32("version")?;
     if !(1..=FORMAT_VERSION).contains(&version) {
         return Err(UpresError::State(format!(
@@ -313,7 +263,7 @@ pub fn from_bytes(b: &[u8]) -> Result<(State, Params)> {
         }
         _ => return Err(corrupt("previous frame flag")),
     };
-    if r.at != body.len() {
+    if r.0.remaining() != 0 {
         return Err(corrupt("trailing bytes"));
     }
     Ok((

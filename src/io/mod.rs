@@ -1,10 +1,12 @@
-//! File input/output: PLY particle files, frame-sequence patterns and atomic writes.
+//! File input/output: PLY particle files, frame-sequence patterns, atomic writes and the
+//! little-endian byte codec.
 //!
 //! Every fallible function in this module returns [`IoError`], whose messages always name the
 //! file (or pattern / range string) involved and say what is wrong with it, so they can be shown
 //! to an artist unchanged.
 
 pub mod atomic;
+pub mod bytes;
 pub mod pattern;
 pub mod ply;
 

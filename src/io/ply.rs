@@ -38,6 +38,7 @@ use ply_rs_bw::ply::{
 use ply_rs_bw::writer::Writer;
 
 use super::atomic::write_atomic;
+use super::bytes::PutLe;
 use super::IoError;
 use crate::frame::{CoarseFrame, SurfaceFrame};
 use crate::math::Vec3;
@@ -231,13 +232,13 @@ pub fn write_surface_ply(path: &Path, s: &SurfaceFrame) -> Result<(), IoError> {
         let mut rec = Vec::with_capacity(13 * 4);
         for (i, id) in ids.iter().enumerate() {
             rec.clear();
-            put_vec3(&mut rec, &s.positions[i]);
-            put_vec3(&mut rec, &s.rest[i]);
-            put_vec3(&mut rec, &s.normals[i]);
-            rec.extend_from_slice(&s.wave[i].to_le_bytes());
-            rec.extend_from_slice(&s.curvature[i].to_le_bytes());
-            rec.extend_from_slice(&s.amp[i].to_le_bytes());
-            rec.extend_from_slice(&id.to_le_bytes());
+            rec.put_f32s(s.positions[i].as_slice());
+            rec.put_f32s(s.rest[i].as_slice());
+            rec.put_f32s(s.normals[i].as_slice());
+            rec.put_f32(s.wave[i]);
+            rec.put_f32(s.curvature[i]);
+            rec.put_f32(s.amp[i]);
+            rec.put_u32(*id);
             w.write_all(&rec).map_err(werr)?;
         }
         Ok(())
@@ -303,15 +304,15 @@ pub fn write_coarse_ply(path: &Path, c: &CoarseFrame) -> Result<(), IoError> {
         let mut rec = Vec::with_capacity(props.len() * 4);
         for i in 0..n {
             rec.clear();
-            put_vec3(&mut rec, &c.positions[i]);
+            rec.put_f32s(c.positions[i].as_slice());
             if let Some(v) = &c.velocities {
-                put_vec3(&mut rec, &v[i]);
+                rec.put_f32s(v[i].as_slice());
             }
             if let Some(ids) = &ids {
-                rec.extend_from_slice(&ids[i].to_le_bytes());
+                rec.put_i32(ids[i]);
             }
             if let Some(m) = &c.mask {
-                rec.extend_from_slice(&m[i].to_le_bytes());
+                rec.put_f32(m[i]);
             }
             w.write_all(&rec).map_err(werr)?;
         }
@@ -332,12 +333,6 @@ fn check_len(path: &Path, what: &str, len: usize, expected: usize) -> Result<(),
             format!("{what} has {len} entries but there are {expected} positions"),
         ))
     }
-}
-
-fn put_vec3(buf: &mut Vec<u8>, v: &Vec3) {
-    buf.extend_from_slice(&v.x.to_le_bytes());
-    buf.extend_from_slice(&v.y.to_le_bytes());
-    buf.extend_from_slice(&v.z.to_le_bytes());
 }
 
 /// A binary little-endian header with one `vertex` element, produced by `ply-rs-bw`.

@@ -2,11 +2,12 @@
 //! writes the reply on stdout.
 
 use super::shim::{self, AttrKind, LevelSet, Points, Status, VdbError};
-use super::wire::{bytes_f32, bytes_vec3, Out, BLENDER_VELOCITY, ERROR_PREFIX, MAGIC, VERSION};
+use super::wire::{Out, BLENDER_VELOCITY, ERROR_PREFIX, MAGIC, VERSION};
 use super::worker::Job;
 use std::io::Write;
 use std::path::Path;
 use std::process::ExitCode;
+use upres::io::bytes::{f32_bytes, vec3_bytes, PutLe};
 
 fn job_points<W: Write>(
     out: &mut Out<W>,
@@ -22,7 +23,7 @@ fn job_points<W: Write>(
     out.record(b"NAME", name.as_bytes()).map_err(io_err)?;
     out.record(b"NPTS", &(n as u64).to_le_bytes())
         .map_err(io_err)?;
-    out.record(b"P   ", &bytes_vec3(&p.positions()?))
+    out.record(b"P   ", &vec3_bytes(&p.positions()?))
         .map_err(io_err)?;
     let vel_attr = match p.attr_kind("v") {
         (AttrKind::None, _) if p.attr_kind(BLENDER_VELOCITY).0 == AttrKind::Vec3 => {
@@ -38,7 +39,7 @@ fn job_points<W: Write>(
         }
     };
     if let Some(a) = vel_attr {
-        out.record(b"V   ", &bytes_vec3(&p.attr_vec3(a)?))
+        out.record(b"V   ", &vec3_bytes(&p.attr_vec3(a)?))
             .map_err(io_err)?;
         out.record(b"VATR", a.as_bytes()).map_err(io_err)?;
     }
@@ -58,11 +59,9 @@ fn job_points<W: Write>(
         (AttrKind::None, _) => {}
         (AttrKind::Int32 | AttrKind::Int64, _) => {
             let ids = p.attr_int("id")?;
-            out.record(
-                b"ID  ",
-                &ids.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<_>>(),
-            )
-            .map_err(io_err)?
+            let mut rec = Vec::with_capacity(8 * ids.len());
+            ids.iter().for_each(|&x| rec.put_i64(x));
+            out.record(b"ID  ", &rec).map_err(io_err)?
         }
         (_, t) => {
             return Err(VdbError::new(
@@ -77,14 +76,14 @@ fn job_points<W: Write>(
                 continue;
             }
             let data = if comps == 1 {
-                bytes_f32(&p.attr_f32(a)?)
+                f32_bytes(&p.attr_f32(a)?)
             } else {
-                bytes_vec3(&p.attr_vec3(a)?)
+                vec3_bytes(&p.attr_vec3(a)?)
             };
             let mut rec = Vec::with_capacity(8 + a.len() + data.len());
-            rec.extend_from_slice(&(a.len() as u32).to_le_bytes());
+            rec.put_u32(a.len() as u32);
             rec.extend_from_slice(a.as_bytes());
-            rec.extend_from_slice(&comps.to_le_bytes());
+            rec.put_u32(comps);
             rec.extend_from_slice(&data);
             out.record(b"ATTR", &rec).map_err(io_err)?;
         }
@@ -167,17 +166,17 @@ fn job_collider<W: Write>(
     let values = ls.dense(min32, dims32)?;
     let vs = info.voxel_size;
     let mut h = Vec::with_capacity(48);
-    h.extend_from_slice(&vs.to_le_bytes());
+    h.put_f64(vs);
     for (o, m) in info.origin.iter().zip(min) {
-        h.extend_from_slice(&(o + vs * m as f64).to_le_bytes());
+        h.put_f64(o + vs * m as f64);
     }
-    h.extend_from_slice(&info.background.to_bits().to_le_bytes());
+    h.put_u32(info.background.to_bits());
     for d in dims32 {
-        h.extend_from_slice(&d.to_le_bytes());
+        h.put_u32(d);
     }
     out.record(b"NAME", name.as_bytes()).map_err(io_err)?;
     out.record(b"DHDR", &h).map_err(io_err)?;
-    out.record(b"DENS", &bytes_f32(&values)).map_err(io_err)
+    out.record(b"DENS", &f32_bytes(&values)).map_err(io_err)
 }
 
 fn job_render<W: Write>(
@@ -191,8 +190,8 @@ fn job_render<W: Write>(
     let (ls, _) = read_levelset(path, grid)?;
     let rgb = ls.render(width, height, None, camera)?;
     let mut img = Vec::with_capacity(8 + rgb.len());
-    img.extend_from_slice(&width.to_le_bytes());
-    img.extend_from_slice(&height.to_le_bytes());
+    img.put_u32(width);
+    img.put_u32(height);
     img.extend_from_slice(&rgb);
     out.record(b"NAME", ls.name().as_bytes()).map_err(io_err)?;
     out.record(b"IMG ", &img).map_err(io_err)

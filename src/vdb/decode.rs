@@ -1,8 +1,9 @@
 //! The parent's decoding of the worker's replies into validated points and dense level sets.
 
 use super::shim;
-use super::wire::{f64_at, floats, u32_at, u64_at, vec3s, Reply, BLENDER_VELOCITY};
+use super::wire::{Reply, BLENDER_VELOCITY};
 use std::collections::HashSet;
+use upres::io::bytes::{f32s as floats, f64_at, i64s, u32_at, u64_at, vec3s};
 use upres::Vec3;
 
 /// A point grid as read by the worker, validated.
@@ -74,10 +75,7 @@ pub(super) fn decode_points(r: &Reply) -> Result<PointsData, String> {
             if b.len() != n * 8 {
                 return Err(format!("{g}: {} bytes of ids for {n} points", b.len()));
             }
-            let ids: Vec<i64> = b
-                .chunks_exact(8)
-                .map(|c| i64::from_le_bytes(c.try_into().expect("8 bytes")))
-                .collect();
+            let ids = i64s(b);
             let mut seen = HashSet::with_capacity(ids.len());
             if let Some(i) = ids.iter().position(|id| !seen.insert(*id)) {
                 return Err(format!(
@@ -218,7 +216,8 @@ pub(super) fn decode_dense(r: &Reply) -> Result<DenseLevelSet, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::vdb::wire::{bytes_vec3, parse_reply, reply};
+    use crate::vdb::wire::{parse_reply, reply};
+    use upres::io::bytes::vec3_bytes as bytes_vec3;
 
     #[test]
     fn decoded_points_are_validated() {

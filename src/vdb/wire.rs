@@ -6,7 +6,9 @@
 //! exits with code 65.
 
 use std::io::Write;
-use upres::Vec3;
+use upres::io::bytes::ByteReader;
+#[cfg(test)]
+use upres::io::bytes::PutLe;
 
 /// The particle velocity attribute of Blender's liquid caches (mantaflow's `pVel`), read
 /// when a grid has no `v`; in mantaflow's units (see [`crate::vdb::read_coarse_points`]).
@@ -39,41 +41,42 @@ impl Reply {
 
 /// Parses a reply; any inconsistency is an error.
 pub(crate) fn parse_reply(buf: &[u8]) -> Result<Reply, String> {
-    if buf.len() < 8 || &buf[..4] != MAGIC {
-        return Err(format!(
-            "the reader's reply is not in the expected format ({} bytes)",
-            buf.len()
-        ));
+    let mut r = ByteReader::new(buf);
+    let (Some(magic), Some(version)) = (r.take(4), r.u32()) else {
+        return Err(not_a_reply(buf));
+    };
+    if magic != MAGIC {
+        return Err(not_a_reply(buf));
     }
-    let version = u32::from_le_bytes(buf[4..8].try_into().expect("4 bytes"));
     if version != VERSION {
         return Err(format!("reply version {version}, expected {VERSION}"));
     }
     let mut records = Vec::new();
-    let mut at = 8usize;
     loop {
-        if buf.len() - at < 12 {
+        let (Some(tag), Some(len)) = (r.array::<4>(), r.u64()) else {
             return Err("the reader's reply is truncated".into());
-        }
-        let tag: [u8; 4] = buf[at..at + 4].try_into().expect("4 bytes");
-        let len = u64::from_le_bytes(buf[at + 4..at + 12].try_into().expect("8 bytes"));
-        at += 12;
-        if len > (buf.len() - at) as u64 {
+        };
+        let Some(data) = usize::try_from(len).ok().and_then(|n| r.take(n)) else {
             return Err(format!(
                 "a record of the reader's reply claims {len} bytes, {} are left",
-                buf.len() - at
+                r.remaining()
             ));
-        }
-        let len = len as usize;
+        };
         if &tag == b"END!" {
-            if len != 0 || at != buf.len() {
+            if !data.is_empty() || r.remaining() != 0 {
                 return Err("data after the end of the reader's reply".into());
             }
             return Ok(Reply { records });
         }
-        records.push((tag, buf[at..at + len].to_vec()));
-        at += len;
+        records.push((tag, data.to_vec()));
     }
+}
+
+fn not_a_reply(buf: &[u8]) -> String {
+    format!(
+        "the reader's reply is not in the expected format ({} bytes)",
+        buf.len()
+    )
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -91,55 +94,14 @@ impl<W: Write> Out<W> {
     }
 }
 
-pub(super) fn bytes_f32(v: &[f32]) -> Vec<u8> {
-    v.iter().flat_map(|x| x.to_le_bytes()).collect()
-}
-
-pub(super) fn bytes_vec3(v: &[Vec3]) -> Vec<u8> {
-    v.iter()
-        .flat_map(|x| [x.x, x.y, x.z])
-        .flat_map(|x| x.to_le_bytes())
-        .collect()
-}
-
-// ---------------------------------------------------------------------------------------------
-// Typed results
-
-pub(super) fn floats(b: &[u8]) -> Vec<f32> {
-    b.chunks_exact(4)
-        .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
-        .collect()
-}
-
-pub(super) fn vec3s(b: &[u8]) -> Vec<Vec3> {
-    b.chunks_exact(12)
-        .map(|c| {
-            let f = |k: usize| f32::from_le_bytes(c[k..k + 4].try_into().expect("4 bytes"));
-            Vec3::new(f(0), f(4), f(8))
-        })
-        .collect()
-}
-
-pub(super) fn u64_at(b: &[u8], at: usize) -> Option<u64> {
-    Some(u64::from_le_bytes(b.get(at..at + 8)?.try_into().ok()?))
-}
-
-pub(super) fn u32_at(b: &[u8], at: usize) -> Option<u32> {
-    Some(u32::from_le_bytes(b.get(at..at + 4)?.try_into().ok()?))
-}
-
-pub(super) fn f64_at(b: &[u8], at: usize) -> Option<f64> {
-    Some(f64::from_le_bytes(b.get(at..at + 8)?.try_into().ok()?))
-}
-
 /// A reply made of `records` (with the magic and version, no end record unless listed).
 #[cfg(test)]
 pub(crate) fn reply(records: &[(&[u8; 4], &[u8])]) -> Vec<u8> {
     let mut v = MAGIC.to_vec();
-    v.extend_from_slice(&VERSION.to_le_bytes());
+    v.put_u32(VERSION);
     for (t, d) in records {
         v.extend_from_slice(*t);
-        v.extend_from_slice(&(d.len() as u64).to_le_bytes());
+        v.put_u64(d.len() as u64);
         v.extend_from_slice(d);
     }
     v

@@ -16,11 +16,12 @@
 use super::decode::{decode_dense, decode_points, DenseLevelSet, PointsData};
 use super::shim;
 use super::supervise::{signal_name, supervise};
-use super::wire::{parse_reply, u32_at, Reply, ERROR_PREFIX};
+use super::wire::{parse_reply, Reply, ERROR_PREFIX};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
+use upres::io::bytes::u32_at;
 
 /// Name of the hidden subcommand.
 pub(crate) const WORKER_COMMAND: &str = "__vdb-worker";

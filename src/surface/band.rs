@@ -281,31 +281,18 @@ const BULK_SAMPLES: usize = 4096;
 /// ψ of an index-strided subset (a particle deep in liquid of n particles per λc³ has
 /// ψ = 1 + n (π/2)^{3/2}); `None` for fewer than 64 particles. Invariant under rigid motion
 /// and the same whatever the thread count.
-pub(crate) fn bulk_density(pos: &[Vec3], lambda_c: f32) -> Option<f32> {
+pub(crate) fn bulk_density(pos: &[Vec3], p: &Resolved) -> Option<f32> {
     if pos.len() < 64 {
         return None;
     }
+    // The picks' densities sum over the whole frame: a field over it gives the grid.
+    let field = CoarseField::with_scale(pos, p, 1.0);
     let step = (pos.len() / BULK_SAMPLES).max(1);
-    let picks: Vec<Vec3> = pos.iter().step_by(step).copied().collect();
-    // Every particle adds its weight to the picks near it: a grid over the picks only, not
-    // over the whole frame. Fixed chunks summed in order keep the sums deterministic.
-    let reach = 2.0 * lambda_c;
-    let grid = Grid::build(&picks, reach);
-    let l2 = lambda_c * lambda_c;
-    let chunks: Vec<Vec<f32>> = pos
-        .par_chunks(1 << 16)
-        .map(|chunk| {
-            let mut psi = vec![0.0f32; picks.len()];
-            for x in chunk {
-                grid.for_each_within(x, reach, |j, d2| psi[j as usize] += (-2.0 * d2 / l2).exp());
-            }
-            psi
-        })
+    let picks: Vec<usize> = (0..pos.len()).step_by(step).collect();
+    let mut psi: Vec<f32> = picks
+        .par_iter()
+        .map(|&k| 1.0 / inverse_psi(&field, field.slot_of[k] as usize))
         .collect();
-    let mut psi = vec![0.0f32; picks.len()];
-    for c in &chunks {
-        psi.iter_mut().zip(c).for_each(|(a, b)| *a += b);
-    }
     psi.sort_unstable_by(f32::total_cmp);
     let bulk = psi[psi.len() * 9 / 10];
     Some((bulk - 1.0).max(0.0) / std::f32::consts::FRAC_PI_2.powf(1.5))
@@ -323,7 +310,7 @@ pub(crate) fn density_scale(pos: &[Vec3], p: &Resolved) -> f32 {
     if !p.band_calibration {
         return 1.0;
     }
-    match bulk_density(pos, p.lambda_c) {
+    match bulk_density(pos, p) {
         Some(n) => (n / 1.7).powf(0.26).clamp(1.0, 2.4),
         None => 1.0,
     }

@@ -304,8 +304,9 @@ pub(crate) fn bulk_density(pos: &[Vec3], p: &Resolved) -> Option<f32> {
 /// ψ divides each particle's term by its neighbours' weight, so a dense half-space sums to
 /// less than one particle does at the same distance: at 8 particles per λc³ the band's
 /// inner bound lies 0.33 λc from the particles instead of 0.5. The power law is fitted to
-/// jittered flat layers of 8 to 64 particles per λc³ (test `calibrated_band_lies_at_r_and_r`),
-/// and the factor the layers need stops growing at about 2.4.
+/// jittered flat layers of 8 to 64 particles per λc³ (test
+/// `calibrated_band_lies_between_r_and_big_r`); the factor the layers need stops growing at
+/// about 2.4 (2.41 at 125 per λc³).
 pub(crate) fn density_scale(pos: &[Vec3], p: &Resolved) -> f32 {
     if !p.band_calibration {
         return 1.0;

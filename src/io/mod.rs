@@ -6,6 +6,8 @@
 //! to an artist unchanged.
 
 pub mod atomic;
+// Public for the `upres` binary's VDB worker, not part of the documented API.
+#[doc(hidden)]
 pub mod bytes;
 pub mod pattern;
 pub mod ply;

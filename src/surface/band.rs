@@ -3,8 +3,8 @@
 //! `f(y) = Σ_k exp(−a|y − X_k|²)/ψ_k` with the metaball densities `ψ_k = Σ_j D(|X_k − X_j|)`,
 //! `φ = g(f)` rescaled so that it is 0 on the inner sphere union and 1 on the outer one (exact
 //! for a single particle), with f scaled so that a flat surface at the frame's bulk density
-//! gets the same band ([`density_scale`]). The coarse particles do not move during a frame's maintenance
-//! iterations, so the grid and the densities ψ are built once per frame and reused.
+//! gets the same band ([`density_scale`]). The coarse particles do not move during a frame's
+//! maintenance iterations, so the grid and the densities ψ are built once per frame and reused.
 
 use crate::grid::Grid;
 use crate::lanes::{lane_fn, Lanes, Metaball, LANES};
@@ -104,7 +104,16 @@ pub(crate) struct BandSample {
 impl CoarseField {
     /// Builds the field over the given particle positions, calibrated for their density.
     pub(crate) fn new(pos: &[Vec3], p: &Resolved) -> CoarseField {
-        CoarseField::with_scale(pos, p, density_scale(pos, p))
+        let mut field = CoarseField::with_scale(pos, p, 1.0);
+        if p.band_calibration {
+            field.scale = scale_for(bulk_density(&field));
+        }
+        field
+    }
+
+    /// The calibration factor on f (see [`density_scale`]).
+    pub(crate) fn scale(&self) -> f32 {
+        self.scale
     }
 
     /// Builds the field over `pos` with the calibration `scale` of another particle set (a
@@ -277,29 +286,37 @@ impl CoarseField {
 /// Particles whose densities ψ estimate the bulk density: every `len / BULK_SAMPLES`-th one.
 const BULK_SAMPLES: usize = 4096;
 
-/// The bulk density of `pos` in particles per λc³, from the 90th percentile of the densities
-/// ψ of an index-strided subset (a particle deep in liquid of n particles per λc³ has
-/// ψ = 1 + n (π/2)^{3/2}); `None` for fewer than 64 particles. Invariant under rigid motion
-/// and the same whatever the thread count.
-pub(crate) fn bulk_density(pos: &[Vec3], p: &Resolved) -> Option<f32> {
-    if pos.len() < 64 {
+/// The bulk density of the field's particles in particles per λc³, from the 90th percentile
+/// of the densities ψ of an index-strided subset (a particle deep in liquid of n particles per
+/// λc³ has ψ = 1 + n (π/2)^{3/2}); `None` for fewer than 64 particles. Invariant under rigid
+/// motion and the same whatever the thread count.
+fn bulk_density(field: &CoarseField) -> Option<f32> {
+    let n = field.len();
+    if n < 64 {
         return None;
     }
-    // The picks' densities sum over the whole frame: a field over it gives the grid.
-    let field = CoarseField::with_scale(pos, p, 1.0);
-    let step = (pos.len() / BULK_SAMPLES).max(1);
-    let picks: Vec<usize> = (0..pos.len()).step_by(step).collect();
+    let step = (n / BULK_SAMPLES).max(1);
+    let picks: Vec<usize> = (0..n).step_by(step).collect();
     let mut psi: Vec<f32> = picks
         .par_iter()
-        .map(|&k| 1.0 / inverse_psi(&field, field.slot_of[k] as usize))
+        .map(|&k| 1.0 / field.inverse_density(field.slot_of[k] as usize))
         .collect();
     psi.sort_unstable_by(f32::total_cmp);
     let bulk = psi[psi.len() * 9 / 10];
     Some((bulk - 1.0).max(0.0) / std::f32::consts::FRAC_PI_2.powf(1.5))
 }
 
+/// The factor on f for a bulk density (1 without a bulk). See [`density_scale`].
+fn scale_for(bulk: Option<f32>) -> f32 {
+    match bulk {
+        Some(n) => (n / 1.7).powf(0.26).clamp(1.0, 2.4),
+        None => 1.0,
+    }
+}
+
 /// The factor on f that puts φ = 0 at the inner radius from a flat surface of particles at
-/// the bulk density of `pos` (1 when calibration is off or the particles have no bulk).
+/// the bulk density of `pos` (1 when calibration is off or the particles have no bulk), for a
+/// field over other particles (a subset of the frame, or the frame with mirror images).
 ///
 /// ψ divides each particle's term by its neighbours' weight, so a dense half-space sums to
 /// less than one particle does at the same distance: at 8 particles per λc³ the band's
@@ -308,12 +325,10 @@ pub(crate) fn bulk_density(pos: &[Vec3], p: &Resolved) -> Option<f32> {
 /// `calibrated_band_lies_between_r_and_big_r`); the factor the layers need stops growing at
 /// about 2.4 (2.41 at 125 per λc³).
 pub(crate) fn density_scale(pos: &[Vec3], p: &Resolved) -> f32 {
-    if !p.band_calibration {
-        return 1.0;
-    }
-    match bulk_density(pos, p) {
-        Some(n) => (n / 1.7).powf(0.26).clamp(1.0, 2.4),
-        None => 1.0,
+    if p.band_calibration {
+        CoarseField::new(pos, p).scale
+    } else {
+        1.0
     }
 }
 

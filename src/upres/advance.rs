@@ -34,13 +34,14 @@ pub(super) fn start_surface(
 ) -> Result<CoarseField> {
     let whole = CoarseField::new(&frame.positions, p);
     let samples = init::sample_surface(&whole, p, obst);
+    let scale = whole.scale();
     drop(whole);
     check_count(samples.len(), p)?;
     state.points = SurfacePoints::default();
     push_samples(&mut state.points, samples, &mut state.next_id);
     // The maintenance sees only the particles near the samples (as in later frames:
     // the samples cover the whole surface, so every value the points see is the same).
-    Ok(near_field(&frame.positions, &state.points.x, &[], p).0)
+    Ok(near_field(&frame.positions, &state.points.x, &[], scale, p).0)
 }
 
 /// The surface points advected with the coarse particles from the previous frame to `frame`
@@ -88,7 +89,13 @@ pub(super) fn advect_surface(
         fresh.len(),
         tc.elapsed().as_secs_f64()
     );
-    let (mut f, field_index) = near_field(&frame.positions, &pts.x, &fresh, p);
+    let (mut f, field_index) = near_field(
+        &frame.positions,
+        &pts.x,
+        &fresh,
+        band::density_scale(&frame.positions, p),
+        p,
+    );
     if p.hold_levels {
         f.prepare(&pts.x);
         band::hold_levels(&mut pts.x, &pts.level, &f);
@@ -145,12 +152,13 @@ impl<'a> Tail<'a> {
 
 /// The band field over the particles near the surface: within the band cutoff of an anchor
 /// (a surface point, or a particle of new liquid listed in `fresh`, ascending) that moved up
-/// to FIELD_MARGIN_LC·λc, plus the 2λc their densities ψ sum over. Returns it with the field
-/// index of each `fresh` particle.
+/// to FIELD_MARGIN_LC·λc, plus the 2λc their densities ψ sum over, calibrated with the whole
+/// frame's `scale`. Returns it with the field index of each `fresh` particle.
 fn near_field(
     positions: &[Vec3],
     points: &[Vec3],
     fresh: &[u32],
+    scale: f32,
     p: &Resolved,
 ) -> (CoarseField, Vec<u32>) {
     let radius = p.band_cutoff + (FIELD_MARGIN_LC + 2.0) * p.lambda_c;
@@ -176,7 +184,6 @@ fn near_field(
         }
     }
     drop(near);
-    let scale = band::density_scale(positions, p);
     (CoarseField::with_scale(&sub, p, scale), field_index)
 }
 

@@ -33,7 +33,7 @@ fn main() {
     let params: Params = serde_json::from_value(v).expect("params");
     let mut engine = Engine::new(params).expect("engine");
     println!(
-        "frame points births deaths | dist p1 p10 p50 mean | <0.4 >1.5 | phi p10 p50 p90 | sp cv | rms p99 clamp half vclamp seeded"
+        "frame points births deaths | dist p1 p10 p50 mean | <0.4 >1.5 | phi p10 p50 p90 | sp cv | rms p99 clamp half vclamp seeded patch"
     );
     for k in 1..=frames {
         let coarse = if k == 1 {
@@ -46,7 +46,7 @@ fn main() {
         engine.step(&coarse).expect("step");
         let q = engine.qa(&coarse);
         println!(
-            "{k:4} {:6} {:5} {:5} | {:.3} {:.3} {:.3} {:.3} | {:.4} {:.4} | {:.3} {:.3} {:.3} | {:.3} {:.3} | {:.4} {:.4} {:.4} {:.4} {:.4} {:.3}",
+            "{k:4} {:6} {:5} {:5} | {:.3} {:.3} {:.3} {:.3} | {:.4} {:.4} | {:.3} {:.3} {:.3} | {:.3} {:.3} | {:.4} {:.4} {:.4} {:.4} {:.4} {:.3} {:.4}",
             q.points,
             q.births,
             q.deletions,
@@ -66,7 +66,8 @@ fn main() {
             q.at_wave_clamp,
             q.above_half_clamp,
             q.at_velocity_clamp,
-            q.seeded
+            q.seeded,
+            q.patch_offset
         );
     }
 }

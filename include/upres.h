@@ -115,7 +115,7 @@ typedef struct upres_params {
      */
     float wave_speed;
     /**
-     * Wave damping (1/s). Default 0.5.
+     * Wave damping (1/s). Default 1.
      */
     float wave_damping;
     /**

@@ -103,7 +103,7 @@ pub struct upres_params {
     pub upres_factor: f32,
     /// Wave speed (× λc per second). Default 8.
     pub wave_speed: f32,
-    /// Wave damping (1/s). Default 0.5.
+    /// Wave damping (1/s). Default 1.
     pub wave_damping: f32,
     /// Maximum oscillator (seeding) amplitude (× λc). Default 0.125.
     pub seed_amplitude: f32,

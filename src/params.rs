@@ -107,6 +107,11 @@ pub struct Params {
     pub wave_speed: f32,
     /// Wave damping (1/s): h and v are divided by (1 + Δt·damping) per step.
     pub wave_damping: f32,
+    /// Anchor wavelength L (× λc): waves longer than L are held to the coarse surface by a
+    /// restoring term `−(2π c / L)² d` on the displayed height, which the coarse simulation's
+    /// own scales need (see `waves::evolve`); shorter waves travel almost freely (their phase 2%
+    /// faster at L/5). 0 turns it off (the paper's equation).
+    pub anchor_wavelength: f32,
     /// Maximum displayed wave height W (× λc); d is clamped to [−W, W].
     pub max_wave: f32,
     /// Maximum wave frequency F (1/s); v is clamped to [−W·F, W·F].
@@ -168,6 +173,7 @@ impl Default for Params {
             curvature_smoothing: true,
             wave_speed: 8.0,
             wave_damping: 1.0,
+            anchor_wavelength: 16.0,
             max_wave: 0.25,
             max_frequency: 64.0,
             seed_amplitude: 0.125,
@@ -250,6 +256,8 @@ pub struct Resolved {
     pub wave_speed: f32,
     /// [`Params::wave_damping`] (1/s).
     pub wave_damping: f32,
+    /// Restoring frequency ω0 = 2π c / L of [`Params::anchor_wavelength`] (1/s; 0 = off).
+    pub anchor_omega: f32,
     /// Wave height clamp W (world units).
     pub max_wave: f32,
     /// [`Params::max_frequency`] (1/s).
@@ -457,6 +465,24 @@ impl Params {
                 self.max_frequency
             );
         }
+        let anchor = non_negative("anchor_wavelength", self.anchor_wavelength)? * lc;
+        if anchor > 0.0 && anchor <= seed_wavelength {
+            return Err(perr(
+                "anchor_wavelength",
+                format!(
+                    "{} λc is not longer than the seed wavelength ({} λf = {:.3} λc): the \
+                     anchor would hold the seeded waves themselves (0 turns it off)",
+                    self.anchor_wavelength,
+                    self.seed_wavelength,
+                    seed_wavelength / lc
+                ),
+            ));
+        }
+        let anchor_omega = if anchor > 0.0 {
+            std::f32::consts::TAU * wave_speed / anchor
+        } else {
+            0.0
+        };
         let cfl_steps = wave_speed / fps / (cfl * lf);
         if cfl_steps > MAX_CFL_SUBSTEPS as f32 {
             return Err(perr(
@@ -503,6 +529,7 @@ impl Params {
             curvature_smoothing: self.curvature_smoothing,
             wave_speed,
             wave_damping: non_negative("wave_damping", self.wave_damping)?,
+            anchor_omega,
             max_wave: non_negative("max_wave", self.max_wave)? * lc,
             max_frequency: non_negative("max_frequency", self.max_frequency)?,
             seed_amplitude: non_negative("seed_amplitude", self.seed_amplitude)? * lc,

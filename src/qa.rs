@@ -89,6 +89,10 @@ pub struct FrameQa {
     pub wave_rms: f32,
     /// |d| (λc): 99th percentile.
     pub wave_p99: f32,
+    /// Largest |mean d| over the points of a cube of 4 λc (cubes with at least 32 points),
+    /// in λc: waves average out over a few wavelengths, so a large value is a patch of
+    /// surface displaced off the coarse surface as a whole.
+    pub patch_offset: f32,
     /// Fraction of the points at the wave-height clamp (|d| = max_wave).
     pub at_wave_clamp: f64,
     /// Fraction of the points above half the clamp.
@@ -170,6 +174,7 @@ pub(crate) fn measure(
         ((pts.d.iter().map(|d| (d * d) as f64).sum::<f64>() / n as f64).sqrt() as f32) / lc
     };
     let abs_d: Vec<f32> = pts.d.iter().map(|d| d.abs() / lc).collect();
+    let patch_offset = patch_offset(&pts.x, &pts.d, 4.0 * lc) / lc;
     let wmax = p.max_wave;
     let vmax = p.max_wave * p.max_frequency;
     let clamp_tol = 1.0 - 1e-5;
@@ -202,12 +207,30 @@ pub(crate) fn measure(
         spacing_cv,
         wave_rms,
         wave_p99: Percentiles::of(abs_d).p99,
+        patch_offset,
         at_wave_clamp: frac(at_d),
         above_half_clamp: frac(half),
         at_velocity_clamp: frac(at_v),
         seeded: frac(seeded),
         surface_offset: None,
     }
+}
+
+/// The largest |mean of `d`| over the points in a world-aligned cube of side `side`, among
+/// the cubes holding at least 32 points.
+fn patch_offset(x: &[Vec3], d: &[f32], side: f32) -> f32 {
+    let mut cubes: std::collections::HashMap<[i64; 3], (f64, u32)> = Default::default();
+    for (p, d) in x.iter().zip(d) {
+        let key = [p.x, p.y, p.z].map(|c| (c / side).floor() as i64);
+        let e = cubes.entry(key).or_default();
+        e.0 += *d as f64;
+        e.1 += 1;
+    }
+    cubes
+        .values()
+        .filter(|(_, n)| *n >= 32)
+        .map(|(s, n)| (s / *n as f64).abs() as f32)
+        .fold(0.0, f32::max)
 }
 
 /// Mean nearest-neighbour distance of `x` in units of `lf`, and its coefficient of variation

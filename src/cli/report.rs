@@ -77,6 +77,7 @@ impl Report {
         let clamp = worst(&|q| q.at_wave_clamp, true);
         let vclamp = worst(&|q| q.at_velocity_clamp, true);
         let rms = worst(&|q| q.wave_rms as f64, true);
+        let patch = worst(&|q| q.patch_offset as f64, true);
         let mut lines = vec![
             format!(
                 "distance to the coarse particles: median {:.3} λc at frame {}, lowest {:.3} λc \
@@ -93,13 +94,16 @@ impl Report {
             ),
             format!(
                 "waves: RMS |d| up to {:.4} λc (frame {}); at the height clamp at most {:.2}% \
-                 (frame {}), at the velocity clamp at most {:.2}% (frame {})",
+                 (frame {}), at the velocity clamp at most {:.2}% (frame {}); 4 λc patches \
+                 offset by at most {:.3} λc (frame {})",
                 rms.0,
                 rms.1,
                 100.0 * clamp.0,
                 clamp.1,
                 100.0 * vclamp.0,
-                vclamp.1
+                vclamp.1,
+                patch.0,
+                patch.1
             ),
         ];
         if let Some(o0) = first.qa.surface_offset {

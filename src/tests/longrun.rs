@@ -195,3 +195,58 @@ fn waves_on_a_frozen_surface_keep_their_energy() {
         "RMS wave velocity grew from {v0} to {top} in 100 frames"
     );
 }
+
+/// The dam break seeded for 40 frames, then run to frame 100 without seeding or damping:
+/// the largest 4 λc patch offset (`FrameQa::patch_offset`) and the largest |mean d| over the
+/// surface after the seeding stops, in λc.
+fn drift_after_seeding(anchor_wavelength: f32) -> (f32, f32) {
+    let mut solver = Solver::new(SceneSpec::preset(Preset::DamBreak, 20)).unwrap();
+    let mut engine = engine_for(&solver);
+    let (mut patch, mut mean) = (0.0f32, 0.0f32);
+    for k in 1..=100 {
+        if k == 41 {
+            let mut p = engine.params().clone();
+            p.seed_amplitude = 0.0;
+            p.wave_damping = 0.0;
+            p.anchor_wavelength = anchor_wavelength;
+            engine = Engine::with_state(p, engine.state().clone()).unwrap();
+        }
+        let c = if k == 1 {
+            solver.frame()
+        } else {
+            solver.step_frame(1.0 / DEFAULT_FPS).unwrap()
+        };
+        engine.step(&c).unwrap();
+        if k > 40 {
+            let q = engine.qa(&c);
+            let d = &engine.state().points.d;
+            let m = d.iter().map(|&x| x as f64).sum::<f64>() / d.len().max(1) as f64;
+            patch = patch.max(q.patch_offset);
+            mean = mean.max((m as f32).abs() / engine.resolved().lambda_c);
+        }
+    }
+    (patch, mean)
+}
+
+/// The mean displacement the moving surface feeds into the waves is held by the anchor: with
+/// seeding and damping off after frame 40, the anchor-free waves drift off the coarse surface
+/// as a whole (measured: mean |d| up to 0.021 λc, 4 λc patches 0.037 λc), the default
+/// anchor holds them (0.005 and 0.017 λc).
+#[test]
+fn the_anchor_holds_the_drift_of_a_moving_surface() {
+    let (patch0, mean0) = drift_after_seeding(0.0);
+    let (patch, mean) = drift_after_seeding(Params::default().anchor_wavelength);
+    assert!(
+        mean0 > 0.015,
+        "without the anchor the mean wave height reached only {mean0} λc: the scene no longer \
+         shows the drift this test is about"
+    );
+    assert!(
+        mean < 0.01 && mean < 0.5 * mean0,
+        "mean wave height {mean} λc with the anchor, {mean0} λc without"
+    );
+    assert!(
+        patch < 0.025,
+        "4 λc patches offset by {patch} λc with the anchor ({patch0} λc without)"
+    );
+}

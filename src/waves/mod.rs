@@ -21,9 +21,10 @@ pub(crate) fn substeps(p: &Resolved, frame_time: f32, lap: &Laplacian) -> u32 {
         return 1;
     }
     let by_cfl = (c * frame_time / (p.cfl * p.lambda_f)).ceil();
-    // Symplectic Euler on h'' = c² L h is stable for Δt ≤ 2 / (c √λmax).
+    // Symplectic Euler on h'' = c² L h − ω0² d is stable for Δt ≤ 2 / √(c² λmax + ω0²).
     let lmax = lap.spectral_bound().max(1e-30);
-    let by_spectrum = (frame_time * c * lmax.sqrt() / (2.0 * 0.9)).ceil();
+    let wmax = (c * c * lmax + p.anchor_omega * p.anchor_omega).sqrt();
+    let by_spectrum = (frame_time * wmax / (2.0 * 0.9)).ceil();
     by_cfl.max(by_spectrum).clamp(1.0, MAX_SUBSTEPS) as u32
 }
 
@@ -45,6 +46,16 @@ pub(crate) fn oscillator(t: f64, omega: f64, octaves: u32) -> f64 {
 /// Advances the waves by `frame_time` starting at time `t0` (Algorithm 2 with eq 14/15).
 /// `curv` is the (smoothed) |curvature| driving the seeding. Returns the substep count.
 ///
+/// The wave equation carries the anchor term, `h'' = c² Δh − ω0² d`: the flat Laplacian
+/// gives a uniform height no restoring force, so every long wave is almost a free drift.
+/// The points carry `d` and `v` with the surface while it stretches and folds (a dam break's
+/// surface gains or loses 20% of its area around a point in a frame), which adds
+/// `∫ v ∇·u dA` to the mean every frame; without the anchor that builds up into patches
+/// several λc wide sitting up to the height clamp above the coarse surface. ω0 holds
+/// waves longer than the anchor wavelength to the coarse surface, whose own scales those
+/// are. It acts on `d`, the displayed height, not on the seed: a uniformly seeded drop must
+/// stay still.
+///
 /// Damping acts on the displayed height `d` and on `v` (not on `h = d + s`): damping `h`
 /// would leak a fraction of the seed into `d` and make isolated droplets pulse, the very
 /// artefact the seeding scheme exists to avoid.
@@ -63,6 +74,7 @@ pub(crate) fn evolve(
     let steps = substeps(p, frame_time, lap);
     let dt = frame_time / steps as f32;
     let c2dt = p.wave_speed * p.wave_speed * dt;
+    let w2dt = p.anchor_omega * p.anchor_omega * dt;
     let da = p.seed_rate * p.seed_amplitude * dt;
     let omega = (p.wave_speed * p.seed_frequency) as f64;
     let damp = 1.0 / (1.0 + dt * p.wave_damping);
@@ -98,7 +110,7 @@ pub(crate) fn evolve(
             .zip(h.par_iter().zip(s.par_iter()))
             .zip(lh.par_iter())
             .for_each(|(((v, d), (h, s)), l)| {
-                let vn = (*v + c2dt * l) * damp;
+                let vn = (*v + c2dt * l - w2dt * *d) * damp;
                 let hn = h + dt * vn;
                 let dn = (hn - s) * damp;
                 // A non-finite value (degenerate geometry upstream) would spread through

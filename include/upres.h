@@ -35,7 +35,7 @@
  * its signature, a struct layout or the meaning of a status code changes; compare it with
  * `upres_abi_version()` of the library actually loaded.
  */
-#define UPRES_ABI_VERSION 2
+#define UPRES_ABI_VERSION 3
 
 /**
  * Result of every fallible call. On anything but `UPRES_OK`, the out-parameters are left
@@ -368,6 +368,10 @@ typedef struct upres_qa {
      * Fraction of the points with a non-zero seeding amplitude.
      */
     double seeded;
+    /**
+     * Largest |mean d| over the points of a 4 λc cube (cubes with at least 32 points).
+     */
+    float patch_offset;
 } upres_qa;
 
 /**

@@ -39,7 +39,7 @@ pub const UPRES_VERSION_PATCH: u32 = 0;
 /// Version of the C ABI described by this header. It changes whenever a function is added or
 /// its signature, a struct layout or the meaning of a status code changes; compare it with
 /// `upres_abi_version()` of the library actually loaded.
-pub const UPRES_ABI_VERSION: u32 = 2;
+pub const UPRES_ABI_VERSION: u32 = 3;
 
 const fn parse_u32(s: &str) -> u32 {
     let b = s.as_bytes();
@@ -253,6 +253,8 @@ pub struct upres_qa {
     pub at_velocity_clamp: f64,
     /// Fraction of the points with a non-zero seeding amplitude.
     pub seeded: f64,
+    /// Largest |mean d| over the points of a 4 λc cube (cubes with at least 32 points).
+    pub patch_offset: f32,
 }
 
 impl From<crate::qa::Percentiles> for upres_percentiles {
@@ -967,6 +969,7 @@ pub unsafe extern "C" fn upres_engine_qa(
             above_half_clamp: q.above_half_clamp,
             at_velocity_clamp: q.at_velocity_clamp,
             seeded: q.seeded,
+            patch_offset: q.patch_offset,
         };
         Ok(())
     })

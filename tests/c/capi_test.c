@@ -515,6 +515,8 @@ static int scene(const char *dir) {
         CHECK(qa.spacing_mean_lf > 0.5f && qa.spacing_mean_lf < 2.0f && qa.at_wave_clamp == 0.0,
               "frame %d: spacing %g λf, %g at the clamp", k, (double)qa.spacing_mean_lf,
               qa.at_wave_clamp);
+        CHECK(qa.patch_offset >= 0.0f && qa.patch_offset < 0.25f, "frame %d: patch offset %g", k,
+              (double)qa.patch_offset);
         if (k > 0)
             CHECK(s.n > prev / 2 && s.n < prev * 2, "count jumped from %zu to %zu", prev, s.n);
         printf("frame %d points %zu substeps %u\n", k, s.n, st.substeps);

@@ -91,6 +91,7 @@ def main(tmp, expected_version):
         q = eng.qa(pos + vel * (k / 24.0))
         assert q["points"] == len(s), q
         assert 0.4 < q["coarse_distance"]["p50"] < 1.5 and q["farther_than_1_5"] == 0.0, q
+        assert 0.0 <= q["patch_offset"] < 0.25, q
     expect(upres.InvalidInputError, lambda: eng.qa(bad), "non-finite")
     path = os.path.join(tmp, "py.upst")
     eng.save(path)

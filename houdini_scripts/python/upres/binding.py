@@ -31,7 +31,7 @@ from ctypes import (
 import numpy as np
 
 #: The C ABI version this binding is written for (``UPRES_ABI_VERSION`` of include/upres.h).
-ABI_VERSION = 2
+ABI_VERSION = 3
 
 # upres_status values (include/upres.h).
 OK = 0
@@ -202,6 +202,7 @@ class _Qa(Structure):
         ("above_half_clamp", c_double),
         ("at_velocity_clamp", c_double),
         ("seeded", c_double),
+        ("patch_offset", c_float),
     ]
 
 

@@ -101,6 +101,10 @@ pub struct Params {
     pub curvature_max: f32,
     /// Smooth |c| once over the curvature neighbourhood before seeding (as the reference).
     pub curvature_smoothing: bool,
+    /// No seeding within this distance of a solid (× λc): there the coarse surface curls
+    /// round the last particles before the wall, a curvature of the particle spheres, not of
+    /// the liquid, which would seed waves along every contact line. 0 seeds up to the solid.
+    pub seed_solid_margin: f32,
 
     /// Wave speed c (× λc per second). 8 λc/s is the phase speed of gravity–capillary
     /// waves of a few cells' wavelength at λc ≈ 2.5 cm (about 0.2–0.3 m/s).
@@ -171,6 +175,7 @@ impl Default for Params {
             curvature_min: 0.0771,
             curvature_max: 0.15,
             curvature_smoothing: true,
+            seed_solid_margin: 1.0,
             wave_speed: 8.0,
             wave_damping: 1.0,
             anchor_wavelength: 16.0,
@@ -252,6 +257,8 @@ pub struct Resolved {
     pub curvature_max: f32,
     /// [`Params::curvature_smoothing`].
     pub curvature_smoothing: bool,
+    /// [`Params::seed_solid_margin`] (world units).
+    pub seed_solid_margin: f32,
     /// Wave speed c (world units per second).
     pub wave_speed: f32,
     /// [`Params::wave_damping`] (1/s).
@@ -527,6 +534,7 @@ impl Params {
             curvature_min: cmin,
             curvature_max: cmax,
             curvature_smoothing: self.curvature_smoothing,
+            seed_solid_margin: non_negative("seed_solid_margin", self.seed_solid_margin)? * lc,
             wave_speed,
             wave_damping: non_negative("wave_damping", self.wave_damping)?,
             anchor_omega,

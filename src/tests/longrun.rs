@@ -196,12 +196,15 @@ fn waves_on_a_frozen_surface_keep_their_energy() {
     );
 }
 
-/// The dam break seeded for 40 frames, then run to frame 100 without seeding or damping:
-/// the largest 4 λc patch offset (`FrameQa::patch_offset`) and the largest |mean d| over the
-/// surface after the seeding stops, in λc.
+/// The dam break seeded for 40 frames (up to the walls too, for waves enough at this
+/// resolution), then run to frame 100 without seeding or damping: the largest 4 λc patch
+/// offset (`FrameQa::patch_offset`) and the largest |mean d| over the surface after the
+/// seeding stops, in λc.
 fn drift_after_seeding(anchor_wavelength: f32) -> (f32, f32) {
     let mut solver = Solver::new(SceneSpec::preset(Preset::DamBreak, 20)).unwrap();
-    let mut engine = engine_for(&solver);
+    let mut p = engine_for(&solver).params().clone();
+    p.seed_solid_margin = 0.0;
+    let mut engine = Engine::new(p).unwrap();
     let (mut patch, mut mean) = (0.0f32, 0.0f32);
     for k in 1..=100 {
         if k == 41 {

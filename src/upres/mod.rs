@@ -22,6 +22,7 @@ use crate::waves::evolve;
 use crate::waves::laplacian::Laplacian;
 use advance::{advect_surface, start_surface, Tail, FIELD_MARGIN_LC};
 use maintain::maintain_frame;
+use rayon::prelude::*;
 pub use stats::FrameStats;
 use std::borrow::Cow;
 use std::sync::Arc;
@@ -206,9 +207,10 @@ impl Engine {
     }
 }
 
-/// The points' curvatures (eq 10) over the λc cloud of the final normals when the radii agree
+/// The points' curvatures (eq 13) over the λc cloud of the final normals when the radii agree
 /// (the default), else over one of their own; returns the curvatures that seed the waves
-/// (smoothed magnitudes unless `curvature_smoothing` is off).
+/// (smoothed magnitudes unless `curvature_smoothing` is off; 0 within `seed_solid_margin` of
+/// a solid, so the seeds there die down at the seeding rate).
 fn curvatures(
     pts: &mut SurfacePoints,
     reps: Option<&[u32]>,
@@ -221,11 +223,21 @@ fn curvatures(
         _ => Cloud::build(&pts.x, &pts.n, reps, obst, p.curvature_radius),
     };
     pts.c = curvature(&pts.x, &pts.n, &curv_cloud);
-    let seeding_curv = if p.curvature_smoothing {
+    let mut seeding_curv = if p.curvature_smoothing {
         smooth_abs(&pts.x, &pts.n, &pts.c, &curv_cloud)
     } else {
         pts.c.iter().map(|c| c.abs()).collect()
     };
+    if p.seed_solid_margin > 0.0 && !obst.sdfs.is_empty() {
+        seeding_curv
+            .par_iter_mut()
+            .zip(pts.x.par_iter())
+            .for_each(|(c, x)| {
+                if obst.min_distance(x) < p.seed_solid_margin {
+                    *c = 0.0;
+                }
+            });
+    }
     drop(curv_cloud);
     seeding_curv
 }

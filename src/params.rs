@@ -588,6 +588,41 @@ mod tests {
     }
 
     #[test]
+    fn the_anchor_and_the_solid_margin() {
+        // λc = 2, factor 4: λf = 0.5, c = 16/s; the seed wavelength is 8 λf = 2 λc.
+        let mut p = Params::with_lambda_c(2.0);
+        let r = p.resolve().unwrap();
+        let w0 = std::f32::consts::TAU * 16.0 / 32.0;
+        assert!(
+            (r.anchor_omega - w0).abs() < 1e-5 * w0,
+            "ω0 {}",
+            r.anchor_omega
+        );
+        assert_eq!(r.seed_solid_margin, 2.0);
+        p.anchor_wavelength = 0.0;
+        p.seed_solid_margin = 0.0;
+        let r = p.resolve().unwrap();
+        assert_eq!((r.anchor_omega, r.seed_solid_margin), (0.0, 0.0));
+        // Not longer than the seeded waves, negative or not a number: refused, by name.
+        for (anchor, margin, bad) in [
+            (2.0, 1.0, "anchor_wavelength"),
+            (1.5, 1.0, "anchor_wavelength"),
+            (-1.0, 1.0, "anchor_wavelength"),
+            (f32::NAN, 1.0, "anchor_wavelength"),
+            (16.0, -0.5, "seed_solid_margin"),
+            (16.0, f32::INFINITY, "seed_solid_margin"),
+        ] {
+            p.anchor_wavelength = anchor;
+            p.seed_solid_margin = margin;
+            let e = p.resolve().unwrap_err();
+            assert_eq!(e.name, bad, "{anchor} {margin}: {}", e.reason);
+        }
+        p.anchor_wavelength = 2.01;
+        p.seed_solid_margin = 1.0;
+        assert!(p.resolve().is_ok());
+    }
+
+    #[test]
     fn lambda_f_or_factor() {
         let mut p = Params::with_lambda_c(1.0);
         p.lambda_f = Some(0.1);

@@ -1392,3 +1392,50 @@ fn damaged_files_never_take_the_process_down() {
 
 // The cdylib check (no OpenVDB, TBB or C++ runtime in libupres.so) lives in tests/capi.rs,
 // which builds the library itself; `cargo test` alone does not produce target/*/libupres.so.
+
+/// The VDB reader processes run the binary's own image: deleting (or replacing) the
+/// executable while `upres run` works through a VDB sequence, as a redeploy in the middle of
+/// a farm job does, does not stop the run.
+#[test]
+fn a_run_survives_its_executable_being_deleted() {
+    let d = tempfile::tempdir().unwrap();
+    let frames: Vec<i64> = (1..=12).collect();
+    write_frames(d.path(), &frames);
+    for f in &frames {
+        let p = d.path().join(format!("in.{f:04}.ply"));
+        let v = d.path().join(format!("vin.{f:04}.vdb"));
+        ok(&upres(&["convert", &s(&p), &s(&v)]));
+    }
+    let exe = d.path().join("upres-copy");
+    fs::copy(env!("CARGO_BIN_EXE_upres"), &exe).unwrap();
+    let out = |f: i64| d.path().join(format!("out.{f:04}.ply"));
+    let mut args = vec![
+        "run".to_string(),
+        s(&d.path().join("vin.$F4.vdb")),
+        "--points-out".to_string(),
+        s(&d.path().join("out.$F4.ply")),
+        "-q".to_string(),
+    ];
+    args.extend(FAST.iter().map(|a| a.to_string()));
+    let child = Command::new(&exe)
+        .args(&args)
+        .env_remove("RUST_LOG")
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t = std::time::Instant::now();
+    while !out(1).exists() {
+        assert!(t.elapsed().as_secs() < 120, "no first frame written");
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    fs::remove_file(&exe).unwrap();
+    assert!(
+        !out(12).exists(),
+        "the run finished before its executable was deleted: the test proves nothing"
+    );
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for f in &frames {
+        assert!(out(*f).exists(), "frame {f} missing");
+    }
+}

@@ -144,6 +144,18 @@ pub(crate) fn timeout() -> Duration {
     Duration::from_secs_f64(s)
 }
 
+/// The binary the reader processes run: on Linux the running image itself (`/proc/self/exe`),
+/// which stays executable when the file is replaced or deleted during a run (a redeploy in the
+/// middle of a farm job) and always speaks this build's reply format; elsewhere the path the
+/// process was started from.
+fn own_executable() -> std::io::Result<std::path::PathBuf> {
+    let image = std::path::Path::new("/proc/self/exe");
+    if cfg!(target_os = "linux") && std::fs::symlink_metadata(image).is_ok() {
+        return Ok(image.to_path_buf());
+    }
+    std::env::current_exe()
+}
+
 /// Runs `job` in a child process and returns its parsed reply.
 pub(crate) fn run(job: &Job) -> Result<Reply, ReadError> {
     let path = job.path();
@@ -165,7 +177,7 @@ pub(crate) fn run(job: &Job) -> Result<Reply, ReadError> {
     if path.is_dir() {
         return Err(ReadError::Os(format!("{}: is a directory", path.display())));
     }
-    let exe = std::env::current_exe()
+    let exe = own_executable()
         .map_err(|e| ReadError::Internal(format!("cannot find the upres executable: {e}")))?;
     let json = serde_json::to_string(job).map_err(|e| ReadError::Internal(e.to_string()))?;
     let mut cmd = Command::new(&exe);

@@ -1312,17 +1312,23 @@ fn liquid_appearing_away_from_the_surface_gets_covered() {
 }
 
 /// A pool at rest in a box gets no waves: its surface is flat up to the walls, so nothing
-/// seeds there (with or without `seed_solid_margin`).
+/// seeds there, with or without `seed_solid_margin`.
 #[test]
 fn a_still_pool_in_a_box_stays_still() {
     let (lc, size) = (1.0, 10.0);
-    let (f, p) = pool_in_box(lc, size);
-    let mut e = Engine::new(p).unwrap();
-    let mut s = e.step(&f).unwrap();
-    for _ in 0..24 {
-        s = e.step(&f).unwrap();
+    for margin in [Params::default().seed_solid_margin, 0.0] {
+        let (f, mut p) = pool_in_box(lc, size);
+        p.seed_solid_margin = margin;
+        let mut e = Engine::new(p).unwrap();
+        let mut s = e.step(&f).unwrap();
+        for _ in 0..24 {
+            s = e.step(&f).unwrap();
+        }
+        let seeded = e.state().points.a.iter().filter(|&&a| a > 0.0).count();
+        assert_eq!(
+            seeded, 0,
+            "margin {margin}: {seeded} points seeded on a still pool"
+        );
+        assert_eq!(max_abs(&s.wave), 0.0, "margin {margin}");
     }
-    let seeded = e.state().points.a.iter().filter(|&&a| a > 0.0).count();
-    assert_eq!(seeded, 0, "{seeded} points seeded on a still pool");
-    assert_eq!(max_abs(&s.wave), 0.0);
 }

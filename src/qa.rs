@@ -2,6 +2,7 @@
 //! coarse particles, how evenly they are spaced, and what the waves do. A TD reads them to sign
 //! off a shot (`upres run --report`), and the long-run tests assert on them.
 
+use crate::cells::cell_of;
 use crate::grid::Grid;
 use crate::levelset::NarrowBand;
 use crate::math::Vec3;
@@ -11,6 +12,7 @@ use crate::surface::band::{levels, CoarseField};
 use crate::surface::points::SurfacePoints;
 use crate::CoarseFrame;
 use rayon::prelude::*;
+use rustc_hash::FxHashMap;
 use serde::Serialize;
 
 /// Percentiles of a per-point measure.
@@ -219,10 +221,9 @@ pub(crate) fn measure(
 /// The largest |mean of `d`| over the points in a world-aligned cube of side `side`, among
 /// the cubes holding at least 32 points.
 fn patch_offset(x: &[Vec3], d: &[f32], side: f32) -> f32 {
-    let mut cubes: std::collections::HashMap<[i64; 3], (f64, u32)> = Default::default();
+    let mut cubes: FxHashMap<[i32; 3], (f64, u32)> = Default::default();
     for (p, d) in x.iter().zip(d) {
-        let key = [p.x, p.y, p.z].map(|c| (c / side).floor() as i64);
-        let e = cubes.entry(key).or_default();
+        let e = cubes.entry(cell_of(p, 1.0 / side)).or_default();
         e.0 += *d as f64;
         e.1 += 1;
     }

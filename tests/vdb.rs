@@ -428,16 +428,21 @@ fn reader_limits_turn_into_clear_errors() {
     assert!(!out.exists());
 }
 
+/// The test frames `in.NNNN.ply` of `frames` and the same as VDB points `vin.NNNN.vdb`
+/// (P fxpt16, v, id) through `upres convert`.
+fn write_vdb_frames(dir: &Path, frames: &[i64]) {
+    write_frames(dir, frames);
+    for f in frames {
+        let p = dir.join(format!("in.{f:04}.ply"));
+        let v = dir.join(format!("vin.{f:04}.vdb"));
+        ok(&upres(&["convert", &s(&p), &s(&v)]));
+    }
+}
+
 #[test]
 fn run_reads_vdb_caches_and_writes_vdb_points() {
     let d = tempfile::tempdir().unwrap();
-    write_frames(d.path(), &[1, 2]);
-    // The same frames as VDB points (P fxpt16, v, id) through `upres convert`.
-    for f in [1, 2] {
-        let p = d.path().join(format!("in.{f:04}.ply"));
-        let v = d.path().join(format!("vin.{f:04}.vdb"));
-        ok(&upres(&["convert", &s(&p), &s(&v)]));
-    }
+    write_vdb_frames(d.path(), &[1, 2]);
     let run = |input: &str, out: &str| {
         let (i, o) = (s(&d.path().join(input)), s(&d.path().join(out)));
         let mut a = vec!["run", &i, "--points-out", &o];
@@ -1400,12 +1405,7 @@ fn damaged_files_never_take_the_process_down() {
 fn a_run_survives_its_executable_being_deleted() {
     let d = tempfile::tempdir().unwrap();
     let frames: Vec<i64> = (1..=12).collect();
-    write_frames(d.path(), &frames);
-    for f in &frames {
-        let p = d.path().join(format!("in.{f:04}.ply"));
-        let v = d.path().join(format!("vin.{f:04}.vdb"));
-        ok(&upres(&["convert", &s(&p), &s(&v)]));
-    }
+    write_vdb_frames(d.path(), &frames);
     let exe = d.path().join("upres-copy");
     fs::copy(env!("CARGO_BIN_EXE_upres"), &exe).unwrap();
     let out = |f: i64| d.path().join(format!("out.{f:04}.ply"));

@@ -9,13 +9,18 @@ use crate::surface::cloud::Cloud;
 use crate::waves::laplacian::Laplacian;
 use crate::{CoarseFrame, Engine, Params, SurfaceFrame};
 
-/// The engine for `solver`'s scene at the demo's up-res factor, with its walls.
-fn engine_for(solver: &Solver) -> Engine {
+/// The parameters for `solver`'s scene at the demo's up-res factor, with its walls.
+fn params_for(solver: &Solver) -> Params {
     let mut p = Params::with_lambda_c(solver.cell_size());
     p.upres_factor = Some(2.5);
     p.fps = DEFAULT_FPS;
     p.obstacles = solver.obstacles().to_vec();
-    Engine::new(p).unwrap()
+    p
+}
+
+/// The engine for `solver`'s scene (see [`params_for`]).
+fn engine_for(solver: &Solver) -> Engine {
+    Engine::new(params_for(solver)).unwrap()
 }
 
 /// Runs `frames` frames of `scene` at resolution `res`; calls `each` with every frame's
@@ -202,7 +207,7 @@ fn waves_on_a_frozen_surface_keep_their_energy() {
 /// seeding stops, in λc.
 fn drift_after_seeding(anchor_wavelength: f32) -> (f32, f32) {
     let mut solver = Solver::new(SceneSpec::preset(Preset::DamBreak, 20)).unwrap();
-    let mut p = engine_for(&solver).params().clone();
+    let mut p = params_for(&solver);
     p.seed_solid_margin = 0.0;
     let mut engine = Engine::new(p).unwrap();
     let (mut patch, mut mean) = (0.0f32, 0.0f32);

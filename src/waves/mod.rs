@@ -23,8 +23,8 @@ pub(crate) fn substeps(p: &Resolved, frame_time: f32, lap: &Laplacian) -> u32 {
     let by_cfl = (c * frame_time / (p.cfl * p.lambda_f)).ceil();
     // Symplectic Euler on h'' = c² L h − ω0² d is stable for Δt ≤ 2 / √(c² λmax + ω0²).
     let lmax = lap.spectral_bound().max(1e-30);
-    let wmax = (c * c * lmax + p.anchor_omega * p.anchor_omega).sqrt();
-    let by_spectrum = (frame_time * wmax / (2.0 * 0.9)).ceil();
+    let omega_max = (c * c * lmax + p.anchor_omega * p.anchor_omega).sqrt();
+    let by_spectrum = (frame_time * omega_max / (2.0 * 0.9)).ceil();
     by_cfl.max(by_spectrum).clamp(1.0, MAX_SUBSTEPS) as u32
 }
 

@@ -17,6 +17,7 @@ use super::flags::flagged;
 use super::near::Near;
 use super::points::SurfacePoints;
 use super::regularize::{tangent_push_near, Push};
+use crate::cells::cell_of;
 use crate::grid::Grid;
 use crate::kernel::tri;
 use crate::math::tangent_frame;
@@ -125,14 +126,6 @@ const SIXTHS: [(f32, f32); 5] = [
     (-0.5, -0.866_025_4),
     (0.5, -0.866_025_4),
 ];
-
-fn cell(p: &Vec3, inv: f32) -> [i32; 3] {
-    [
-        (p.x * inv).floor() as i32,
-        (p.y * inv).floor() as i32,
-        (p.z * inv).floor() as i32,
-    ]
-}
 
 /// Insertion candidates, accepted deterministically. `cloud` is the λf cloud (with ghosts)
 /// of the current points; `all`, when given, the frame's candidate lists over every point,
@@ -251,7 +244,7 @@ pub(crate) fn births(
     let mut accepted: FxHashMap<[i32; 3], Vec<Vec3>> = FxHashMap::default();
     let mut chosen: Vec<(Vec3, u32)> = Vec::new();
     for (c, parent) in cands.into_iter().flatten() {
-        let k = cell(&c, inv);
+        let k = cell_of(&c, inv);
         let mut clash = false;
         'outer: for dz in -1..=1 {
             for dy in -1..=1 {

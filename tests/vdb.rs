@@ -1417,12 +1417,24 @@ fn a_run_survives_its_executable_being_deleted() {
         "-q".to_string(),
     ];
     args.extend(FAST.iter().map(|a| a.to_string()));
-    let child = Command::new(&exe)
-        .args(&args)
-        .env_remove("RUST_LOG")
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    // Another test thread forking while the copy was open for writing leaves its child holding
+    // the file until it execs, and executing the copy then fails with "text file busy" for a
+    // moment: try again.
+    let mut tries = 0;
+    let child = loop {
+        match Command::new(&exe)
+            .args(&args)
+            .env_remove("RUST_LOG")
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+        {
+            Err(e) if e.kind() == std::io::ErrorKind::ExecutableFileBusy && tries < 200 => {
+                tries += 1;
+                std::thread::sleep(std::time::Duration::from_millis(10));
+            }
+            r => break r.unwrap(),
+        }
+    };
     let t = std::time::Instant::now();
     while !out(1).exists() {
         assert!(t.elapsed().as_secs() < 120, "no first frame written");

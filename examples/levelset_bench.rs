@@ -181,7 +181,7 @@ fn content_hash(band: &upres::levelset::NarrowBand) -> u64 {
             h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
         }
     };
-    for (c, v) in band.coords.iter().zip(&band.values) {
+    for (c, v) in band.iter() {
         c.iter().for_each(|&x| eat(x as u32));
         eat(v.to_bits());
     }

@@ -243,11 +243,15 @@ typedef struct UvLevelSetInfo {
     int32_t bbox_max[3];
 } UvLevelSetInfo;
 
-/** A level set from a sparse narrow band: n voxels `ijk` (3n ints) with signed distances
- *  `values` (inside negative). Builds a FloatGrid with `background` outside the band,
- *  signed flood fill (inside = -background) and pruning. */
-UvStatus uv_levelset_from_band(double voxel_size, float background, const int32_t *ijk,
-                               const float *values, uint64_t n, UvLevelSet **out);
+/** A level set from a sparse narrow band stored by 8^3 leaf: `leaves` leaf origins (3 ints
+ *  each, multiples of 8, strictly increasing lexicographically), their active-voxel masks
+ *  (8 words each, OpenVDB's LeafNode value-mask order: bit (li*64 + lj*8 + lk) for voxel
+ *  origin + (li, lj, lk)) and the n active voxels' signed distances `values` (inside
+ *  negative), leaf by leaf in mask bit order. Builds a FloatGrid with `background` outside
+ *  the band, signed flood fill (inside = -background) and pruning. */
+UvStatus uv_levelset_from_leaves(double voxel_size, float background, const int32_t *origins,
+                                 const uint64_t *masks, uint64_t leaves, const float *values,
+                                 uint64_t n, UvLevelSet **out);
 /** A smoothed particle surface, the way an artist makes one from a particle cache (VDB from
  *  Particles, then dilate, erode, smooth): spheres of radius `radius + dilation` around the n
  *  points (tools::ParticlesToLevelSet), redistanced and widened inwards by fast sweeping

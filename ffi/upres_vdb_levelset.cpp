@@ -22,6 +22,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <memory>
 
 using namespace openvdb;
 using uvshim::Error;
@@ -88,8 +89,10 @@ public:
 
 }  // namespace
 
-extern "C" UvStatus uv_levelset_from_band(double voxel_size, float background, const int32_t* ijk,
-                                          const float* values, uint64_t n, UvLevelSet** out)
+extern "C" UvStatus uv_levelset_from_leaves(double voxel_size, float background,
+                                            const int32_t* origins, const uint64_t* masks,
+                                            uint64_t leaves, const float* values, uint64_t n,
+                                            UvLevelSet** out)
 {
     return uvshim::guard([&] {
         UV_REQUIRE(out != nullptr, UV_ERR_VALUE, "null output handle");
@@ -98,24 +101,44 @@ extern "C" UvStatus uv_levelset_from_band(double voxel_size, float background, c
                 "voxel size must be finite and > 0");
         UV_REQUIRE(std::isfinite(background) && background > 0.0f, UV_ERR_VALUE,
                 "background must be finite and > 0");
-        UV_REQUIRE((ijk && values) || n == 0, UV_ERR_VALUE, "null band arrays");
+        UV_REQUIRE((origins && masks) || leaves == 0, UV_ERR_VALUE, "null leaf arrays");
+        UV_REQUIRE(values || n == 0, UV_ERR_VALUE, "null band values");
+        using Leaf = FloatTree::LeafNodeType;
+        static_assert(Leaf::DIM == 8, "upres stores 8^3 leaves");
         FloatGrid::Ptr grid = FloatGrid::create(background);
         grid->setTransform(math::Transform::createLinearTransform(voxel_size));
         grid->setGridClass(GRID_LEVEL_SET);
         const float limit = background * (1.0f + 1e-5f);
-        {
-            FloatGrid::Accessor acc = grid->getAccessor();
-            for (uint64_t i = 0; i < n; ++i) {
-                const float v = values[i];
-                UV_REQUIRE(std::isfinite(v) && std::abs(v) <= limit, UV_ERR_VALUE,
-                        "band value " + std::to_string(i) + " (" + std::to_string(v) +
-                            ") is not finite or exceeds the background " + std::to_string(background));
-                acc.setValueOn(Coord(ijk[3 * i], ijk[3 * i + 1], ijk[3 * i + 2]),
-                               std::max(-background, std::min(background, v)));
+        FloatTree& tree = grid->tree();
+        uint64_t at = 0;
+        for (uint64_t l = 0; l < leaves; ++l) {
+            const int32_t* o = origins + 3 * l;
+            UV_REQUIRE((o[0] & 7) == 0 && (o[1] & 7) == 0 && (o[2] & 7) == 0, UV_ERR_VALUE,
+                    "leaf " + std::to_string(l) + " has an origin that is not a multiple of 8");
+            UV_REQUIRE(l == 0 || std::lexicographical_compare(o - 3, o, o, o + 3), UV_ERR_VALUE,
+                    "leaf " + std::to_string(l) + " is not after the one before it");
+            // Inactive voxels hold the background, as a tree's new leaves do.
+            auto leaf = std::make_unique<Leaf>(Coord(o[0], o[1], o[2]), background, false);
+            for (int w = 0; w < 8; ++w) {
+                for (uint64_t word = masks[8 * l + w]; word != 0; word &= word - 1) {
+                    UV_REQUIRE(at < n, UV_ERR_VALUE, "the leaves' masks hold more voxels than the " +
+                            std::to_string(n) + " values");
+                    const float v = values[at];
+                    UV_REQUIRE(std::isfinite(v) && std::abs(v) <= limit, UV_ERR_VALUE,
+                            "band value " + std::to_string(at) + " (" + std::to_string(v) +
+                                ") is not finite or exceeds the background " +
+                                std::to_string(background));
+                    const Index offset = Index(64 * w + __builtin_ctzll(word));
+                    leaf->setValueOn(offset, std::max(-background, std::min(background, v)));
+                    ++at;
+                }
             }
+            tree.addLeaf(leaf.release());
         }
-        tools::signedFloodFill(grid->tree());
-        tools::pruneLevelSet(grid->tree());
+        UV_REQUIRE(at == n, UV_ERR_VALUE, "the leaves' masks hold " + std::to_string(at) +
+                " voxels but there are " + std::to_string(n) + " values");
+        tools::signedFloodFill(tree);
+        tools::pruneLevelSet(tree);
         grid->setName("surface");
         *out = wrap(grid);
     });

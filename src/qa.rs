@@ -300,26 +300,19 @@ mod tests {
     fn surface_offset_of_a_sphere_around_one_particle() {
         let (lc, h, r) = (1.0f32, 0.05f32, 1.2f32);
         let bg = 3.0 * h;
-        let (mut coords, mut values) = (Vec::new(), Vec::new());
+        let mut voxels = Vec::new();
         let n = ((r + bg) / h).ceil() as i32 + 1;
         for i in -n..=n {
             for j in -n..=n {
                 for k in -n..=n {
                     let d = Vec3::new(i as f32, j as f32, k as f32).norm() * h - r;
                     if d.abs() < bg {
-                        coords.push([i, j, k]);
-                        values.push(d);
+                        voxels.push(([i, j, k], d));
                     }
                 }
             }
         }
-        let band = NarrowBand {
-            voxel_size: h,
-            half_width: 3.0,
-            background: bg,
-            coords,
-            values,
-        };
+        let band = NarrowBand::from_voxels(h, 3.0, voxels).unwrap();
         let one = CoarseFrame {
             positions: vec![Vec3::zeros()],
             ..Default::default()

@@ -183,8 +183,7 @@ pub(crate) fn demo(a: &DemoArgs, quiet: bool) -> Result<DemoSummary, CliError> {
             half_width,
         );
         let band = build_band(&surface, Some(&coarse), &settings)?;
-        let up = LevelSet::from_band(voxel as f64, band.background, &band.coords, &band.values)
-            .map_err(|e| vdb_err("level set", e))?;
+        let up = LevelSet::from_band(voxel as f64, &band).map_err(|e| vdb_err("level set", e))?;
         drop(band);
         // Named `coarse` by the bridge.
         let t_co = Instant::now();

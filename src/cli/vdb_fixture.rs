@@ -66,27 +66,19 @@ pub(crate) fn sphere_band(center: Vec3, radius: f32, voxel: f32, half_width: f32
     let reach = ((radius + bg) / voxel).ceil() as i32 + 1;
     let c = center / voxel;
     let (ci, cj, ck) = (c.x.round() as i32, c.y.round() as i32, c.z.round() as i32);
-    let mut coords = Vec::new();
-    let mut values = Vec::new();
+    let mut voxels = Vec::new();
     for i in ci - reach..=ci + reach {
         for j in cj - reach..=cj + reach {
             for k in ck - reach..=ck + reach {
                 let x = Vec3::new(i as f32, j as f32, k as f32) * voxel;
                 let d = (x - center).norm() - radius;
                 if d.abs() < bg {
-                    coords.push([i, j, k]);
-                    values.push(d);
+                    voxels.push(([i, j, k], d));
                 }
             }
         }
     }
-    NarrowBand {
-        voxel_size: voxel,
-        half_width,
-        background: bg,
-        coords,
-        values,
-    }
+    NarrowBand::from_voxels(voxel, half_width, voxels).expect("unique voxels within the band")
 }
 
 /// `__vdb-fixture` (tests only). `houdini-points` mirrors what Houdini's "Convert VDB Points"
@@ -175,8 +167,7 @@ pub(crate) fn fixture(a: &FixtureArgs) -> Result<(), CliError> {
                 a.voxel as f32,
                 a.half_width,
             );
-            let mut ls = LevelSet::from_band(a.voxel, band.background, &band.coords, &band.values)
-                .map_err(fail)?;
+            let mut ls = LevelSet::from_band(a.voxel, &band).map_err(fail)?;
             ls.set_meta("upres_half_width", &a.half_width.to_string())
                 .map_err(fail)?;
             bridge::write_levelsets(&a.out, &[&ls], &bridge::standard_meta(None)).map_err(write_err)

@@ -101,8 +101,6 @@ pub(crate) struct Brick {
     pub key: [i32; 3],
     /// Bit `lj·8 + lk` of `mask[li]`: local voxel `(li, lj, lk)` is active.
     pub mask: [u64; 8],
-    /// Index in `vals` of the first active voxel with local `li`.
-    pub row_start: [u32; 8],
     /// Values of the active voxels in local `(li, lj, lk)` order.
     pub vals: Vec<f32>,
 }
@@ -361,10 +359,8 @@ impl Context<'_> {
             }
         }
         let mut mask = [0u64; 8];
-        let mut row_start = [0u32; 8];
-        let mut out = Vec::new();
+        let mut out = Vec::with_capacity(vals.iter().filter(|v| !v.is_nan()).count());
         for li in 0..BRICK as usize {
-            row_start[li] = out.len() as u32;
             for r in 0..64 {
                 let v = vals[li * 64 + r];
                 if !v.is_nan() {
@@ -379,7 +375,6 @@ impl Context<'_> {
         Some(Brick {
             key,
             mask,
-            row_start,
             vals: out,
         })
     }

@@ -58,17 +58,19 @@
 //!   gap at a hole's edge), kept when its value is within `±bg`.
 //! - **Sparse and deterministic**: voxels are evaluated in 8³ bricks (the bricks touched by
 //!   the points' evaluation balls, sorted), each brick independently in parallel with fixed
-//!   summation orders, and the result is assembled in lexicographic `(i, j, k)` order;
-//!   nothing depends on the thread count. Memory: 16 bytes per output voxel, 4 per voxel and
-//!   about 130 per brick while building, plus the points. Bands estimated or found beyond
-//!   `max_voxels` are refused with an error.
+//!   summation orders, and the bricks become the band's leaves in key order; nothing depends
+//!   on the thread count. Memory: the band takes 4 bytes per voxel and 84 per leaf; the build
+//!   peaks at about 13 bytes per output voxel (`examples/levelset_bench medium`), plus the
+//!   points. Bands estimated or found beyond `max_voxels` are refused with an error.
 //!
 //! Voxel `(i, j, k)` has its centre at `(i, j, k) · voxel_size` (OpenVDB's cell-centred
 //! linear transform with voxel size `voxel_size`).
 
+mod band;
 mod coarse;
 mod displaced;
 mod fit;
+mod specks;
 #[cfg(test)]
 mod tests;
 
@@ -83,26 +85,12 @@ use crate::surface::band::{density_scale, CoarseField};
 use rayon::prelude::*;
 use std::time::Instant;
 
+pub use band::{FloodFill, NarrowBand};
+
 /// Brick edge in voxels (bricks are the unit of parallel work and of sparse storage).
 pub(crate) const BRICK: i32 = 8;
 /// Coordinates are kept below this magnitude (in voxels), far from `i32` overflow.
 const MAX_COORD: f32 = (1u32 << 30) as f32;
-
-/// A narrow-band level set: sparse voxels with signed distances.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct NarrowBand {
-    /// Voxel edge length (world units).
-    pub voxel_size: f32,
-    /// Half-width of the band in voxels.
-    pub half_width: f32,
-    /// Value of the voxels outside the band: `half_width · voxel_size` (`−background` inside).
-    pub background: f32,
-    /// Active voxels, sorted lexicographically by `(i, j, k)`, unique; the centre of voxel
-    /// `(i, j, k)` is `(i, j, k) · voxel_size`.
-    pub coords: Vec<[i32; 3]>,
-    /// Signed distance of each active voxel (inside negative), finite, `|v| < background`.
-    pub values: Vec<f32>,
-}
 
 /// Settings of [`build_level_set`]. All lengths in world units.
 #[derive(Clone, Debug, PartialEq)]
@@ -124,7 +112,7 @@ pub struct LevelSetSettings {
     /// so slopes of waves shape the fit (default true; needs `rest` positions).
     pub displaced_normals: bool,
     /// A band with more voxels than this is refused with an error (default 100 million,
-    /// about 1.6 GB of output arrays).
+    /// about 0.4 GB of band and 1.3 GB while building).
     pub max_voxels: usize,
     /// Band-constraint parameters of the coarse particles (R, r, falloff, λc), for the coarse
     /// field that closes the surface where it has no points.
@@ -385,16 +373,10 @@ pub fn build_level_set_with_stats(
         nrm.extend(cs.nrm);
         stats.seconds_coarse = t.elapsed().as_secs_f64();
     }
-    let empty = NarrowBand {
-        voxel_size: h,
-        half_width: settings.half_width,
-        background: bg,
-        coords: Vec::new(),
-        values: Vec::new(),
-    };
+    let mut out = NarrowBand::empty(h, settings.half_width);
     if pos.is_empty() && marks.is_empty() {
         stats.seconds_total = t0.elapsed().as_secs_f64();
-        return Ok((empty, stats));
+        return Ok((out, stats));
     }
     // The band holds about (area per point) × (band thickness) / voxel volume voxels per
     // point (24 at the defaults; 23.8 measured on an engine surface): refuse early what would
@@ -441,43 +423,31 @@ pub fn build_level_set_with_stats(
     };
     // Chunks bound the memory of a band that turns out too large: the build stops with an
     // error as soon as the count passes the cap (the outcome does not depend on where).
-    let mut bricks: Vec<fit::Brick> = Vec::new();
-    let mut count = 0usize;
     for chunk in keys.chunks(4096) {
         let done: Vec<Option<fit::Brick>> = chunk
             .par_iter()
             .map_init(fit::Scratch::default, |s, &k| ctx.eval_brick(k, s))
             .collect();
         for b in done.into_iter().flatten() {
-            count += b.vals.len();
-            bricks.push(b);
+            out.push_leaf(b.key.map(|c| c * BRICK), b.mask, &b.vals);
         }
-        if count > settings.max_voxels {
+        if out.len() > settings.max_voxels {
             return Err(too_many(settings, None));
         }
     }
     drop(grid);
-    let (mut coords, mut values) = assemble(&bricks);
-    drop(bricks);
     if !settings.keep_specks {
         // Half the volume of a ball of radius λc/2, in voxels (a component's inside voxels
         // are all in the band when it is that small).
         let lc = settings.band.lambda_c;
         let min = 0.5 * std::f32::consts::PI / 6.0 * lc * lc * lc / (h * h * h);
         (stats.specks_removed, stats.bubbles_filled) =
-            remove_specks(&mut coords, &mut values, min.ceil() as usize);
+            specks::remove_specks(&mut out, min.ceil() as usize);
     }
-    stats.voxels = coords.len();
+    stats.voxels = out.len();
     stats.seconds_voxels = t.elapsed().as_secs_f64();
     stats.seconds_total = t0.elapsed().as_secs_f64();
-    Ok((
-        NarrowBand {
-            coords,
-            values,
-            ..empty
-        },
-        stats,
-    ))
+    Ok((out, stats))
 }
 
 /// Keeps the entries of `v` whose flag in `keep` is set, in order.
@@ -486,128 +456,13 @@ fn retain_flagged<T>(v: &mut Vec<T>, keep: &[bool]) {
     v.retain(|_| *k.next().expect("one flag per entry"));
 }
 
-/// Calls `f(i, [k, j, i])` for every voxel of `coords` (sorted, unique) in order, with the
-/// indices of its +k, +j and +i neighbours where they are in `coords`. The neighbours'
-/// coordinates of consecutive voxels come in the same (lexicographic) order, so two cursors
-/// find them moving forward only.
-pub(crate) fn for_each_with_neighbours(
-    coords: &[[i32; 3]],
-    mut f: impl FnMut(usize, [Option<usize>; 3]),
-) {
-    let n = coords.len();
-    let (mut cj, mut ci) = (0usize, 0usize);
-    for i in 0..n {
-        let c = coords[i];
-        let (tj, ti) = ([c[0], c[1] + 1, c[2]], [c[0] + 1, c[1], c[2]]);
-        while cj < n && coords[cj] < tj {
-            cj += 1;
-        }
-        while ci < n && coords[ci] < ti {
-            ci += 1;
-        }
-        let plus_k = i + 1 < n && coords[i + 1] == [c[0], c[1], c[2] + 1];
-        f(
-            i,
-            [
-                plus_k.then_some(i + 1),
-                (cj < n && coords[cj] == tj).then_some(cj),
-                (ci < n && coords[ci] == ti).then_some(ci),
-            ],
-        );
-    }
-}
-
-/// Removes the inside components (6-connected active voxels with negative values) of fewer
-/// than `min` voxels, and fills the enclosed outside components of fewer than `min` voxels
-/// (bubbles: positive voxels none of which lacks a neighbour, so the liquid's band surrounds
-/// them); returns how many of each. A speck's voxels go inactive, so the flood fill sees the
-/// outside there; a bubble's values are negated (its neighbours are all inside, so no zero
-/// crossing is left). The coarse simulation holds neither.
-fn remove_specks(coords: &mut Vec<[i32; 3]>, values: &mut Vec<f32>, min: usize) -> (usize, usize) {
-    let n = coords.len();
-    let inside = |i: usize| values[i] < 0.0;
-    // Union-find over voxels of the same sign, in coordinate order (deterministic); a root is
-    // its component's lowest index, so every parent precedes its child. `edges`: bit a set
-    // when the voxel has both neighbours along axis a (forward ones seen here, backward ones
-    // marked from the neighbour).
-    let mut parent: Vec<u32> = (0..n as u32).collect();
-    let mut edges = vec![0u8; n];
-    fn root(parent: &mut [u32], mut i: u32) -> u32 {
-        while parent[i as usize] != i {
-            let p = parent[i as usize];
-            parent[i as usize] = parent[p as usize];
-            i = p;
-        }
-        i
-    }
-    for_each_with_neighbours(coords, |i, nbs| {
-        for (axis, j) in nbs.into_iter().enumerate() {
-            let Some(j) = j else { continue };
-            edges[i] |= 1 << axis;
-            edges[j] |= 8 << axis;
-            if inside(i) == inside(j) {
-                let (a, b) = (root(&mut parent, i as u32), root(&mut parent, j as u32));
-                if a != b {
-                    parent[a.max(b) as usize] = a.min(b);
-                }
-            }
-        }
-    });
-    // Component numbers in place of the parents (in index order, a parent is numbered
-    // before its children), the components' sizes, signs (their roots'), and whether one
-    // lacks a neighbour.
-    let mut size: Vec<u32> = Vec::new();
-    let mut open: Vec<bool> = Vec::new();
-    let mut sign_inside: Vec<bool> = Vec::new();
-    for i in 0..n {
-        let p = parent[i];
-        parent[i] = if p as usize == i {
-            size.push(0);
-            open.push(false);
-            sign_inside.push(inside(i));
-            size.len() as u32 - 1
-        } else {
-            parent[p as usize]
-        };
-        let c = parent[i] as usize;
-        size[c] += 1;
-        open[c] |= edges[i] != 0b11_1111;
-    }
-    drop(edges);
-    let small = |c: usize| (size[c] as usize) < min;
-    let speck = |c: usize| small(c) && sign_inside[c];
-    let bubble = |c: usize| small(c) && !sign_inside[c] && !open[c];
-    let removed = (0..size.len()).filter(|&c| speck(c)).count();
-    let filled = (0..size.len()).filter(|&c| bubble(c)).count();
-    if removed == 0 && filled == 0 {
-        return (0, 0);
-    }
-    let mut kept = 0;
-    for i in 0..n {
-        let c = parent[i] as usize;
-        if speck(c) {
-            continue;
-        }
-        coords[kept] = coords[i];
-        values[kept] = if bubble(c) {
-            -values[i].max(f32::MIN_POSITIVE)
-        } else {
-            values[i]
-        };
-        kept += 1;
-    }
-    coords.truncate(kept);
-    values.truncate(kept);
-    (removed, filled)
-}
-
 /// The error for a band beyond `max_voxels` (with the estimate when refused early).
 fn too_many(settings: &LevelSetSettings, estimate: Option<f64>) -> UpresError {
     let about = estimate.map_or(String::new(), |e| format!(" (about {e:.3e})"));
     UpresError::InvalidInput(format!(
         "the level set would have more than max_voxels = {} voxels{about}: voxel size {} is \
          very small for this surface; raise the voxel size, or raise max_voxels if the memory \
-         is there (16 bytes per voxel)",
+         is there (a build takes 13 bytes per voxel)",
         settings.max_voxels, settings.voxel_size
     ))
 }
@@ -726,397 +581,4 @@ fn touched_bricks<R: Fn(usize) -> f32 + Sync>(pos: &[Vec3], h: f32, r: R) -> Vec
     keys.par_sort_unstable();
     keys.dedup();
     keys
-}
-
-/// Concatenates the bricks' active voxels in lexicographic `(i, j, k)` order.
-fn assemble(bricks: &[fit::Brick]) -> (Vec<[i32; 3]>, Vec<f32>) {
-    // Groups of bricks with the same brick-i (bricks are sorted by key).
-    let mut groups: Vec<(usize, usize)> = Vec::new();
-    let mut s = 0;
-    while s < bricks.len() {
-        let mut e = s + 1;
-        while e < bricks.len() && bricks[e].key[0] == bricks[s].key[0] {
-            e += 1;
-        }
-        groups.push((s, e));
-        s = e;
-    }
-    // Each group writes its own slice of the final arrays (no intermediate copies).
-    let sizes: Vec<usize> = groups
-        .iter()
-        .map(|&(s, e)| bricks[s..e].iter().map(|b| b.vals.len()).sum())
-        .collect();
-    let total: usize = sizes.iter().sum();
-    let mut coords = vec![[0i32; 3]; total];
-    let mut values = vec![0.0f32; total];
-    let slices = crate::par::split_lens(&mut coords, sizes.iter().copied())
-        .into_iter()
-        .zip(crate::par::split_lens(&mut values, sizes.iter().copied()));
-    groups
-        .par_iter()
-        .zip(slices.collect::<Vec<_>>())
-        .for_each(|(&(s, e), (coords, values))| {
-            let g = &bricks[s..e];
-            let mut at_out = 0usize;
-            // Runs of the same brick-j inside the group.
-            let mut runs: Vec<(usize, usize)> = Vec::new();
-            let mut a = 0;
-            while a < g.len() {
-                let mut b = a + 1;
-                while b < g.len() && g[b].key[1] == g[a].key[1] {
-                    b += 1;
-                }
-                runs.push((a, b));
-                a = b;
-            }
-            for li in 0..BRICK as usize {
-                for &(a, b) in &runs {
-                    for lj in 0..BRICK as usize {
-                        for br in &g[a..b] {
-                            let row = ((br.mask[li] >> (lj * 8)) & 0xff) as u32;
-                            if row == 0 {
-                                continue;
-                            }
-                            let below = if lj == 0 {
-                                0
-                            } else {
-                                (br.mask[li] & ((1u64 << (lj * 8)) - 1)).count_ones() as usize
-                            };
-                            let mut at = br.row_start[li] as usize + below;
-                            let (i, j) =
-                                (br.key[0] * BRICK + li as i32, br.key[1] * BRICK + lj as i32);
-                            for lk in 0..BRICK as usize {
-                                if row & (1 << lk) != 0 {
-                                    coords[at_out] = [i, j, br.key[2] * BRICK + lk as i32];
-                                    values[at_out] = br.vals[at];
-                                    at_out += 1;
-                                    at += 1;
-                                }
-                            }
-                        }
-                    }
-                }
-            }
-            debug_assert_eq!(at_out, coords.len());
-        });
-    (coords, values)
-}
-
-impl NarrowBand {
-    /// Number of active voxels.
-    pub fn len(&self) -> usize {
-        self.coords.len()
-    }
-
-    /// True without active voxels.
-    pub fn is_empty(&self) -> bool {
-        self.coords.is_empty()
-    }
-
-    /// Index of voxel `ijk` in the arrays (binary search), or where it would be inserted.
-    fn search(&self, ijk: [i32; 3]) -> std::result::Result<usize, usize> {
-        self.coords.binary_search(&ijk)
-    }
-
-    /// The value of an active voxel, `None` when inactive.
-    pub fn get(&self, ijk: [i32; 3]) -> Option<f32> {
-        self.search(ijk).ok().map(|i| self.values[i])
-    }
-
-    /// The value of any voxel: active voxels their value, inactive ones `±background` with
-    /// the sign a signed flood fill gives them: that of the nearest active voxel along their
-    /// `k` column (the first one met from an inactive region borders it, and a closed band
-    /// gives all the borders of a region one sign), `+background` on an empty column.
-    pub fn value_at(&self, ijk: [i32; 3]) -> f32 {
-        match self.search(ijk) {
-            Ok(i) => self.values[i],
-            Err(at) => {
-                let same = |c: &[i32; 3]| c[0] == ijk[0] && c[1] == ijk[1];
-                let above = self
-                    .coords
-                    .get(at)
-                    .filter(|c| same(c))
-                    .map(|c| (c[2] - ijk[2], at));
-                let below = at.checked_sub(1).and_then(|b| {
-                    self.coords
-                        .get(b)
-                        .filter(|c| same(c))
-                        .map(|c| (ijk[2] - c[2], b))
-                });
-                let pick = match (above, below) {
-                    (Some(a), Some(b)) => Some(if b.0 < a.0 { b.1 } else { a.1 }),
-                    (Some(a), None) => Some(a.1),
-                    (None, Some(b)) => Some(b.1),
-                    (None, None) => None,
-                };
-                match pick {
-                    Some(i) if self.values[i] < 0.0 => -self.background,
-                    _ => self.background,
-                }
-            }
-        }
-    }
-
-    /// Trilinear interpolation of [`NarrowBand::value_at`] at a world point.
-    pub fn sample(&self, p: &Vec3) -> f32 {
-        let inv = 1.0 / self.voxel_size;
-        let g = p * inv;
-        let base = [floor_i32(g.x), floor_i32(g.y), floor_i32(g.z)];
-        let t = [
-            g.x - base[0] as f32,
-            g.y - base[1] as f32,
-            g.z - base[2] as f32,
-        ];
-        let mut acc = 0.0f32;
-        for c in 0..8 {
-            let o = [c >> 2 & 1, c >> 1 & 1, c & 1];
-            let w = (0..3)
-                .map(|a| if o[a] == 1 { t[a] } else { 1.0 - t[a] })
-                .product::<f32>();
-            if w == 0.0 {
-                continue;
-            }
-            let ijk = [
-                base[0].saturating_add(o[0]),
-                base[1].saturating_add(o[1]),
-                base[2].saturating_add(o[2]),
-            ];
-            acc += w * self.value_at(ijk);
-        }
-        acc
-    }
-
-    /// The points where the surface crosses an edge between two active voxels of opposite
-    /// sign (linear interpolation of the values along the edge), in world units and voxel
-    /// order.
-    pub fn zero_crossings(&self) -> Vec<Vec3> {
-        let mut out = Vec::new();
-        let (c, v) = (&self.coords, &self.values);
-        for_each_with_neighbours(c, |i, nbs| {
-            for j in nbs.into_iter().flatten() {
-                if (v[i] < 0.0) != (v[j] < 0.0) {
-                    let t = v[i] / (v[i] - v[j]);
-                    let at = |a: usize| c[i][a] as f32 + t * (c[j][a] - c[i][a]) as f32;
-                    out.push(Vec3::new(at(0), at(1), at(2)) * self.voxel_size);
-                }
-            }
-        });
-        out
-    }
-
-    /// Smallest and largest active coordinates per axis, `None` when empty.
-    pub fn bounds(&self) -> Option<([i32; 3], [i32; 3])> {
-        if self.coords.is_empty() {
-            return None;
-        }
-        let mut lo = [i32::MAX; 3];
-        let mut hi = [i32::MIN; 3];
-        for c in &self.coords {
-            for a in 0..3 {
-                lo[a] = lo[a].min(c[a]);
-                hi[a] = hi[a].max(c[a]);
-            }
-        }
-        Some((lo, hi))
-    }
-
-    /// Checks the invariants of the arrays (sorted unique coordinates, finite values within
-    /// the background, consistent lengths and scalars); the message says what is wrong.
-    pub fn check(&self) -> std::result::Result<(), String> {
-        if self.coords.len() != self.values.len() {
-            return Err(format!(
-                "{} coordinates but {} values",
-                self.coords.len(),
-                self.values.len()
-            ));
-        }
-        if !(self.voxel_size.is_finite() && self.voxel_size > 0.0) {
-            return Err(format!("voxel size {}", self.voxel_size));
-        }
-        if (self.background - self.half_width * self.voxel_size).abs() > 1e-6 * self.background {
-            return Err("background is not half_width · voxel_size".into());
-        }
-        if let Some(w) = self.coords.windows(2).position(|w| w[0] >= w[1]) {
-            return Err(format!(
-                "coordinates not sorted and unique at {}: {:?} then {:?}",
-                w,
-                self.coords[w],
-                self.coords[w + 1]
-            ));
-        }
-        if let Some(i) = self
-            .values
-            .iter()
-            .position(|v| !(v.is_finite() && v.abs() < self.background))
-        {
-            return Err(format!(
-                "value {} at {:?} is not finite or not within ±{}",
-                self.values[i], self.coords[i], self.background
-            ));
-        }
-        Ok(())
-    }
-
-    /// Signs of every voxel of the box `lo..=hi` reconstructed by flood fill over the
-    /// inactive voxels (6-connected), with a report of the regions whose borders disagree
-    /// (a leak: the band is open there). A diagnostic for tests and demos; refuses boxes of
-    /// more than `max_voxels` voxels.
-    pub fn flood_fill(
-        &self,
-        lo: [i32; 3],
-        hi: [i32; 3],
-        max_voxels: usize,
-    ) -> std::result::Result<FloodFill, String> {
-        let dims: Vec<i64> = (0..3).map(|a| hi[a] as i64 - lo[a] as i64 + 1).collect();
-        if dims.iter().any(|&d| d <= 0) {
-            return Err("empty box".into());
-        }
-        let total = dims[0] * dims[1] * dims[2];
-        if total as u128 > max_voxels as u128 {
-            return Err(format!("box of {total} voxels exceeds {max_voxels}"));
-        }
-        let (nx, ny, nz) = (dims[0] as usize, dims[1] as usize, dims[2] as usize);
-        let idx = |i: usize, j: usize, k: usize| (i * ny + j) * nz + k;
-        // value per voxel: NaN = inactive.
-        let mut val = vec![f32::NAN; total as usize];
-        for (c, &v) in self.coords.iter().zip(&self.values) {
-            if (0..3).all(|a| c[a] >= lo[a] && c[a] <= hi[a]) {
-                val[idx(
-                    (c[0] - lo[0]) as usize,
-                    (c[1] - lo[1]) as usize,
-                    (c[2] - lo[2]) as usize,
-                )] = v;
-            }
-        }
-        let mut label = vec![u32::MAX; total as usize];
-        // Per region: touches negative, touches positive, touches the box boundary.
-        let mut regions: Vec<[bool; 3]> = Vec::new();
-        let mut first: Vec<usize> = Vec::new();
-        let mut stack = Vec::new();
-        for start in 0..total as usize {
-            if !val[start].is_nan() || label[start] != u32::MAX {
-                continue;
-            }
-            let r = regions.len() as u32;
-            first.push(start);
-            let mut info = [false; 3];
-            label[start] = r;
-            stack.push(start);
-            while let Some(v) = stack.pop() {
-                let k = v % nz;
-                let j = (v / nz) % ny;
-                let i = v / (nz * ny);
-                if i == 0 || j == 0 || k == 0 || i == nx - 1 || j == ny - 1 || k == nz - 1 {
-                    info[2] = true;
-                }
-                let mut visit = |w: usize| {
-                    let x = val[w];
-                    if x.is_nan() {
-                        if label[w] == u32::MAX {
-                            label[w] = r;
-                            stack.push(w);
-                        }
-                    } else if x < 0.0 {
-                        info[0] = true;
-                    } else {
-                        info[1] = true;
-                    }
-                };
-                if i > 0 {
-                    visit(v - nz * ny);
-                }
-                if i + 1 < nx {
-                    visit(v + nz * ny);
-                }
-                if j > 0 {
-                    visit(v - nz);
-                }
-                if j + 1 < ny {
-                    visit(v + nz);
-                }
-                if k > 0 {
-                    visit(v - 1);
-                }
-                if k + 1 < nz {
-                    visit(v + 1);
-                }
-            }
-            regions.push(info);
-        }
-        let region_sign: Vec<i8> = regions
-            .iter()
-            .map(|r| match (r[0], r[1], r[2]) {
-                (true, false, false) => -1,
-                _ => 1,
-            })
-            .collect();
-        let sign = val
-            .iter()
-            .zip(&label)
-            .map(|(&v, &l)| {
-                if !v.is_nan() {
-                    if v < 0.0 {
-                        -1
-                    } else {
-                        1
-                    }
-                } else {
-                    region_sign[l as usize]
-                }
-            })
-            .collect();
-        let voxel = |v: usize| {
-            [
-                lo[0] + (v / (nz * ny)) as i32,
-                lo[1] + ((v / nz) % ny) as i32,
-                lo[2] + (v % nz) as i32,
-            ]
-        };
-        let example = regions
-            .iter()
-            .position(|r| r[0] && (r[1] || r[2]))
-            .map(|r| voxel(first[r]));
-        Ok(FloodFill {
-            example,
-            lo,
-            dims: [nx, ny, nz],
-            sign,
-            regions: regions.len(),
-            leaks: regions.iter().filter(|r| r[0] && r[1]).count(),
-            open_to_outside: regions.iter().filter(|r| r[0] && r[2]).count(),
-            inside_regions: regions.iter().filter(|r| r[0] && !r[1] && !r[2]).count(),
-        })
-    }
-}
-
-/// Result of [`NarrowBand::flood_fill`].
-#[derive(Clone, Debug)]
-pub struct FloodFill {
-    /// Lowest voxel of the box.
-    pub lo: [i32; 3],
-    /// Box size in voxels.
-    pub dims: [usize; 3],
-    /// Sign per voxel (−1 inside, +1 outside), `(i, j, k)` row-major with `k` fastest.
-    pub sign: Vec<i8>,
-    /// Connected regions of inactive voxels.
-    pub regions: usize,
-    /// Regions bordered by both negative and positive voxels (the band is open there).
-    pub leaks: usize,
-    /// Regions touching the box boundary and bordered by negative voxels (the inside is
-    /// connected to the outside).
-    pub open_to_outside: usize,
-    /// Enclosed regions bordered by negative voxels only (deep insides).
-    pub inside_regions: usize,
-    /// A voxel of the first region that leaks or is open to the outside, if any.
-    pub example: Option<[i32; 3]>,
-}
-
-impl FloodFill {
-    /// The sign of voxel `ijk` (inside the box).
-    pub fn sign_at(&self, ijk: [i32; 3]) -> i8 {
-        let [nx, ny, nz] = self.dims;
-        let o: Vec<usize> = (0..3).map(|a| (ijk[a] - self.lo[a]) as usize).collect();
-        debug_assert!(o[0] < nx && o[1] < ny && o[2] < nz);
-        self.sign[(o[0] * ny + o[1]) * nz + o[2]]
-    }
 }

@@ -92,9 +92,9 @@ fn closed(b: &NarrowBand) -> ([i32; 3], [i32; 3], FloodFill) {
 fn closed_and_signed<F: Fn(&Vec3) -> f32>(b: &NarrowBand, dist: F, margin: f32) -> usize {
     let (lo, hi, ff) = closed(b);
     if std::env::var_os("LS_DEBUG").is_some() {
-        for (c, v) in b.coords.iter().zip(&b.values) {
-            let d = dist(&centre(b, *c));
-            if (d < -margin && *v > 0.0) || (d > margin && *v < 0.0) {
+        for (c, v) in b.iter() {
+            let d = dist(&centre(b, c));
+            if (d < -margin && v > 0.0) || (d > margin && v < 0.0) {
                 eprintln!("wrong sign at {c:?}: {v} vs {d}");
             }
         }
@@ -279,8 +279,8 @@ fn droplets_smaller_than_the_band_have_closed_negative_cores() {
     // near the gap, and is accurate on the far sides.
     let worst = compare(&b, dist, 0.75 * h);
     let mut worst_far = 0.0f32;
-    for (c, v) in b.coords.iter().zip(&b.values) {
-        let x = centre(&b, *c);
+    for (c, v) in b.iter() {
+        let x = centre(&b, c);
         let d = dist(&x);
         if (x.x < c1.x - 0.1 || x.x > c2.x + 0.1) && d.abs() < b.background {
             worst_far = worst_far.max((v - d).abs());
@@ -383,9 +383,10 @@ fn deterministic_across_thread_counts() {
     let (a, sa) = run(1);
     let (b, sb) = run(2);
     assert!(!a.is_empty());
-    assert_eq!(a.coords, b.coords);
+    assert_eq!(a.leaf_origins(), b.leaf_origins());
+    assert_eq!(a.leaf_masks(), b.leaf_masks());
     let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-    assert_eq!(bits(&a.values), bits(&b.values));
+    assert_eq!(bits(a.values()), bits(b.values()));
     assert_eq!(sa.coarse_samples, sb.coarse_samples);
 }
 

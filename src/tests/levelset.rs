@@ -120,8 +120,8 @@ fn an_engine_blob_with_and_without_coarse_particles() {
     );
     let mut diff = 0.0f32;
     let mut missing = 0;
-    for (c, v) in with.coords.iter().zip(&with.values) {
-        match without.get(*c) {
+    for (c, v) in with.iter() {
+        match without.get(c) {
             Some(w) => diff = diff.max((v - w).abs()),
             None => missing += 1,
         }
@@ -178,11 +178,12 @@ fn coarse_particles_close_a_pool_against_walls() {
                     .unwrap()
                     .0
             });
-        assert_eq!(again.coords, b.coords, "{threads} threads");
+        assert_eq!(again.leaf_origins(), b.leaf_origins(), "{threads} threads");
+        assert_eq!(again.leaf_masks(), b.leaf_masks(), "{threads} threads");
         assert!(again
-            .values
+            .values()
             .iter()
-            .zip(&b.values)
+            .zip(b.values())
             .all(|(x, y)| x.to_bits() == y.to_bits()));
     }
     b.check().unwrap();
@@ -236,8 +237,8 @@ fn coarse_particles_alone_give_a_closed_level_set() {
     signs_follow_the_coarse_field(&b, &ff, &coarse, &settings.band, 0.2, 0.8);
     // The zero crossing is the φ = 0.5 level of the coarse field.
     let field = CoarseField::new(&coarse.positions, &settings.band);
-    for (cd, v) in b.coords.iter().zip(&b.values) {
-        let phi = field.eval(&centre(&b, *cd)).phi;
+    for (cd, v) in b.iter() {
+        let phi = field.eval(&centre(&b, cd)).phi;
         if v.abs() < 0.25 * b.voxel_size {
             assert!((phi - 0.5).abs() < 0.25, "φ = {phi} at value {v}");
         }

@@ -9,6 +9,7 @@ use std::ffi::{CStr, CString};
 use std::fmt;
 use std::path::Path;
 use std::ptr::NonNull;
+use upres::levelset::NarrowBand;
 use upres::Vec3;
 
 /// Kind of a shim failure.
@@ -665,31 +666,47 @@ pub(crate) struct Mesh {
 }
 
 impl LevelSet {
-    /// A level set from a sparse narrow band (index space: voxel (i,j,k) at world
+    /// A level set from a narrow band (index space: voxel (i,j,k) at world
     /// (i,j,k)·voxel_size), signed flood filled and pruned; named "surface".
-    pub(crate) fn from_band(
+    pub(crate) fn from_band(voxel_size: f64, band: &NarrowBand) -> Result<LevelSet, VdbError> {
+        LevelSet::from_leaves(
+            voxel_size,
+            band.background,
+            band.leaf_origins(),
+            band.leaf_masks(),
+            band.values(),
+        )
+    }
+
+    /// [`LevelSet::from_band`] from the band's arrays: leaf origins, their masks and the
+    /// active values (the shim checks their consistency).
+    pub(crate) fn from_leaves(
         voxel_size: f64,
         background: f32,
-        coords: &[[i32; 3]],
+        origins: &[[i32; 3]],
+        masks: &[[u64; 8]],
         values: &[f32],
     ) -> Result<LevelSet, VdbError> {
-        if coords.len() != values.len() {
+        if origins.len() != masks.len() {
             return Err(VdbError::new(
                 Status::Value,
                 format!(
-                    "narrow band has {} coordinates and {} values",
-                    coords.len(),
-                    values.len()
+                    "narrow band has {} leaf origins and {} masks",
+                    origins.len(),
+                    masks.len()
                 ),
             ));
         }
         let mut h = std::ptr::null_mut();
-        // SAFETY: [i32; 3] slices are 3n contiguous ints; values has n floats.
+        // SAFETY: [i32; 3] and [u64; 8] slices are 3 and 8 contiguous words per leaf; values
+        // has values.len() floats; the shim reads no further than those counts.
         check(unsafe {
-            ffi::uv_levelset_from_band(
+            ffi::uv_levelset_from_leaves(
                 voxel_size,
                 background,
-                coords.as_ptr() as *const i32,
+                origins.as_ptr() as *const i32,
+                masks.as_ptr() as *const u64,
+                origins.len() as u64,
                 values.as_ptr(),
                 values.len() as u64,
                 &mut h,

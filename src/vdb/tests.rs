@@ -211,23 +211,8 @@ fn a_failed_write_leaves_no_file() {
 
 /// The level set of a sphere of radius `r` at the origin, from its analytic narrow band.
 fn sphere(r: f32, voxel: f32) -> LevelSet {
-    let hw = 3.0;
-    let bg = hw * voxel;
-    let reach = ((r + bg) / voxel).ceil() as i32 + 1;
-    let mut coords = Vec::new();
-    let mut values = Vec::new();
-    for i in -reach..=reach {
-        for j in -reach..=reach {
-            for k in -reach..=reach {
-                let d = Vec3::new(i as f32, j as f32, k as f32).norm() * voxel - r;
-                if d.abs() < bg {
-                    coords.push([i, j, k]);
-                    values.push(d);
-                }
-            }
-        }
-    }
-    LevelSet::from_band(voxel as f64, bg, &coords, &values).unwrap()
+    let band = crate::cli::vdb_fixture::sphere_band(Vec3::zeros(), r, voxel, 3.0);
+    LevelSet::from_band(voxel as f64, &band).unwrap()
 }
 
 fn closed_edges(m: &Mesh) -> Result<(), String> {
@@ -355,16 +340,35 @@ fn particles_rasterize_dilated_smoothed_and_eroded_to_a_closed_coarse_level_set(
 
 #[test]
 fn level_set_band_values_are_checked() {
-    let e = LevelSet::from_band(0.1, 0.3, &[[0, 0, 0]], &[0.5])
-        .err()
-        .unwrap();
-    assert_eq!(e.status, Status::Value);
-    let e = LevelSet::from_band(0.1, 0.3, &[[0, 0, 0]], &[f32::NAN])
-        .err()
-        .unwrap();
-    assert_eq!(e.status, Status::Value);
-    assert!(LevelSet::from_band(0.0, 0.3, &[], &[]).is_err());
-    assert!(LevelSet::from_band(0.1, 0.3, &[[0, 0, 0]], &[]).is_err());
+    let one = [1u64, 0, 0, 0, 0, 0, 0, 0];
+    let leaf = |v: &[f32]| LevelSet::from_leaves(0.1, 0.3, &[[0, 0, 0]], &[one], v);
+    assert!(leaf(&[0.1]).is_ok());
+    for bad in [0.5, f32::NAN] {
+        assert_eq!(leaf(&[bad]).err().unwrap().status, Status::Value, "{bad}");
+    }
+    // Mask and values disagree.
+    assert!(leaf(&[]).is_err());
+    assert!(leaf(&[0.1, 0.1]).is_err());
+    let off = |origins: &[[i32; 3]], masks: &[[u64; 8]], v: &[f32]| {
+        LevelSet::from_leaves(0.1, 0.3, origins, masks, v)
+            .err()
+            .map(|e| e.status)
+    };
+    // An origin off the 8-voxel lattice, leaves out of order, two origins for one mask.
+    assert_eq!(off(&[[4, 0, 0]], &[one], &[0.1]), Some(Status::Value));
+    assert_eq!(
+        off(&[[8, 0, 0], [0, 0, 0]], &[one, one], &[0.1, 0.1]),
+        Some(Status::Value)
+    );
+    assert_eq!(
+        off(&[[0, 0, 0], [0, 0, 0]], &[one, one], &[0.1, 0.1]),
+        Some(Status::Value)
+    );
+    assert_eq!(
+        off(&[[0, 0, 0], [8, 0, 0]], &[one], &[0.1]),
+        Some(Status::Value)
+    );
+    assert!(LevelSet::from_leaves(0.0, 0.3, &[], &[], &[]).is_err());
 }
 
 #[test]

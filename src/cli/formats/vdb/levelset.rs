@@ -134,7 +134,7 @@ pub(crate) fn write_levelset_outputs(
         });
     }
     let t_grid = Instant::now();
-    let mut ls = LevelSet::from_band(voxel as f64, band.background, &band.coords, &band.values)
+    let mut ls = LevelSet::from_band(voxel as f64, &band)
         .map_err(|e| ctx(CliError::new(Exit::Software, format!("level set: {e}"))))?;
     log::debug!(
         "frame {frame}: band {:.2} s, OpenVDB grid (set voxels, flood fill, prune) {:.2} s",

@@ -8,7 +8,12 @@ voxel outside along n = g/|g| (trilinear samples of the central-difference gradi
 distance field keeps its gradient along normal lines, so a turn is a kink or a terrace.
 
 Prints the count, the mean / p50 / p90 / p99 turn in degrees and the share of voxels with
-|g| in [0.9, 1.1]; `--json` prints the same as JSON. With `--max-mean`, `--max-p90` or
+|g| in [0.9, 1.1]; `--json` prints the same as JSON. It also prints them over the voxels
+away from thin features: where φ one and two voxels inside and outside along n is not
+within 0.3 voxel of a distance's (φ ∓ 1, φ ∓ 2), a sheet, a gap or a rim closer than two
+voxels puts another face in the stencil, and the turn is that of the other face, not a
+kink (an exact distance field of a sheet 3 voxels thick gives a mean of 22°, 4 voxels 3.4°,
+6 voxels 0.03°). Their share is printed as `thin`. With `--max-mean`, `--max-p90` or
 `--min-unit` it exits with status 1 when a limit is not met (for tests). `--box` restricts
 the measure to zero-crossing voxels inside a world box. `--params FILE` (upres's parameter file)
 leaves out the voxels within `--solid-margin` voxels (default 4) of its obstacles: there the
@@ -116,17 +121,34 @@ def measure(a, background, box_index=None, keep_fn=None):
         np.linalg.norm(g_in, axis=1) * np.linalg.norm(g_out, axis=1), 1e-30
     )
     turn = 0.5 * np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
-    turn = turn[ok]
-    unit = np.mean((mag >= 0.9) & (mag <= 1.1))
+    phi = a.astype(np.float64)[..., None]
+    p0 = phi[idx[:, 0], idx[:, 1], idx[:, 2], 0]
+    thin = np.zeros(len(idx), dtype=bool)
+    for step in (1.0, 2.0):
+        for s in (-1.0, 1.0):
+            got = trilinear(phi, p + s * step * n)[:, 0]
+            thin |= np.abs(got - (p0 + s * step)) > 0.3
+    unit = (mag >= 0.9) & (mag <= 1.1)
+    r = {"crossing_voxels": int(len(idx))}
+    r.update(stats(turn[ok], unit))
+    r["thin_percent"] = float(100.0 * np.mean(thin))
+    r.update({"smooth_" + k: v for k, v in stats(turn[ok & ~thin], unit[~thin]).items()})
+    r["gradient_p1"] = float(np.percentile(mag, 1))
+    r["gradient_p99"] = float(np.percentile(mag, 99))
+    return r
+
+
+def stats(turn, unit):
+    """The turn's mean and percentiles and the unit-gradient share (zeros when empty)."""
+    if len(turn) == 0:
+        return {k: 0.0 for k in ("turn_mean_deg", "turn_p50_deg", "turn_p90_deg",
+                                 "turn_p99_deg", "unit_gradient_percent")}
     return {
-        "crossing_voxels": int(len(idx)),
         "turn_mean_deg": float(np.mean(turn)),
         "turn_p50_deg": float(np.percentile(turn, 50)),
         "turn_p90_deg": float(np.percentile(turn, 90)),
         "turn_p99_deg": float(np.percentile(turn, 99)),
-        "unit_gradient_percent": float(100.0 * unit),
-        "gradient_p1": float(np.percentile(mag, 1)),
-        "gradient_p99": float(np.percentile(mag, 99)),
+        "unit_gradient_percent": float(100.0 * np.mean(unit)),
     }
 
 
@@ -182,7 +204,10 @@ def main():
             f"{args.file} [{g.name}]: {r['crossing_voxels']} zero-crossing voxels, normal turn "
             f"mean {r['turn_mean_deg']:.3f}° p50 {r['turn_p50_deg']:.3f}° "
             f"p90 {r['turn_p90_deg']:.3f}° p99 {r['turn_p99_deg']:.3f}°, "
-            f"|∇φ| in [0.9, 1.1]: {r['unit_gradient_percent']:.2f}%"
+            f"|∇φ| in [0.9, 1.1]: {r['unit_gradient_percent']:.2f}%; away from thin features "
+            f"({r['thin_percent']:.1f}% thin): mean {r['smooth_turn_mean_deg']:.3f}° "
+            f"p90 {r['smooth_turn_p90_deg']:.3f}°, |∇φ| in range "
+            f"{r['smooth_unit_gradient_percent']:.2f}%"
         )
     fails = []
     if r["crossing_voxels"] == 0 and any(

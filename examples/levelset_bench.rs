@@ -7,7 +7,8 @@
 //! The first run of a size runs the engine for two frames (slow: the first frame initializes
 //! the surface) and caches the surface as PLY in `$TMPDIR/upres-levelset-bench/`; later runs
 //! read the cache. Prints build times, voxel counts and the peak memory of the build (VmHWM,
-//! reset just before it).
+//! reset just before it), also per output voxel. `LS_ONLY=with` (or `points`) runs one of the
+//! two builds; `LS_MARKDOWN=1` prints each as a row of the table in docs/benchmarks.md.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -137,6 +138,7 @@ fn main() {
         rayon::current_num_threads()
     );
     let which = std::env::var("LS_ONLY").unwrap_or_default();
+    let markdown = std::env::var_os("LS_MARKDOWN").is_some();
     for (label, c) in [("with coarse", Some(&coarse)), ("points only", None)] {
         if !which.is_empty() && !label.starts_with(which.as_str()) {
             continue;
@@ -150,10 +152,22 @@ fn main() {
         let secs = t.elapsed().as_secs_f64();
         let cpu = cpu_seconds() - cpu0;
         let peak = status_kb("VmHWM:");
+        let above = peak.saturating_sub(base) as f64 * 1024.0;
+        if markdown {
+            println!(
+                "| {size} | {label} | {} | {} | {:.3} | {:.1} | {:.1} |",
+                surface.len(),
+                band.len(),
+                secs,
+                above / 1e6,
+                above / band.len().max(1) as f64
+            );
+            continue;
+        }
         println!(
             "  {label}: {:.3} s wall, {:.2} s CPU (coarse samples {:.3} s, voxels {:.3} s), {} voxels in {} bricks, \
-             {} coarse samples, {:.2} voxels/point, peak {} MB ({} MB above the {} MB before), \
-             {:.2} s per million surface points, content {:016x}",
+             {} coarse samples, {:.2} voxels/point, peak {} MB ({} MB above the {} MB before, \
+             {:.1} bytes per voxel), {:.2} s per million surface points, content {:016x}",
             secs,
             cpu,
             st.seconds_coarse,
@@ -165,6 +179,7 @@ fn main() {
             peak / 1024,
             peak.saturating_sub(base) / 1024,
             base / 1024,
+            above / band.len().max(1) as f64,
             secs / (surface.len() as f64 * 1e-6),
             content_hash(&band)
         );

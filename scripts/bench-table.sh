@@ -2,12 +2,14 @@
 # Regenerates the tables of docs/benchmarks.md: `upres bench --markdown` on the double-drop
 # scene at each size (release build; REPEAT runs each, the lowest mean kept, default 2),
 # written between the bench:begin and bench:end markers; then the same with `--surfacing`
-# (the level set's cost per frame), between the surfacing:begin and surfacing:end markers.
+# (the level set's cost per frame), between the surfacing:begin and surfacing:end markers;
+# then the level-set build's peak memory per output voxel (examples/levelset_bench, small and
+# medium), between the levelset:begin and levelset:end markers.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export PATH="$HOME/.cargo/bin:$PATH"
 
-cargo build --release --quiet --bin upres
+cargo build --release --quiet --bin upres --example levelset_bench
 doc=docs/benchmarks.md
 
 # The table of `upres bench ... --markdown $extra` over the three sizes.
@@ -44,4 +46,11 @@ engine="$(table_of "")"
 replace bench "$engine"
 surfacing="$(table_of --surfacing)"
 replace surfacing "$surfacing"
-printf '%s\n%s' "$engine" "$surfacing"
+levelset="| size | build | surface points | voxels | seconds | MB above the start | bytes per voxel |
+| --- | --- | ---: | ---: | ---: | ---: | ---: |"
+for size in small medium; do
+    levelset+=$'\n'"$(LS_MARKDOWN=1 target/release/examples/levelset_bench "$size" 2>/dev/null |
+        grep '^|')"
+done
+replace levelset "$levelset"
+printf '%s\n%s\n%s\n' "$engine" "$surfacing" "$levelset"

@@ -1,5 +1,6 @@
 //! Supervision of the worker's child process: its memory limit, time limit and capped output.
 
+use crate::cli::formats::vdb::readers;
 use std::io::Read;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -76,7 +77,7 @@ pub(crate) fn supervise(
         });
     }
     // Registered, so that SIGINT / SIGTERM kill it (crate::cli::signals).
-    let mut child = crate::cli::signals::spawn_child(&mut cmd)?;
+    let mut child = readers::spawn(&mut cmd)?;
     let out = child.stdout.take().expect("piped stdout");
     let err = child.stderr.take().expect("piped stderr");
     let t_out = std::thread::spawn(move || read_capped(out, stdout_cap));
@@ -84,13 +85,13 @@ pub(crate) fn supervise(
     let start = Instant::now();
     let mut timed_out = false;
     let status = loop {
-        if let Some(s) = crate::cli::signals::try_wait(&mut child)? {
+        if let Some(s) = readers::try_wait(&mut child)? {
             break s;
         }
         if start.elapsed() > limit {
             timed_out = true;
             let _ = child.kill();
-            break crate::cli::signals::wait(&mut child)?;
+            break readers::wait(&mut child)?;
         }
         std::thread::sleep(Duration::from_millis(5));
     };

@@ -70,3 +70,14 @@ pub(crate) fn write_levelset_outputs(
 ) -> Result<(), CliError> {
     Err(without_vdb())
 }
+
+/// No VDB reader processes in this build: a stop has none to kill.
+pub(crate) mod readers {
+    /// Kills nothing.
+    pub(crate) fn kill_all() -> usize {
+        0
+    }
+
+    /// Reaps nothing.
+    pub(crate) fn kill_and_reap_for_exit() {}
+}

@@ -4,6 +4,7 @@
 mod colliders;
 mod errors;
 mod levelset;
+pub(crate) mod readers;
 
 use super::frame::FrameFormat;
 use crate::cli::error::CliError;

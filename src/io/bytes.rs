@@ -1,23 +1,80 @@
-//! Little-endian binary encoding, shared by the checkpoint format, the PLY writer and the
-//! OpenVDB worker's replies.
+//! Binary encoding, shared by the checkpoint format, the OpenVDB worker's replies and the PLY
+//! reader and writer. Everything upres writes is little-endian; [`ByteReader`] also reads
+//! big-endian input (PLY `binary_big_endian`).
 //!
 //! Reads are bounds-checked: input that is too short gives `None` (the caller names what is
 //! damaged), never a panic. Bulk decoders read whole elements and ignore a partial one at the
 //! end; callers check the length first where it matters.
 
 use crate::math::Vec3;
+use std::marker::PhantomData;
 
-/// A cursor over bytes, reading little-endian values front to back.
+/// The order of the bytes of a multi-byte value: [`Little`] or [`Big`].
+pub trait ByteOrder {
+    /// The `u16` of these bytes.
+    fn u16(b: [u8; 2]) -> u16;
+    /// The `u32` of these bytes.
+    fn u32(b: [u8; 4]) -> u32;
+    /// The `u64` of these bytes.
+    fn u64(b: [u8; 8]) -> u64;
+}
+
+/// Least significant byte first.
+#[derive(Clone, Copy, Debug)]
+pub enum Little {}
+
+/// Most significant byte first.
+#[derive(Clone, Copy, Debug)]
+pub enum Big {}
+
+impl ByteOrder for Little {
+    fn u16(b: [u8; 2]) -> u16 {
+        u16::from_le_bytes(b)
+    }
+    fn u32(b: [u8; 4]) -> u32 {
+        u32::from_le_bytes(b)
+    }
+    fn u64(b: [u8; 8]) -> u64 {
+        u64::from_le_bytes(b)
+    }
+}
+
+impl ByteOrder for Big {
+    fn u16(b: [u8; 2]) -> u16 {
+        u16::from_be_bytes(b)
+    }
+    fn u32(b: [u8; 4]) -> u32 {
+        u32::from_be_bytes(b)
+    }
+    fn u64(b: [u8; 8]) -> u64 {
+        u64::from_be_bytes(b)
+    }
+}
+
+/// A cursor over bytes, reading values in byte order `O` (little-endian unless named) front
+/// to back.
 #[derive(Clone, Debug)]
-pub struct ByteReader<'a> {
+pub struct ByteReader<'a, O: ByteOrder = Little> {
     bytes: &'a [u8],
     at: usize,
+    order: PhantomData<O>,
 }
 
 impl<'a> ByteReader<'a> {
-    /// A reader at the start of `bytes`.
+    /// A little-endian reader at the start of `bytes`.
     pub fn new(bytes: &'a [u8]) -> Self {
-        ByteReader { bytes, at: 0 }
+        Self::at(bytes, 0)
+    }
+}
+
+impl<'a, O: ByteOrder> ByteReader<'a, O> {
+    /// A reader at byte `at` of `bytes` (past the end, every read gives `None`).
+    pub fn at(bytes: &'a [u8], at: usize) -> Self {
+        ByteReader {
+            bytes,
+            at,
+            order: PhantomData,
+        }
     }
 
     /// Bytes read so far.
@@ -27,7 +84,7 @@ impl<'a> ByteReader<'a> {
 
     /// Bytes not read yet.
     pub fn remaining(&self) -> usize {
-        self.bytes.len() - self.at
+        self.bytes.len().saturating_sub(self.at)
     }
 
     /// The next `n` bytes, or `None` (and nothing read) when fewer are left.
@@ -48,35 +105,45 @@ impl<'a> ByteReader<'a> {
         Some(self.array::<1>()?[0])
     }
 
+    /// The next `u16`.
+    pub fn u16(&mut self) -> Option<u16> {
+        self.array().map(O::u16)
+    }
+
     /// The next `u32`.
     pub fn u32(&mut self) -> Option<u32> {
-        self.array().map(u32::from_le_bytes)
+        self.array().map(O::u32)
     }
 
     /// The next `u64`.
     pub fn u64(&mut self) -> Option<u64> {
-        self.array().map(u64::from_le_bytes)
+        self.array().map(O::u64)
+    }
+
+    /// The next `f32`.
+    pub fn f32(&mut self) -> Option<f32> {
+        self.u32().map(f32::from_bits)
     }
 
     /// The next `f64`.
     pub fn f64(&mut self) -> Option<f64> {
-        self.array().map(f64::from_le_bytes)
+        self.u64().map(f64::from_bits)
     }
 }
 
 /// The `u32` at byte `at` of `b`.
 pub fn u32_at(b: &[u8], at: usize) -> Option<u32> {
-    ByteReader::new(b.get(at..)?).u32()
+    ByteReader::<Little>::at(b, at).u32()
 }
 
 /// The `u64` at byte `at` of `b`.
 pub fn u64_at(b: &[u8], at: usize) -> Option<u64> {
-    ByteReader::new(b.get(at..)?).u64()
+    ByteReader::<Little>::at(b, at).u64()
 }
 
 /// The `f64` at byte `at` of `b`.
 pub fn f64_at(b: &[u8], at: usize) -> Option<f64> {
-    ByteReader::new(b.get(at..)?).f64()
+    ByteReader::<Little>::at(b, at).f64()
 }
 
 /// The whole `N`-byte elements of `b`, decoded by `f`.
@@ -217,6 +284,21 @@ mod tests {
         assert_eq!(u32_at(&b, 1), Some(0xdead_beef));
         assert_eq!(u64_at(&b, b.len() - 7), None);
         assert_eq!(f64_at(&b, b.len() + 1), None);
+    }
+
+    #[test]
+    fn reads_big_endian_and_from_an_offset() {
+        let b = [0xAA, 0x01, 0x02, 0x3F, 0x80, 0x00, 0x00];
+        let mut r = ByteReader::<Big>::at(&b, 1);
+        assert_eq!(r.u16(), Some(0x0102));
+        assert_eq!(r.f32(), Some(1.0));
+        assert_eq!(r.remaining(), 0);
+        assert_eq!(ByteReader::<Little>::at(&b, 1).u16(), Some(0x0201));
+        assert_eq!(ByteReader::<Big>::at(&b, 5).u32(), None);
+        let mut past = ByteReader::<Big>::at(&b, 9);
+        assert_eq!((past.remaining(), past.u8()), (0, None));
+        let mut r = ByteReader::<Big>::at(&[0x40, 0x04, 0, 0, 0, 0, 0, 0], 0);
+        assert_eq!(r.f64(), Some(2.5));
     }
 
     #[test]

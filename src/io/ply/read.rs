@@ -3,6 +3,7 @@
 
 use super::header::{read_header, ElementLayout, Encoding, Kind, PropLayout, Scalar, VERTEX};
 use crate::frame::{CoarseFrame, SurfaceFrame};
+use crate::io::bytes::{Big, ByteOrder, ByteReader, Little};
 use crate::io::IoError;
 use crate::math::Vec3;
 use std::fs::File;
@@ -363,73 +364,38 @@ fn read_vertex_columns<'a>(
     })
 }
 
-/// Byte order of a binary payload.
-trait Endian {
-    fn u16(b: [u8; 2]) -> u16;
-    fn u32(b: [u8; 4]) -> u32;
-    fn u64(b: [u8; 8]) -> u64;
+/// Why the record reads below cannot fail: the plan's offsets come from the record layout, so
+/// every property lies inside its record.
+const INSIDE_RECORD: &str = "a PLY property lies inside its record";
+
+/// Value of type `ty` at byte `off` of record `r` as an integer (floats are truncated; the
+/// planner only requests integers from integer properties).
+fn int_at<E: ByteOrder>(ty: Scalar, r: &[u8], off: usize) -> i64 {
+    let mut b = ByteReader::<E>::at(r, off);
+    let v = match ty {
+        Scalar::I8 => b.u8().map(|v| i64::from(v as i8)),
+        Scalar::U8 => b.u8().map(i64::from),
+        Scalar::I16 => b.u16().map(|v| i64::from(v as i16)),
+        Scalar::U16 => b.u16().map(i64::from),
+        Scalar::I32 => b.u32().map(|v| i64::from(v as i32)),
+        Scalar::U32 => b.u32().map(i64::from),
+        Scalar::F32 => b.f32().map(|v| v as i64),
+        Scalar::F64 => b.f64().map(|v| v as i64),
+    };
+    v.expect(INSIDE_RECORD)
 }
 
-struct Little;
-struct Big;
-
-impl Endian for Little {
-    fn u16(b: [u8; 2]) -> u16 {
-        u16::from_le_bytes(b)
-    }
-    fn u32(b: [u8; 4]) -> u32 {
-        u32::from_le_bytes(b)
-    }
-    fn u64(b: [u8; 8]) -> u64 {
-        u64::from_le_bytes(b)
-    }
-}
-
-impl Endian for Big {
-    fn u16(b: [u8; 2]) -> u16 {
-        u16::from_be_bytes(b)
-    }
-    fn u32(b: [u8; 4]) -> u32 {
-        u32::from_be_bytes(b)
-    }
-    fn u64(b: [u8; 8]) -> u64 {
-        u64::from_be_bytes(b)
-    }
-}
-
-/// `N` bytes at `off` of a record. Offsets come from the record layout, so they are in bounds.
-fn bytes_at<const N: usize>(r: &[u8], off: usize) -> [u8; N] {
-    let mut a = [0u8; N];
-    a.copy_from_slice(&r[off..off + N]);
-    a
-}
-
-/// Value of type `ty` at `off` of a record as an integer (floats are truncated; the planner
-/// only requests integers from integer properties).
-fn int_at<E: Endian>(ty: Scalar, r: &[u8], off: usize) -> i64 {
+/// Value of type `ty` at byte `off` of record `r` as `f32`.
+fn float_at<E: ByteOrder>(ty: Scalar, r: &[u8], off: usize) -> f32 {
     match ty {
-        Scalar::I8 => i64::from(r[off] as i8),
-        Scalar::U8 => i64::from(r[off]),
-        Scalar::I16 => i64::from(E::u16(bytes_at(r, off)) as i16),
-        Scalar::U16 => i64::from(E::u16(bytes_at(r, off))),
-        Scalar::I32 => i64::from(E::u32(bytes_at(r, off)) as i32),
-        Scalar::U32 => i64::from(E::u32(bytes_at(r, off))),
-        Scalar::F32 => f32::from_bits(E::u32(bytes_at(r, off))) as i64,
-        Scalar::F64 => f64::from_bits(E::u64(bytes_at(r, off))) as i64,
-    }
-}
-
-/// Value of type `ty` at `off` of a record as `f32`.
-fn float_at<E: Endian>(ty: Scalar, r: &[u8], off: usize) -> f32 {
-    match ty {
-        Scalar::F32 => f32::from_bits(E::u32(bytes_at(r, off))),
-        Scalar::F64 => f64::from_bits(E::u64(bytes_at(r, off))) as f32,
+        Scalar::F32 => ByteReader::<E>::at(r, off).f32().expect(INSIDE_RECORD),
+        Scalar::F64 => ByteReader::<E>::at(r, off).f64().expect(INSIDE_RECORD) as f32,
         _ => int_at::<E>(ty, r, off) as f32,
     }
 }
 
 /// Decodes whole records of `rec` bytes into the target columns.
-fn decode_records<E: Endian>(
+fn decode_records<E: ByteOrder>(
     chunk: &[u8],
     rec: usize,
     plan: &[(usize, Scalar, usize)],
@@ -444,7 +410,9 @@ fn decode_records<E: Endian>(
             Some(Some(Column::F32(v))) => {
                 if ty == Scalar::F32 {
                     // The common case, kept free of the type dispatch.
-                    v.extend(records.map(|r| f32::from_bits(E::u32(bytes_at(r, off)))));
+                    v.extend(
+                        records.map(|r| ByteReader::<E>::at(r, off).f32().expect(INSIDE_RECORD)),
+                    );
                 } else {
                     v.extend(records.map(|r| float_at::<E>(ty, r, off)));
                 }
@@ -497,7 +465,7 @@ impl Ctx<'_> {
     }
 
     /// Reads the length of a list property.
-    fn list_len<E: Endian, R: Read>(
+    fn list_len<E: ByteOrder, R: Read>(
         &self,
         r: &mut R,
         e: &ElementLayout,
@@ -510,7 +478,7 @@ impl Ctx<'_> {
         if read_full(r, &mut b[..n]).map_err(|e| self.os(e))? < n {
             return Err(self.truncated(e, index));
         }
-        let v = int_at::<E>(len, &b, 0);
+        let v = int_at::<E>(len, &b[..n], 0);
         u64::try_from(v).map_err(|_| {
             IoError::ply(
                 self.path,
@@ -522,7 +490,7 @@ impl Ctx<'_> {
         })
     }
 
-    fn skip_binary<E: Endian, R: BufRead>(
+    fn skip_binary<E: ByteOrder, R: BufRead>(
         &mut self,
         r: &mut R,
         e: &ElementLayout,
@@ -552,7 +520,7 @@ impl Ctx<'_> {
         Ok(())
     }
 
-    fn read_binary<E: Endian, R: BufRead>(
+    fn read_binary<E: ByteOrder, R: BufRead>(
         &mut self,
         r: &mut R,
         e: &ElementLayout,

@@ -325,11 +325,8 @@ mod tests {
     use super::*;
 
     fn points(n: usize, seed: u32) -> Vec<Vec3> {
-        let mut s = seed;
-        let mut next = move || {
-            s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-            (s >> 8) as f32 / (1u32 << 24) as f32
-        };
+        let mut r = crate::hash::TestRng::new(seed.into());
+        let mut next = move || r.unit();
         (0..n)
             .map(|_| Vec3::new(next() * 9.0 - 3.0, next() * 5.0, next() * 7.0 - 6.0))
             .collect()

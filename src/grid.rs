@@ -815,13 +815,8 @@ mod tests {
     }
 
     fn cloud(n: usize, seed: u64) -> Vec<Vec3> {
-        let mut s = seed;
-        let mut rnd = move || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((s >> 40) as f32) / ((1u64 << 24) as f32) * 2.0 - 1.0
-        };
+        let mut r = crate::hash::TestRng::new(seed);
+        let mut rnd = move || r.range(-1.0, 1.0);
         (0..n).map(|_| Vec3::new(rnd(), rnd(), rnd())).collect()
     }
 

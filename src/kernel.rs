@@ -123,13 +123,8 @@ mod tests {
     #[test]
     fn weights_sum_to_one_over_random_neighbourhoods() {
         // Deterministic pseudo-random cloud.
-        let mut s = 12345u64;
-        let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((s >> 40) as f32) / ((1u64 << 24) as f32)
-        };
+        let mut r = crate::hash::TestRng::new(12345);
+        let mut rnd = || r.unit();
         let pts: Vec<Vec3> = (0..2000).map(|_| Vec3::new(rnd(), rnd(), rnd())).collect();
         let delta = 0.15;
         let grid = Grid::build(&pts, delta);

@@ -49,6 +49,15 @@ pub(crate) mod waves;
 #[cfg(test)]
 mod tests;
 
+/// Support for the tests of the program and the integration tests (feature `test-hooks`, on
+/// only when testing): the generator of their pseudo-random data. Not part of the API; hidden
+/// from the documentation.
+#[cfg(feature = "test-hooks")]
+#[doc(hidden)]
+pub mod test_support {
+    pub use crate::hash::TestRng;
+}
+
 // `crate::`: the tests' dev-dependency on this crate (feature `test-hooks`) also names an
 // extern crate `upres`, whose `#[no_mangle]` symbols would clash with the unit tests' own.
 pub use crate::state::State;

@@ -13,6 +13,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use upres::io::ply::{read_coarse_ply, read_surface_ply, write_coarse_ply};
+use upres::test_support::TestRng;
 use upres::{scene, CoarseFrame, Vec3};
 
 /// A coarse particle file with ids, velocities and a translated position range.
@@ -1288,19 +1289,6 @@ fn vdb_colliders_remove_points_inside_the_solid() {
     assert!(e.contains("pts.vdb") && e.contains("no float grid"), "{e}");
 }
 
-/// Deterministic pseudo-random numbers.
-struct Lcg(u64);
-
-impl Lcg {
-    fn next(&mut self) -> u64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        self.0 >> 33
-    }
-}
-
 #[test]
 fn damaged_files_never_take_the_process_down() {
     let d = tempfile::tempdir().unwrap();
@@ -1318,7 +1306,7 @@ fn damaged_files_never_take_the_process_down() {
     ]));
     let work = d.path().join("work");
     fs::create_dir(&work).unwrap();
-    let mut rng = Lcg(7);
+    let mut rng = TestRng::new(7);
     let mut tally: HashMap<&str, usize> = HashMap::new();
     for (base, reader) in [(&points, "convert"), (&ls, "preview")] {
         let bytes = fs::read(base).unwrap();
@@ -1328,15 +1316,15 @@ fn damaged_files_never_take_the_process_down() {
             let at = match k {
                 0 => 4,
                 1 => 40,
-                _ => (bytes.len() as u64 * k / 10) as usize + (rng.next() % 97) as usize,
+                _ => (bytes.len() as u64 * k / 10) as usize + rng.below(97) as usize,
             };
             variants.push(bytes[..at.min(bytes.len() - 1)].to_vec());
         }
         for _ in 0..20 {
             let mut b = bytes.clone();
-            for _ in 0..1 + rng.next() % 4 {
-                let at = (rng.next() as usize) % b.len();
-                b[at] = (rng.next() & 0xff) as u8;
+            for _ in 0..1 + rng.below(4) {
+                let at = rng.below(b.len() as u64) as usize;
+                b[at] = rng.u64() as u8;
             }
             variants.push(b);
         }

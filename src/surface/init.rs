@@ -270,13 +270,8 @@ mod tests {
     fn buried_particles_have_fully_covered_spheres() {
         let p = Params::with_lambda_c(1.0).resolve().unwrap();
         // A jittered block of 8 particles per λc³ (a FLIP cache's density), 6 λc on a side.
-        let mut rng = 12345u64;
-        let mut next = || {
-            rng = rng
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (rng >> 40) as f32 / (1u64 << 24) as f32
-        };
+        let mut rng = crate::hash::TestRng::new(12345);
+        let mut next = || rng.unit();
         let mut pos = Vec::new();
         for i in 0..12 {
             for j in 0..12 {

@@ -346,11 +346,8 @@ mod tests {
 
     /// The cloud and a neighbourhood listing its entries in a shuffled order, from `p`.
     fn hood(m: usize, r: f32, seed: u32, p: Vec3) -> (Arrays, Near) {
-        let mut s = seed;
-        let mut rnd = || {
-            s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-            (s >> 8) as f32 / (1u32 << 24) as f32 * 2.0 - 1.0
-        };
+        let mut rng = crate::hash::TestRng::new(seed.into());
+        let mut rnd = || rng.range(-1.0, 1.0);
         let mut a = Arrays {
             pos: Vec::new(),
             nrm: Vec::new(),

@@ -694,11 +694,8 @@ mod tests {
     /// rows gaining hundreds at once), appended rows, deletions and re-packing.
     #[test]
     fn rows_with_spare_room_match_plain_lists() {
-        let mut s = 17u32;
-        let mut rnd = move |m: u32| {
-            s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-            (s >> 8) % m
-        };
+        let mut rng = crate::hash::TestRng::new(17);
+        let mut rnd = move |m: u32| rng.below(m.into()) as u32;
         let n0 = 50usize;
         let mut plain: Vec<Vec<u32>> = (0..n0)
             .map(|i| (0..(i % 7) as u32).map(|k| k * 3 + i as u32).collect())

@@ -5,33 +5,21 @@ use super::mesh::{flip, signed_volume};
 use super::shim::{self, AttrData, AttrKind, LevelSet, Mesh, Points, PointsOut, PosCodec, Status};
 use super::*;
 use std::collections::HashMap;
+use upres::test_support::TestRng;
 use upres::Vec3;
 
-/// Deterministic pseudo-random numbers in [0, 1).
-struct Lcg(u64);
-
-impl Lcg {
-    fn next(&mut self) -> f32 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((self.0 >> 40) as f32) / (1u64 << 24) as f32
-    }
-}
-
 fn surface_frame(n: usize, offset: Vec3) -> SurfaceFrame {
-    let mut r = Lcg(42);
+    let mut r = TestRng::new(42);
     let mut s = SurfaceFrame::default();
     for i in 0..n {
-        let p = offset + Vec3::new(r.next(), r.next(), r.next()) * 2.0;
-        let nrm = Vec3::new(r.next() - 0.5, r.next() - 0.5, r.next() - 0.5).normalize();
+        let p = offset + Vec3::new(r.unit(), r.unit(), r.unit()) * 2.0;
+        let nrm = Vec3::new(r.unit() - 0.5, r.unit() - 0.5, r.unit() - 0.5).normalize();
         s.positions.push(p);
         s.rest.push(p - 0.01 * nrm);
         s.normals.push(nrm);
-        s.wave.push(r.next() - 0.5);
-        s.curvature.push(r.next() * 10.0);
-        s.amp.push(r.next() * 0.1);
+        s.wave.push(r.unit() - 0.5);
+        s.curvature.push(r.unit() * 10.0);
+        s.amp.push(r.unit() * 0.1);
         s.ids.push(1000 + 7 * i as u64);
     }
     s

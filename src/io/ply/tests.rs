@@ -4,6 +4,7 @@
 use super::header::{MAX_HEADER_BYTES, VERTEX};
 use super::*;
 use crate::frame::{CoarseFrame, SurfaceFrame};
+use crate::hash::TestRng;
 use crate::io::IoError;
 use crate::math::Vec3;
 use ply_rs_bw::ply::{
@@ -20,24 +21,14 @@ fn put(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
     p
 }
 
-/// Deterministic pseudo-random numbers for test data.
-struct Lcg(u64);
-impl Lcg {
-    fn next(&mut self) -> u64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        self.0 >> 11
-    }
-    fn f32(&mut self) -> f32 {
-        (self.next() % 2_000_001) as f32 / 1000.0 - 1000.0
-    }
+/// A random coordinate in [-1000, 1000).
+fn coord(r: &mut TestRng) -> f32 {
+    r.range(-1000.0, 1000.0)
 }
 
 fn sample_coarse(n: usize, seed: u64) -> CoarseFrame {
-    let mut r = Lcg(seed);
-    let mut v = |_| Vec3::new(r.f32(), r.f32(), r.f32());
+    let mut r = TestRng::new(seed);
+    let mut v = |_| Vec3::new(coord(&mut r), coord(&mut r), coord(&mut r));
     let positions: Vec<Vec3> = (0..n).map(&mut v).collect();
     let velocities: Vec<Vec3> = (0..n).map(&mut v).collect();
     CoarseFrame {
@@ -49,8 +40,8 @@ fn sample_coarse(n: usize, seed: u64) -> CoarseFrame {
 }
 
 fn sample_surface(n: usize) -> SurfaceFrame {
-    let mut r = Lcg(99);
-    let mut v = || Vec3::new(r.f32(), r.f32(), r.f32());
+    let mut r = TestRng::new(99);
+    let mut v = || Vec3::new(coord(&mut r), coord(&mut r), coord(&mut r));
     SurfaceFrame {
         positions: (0..n).map(|_| v()).collect(),
         rest: (0..n).map(|_| v()).collect(),
@@ -513,9 +504,9 @@ fn empty_missing_and_garbage_files() {
     assert!(matches!(e, IoError::Os { .. }));
     assert!(e.to_string().contains("missing.ply"));
 
-    let mut r = Lcg(5);
+    let mut r = TestRng::new(5);
     for len in [1usize, 3, 4, 10, 100, 5000] {
-        let junk: Vec<u8> = (0..len).map(|_| r.next() as u8).collect();
+        let junk: Vec<u8> = (0..len).map(|_| r.u64() as u8).collect();
         let p = put(dir.path(), "junk.ply", &junk);
         assert!(read_coarse_ply(&p, None).is_err());
         let mut with_magic = b"ply\n".to_vec();
@@ -543,7 +534,7 @@ fn empty_missing_and_garbage_files() {
     let mut bytes = b"ply\nformat binary_little_endian 1.0\nelement vertex 100\n\
         property float x\nproperty float y\nproperty float z\nproperty uchar id\nend_header\n"
         .to_vec();
-    bytes.extend((0..1300).map(|_| r.next() as u8));
+    bytes.extend((0..1300).map(|_| r.u64() as u8));
     let p = put(dir.path(), "gb.ply", &bytes);
     assert_eq!(read_coarse_ply(&p, None).unwrap().len(), 100);
 }

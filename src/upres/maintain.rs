@@ -7,7 +7,7 @@ use crate::math::Vec3;
 use crate::obstacles::Obstacles;
 use crate::params::Resolved;
 use crate::state::State;
-use crate::surface::band::{project_all, BandCache, CoarseField, Reuse, LIN_MOVE};
+use crate::surface::band::{project_all, BandCache, BandSample, CoarseField, Reuse, LIN_MOVE};
 use crate::surface::cloud::Cloud;
 use crate::surface::flags::flags_at;
 use crate::surface::flags::gather_at;
@@ -16,7 +16,7 @@ use crate::surface::normals::normals_and_cloud;
 use crate::surface::points::SurfacePoints;
 use crate::surface::regularize::{regularize, Push};
 use crate::surface::resample::representatives;
-use crate::surface::resample::{births, thin, thin_listed};
+use crate::surface::resample::{births, thin, thin_listed, Birth};
 use crate::surface::verlet::Verlet;
 use rayon::prelude::*;
 use std::time::Instant;
@@ -322,15 +322,37 @@ impl<'a> Maintenance<'a> {
         self.timer.tick(5);
     }
 
-    /// Insertion where too sparse: the births (§3.4) projected into the band (eq 9), kept
-    /// when they land inside it and outside the obstacles.
+    /// Insertion where too sparse: the births (§3.4), each placed into the band (eq 9) and
+    /// kept when it lands inside it and outside the obstacles, until the surface reaches its
+    /// size limit.
     fn insert(&mut self, pts: &mut SurfacePoints, pushes: Vec<Push>, next_id: &mut u64) {
-        let (field, obst, p) = (self.field, self.obst, self.p);
-        let (low, high) = (p.band_delete_low, p.band_delete_high);
+        let born = self.sparse_births(pts, pushes);
+        let before = pts.len();
+        pts.reserve_exact(born.len());
+        self.aux.band.reserve_exact(born.len());
+        self.aux.rep.reserve_exact(born.len());
+        for b in born {
+            if pts.len() > self.p.max_surface_points {
+                break;
+            }
+            if let Some((x, sample)) = self.place(&b) {
+                self.adopt(pts, b, x, &sample, next_id);
+            }
+        }
+        self.vf.add(&pts.x, before);
+        if let Some(v) = &mut self.vc {
+            v.add(&pts.x, before);
+        }
+        self.timer.tick(4);
+    }
+
+    /// The points born where the surface is too sparse (§3.4), before any band check.
+    fn sparse_births(&self, pts: &SurfacePoints, pushes: Vec<Push>) -> Vec<Birth> {
+        let (obst, p) = (self.obst, self.p);
         let vf = &self.vf;
         let cloud =
             Cloud::build_verlet(&pts.x, &pts.n, None, obst, p.insert_distance, vf, vf, false);
-        let born = births(
+        births(
             pts,
             &cloud,
             p.insert_distance,
@@ -341,49 +363,53 @@ impl<'a> Maintenance<'a> {
             // same neighbourhood when the radii agree, as by default; the points moved by a
             // fraction of it since).
             (p.tangent_radius == p.insert_distance).then_some(&pushes[..]),
-        );
-        drop((cloud, pushes));
-        let aux = &mut self.aux;
-        let before = pts.len();
-        pts.reserve_exact(born.len());
-        aux.band.reserve_exact(born.len());
-        aux.rep.reserve_exact(born.len());
-        for b in born {
-            if pts.len() > p.max_surface_points {
-                break;
-            }
-            let s = field.eval(&b.x);
-            if !s.phi.is_finite() || s.grad == Vec3::zeros() {
-                continue;
-            }
-            // A point born beside its parent starts at the parent's depth in the band (the
-            // probe's step along the parent's tangent plane leaves it wherever the plane
-            // crosses the band); else eq 9's projection into the band.
-            let x = if p.hold_levels {
-                field.to_level(&b.x, aux.band.phi[b.parent as usize])
-            } else {
-                field.project(&b.x, &s)
-            };
-            let s2 = field.eval(&x);
-            if !(s2.phi >= low && s2.phi <= high) || obst.min_distance(&x) <= 0.0 {
-                continue;
-            }
-            let id = *next_id;
-            *next_id += 1;
-            pts.push(x, b.n, (b.d, b.v, b.a), b.mask, id, b.level);
-            let mut sample = s2;
-            if s2.grad == Vec3::zeros() {
-                sample.grad = s.grad;
-            }
-            aux.band.push(x, &sample);
-            aux.rep.push(aux.all_reps);
-            self.churn = self.churn.saturating_add(1);
+        )
+    }
+
+    /// Where birth `b` goes in the band, with the band's sample there; `None` when it lands
+    /// outside the band's kept range or inside an obstacle.
+    fn place(&self, b: &Birth) -> Option<(Vec3, BandSample)> {
+        let (field, obst, p) = (self.field, self.obst, self.p);
+        let s = field.eval(&b.x);
+        if !s.phi.is_finite() || s.grad == Vec3::zeros() {
+            return None;
         }
-        self.vf.add(&pts.x, before);
-        if let Some(v) = &mut self.vc {
-            v.add(&pts.x, before);
+        // A point born beside its parent starts at the parent's depth in the band (the
+        // probe's step along the parent's tangent plane leaves it wherever the plane
+        // crosses the band); else eq 9's projection into the band.
+        let x = if p.hold_levels {
+            field.to_level(&b.x, self.aux.band.phi[b.parent as usize])
+        } else {
+            field.project(&b.x, &s)
+        };
+        let mut sample = field.eval(&x);
+        if !(sample.phi >= p.band_delete_low && sample.phi <= p.band_delete_high)
+            || obst.min_distance(&x) <= 0.0
+        {
+            return None;
         }
-        self.timer.tick(4);
+        if sample.grad == Vec3::zeros() {
+            sample.grad = s.grad;
+        }
+        Some((x, sample))
+    }
+
+    /// Adds birth `b`, placed at `x` with band sample `sample`, as a new point with the next
+    /// id.
+    fn adopt(
+        &mut self,
+        pts: &mut SurfacePoints,
+        b: Birth,
+        x: Vec3,
+        sample: &BandSample,
+        next_id: &mut u64,
+    ) {
+        let id = *next_id;
+        *next_id += 1;
+        pts.push(x, b.n, (b.d, b.v, b.a), b.mask, id, b.level);
+        self.aux.band.push(x, sample);
+        self.aux.rep.push(self.aux.all_reps);
+        self.churn = self.churn.saturating_add(1);
     }
 
     /// The final normals for the output and the wave passes; returns the representatives and

@@ -1,6 +1,6 @@
 //! SIGINT and SIGTERM for `upres run` and `upres surface`.
 //!
-//! The first signal asks for a stop: the VDB reader processes (`formats::vdb::readers`) are
+//! The first signal asks for a stop: the VDB reader processes (`crate::vdb::readers`) are
 //! killed at once, and the frame loop stops at its next safe point (see [`check`]; the frame
 //! in flight is abandoned unless all its outputs are written). A second signal exits at once:
 //! every temporary file of the process is removed (an output under its final name is always

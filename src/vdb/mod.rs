@@ -4,6 +4,7 @@
 //! - [`shim`]: safe wrappers (RAII handles, Rust errors).
 //! - [`worker`]: reads of untrusted files in a child process with limits, validated.
 //! - [`mesh`]: OBJ / PLY writers for meshes.
+//! - [`readers`]: the reader processes alive now, which a stop kills.
 //! - this module: the frame-level operations the command line uses (VDB points in and out,
 //!   level sets and meshes out, colliders in), all outputs atomic.
 //!
@@ -13,6 +14,7 @@ pub(crate) mod child;
 pub(crate) mod decode;
 pub(crate) mod ffi;
 pub(crate) mod mesh;
+pub(crate) mod readers;
 pub(crate) mod shim;
 pub(crate) mod supervise;
 pub(crate) mod wire;

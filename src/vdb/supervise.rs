@@ -1,6 +1,6 @@
 //! Supervision of the worker's child process: its memory limit, time limit and capped output.
 
-use crate::cli::formats::vdb::readers;
+use super::readers;
 use std::io::Read;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -76,7 +76,7 @@ pub(crate) fn supervise(
             Ok(())
         });
     }
-    // Registered, so that SIGINT / SIGTERM kill it (crate::cli::signals).
+    // Registered, so that SIGINT / SIGTERM kill it.
     let mut child = readers::spawn(&mut cmd)?;
     let out = child.stdout.take().expect("piped stdout");
     let err = child.stderr.take().expect("piped stderr");

@@ -4,11 +4,12 @@
 mod colliders;
 mod errors;
 mod levelset;
-pub(crate) mod readers;
 
 use super::frame::FrameFormat;
 use crate::cli::error::CliError;
 use crate::vdb as bridge;
+/// The reader processes, which a stop kills.
+pub(crate) use crate::vdb::readers;
 pub(crate) use colliders::Colliders;
 pub(crate) use errors::{read_err, require_vdb, write_err};
 pub(crate) use levelset::{band_settings, build_band, coarse_surface, write_levelset_outputs};

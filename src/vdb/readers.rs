@@ -1,5 +1,6 @@
-//! The VDB reader processes alive now: started through [`spawn`] so that a stop signal
-//! (`crate::cli::signals`) kills them, and reaped through [`try_wait`] and [`wait`].
+//! The VDB reader processes alive now: started through [`spawn`] (by `supervise`) so that a
+//! stop (SIGINT or SIGTERM, handled by the program) kills them, and reaped through
+//! [`try_wait`] and [`wait`].
 //!
 //! Reaping happens under the registry's lock, and so does killing: a pid being killed is
 //! never one the system has already given to another process.

@@ -402,7 +402,7 @@ pub(crate) fn init_threads(threads: Option<u16>) -> Result<(), CliError> {
 ///
 /// One arena for all threads: with one per worker, a freed block is reused only by the
 /// thread that made it, and which thread runs which part of a parallel loop changes between
-/// runs, and so did the peak (small bench scene: 10.3–15.4 MB above startup, 9.0–9.9 MB with
+/// runs, and so does the peak (small bench scene: 10.3–15.4 MB above startup, 9.0–9.9 MB with
 /// one arena). The engine allocates per task, not per element, so the
 /// shared arena's lock is not contended.
 fn tune_allocator() {

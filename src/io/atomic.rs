@@ -10,6 +10,11 @@
 //! handler can remove them all before the process exits ([`remove_all_temporaries`]), and
 //! temporaries left by processes that died (SIGKILL, power loss) can be told apart from those
 //! of live ones ([`remove_stale_temporaries`]).
+//!
+//! Written here rather than with `tempfile::NamedTempFile::persist`: its files are created
+//! with mode 0600 (the outputs would lose the umask's permissions), its random names do not
+//! carry the pid that tells a dead writer's leftovers from a live one's, it does not sync the
+//! directory, and its own delete-on-drop would race the registry's removal.
 
 use std::collections::{BTreeSet, HashMap, HashSet};
 use std::ffi::{OsStr, OsString};

@@ -163,12 +163,12 @@ pub fn f32s(b: &[u8]) -> Vec<f32> {
 }
 
 /// The `u32`s of `b`.
-pub fn u32s(b: &[u8]) -> Vec<u32> {
+pub(crate) fn u32s(b: &[u8]) -> Vec<u32> {
     elements(b, u32::from_le_bytes)
 }
 
 /// The `u64`s of `b`.
-pub fn u64s(b: &[u8]) -> Vec<u64> {
+pub(crate) fn u64s(b: &[u8]) -> Vec<u64> {
     elements(b, u64::from_le_bytes)
 }
 

@@ -1,7 +1,9 @@
 //! Reading PLY vertex data: the requested properties of element `vertex`, decoded in bulk
 //! from ASCII or binary payloads, checked against the file size before anything is allocated.
 
-use super::header::{read_header, ElementLayout, Encoding, Kind, PropLayout, Scalar, VERTEX};
+use super::header::{
+    read_header, ElementLayout, Encoding, Kind, PlyHeader, PropLayout, Scalar, VERTEX,
+};
 use crate::frame::{CoarseFrame, SurfaceFrame};
 use crate::io::bytes::{Big, ByteOrder, ByteReader, Little};
 use crate::io::IoError;
@@ -155,6 +157,13 @@ impl Column {
             Column::I64(v) => v.len(),
         }
     }
+
+    fn reserve_exact(&mut self, n: usize) {
+        match self {
+            Column::F32(v) => v.reserve_exact(n),
+            Column::I64(v) => v.reserve_exact(n),
+        }
+    }
 }
 
 /// A requested vertex property: name, representation and, for required ones, a hint for the
@@ -233,22 +242,69 @@ fn read_vertex_columns<'a>(
         .len();
     let mut reader = BufReader::with_capacity(READ_BUFFER_BYTES, file);
     let header = read_header(path, &mut reader)?;
-    let bad = |m: String| IoError::ply(path, m);
-
-    let Some(vi) = header.elements.iter().position(|e| e.name == VERTEX) else {
-        let names: Vec<&str> = header.elements.iter().map(|e| e.name.as_str()).collect();
-        return Err(bad(format!(
-            "there is no element 'vertex' (elements: {})",
-            if names.is_empty() {
-                "none".to_string()
-            } else {
-                names.join(", ")
-            }
-        )));
-    };
+    let vi = vertex_element(path, &header)?;
     let vertex = &header.elements[vi];
+    let (targets, mut columns) = plan(path, vertex, requests)?;
+    let reserve = vertices_in_file(path, &header, vi, file_len)?;
+    for c in columns.iter_mut().flatten() {
+        c.reserve_exact(reserve);
+    }
+    let mut ctx = Ctx {
+        path,
+        line: header.lines,
+    };
+    ctx.read_payload(&mut reader, &header, vi, &targets, &mut columns)?;
+    for (c, &(name, _, _)) in columns.iter().zip(requests) {
+        if let Some(c) = c {
+            if c.len() != vertex.count {
+                return Err(IoError::ply(
+                    path,
+                    format!(
+                        "property '{name}' has {} values but the header declares {} vertices",
+                        c.len(),
+                        vertex.count
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(VertexData {
+        path,
+        names: requests.iter().map(|r| r.0.to_string()).collect(),
+        columns,
+    })
+}
 
-    // Plan which property fills which request slot, checking types.
+/// The index of element `vertex` in the header.
+fn vertex_element(path: &Path, header: &PlyHeader) -> Result<usize, IoError> {
+    header
+        .elements
+        .iter()
+        .position(|e| e.name == VERTEX)
+        .ok_or_else(|| {
+            let names: Vec<&str> = header.elements.iter().map(|e| e.name.as_str()).collect();
+            IoError::ply(
+                path,
+                format!(
+                    "there is no element 'vertex' (elements: {})",
+                    if names.is_empty() {
+                        "none".to_string()
+                    } else {
+                        names.join(", ")
+                    }
+                ),
+            )
+        })
+}
+
+/// Which property of `vertex` fills which request slot, with the types checked; and the
+/// request slots' columns (`None` for a missing optional property), empty.
+fn plan(
+    path: &Path,
+    vertex: &ElementLayout,
+    requests: &[Request<'_>],
+) -> Result<(Vec<Target>, Vec<Option<Column>>), IoError> {
+    let bad = |m: String| IoError::ply(path, m);
     let mut targets = Vec::new();
     let mut columns: Vec<Option<Column>> = Vec::with_capacity(requests.len());
     for (slot, &(name, want, required)) in requests.iter().enumerate() {
@@ -286,82 +342,50 @@ fn read_vertex_columns<'a>(
             Want::Integer => Column::I64(Vec::new()),
         }));
     }
+    Ok((targets, columns))
+}
 
+/// How many vertices the columns can hold before the payload is read: at most as many as the
+/// rest of the file can encode. A binary file too short for the declared elements up to
+/// `vertex` (element `vi`) is an error here.
+fn vertices_in_file(
+    path: &Path,
+    header: &PlyHeader,
+    vi: usize,
+    file_len: u64,
+) -> Result<usize, IoError> {
+    let vertex = &header.elements[vi];
     let remaining = file_len.saturating_sub(header.len_bytes);
     let count = vertex.count;
-    let reserve = match header.encoding {
-        Encoding::Ascii => {
-            // Each ASCII value takes at least one character and one separator.
-            let min_line = (2 * vertex.props.len()).max(1) as u64;
-            count.min(usize::try_from(remaining / min_line).unwrap_or(usize::MAX))
-        }
-        _ => {
-            // Everything up to the end of the vertex element must be in the file.
-            let mut needed: u64 = 0;
-            for e in &header.elements[..=vi] {
-                let bytes = (e.count as u64).checked_mul(e.min_size() as u64);
-                needed = bytes
-                    .and_then(|b| needed.checked_add(b))
-                    .unwrap_or(u64::MAX);
-            }
-            if needed > remaining {
-                return Err(bad(format!(
-                    "the header declares {count} vertices, which need at least {needed} bytes \
-                     of binary data{}, but only {remaining} bytes follow the header; the file is \
-                     truncated or its header is wrong",
-                    if vi > 0 {
-                        " (including the elements before 'vertex')"
-                    } else {
-                        ""
-                    }
-                )));
-            }
-            count
-        }
-    };
-    for c in columns.iter_mut().flatten() {
-        match c {
-            Column::F32(v) => v.reserve_exact(reserve),
-            Column::I64(v) => v.reserve_exact(reserve),
-        }
+    if header.encoding == Encoding::Ascii {
+        // Each ASCII value takes at least one character and one separator.
+        let min_line = (2 * vertex.props.len()).max(1) as u64;
+        return Ok(count.min(usize::try_from(remaining / min_line).unwrap_or(usize::MAX)));
     }
-
-    let mut ctx = Ctx {
-        path,
-        line: header.lines,
-    };
-    for e in &header.elements[..vi] {
-        match header.encoding {
-            Encoding::Ascii => ctx.skip_ascii(&mut reader, e)?,
-            Encoding::BinaryLittleEndian => ctx.skip_binary::<Little, _>(&mut reader, e)?,
-            Encoding::BinaryBigEndian => ctx.skip_binary::<Big, _>(&mut reader, e)?,
-        }
+    // Everything up to the end of the vertex element must be in the file.
+    let mut needed: u64 = 0;
+    for e in &header.elements[..=vi] {
+        let bytes = (e.count as u64).checked_mul(e.min_size() as u64);
+        needed = bytes
+            .and_then(|b| needed.checked_add(b))
+            .unwrap_or(u64::MAX);
     }
-    match header.encoding {
-        Encoding::Ascii => ctx.read_ascii(&mut reader, vertex, &targets, &mut columns)?,
-        Encoding::BinaryLittleEndian => {
-            ctx.read_binary::<Little, _>(&mut reader, vertex, &targets, &mut columns)?
-        }
-        Encoding::BinaryBigEndian => {
-            ctx.read_binary::<Big, _>(&mut reader, vertex, &targets, &mut columns)?
-        }
+    if needed > remaining {
+        return Err(IoError::ply(
+            path,
+            format!(
+                "the header declares {count} vertices, which need at least {needed} bytes of \
+                 binary data{}, but only {remaining} bytes follow the header; the file is \
+                 truncated or its header is wrong",
+                if vi > 0 {
+                    " (including the elements before 'vertex')"
+                } else {
+                    ""
+                }
+            ),
+        ));
     }
-
-    for (c, &(name, _, _)) in columns.iter().zip(requests) {
-        if let Some(c) = c {
-            if c.len() != count {
-                return Err(bad(format!(
-                    "property '{name}' has {} values but the header declares {count} vertices",
-                    c.len()
-                )));
-            }
-        }
-    }
-    Ok(VertexData {
-        path,
-        names: requests.iter().map(|r| r.0.to_string()).collect(),
-        columns,
-    })
+    Ok(count)
 }
 
 /// Why the record reads below cannot fail: the plan's offsets come from the record layout, so
@@ -592,6 +616,32 @@ impl Ctx<'_> {
         }
         decode_records::<E>(&chunk, rec, &plan, columns);
         Ok(())
+    }
+
+    /// Skips the elements before `vertex` (element `vi`) and reads the targets of `vertex`.
+    fn read_payload<R: BufRead>(
+        &mut self,
+        r: &mut R,
+        header: &PlyHeader,
+        vi: usize,
+        targets: &[Target],
+        columns: &mut [Option<Column>],
+    ) -> Result<(), IoError> {
+        for e in &header.elements[..vi] {
+            match header.encoding {
+                Encoding::Ascii => self.skip_ascii(r, e)?,
+                Encoding::BinaryLittleEndian => self.skip_binary::<Little, _>(r, e)?,
+                Encoding::BinaryBigEndian => self.skip_binary::<Big, _>(r, e)?,
+            }
+        }
+        let vertex = &header.elements[vi];
+        match header.encoding {
+            Encoding::Ascii => self.read_ascii(r, vertex, targets, columns),
+            Encoding::BinaryLittleEndian => {
+                self.read_binary::<Little, _>(r, vertex, targets, columns)
+            }
+            Encoding::BinaryBigEndian => self.read_binary::<Big, _>(r, vertex, targets, columns),
+        }
     }
 
     /// Reads the next ASCII line into `line`; false at the end of the file.

@@ -4,6 +4,7 @@
 use super::error::{set_doing, CliError, Exit};
 use super::formats;
 use super::outputs::Outputs;
+use super::params::CliParams;
 use super::surfacing::{Closure, SurfaceOpts};
 use super::{init_threads, logging, ParamArgs};
 use clap::Args;
@@ -11,6 +12,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 use upres::io::pattern::FramePattern;
 use upres::obstacles::Solids;
+use upres::{CoarseFrame, Resolved, SurfaceFrame};
 
 const IO: &str = "Input/output";
 const SURF: &str = "Level set and mesh";
@@ -115,18 +117,7 @@ fn surface_frames_loop(
 ) -> Result<(), CliError> {
     let t_run = Instant::now();
     init_threads(a.threads)?;
-    let cp = super::params::build(&a.params)?;
-    if !cp.lambda_c_given {
-        return Err(CliError::usage(
-            "upres surface needs --lambda-c (or lambda_c in the --params file): it sets λf and \
-             the default voxel size λf/2",
-        ));
-    }
-    super::params::prevalidate(&cp)?;
-    let res = cp
-        .params
-        .resolve()
-        .map_err(|e| CliError::usage(e.to_string()))?;
+    let (cp, res) = parameters(a)?;
     let outputs = Outputs::new(
         None,
         a.levelset_out.as_deref(),
@@ -141,25 +132,12 @@ fn surface_frames_loop(
             measure_offset: false,
         },
     )?;
-    let in_pat = FramePattern::parse(&a.input).map_err(CliError::read)?;
-    if !in_pat.has_token() {
-        return Err(CliError::usage(format!(
-            "the input pattern '{in_pat}' has no frame token ($F, $F4, ####, %04d)"
-        )));
-    }
+    let in_pat = with_token(&a.input, "input")?;
     let frames = surface_frames(&in_pat, a.frames.as_deref())?;
     let coarse_pat = a
         .coarse
         .as_deref()
-        .map(|c| {
-            let p = FramePattern::parse(c).map_err(CliError::read)?;
-            if !p.has_token() {
-                return Err(CliError::usage(format!(
-                    "the --coarse pattern '{p}' has no frame token ($F, $F4, ####, %04d)"
-                )));
-            }
-            Ok(p)
-        })
+        .map(|c| with_token(c, "--coarse"))
         .transpose()?;
     for p in outputs.patterns() {
         super::frames::check_outputs(&frames, p)?;
@@ -173,11 +151,87 @@ fn surface_frames_loop(
         .map(|(_, p)| p.as_path())
         .chain(coarse_paths.iter().map(|p| p.as_path()))
         .collect();
+    let (todo, skipped) = frames_to_do(&frames, &outputs, a.skip_existing);
+    super::frames::clean_stale(
+        todo.iter()
+            .flat_map(|(f, _)| outputs.patterns().into_iter().map(move |p| p.format(*f)))
+            .collect(),
+    );
+    let (voxel, hw) = outputs.opts.band_size(&res);
+    log::info!("level set: voxel size {voxel}, half-width {hw} voxels");
+    let bar = logging::progress(todo.len() as u64, quiet);
+    for (f, path) in todo.iter().copied() {
+        super::signals::check()?;
+        *in_flight = Some(*f);
+        set_doing(format!("frame {f} ({})", path.display()));
+        let t = Instant::now();
+        let (s, coarse) = read_frame(*f, path, coarse_pat.as_ref(), a.points_grid.as_deref())?;
+        let read = t.elapsed().as_secs_f64();
+        super::signals::check()?;
+        let closure = Closure {
+            coarse: coarse.as_ref(),
+            colliders: &Solids::default(),
+        };
+        let times = outputs.write(*f, &s, &closure, &res, &inputs)?;
+        done.push(*f);
+        *in_flight = None;
+        log::info!(
+            "frame {f}: {} points, read {read:.2} s, level set {:.2} s, mesh {:.2} s, write {:.2} s",
+            s.len(),
+            times.levelset,
+            times.mesh,
+            times.write
+        );
+        bar.inc(1);
+    }
+    set_doing("");
+    logging::clear_progress();
+    if !quiet {
+        print_summary(todo.len(), skipped.len(), t_run, &outputs);
+    }
+    Ok(())
+}
+
+/// The parameters of `upres surface`, which needs λc, resolved.
+fn parameters(a: &SurfaceArgs) -> Result<(CliParams, Resolved), CliError> {
+    let cp = super::params::build(&a.params)?;
+    if !cp.lambda_c_given {
+        return Err(CliError::usage(
+            "upres surface needs --lambda-c (or lambda_c in the --params file): it sets λf and \
+             the default voxel size λf/2",
+        ));
+    }
+    super::params::prevalidate(&cp)?;
+    let res = cp
+        .params
+        .resolve()
+        .map_err(|e| CliError::usage(e.to_string()))?;
+    Ok((cp, res))
+}
+
+/// The frame pattern `arg` (`what`: "input" or "--coarse"), which must have a frame token.
+fn with_token(arg: &str, what: &str) -> Result<FramePattern, CliError> {
+    let p = FramePattern::parse(arg).map_err(CliError::read)?;
+    if !p.has_token() {
+        return Err(CliError::usage(format!(
+            "the {what} pattern '{p}' has no frame token ($F, $F4, ####, %04d)"
+        )));
+    }
+    Ok(p)
+}
+
+/// The frames to surface, and those skipped with `--skip-existing` because all their
+/// outputs are complete.
+fn frames_to_do<'f>(
+    frames: &'f [(i64, PathBuf)],
+    outputs: &Outputs,
+    skip_existing: bool,
+) -> (Vec<&'f (i64, PathBuf)>, Vec<i64>) {
     let mut skipped = Vec::new();
     let todo: Vec<&(i64, PathBuf)> = frames
         .iter()
         .filter(|(f, _)| {
-            if !a.skip_existing {
+            if !skip_existing {
                 return true;
             }
             for p in outputs.patterns() {
@@ -203,70 +257,47 @@ fn surface_frames_loop(
             super::frames::compact(&skipped)
         );
     }
-    super::frames::clean_stale(
-        todo.iter()
-            .flat_map(|(f, _)| outputs.patterns().into_iter().map(move |p| p.format(*f)))
-            .collect(),
+    (todo, skipped)
+}
+
+/// Frame `f`'s surface points (`path`) and, with `--coarse`, its coarse particles.
+fn read_frame(
+    f: i64,
+    path: &Path,
+    coarse_pat: Option<&FramePattern>,
+    points_grid: Option<&str>,
+) -> Result<(SurfaceFrame, Option<CoarseFrame>), CliError> {
+    let s = formats::for_path(path)
+        .and_then(|fmt| fmt.read_surface(path, points_grid))
+        .map_err(|e| e.context(format!("frame {f}")))?;
+    let coarse = coarse_pat
+        .map(|p| {
+            let cp = p.format(f);
+            formats::for_path(&cp)
+                .and_then(|fmt| fmt.read_coarse(&cp, None, None))
+                .map_err(|e| e.context(format!("frame {f}: coarse particles {}", cp.display())))
+        })
+        .transpose()?;
+    Ok((s, coarse))
+}
+
+/// The closing line: frames surfaced (and skipped), the time, the output patterns.
+fn print_summary(done: usize, skipped: usize, t_run: Instant, outputs: &Outputs) {
+    let skipped = if skipped == 0 {
+        String::new()
+    } else {
+        format!(" ({skipped} skipped: their outputs were complete)")
+    };
+    eprintln!(
+        "upres: {done} frames surfaced{skipped} in {:.2} s ({})",
+        t_run.elapsed().as_secs_f64(),
+        outputs
+            .patterns()
+            .iter()
+            .map(|p| p.to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
     );
-    let (voxel, hw) = outputs.opts.band_size(&res);
-    log::info!("level set: voxel size {voxel}, half-width {hw} voxels");
-    let bar = logging::progress(todo.len() as u64, quiet);
-    for (f, path) in todo.iter().copied() {
-        super::signals::check()?;
-        *in_flight = Some(*f);
-        set_doing(format!("frame {f} ({})", path.display()));
-        let t = Instant::now();
-        let s = formats::for_path(path)
-            .and_then(|fmt| fmt.read_surface(path, a.points_grid.as_deref()))
-            .map_err(|e| e.context(format!("frame {f}")))?;
-        let coarse = coarse_pat
-            .as_ref()
-            .map(|p| {
-                let cp = p.format(*f);
-                formats::for_path(&cp)
-                    .and_then(|fmt| fmt.read_coarse(&cp, None, None))
-                    .map_err(|e| e.context(format!("frame {f}: coarse particles {}", cp.display())))
-            })
-            .transpose()?;
-        let read = t.elapsed().as_secs_f64();
-        super::signals::check()?;
-        let closure = Closure {
-            coarse: coarse.as_ref(),
-            colliders: &Solids::default(),
-        };
-        let times = outputs.write(*f, &s, &closure, &res, &inputs)?;
-        done.push(*f);
-        *in_flight = None;
-        log::info!(
-            "frame {f}: {} points, read {read:.2} s, level set {:.2} s, mesh {:.2} s, write {:.2} s",
-            s.len(),
-            times.levelset,
-            times.mesh,
-            times.write
-        );
-        bar.inc(1);
-    }
-    set_doing("");
-    logging::clear_progress();
-    if !quiet {
-        let skipped = if skipped.is_empty() {
-            String::new()
-        } else {
-            format!(" ({} skipped: their outputs were complete)", skipped.len())
-        };
-        eprintln!(
-            "upres: {} frames surfaced{skipped} in {:.2} s ({})",
-            todo.len(),
-            t_run.elapsed().as_secs_f64(),
-            outputs
-                .patterns()
-                .iter()
-                .map(|p| p.to_string())
-                .collect::<Vec<_>>()
-                .join(", ")
-        );
-    }
-    Ok(())
 }
 
 /// The frames of `upres surface`: every frame found (gaps allowed: frames are independent),

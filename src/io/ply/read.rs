@@ -1,8 +1,11 @@
 //! Reading PLY vertex data: the requested properties of element `vertex`, decoded in bulk
 //! from ASCII or binary payloads, checked against the file size before anything is allocated.
 
-use super::header::{read_header, ElementLayout, Encoding, Kind, PropLayout, Scalar, VERTEX};
+use super::header::{
+    read_header, ElementLayout, Encoding, Kind, PlyHeader, PropLayout, Scalar, VERTEX,
+};
 use crate::frame::{CoarseFrame, SurfaceFrame};
+use crate::io::bytes::{Big, ByteOrder, ByteReader, Little};
 use crate::io::IoError;
 use crate::math::Vec3;
 use std::fs::File;
@@ -154,6 +157,13 @@ impl Column {
             Column::I64(v) => v.len(),
         }
     }
+
+    fn reserve_exact(&mut self, n: usize) {
+        match self {
+            Column::F32(v) => v.reserve_exact(n),
+            Column::I64(v) => v.reserve_exact(n),
+        }
+    }
 }
 
 /// A requested vertex property: name, representation and, for required ones, a hint for the
@@ -232,22 +242,69 @@ fn read_vertex_columns<'a>(
         .len();
     let mut reader = BufReader::with_capacity(READ_BUFFER_BYTES, file);
     let header = read_header(path, &mut reader)?;
-    let bad = |m: String| IoError::ply(path, m);
-
-    let Some(vi) = header.elements.iter().position(|e| e.name == VERTEX) else {
-        let names: Vec<&str> = header.elements.iter().map(|e| e.name.as_str()).collect();
-        return Err(bad(format!(
-            "there is no element 'vertex' (elements: {})",
-            if names.is_empty() {
-                "none".to_string()
-            } else {
-                names.join(", ")
-            }
-        )));
-    };
+    let vi = vertex_element(path, &header)?;
     let vertex = &header.elements[vi];
+    let (targets, mut columns) = plan(path, vertex, requests)?;
+    let reserve = vertices_in_file(path, &header, vi, file_len)?;
+    for c in columns.iter_mut().flatten() {
+        c.reserve_exact(reserve);
+    }
+    let mut ctx = Ctx {
+        path,
+        line: header.lines,
+    };
+    ctx.read_payload(&mut reader, &header, vi, &targets, &mut columns)?;
+    for (c, &(name, _, _)) in columns.iter().zip(requests) {
+        if let Some(c) = c {
+            if c.len() != vertex.count {
+                return Err(IoError::ply(
+                    path,
+                    format!(
+                        "property '{name}' has {} values but the header declares {} vertices",
+                        c.len(),
+                        vertex.count
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(VertexData {
+        path,
+        names: requests.iter().map(|r| r.0.to_string()).collect(),
+        columns,
+    })
+}
 
-    // Plan which property fills which request slot, checking types.
+/// The index of element `vertex` in the header.
+fn vertex_element(path: &Path, header: &PlyHeader) -> Result<usize, IoError> {
+    header
+        .elements
+        .iter()
+        .position(|e| e.name == VERTEX)
+        .ok_or_else(|| {
+            let names: Vec<&str> = header.elements.iter().map(|e| e.name.as_str()).collect();
+            IoError::ply(
+                path,
+                format!(
+                    "there is no element 'vertex' (elements: {})",
+                    if names.is_empty() {
+                        "none".to_string()
+                    } else {
+                        names.join(", ")
+                    }
+                ),
+            )
+        })
+}
+
+/// Which property of `vertex` fills which request slot, with the types checked; and the
+/// request slots' columns (`None` for a missing optional property), empty.
+fn plan(
+    path: &Path,
+    vertex: &ElementLayout,
+    requests: &[Request<'_>],
+) -> Result<(Vec<Target>, Vec<Option<Column>>), IoError> {
+    let bad = |m: String| IoError::ply(path, m);
     let mut targets = Vec::new();
     let mut columns: Vec<Option<Column>> = Vec::with_capacity(requests.len());
     for (slot, &(name, want, required)) in requests.iter().enumerate() {
@@ -285,151 +342,84 @@ fn read_vertex_columns<'a>(
             Want::Integer => Column::I64(Vec::new()),
         }));
     }
+    Ok((targets, columns))
+}
 
+/// How many vertices the columns can hold before the payload is read: at most as many as the
+/// rest of the file can encode. A binary file too short for the declared elements up to
+/// `vertex` (element `vi`) is an error here.
+fn vertices_in_file(
+    path: &Path,
+    header: &PlyHeader,
+    vi: usize,
+    file_len: u64,
+) -> Result<usize, IoError> {
+    let vertex = &header.elements[vi];
     let remaining = file_len.saturating_sub(header.len_bytes);
     let count = vertex.count;
-    let reserve = match header.encoding {
-        Encoding::Ascii => {
-            // Each ASCII value takes at least one character and one separator.
-            let min_line = (2 * vertex.props.len()).max(1) as u64;
-            count.min(usize::try_from(remaining / min_line).unwrap_or(usize::MAX))
-        }
-        _ => {
-            // Everything up to the end of the vertex element must be in the file.
-            let mut needed: u64 = 0;
-            for e in &header.elements[..=vi] {
-                let bytes = (e.count as u64).checked_mul(e.min_size() as u64);
-                needed = bytes
-                    .and_then(|b| needed.checked_add(b))
-                    .unwrap_or(u64::MAX);
-            }
-            if needed > remaining {
-                return Err(bad(format!(
-                    "the header declares {count} vertices, which need at least {needed} bytes \
-                     of binary data{}, but only {remaining} bytes follow the header; the file is \
-                     truncated or its header is wrong",
-                    if vi > 0 {
-                        " (including the elements before 'vertex')"
-                    } else {
-                        ""
-                    }
-                )));
-            }
-            count
-        }
+    if header.encoding == Encoding::Ascii {
+        // Each ASCII value takes at least one character and one separator.
+        let min_line = (2 * vertex.props.len()).max(1) as u64;
+        return Ok(count.min(usize::try_from(remaining / min_line).unwrap_or(usize::MAX)));
+    }
+    // Everything up to the end of the vertex element must be in the file.
+    let mut needed: u64 = 0;
+    for e in &header.elements[..=vi] {
+        let bytes = (e.count as u64).checked_mul(e.min_size() as u64);
+        needed = bytes
+            .and_then(|b| needed.checked_add(b))
+            .unwrap_or(u64::MAX);
+    }
+    if needed > remaining {
+        return Err(IoError::ply(
+            path,
+            format!(
+                "the header declares {count} vertices, which need at least {needed} bytes of \
+                 binary data{}, but only {remaining} bytes follow the header; the file is \
+                 truncated or its header is wrong",
+                if vi > 0 {
+                    " (including the elements before 'vertex')"
+                } else {
+                    ""
+                }
+            ),
+        ));
+    }
+    Ok(count)
+}
+
+/// Why the record reads below cannot fail: the plan's offsets come from the record layout, so
+/// every property lies inside its record.
+const INSIDE_RECORD: &str = "a PLY property lies inside its record";
+
+/// Value of type `ty` at byte `off` of record `r` as an integer (floats are truncated; the
+/// planner only requests integers from integer properties).
+fn int_at<E: ByteOrder>(ty: Scalar, r: &[u8], off: usize) -> i64 {
+    let mut b = ByteReader::<E>::at(r, off);
+    let v = match ty {
+        Scalar::I8 => b.u8().map(|v| i64::from(v as i8)),
+        Scalar::U8 => b.u8().map(i64::from),
+        Scalar::I16 => b.u16().map(|v| i64::from(v as i16)),
+        Scalar::U16 => b.u16().map(i64::from),
+        Scalar::I32 => b.u32().map(|v| i64::from(v as i32)),
+        Scalar::U32 => b.u32().map(i64::from),
+        Scalar::F32 => b.f32().map(|v| v as i64),
+        Scalar::F64 => b.f64().map(|v| v as i64),
     };
-    for c in columns.iter_mut().flatten() {
-        match c {
-            Column::F32(v) => v.reserve_exact(reserve),
-            Column::I64(v) => v.reserve_exact(reserve),
-        }
-    }
-
-    let mut ctx = Ctx {
-        path,
-        line: header.lines,
-    };
-    for e in &header.elements[..vi] {
-        match header.encoding {
-            Encoding::Ascii => ctx.skip_ascii(&mut reader, e)?,
-            Encoding::BinaryLittleEndian => ctx.skip_binary::<Little, _>(&mut reader, e)?,
-            Encoding::BinaryBigEndian => ctx.skip_binary::<Big, _>(&mut reader, e)?,
-        }
-    }
-    match header.encoding {
-        Encoding::Ascii => ctx.read_ascii(&mut reader, vertex, &targets, &mut columns)?,
-        Encoding::BinaryLittleEndian => {
-            ctx.read_binary::<Little, _>(&mut reader, vertex, &targets, &mut columns)?
-        }
-        Encoding::BinaryBigEndian => {
-            ctx.read_binary::<Big, _>(&mut reader, vertex, &targets, &mut columns)?
-        }
-    }
-
-    for (c, &(name, _, _)) in columns.iter().zip(requests) {
-        if let Some(c) = c {
-            if c.len() != count {
-                return Err(bad(format!(
-                    "property '{name}' has {} values but the header declares {count} vertices",
-                    c.len()
-                )));
-            }
-        }
-    }
-    Ok(VertexData {
-        path,
-        names: requests.iter().map(|r| r.0.to_string()).collect(),
-        columns,
-    })
+    v.expect(INSIDE_RECORD)
 }
 
-/// Byte order of a binary payload.
-trait Endian {
-    fn u16(b: [u8; 2]) -> u16;
-    fn u32(b: [u8; 4]) -> u32;
-    fn u64(b: [u8; 8]) -> u64;
-}
-
-struct Little;
-struct Big;
-
-impl Endian for Little {
-    fn u16(b: [u8; 2]) -> u16 {
-        u16::from_le_bytes(b)
-    }
-    fn u32(b: [u8; 4]) -> u32 {
-        u32::from_le_bytes(b)
-    }
-    fn u64(b: [u8; 8]) -> u64 {
-        u64::from_le_bytes(b)
-    }
-}
-
-impl Endian for Big {
-    fn u16(b: [u8; 2]) -> u16 {
-        u16::from_be_bytes(b)
-    }
-    fn u32(b: [u8; 4]) -> u32 {
-        u32::from_be_bytes(b)
-    }
-    fn u64(b: [u8; 8]) -> u64 {
-        u64::from_be_bytes(b)
-    }
-}
-
-/// `N` bytes at `off` of a record. Offsets come from the record layout, so they are in bounds.
-fn bytes_at<const N: usize>(r: &[u8], off: usize) -> [u8; N] {
-    let mut a = [0u8; N];
-    a.copy_from_slice(&r[off..off + N]);
-    a
-}
-
-/// Value of type `ty` at `off` of a record as an integer (floats are truncated; the planner
-/// only requests integers from integer properties).
-fn int_at<E: Endian>(ty: Scalar, r: &[u8], off: usize) -> i64 {
+/// Value of type `ty` at byte `off` of record `r` as `f32`.
+fn float_at<E: ByteOrder>(ty: Scalar, r: &[u8], off: usize) -> f32 {
     match ty {
-        Scalar::I8 => i64::from(r[off] as i8),
-        Scalar::U8 => i64::from(r[off]),
-        Scalar::I16 => i64::from(E::u16(bytes_at(r, off)) as i16),
-        Scalar::U16 => i64::from(E::u16(bytes_at(r, off))),
-        Scalar::I32 => i64::from(E::u32(bytes_at(r, off)) as i32),
-        Scalar::U32 => i64::from(E::u32(bytes_at(r, off))),
-        Scalar::F32 => f32::from_bits(E::u32(bytes_at(r, off))) as i64,
-        Scalar::F64 => f64::from_bits(E::u64(bytes_at(r, off))) as i64,
-    }
-}
-
-/// Value of type `ty` at `off` of a record as `f32`.
-fn float_at<E: Endian>(ty: Scalar, r: &[u8], off: usize) -> f32 {
-    match ty {
-        Scalar::F32 => f32::from_bits(E::u32(bytes_at(r, off))),
-        Scalar::F64 => f64::from_bits(E::u64(bytes_at(r, off))) as f32,
+        Scalar::F32 => ByteReader::<E>::at(r, off).f32().expect(INSIDE_RECORD),
+        Scalar::F64 => ByteReader::<E>::at(r, off).f64().expect(INSIDE_RECORD) as f32,
         _ => int_at::<E>(ty, r, off) as f32,
     }
 }
 
 /// Decodes whole records of `rec` bytes into the target columns.
-fn decode_records<E: Endian>(
+fn decode_records<E: ByteOrder>(
     chunk: &[u8],
     rec: usize,
     plan: &[(usize, Scalar, usize)],
@@ -444,7 +434,9 @@ fn decode_records<E: Endian>(
             Some(Some(Column::F32(v))) => {
                 if ty == Scalar::F32 {
                     // The common case, kept free of the type dispatch.
-                    v.extend(records.map(|r| f32::from_bits(E::u32(bytes_at(r, off)))));
+                    v.extend(
+                        records.map(|r| ByteReader::<E>::at(r, off).f32().expect(INSIDE_RECORD)),
+                    );
                 } else {
                     v.extend(records.map(|r| float_at::<E>(ty, r, off)));
                 }
@@ -497,7 +489,7 @@ impl Ctx<'_> {
     }
 
     /// Reads the length of a list property.
-    fn list_len<E: Endian, R: Read>(
+    fn list_len<E: ByteOrder, R: Read>(
         &self,
         r: &mut R,
         e: &ElementLayout,
@@ -510,7 +502,7 @@ impl Ctx<'_> {
         if read_full(r, &mut b[..n]).map_err(|e| self.os(e))? < n {
             return Err(self.truncated(e, index));
         }
-        let v = int_at::<E>(len, &b, 0);
+        let v = int_at::<E>(len, &b[..n], 0);
         u64::try_from(v).map_err(|_| {
             IoError::ply(
                 self.path,
@@ -522,7 +514,7 @@ impl Ctx<'_> {
         })
     }
 
-    fn skip_binary<E: Endian, R: BufRead>(
+    fn skip_binary<E: ByteOrder, R: BufRead>(
         &mut self,
         r: &mut R,
         e: &ElementLayout,
@@ -552,7 +544,7 @@ impl Ctx<'_> {
         Ok(())
     }
 
-    fn read_binary<E: Endian, R: BufRead>(
+    fn read_binary<E: ByteOrder, R: BufRead>(
         &mut self,
         r: &mut R,
         e: &ElementLayout,
@@ -624,6 +616,32 @@ impl Ctx<'_> {
         }
         decode_records::<E>(&chunk, rec, &plan, columns);
         Ok(())
+    }
+
+    /// Skips the elements before `vertex` (element `vi`) and reads the targets of `vertex`.
+    fn read_payload<R: BufRead>(
+        &mut self,
+        r: &mut R,
+        header: &PlyHeader,
+        vi: usize,
+        targets: &[Target],
+        columns: &mut [Option<Column>],
+    ) -> Result<(), IoError> {
+        for e in &header.elements[..vi] {
+            match header.encoding {
+                Encoding::Ascii => self.skip_ascii(r, e)?,
+                Encoding::BinaryLittleEndian => self.skip_binary::<Little, _>(r, e)?,
+                Encoding::BinaryBigEndian => self.skip_binary::<Big, _>(r, e)?,
+            }
+        }
+        let vertex = &header.elements[vi];
+        match header.encoding {
+            Encoding::Ascii => self.read_ascii(r, vertex, targets, columns),
+            Encoding::BinaryLittleEndian => {
+                self.read_binary::<Little, _>(r, vertex, targets, columns)
+            }
+            Encoding::BinaryBigEndian => self.read_binary::<Big, _>(r, vertex, targets, columns),
+        }
     }
 
     /// Reads the next ASCII line into `line`; false at the end of the file.

@@ -8,6 +8,8 @@ mod levelset;
 use super::frame::FrameFormat;
 use crate::cli::error::CliError;
 use crate::vdb as bridge;
+/// The reader processes, which a stop kills.
+pub(crate) use crate::vdb::readers;
 pub(crate) use colliders::Colliders;
 pub(crate) use errors::{read_err, require_vdb, write_err};
 pub(crate) use levelset::{band_settings, build_band, coarse_surface, write_levelset_outputs};

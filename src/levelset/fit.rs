@@ -5,6 +5,7 @@ use crate::grid::Grid;
 use crate::lanes::{self, Lanes};
 use crate::math::Vec3;
 use crate::obstacles::Obstacles;
+use crate::surface::band::CoarseField;
 
 /// Neighbours count up to this many σ beyond the nearest point (weight ≥ e^−6.25 ≈ 0.002).
 const KERNEL_CUTOFF: f32 = 2.5;
@@ -67,6 +68,58 @@ impl Geometry {
     }
 }
 
+/// Where two faces of the surface have run into each other (a seam), the coarse liquid's
+/// inside closes the gap the points leave between the faces: a smooth union with the band
+/// function's level `level`, fully within `inner` of a seam point, fading out by `outer`.
+pub(crate) struct Seams<'a> {
+    /// The coarse particles' band function (with the solids' mirror images).
+    pub field: &'a CoarseField,
+    /// Band level below which the coarse liquid counts.
+    pub level: f32,
+    /// A grid over the seam points (cell `outer`).
+    pub grid: Grid,
+    /// Within this distance of a seam point the union is whole.
+    pub inner: f32,
+    /// Beyond this distance the union is gone.
+    pub outer: f32,
+    /// Radius of the smooth union.
+    pub k: f32,
+    /// The bricks within `outer` of a seam point (sorted keys).
+    pub bricks: Vec<[i32; 3]>,
+}
+
+impl Seams<'_> {
+    /// The signed distance to the level `level` of the band function, first order; where
+    /// φ is flat (deep inside, or far outside) a distance far beyond the band.
+    fn coarse(&self, x: &Vec3) -> f32 {
+        let b = self.field.eval(x);
+        let d = b.phi - self.level;
+        if b.slope.is_finite() && b.slope > 0.0 {
+            d / b.slope
+        } else {
+            4.0 * self.outer * d.signum()
+        }
+    }
+
+    /// `f` at `x` with the seam closed.
+    fn close(&self, x: &Vec3, f: f32) -> f32 {
+        let mut d2 = self.outer * self.outer;
+        self.grid
+            .for_each_within(x, self.outer, |_, d| d2 = d2.min(d));
+        let dn = d2.sqrt();
+        if dn >= self.outer {
+            return f;
+        }
+        let t = ((dn - self.inner) / (self.outer - self.inner)).clamp(0.0, 1.0);
+        let w = 1.0 - t * t * (3.0 - 2.0 * t);
+        // Polynomial smooth minimum of radius k: no crease where the two surfaces meet.
+        let c = self.coarse(x);
+        let e = (self.k - (f - c).abs()).max(0.0);
+        let u = f.min(c) - e * e / (4.0 * self.k);
+        f + w * (u - f)
+    }
+}
+
 /// Everything a brick evaluation reads.
 pub(crate) struct Context<'a> {
     pub pos: &'a [Vec3],
@@ -79,6 +132,8 @@ pub(crate) struct Context<'a> {
     pub bg: f32,
     /// Where the liquid meets solids (see [`Contact`]); `None` without obstacles.
     pub contact: Option<&'a Contact<'a>>,
+    /// Seams to close (with coarse particles only).
+    pub seams: Option<&'a Seams<'a>>,
 }
 
 /// The liquid's contact with solids: the surface continues `depth` into them and is cut
@@ -256,6 +311,7 @@ impl Context<'_> {
             s.brick
                 .push([p.x, p.y, p.z], [n.x, n.y, n.z], reach2[coarse as usize]);
         }
+        let seams = self.seams.filter(|s| s.bricks.binary_search(&key).is_ok());
         let mut vals = [f32::NAN; VOXELS];
         // Sub-bricks of SUB³ voxels share a list of the points near them (the shorter the
         // list, the fewer zero-weight entries each voxel's sums run over).
@@ -339,11 +395,16 @@ impl Context<'_> {
                         .iter()
                         .any(|m| (m - xv).norm_squared() < c.reach * c.reach)
                 });
-                let fit = if points {
+                let mut fit = if points {
                     self.voxel::<L, false>(&s.sub, &mut s.buf, x, marked)
                 } else {
                     None
                 };
+                if let (Some(f), Some(sm)) = (fit.as_mut(), seams) {
+                    if f.is_finite() {
+                        *f = sm.close(&(origin + xv), *f);
+                    }
+                }
                 let val = match (fit, cut) {
                     // A NaN value (no neighbour weighs: only when marked) counts as inside:
                     // `max` gives the cut.

@@ -49,6 +49,10 @@
 //!   crease inside the solid, so a boolean with the container (or the container rendered
 //!   over it) shows the liquid meeting the wall with no seam. Points on the cut below the
 //!   coarse particles near a solid put its voxels in the band where no surface point is near.
+//! - **Seams**: where two faces have run into each other (a point with an opposite normal
+//!   within 1.5 spacings at rest) the field is the smooth union of the points' field and the
+//!   coarse liquid (the band function's level φ0 − 0.25), fading out away from the seam: the
+//!   engine samples both faces as one surface there, so each has holes the fit cannot bridge.
 //! - **Specks**: inside components smaller than half a coarse particle (a ball of radius
 //!   λc/2) are removed, and enclosed bubbles of outside under that size are filled
 //!   (`keep_specks` keeps both): the coarse simulation holds nothing smaller. A bubble wider than
@@ -89,6 +93,10 @@ pub use band::{FloodFill, NarrowBand};
 
 /// Brick edge in voxels (bricks are the unit of parallel work and of sparse storage).
 pub(crate) const BRICK: i32 = 8;
+/// At a seam the coarse liquid counts up to this far below the rest level φ0 (in φ, a band
+/// per unit): on the dam break's splash frame 24 (res 32) it closes the seams' pockets, the
+/// normal turn over all zero crossings falling from 2.6° to 1.6° on average.
+const SEAM_LEVEL_DROP: f32 = 0.25;
 /// Coordinates are kept below this magnitude (in voxels), far from `i32` overflow.
 const MAX_COORD: f32 = (1u32 << 30) as f32;
 
@@ -262,6 +270,9 @@ pub struct LevelSetStats {
     pub specks_removed: usize,
     /// Enclosed outside components (bubbles smaller than half a coarse particle) filled.
     pub bubbles_filled: usize,
+    /// Surface points on a seam (a point of the opposite face within 1.5 spacings at rest),
+    /// where the coarse liquid closes the gap between the faces.
+    pub seam_points: usize,
     /// Seconds spent on the coarse samples.
     pub seconds_coarse: f64,
     /// Seconds spent evaluating the voxels.
@@ -329,6 +340,13 @@ pub fn build_level_set_with_stats(
     let coarse_from = pos.len();
     let mut guard = 0.0f32;
     let mut marks = Vec::new();
+    let seam_pts = if coarse.is_some() {
+        seam_points(surface, settings.point_spacing)
+    } else {
+        Vec::new()
+    };
+    stats.seam_points = seam_pts.len();
+    let mut seam_field = None;
     if let Some(c) = coarse {
         let t = Instant::now();
         // The band sums truncated at 1.5 R instead of the engine's 2 R (the terms beyond
@@ -364,6 +382,9 @@ pub fn build_level_set_with_stats(
             }
             retain_flagged(&mut cs.pos, &keep);
             retain_flagged(&mut cs.nrm, &keep);
+        }
+        if !seam_pts.is_empty() {
+            seam_field = Some((field, cs.level));
         }
         stats.coarse_samples = cs.pos.len();
         stats.coarse_level = cs.level;
@@ -410,6 +431,18 @@ pub fn build_level_set_with_stats(
         keys.par_sort_unstable();
         keys.dedup();
     }
+    let seams = seam_field.as_ref().map(|(field, level)| {
+        let outer = bg + 2.0 * settings.point_spacing;
+        fit::Seams {
+            field,
+            level: level - SEAM_LEVEL_DROP,
+            grid: Grid::build(&seam_pts, outer),
+            inner: bg,
+            outer,
+            k: 2.0 * h,
+            bricks: touched_bricks(&seam_pts, h, |_| outer),
+        }
+    });
     stats.bricks = keys.len();
     let ctx = fit::Context {
         pos: &pos,
@@ -420,6 +453,7 @@ pub fn build_level_set_with_stats(
         h,
         bg,
         contact: contact.as_ref(),
+        seams: seams.as_ref(),
     };
     // Chunks bound the memory of a band that turns out too large: the build stops with an
     // error as soon as the count passes the cap (the outcome does not depend on where).
@@ -435,7 +469,8 @@ pub fn build_level_set_with_stats(
             return Err(too_many(settings, None));
         }
     }
-    drop(grid);
+    drop((grid, seams));
+    drop(seam_field);
     if !settings.keep_specks {
         // Half the volume of a ball of radius λc/2, in voxels (a component's inside voxels
         // are all in the band when it is that small).
@@ -448,6 +483,33 @@ pub fn build_level_set_with_stats(
     stats.seconds_voxels = t.elapsed().as_secs_f64();
     stats.seconds_total = t0.elapsed().as_secs_f64();
     Ok((out, stats))
+}
+
+/// The (displaced) positions of the surface points on a seam: a point whose normal opposes
+/// theirs (dot below −0.5) lies within 1.5 `spacing` at rest. The band keeps the two faces of
+/// a sheet at least 2r (a coarse length) apart at rest, so those are two faces run into each
+/// other; the engine thins and fills them as one surface, so each has holes.
+fn seam_points(s: &SurfaceFrame, spacing: f32) -> Vec<Vec3> {
+    let rest = if s.rest.len() == s.len() {
+        &s.rest
+    } else {
+        &s.positions
+    };
+    let r = 1.5 * spacing;
+    let grid = Grid::build(rest, r);
+    let n = &s.normals;
+    (0..rest.len())
+        .into_par_iter()
+        .filter(|&i| {
+            let mut found = false;
+            grid.for_each_within(&rest[i], r, |j, _| {
+                let m = &n[j as usize];
+                found |= n[i].dot(m) < -0.5 * n[i].norm() * m.norm();
+            });
+            found
+        })
+        .map(|i| s.positions[i])
+        .collect()
 }
 
 /// Keeps the entries of `v` whose flag in `keep` is set, in order.

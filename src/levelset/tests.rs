@@ -355,6 +355,7 @@ fn debug(surf: &SurfaceFrame, s: &LevelSetSettings, ijk: [i32; 3]) {
         h: s.voxel_size,
         bg: s.background(),
         contact: None,
+        seams: None,
     };
     eprintln!("voxel {ijk:?}: {:?}", ctx.debug_voxel(ijk));
 }
@@ -611,4 +612,61 @@ fn specks_and_bubbles_below_half_a_coarse_particle_go_and_droplets_stay() {
     assert_eq!((st.specks_removed, st.bubbles_filled), (0, 0));
     assert!(k.sample(&c1) < 0.0);
     assert!(k.sample(&c3) > 0.0);
+}
+
+/// A seam: inside a block of coarse liquid, two faces that have run into each other (the
+/// lower liquid's top, normals up, and the upper one's underside, normals down, 0.1 apart),
+/// each sampled on alternate sites of one lattice as the engine leaves them. The coarse
+/// liquid closes the gap between them; without the coarse particles it stays open.
+#[test]
+fn a_seam_between_two_faces_run_into_each_other_is_closed() {
+    let (l, h) = (6.0f32, 6.0f32);
+    let mut coarse = CoarseFrame::default();
+    let n = (l / 0.5) as i32;
+    for i in 0..n {
+        for j in 0..n {
+            for k in 0..(h / 0.5) as i32 {
+                let c = |a: i32| 0.25 + 0.5 * a as f32;
+                coarse.positions.push(Vec3::new(c(i), c(j), c(k)));
+            }
+        }
+    }
+    let sp = 0.25;
+    let (mut pos, mut nrm) = (Vec::new(), Vec::new());
+    let m = (l / sp) as i32;
+    for a in 0..=m {
+        for b in 0..=m {
+            let (x, y) = (a as f32 * sp + 0.013, b as f32 * sp + 0.031);
+            pos.push(Vec3::new(x, y, h));
+            nrm.push(Vec3::z());
+            if (1.5..=4.5).contains(&x) && (1.5..=4.5).contains(&y) {
+                let up = (a + b) % 2 == 0;
+                pos.push(Vec3::new(x, y, if up { 2.95 } else { 3.05 }));
+                nrm.push(if up { Vec3::z() } else { -Vec3::z() });
+            }
+        }
+    }
+    let surf = frame(pos, nrm);
+    let s = settings();
+    let (b, st) = build_level_set_with_stats(&surf, Some(&coarse), &s).unwrap();
+    b.check().unwrap();
+    assert!(st.seam_points > 100, "{} seam points", st.seam_points);
+    let outside_in = |b: &NarrowBand| {
+        let mut n = 0;
+        for i in 16..=32 {
+            for j in 16..=32 {
+                for k in 20..=28 {
+                    n += (b.value_at([i, j, k]) > 0.0) as usize;
+                }
+            }
+        }
+        n
+    };
+    assert_eq!(outside_in(&b), 0, "outside voxels at the seam");
+    // The top face is where it was.
+    let z = crossing(&b, 3.0, 3.0, 5.5, 6.5);
+    assert!((z - h).abs() < 0.05, "top at {z}");
+    // The points alone keep the gap between the faces open.
+    let open = build_level_set(&surf, None, &s).unwrap();
+    assert!(outside_in(&open) > 100, "{}", outside_in(&open));
 }

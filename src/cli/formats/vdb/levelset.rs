@@ -90,9 +90,11 @@ pub(crate) fn build_band(
     let (band, stats) = upres::levelset::build_level_set_with_stats(surface, coarse, &settings)
         .map_err(|e| CliError::engine(e).context("level set"))?;
     log::debug!(
-        "level set: {} voxels from {} surface points and {} coarse samples in {:.2} s",
+        "level set: {} voxels from {} surface points ({} on seams) and {} coarse samples in \
+         {:.2} s",
         stats.voxels,
         stats.surface_points,
+        stats.seam_points,
         stats.coarse_samples,
         stats.seconds_total
     );

@@ -38,6 +38,23 @@ pub(crate) struct CliError {
 }
 
 impl CliError {
+    /// The error chain joined with ": ", leaving out a cause whose text the message before
+    /// it already ends with (an I/O error that quotes its OS error, then that OS error).
+    pub(crate) fn message(&self) -> String {
+        let mut out = String::new();
+        for cause in self.error.chain() {
+            let text = cause.to_string();
+            if out.ends_with(&text) {
+                continue;
+            }
+            if !out.is_empty() {
+                out.push_str(": ");
+            }
+            out.push_str(&text);
+        }
+        out
+    }
+
     /// An error with a message.
     pub(crate) fn new(exit: Exit, msg: impl Display) -> CliError {
         CliError {
@@ -205,6 +222,21 @@ mod tests {
         assert!(m.contains("boom") && m.contains("frame 7"), "{m}");
         set_doing("");
         assert!(catch_internal(|| Ok(())).is_ok());
+    }
+
+    #[test]
+    fn an_os_error_is_printed_once() {
+        let nf = IoError::Os {
+            path: "a.ply".into(),
+            action: "open the PLY file",
+            source: std::io::Error::from_raw_os_error(2),
+        };
+        let m = CliError::read(nf).context("frame 3").message();
+        assert_eq!(m.matches("os error 2").count(), 1, "{m}");
+        assert!(
+            m.starts_with("frame 3: a.ply: cannot open the PLY file: "),
+            "{m}"
+        );
     }
 
     #[test]

@@ -481,11 +481,11 @@ pub(crate) fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) if matches!(e.exit, Exit::Interrupted | Exit::Terminated) => {
-            eprintln!("upres: {:#}", e.error);
+            eprintln!("upres: {}", e.message());
             ExitCode::from(e.exit as u8)
         }
         Err(e) => {
-            eprintln!("error: {:#}", e.error);
+            eprintln!("error: {}", e.message());
             if e.exit == Exit::Software {
                 eprintln!("(exit code 70: internal error; please report this with the command line and the log)");
             }

@@ -305,44 +305,60 @@ impl NarrowBand {
         &self,
         mut f: impl FnMut(usize, [i32; 3], [Option<usize>; 3]),
     ) {
-        for n in 0..self.origins.len() {
+        let table = self.neighbour_leaves();
+        for (n, nb) in table.iter().enumerate() {
             let o = self.origins[n];
-            let next = |a: usize| {
-                let mut c = o;
-                c[a] = c[a].checked_add(BRICK)?;
-                self.leaf(c).map(|m| (m, prefix(&self.masks[m])))
-            };
-            // Neighbour leaves along +k, +j, +i.
-            let nb = [next(2), next(1), next(0)];
+            // Mask prefixes of this leaf and of its +i, +j, +k neighbours (slots 1, 3, 5).
+            let pre = |m: u32| (m != u32::MAX).then(|| prefix(&self.masks[m as usize]));
             let own = prefix(&self.masks[n]);
+            let ahead = [pre(nb[1]), pre(nb[3]), pre(nb[5])];
             let mut idx = self.starts[n];
             for w in 0..WORDS {
                 for b in Bits(self.masks[n][w]) {
-                    let (lj, lk) = (b / WORDS, b % WORDS);
-                    let ijk = [o[0] + w as i32, o[1] + lj as i32, o[2] + lk as i32];
-                    let across = |a: usize, w2: usize, b2: usize| {
-                        nb[a].as_ref().and_then(|(m, p)| self.index(*m, p, w2, b2))
+                    let ijk = [
+                        o[0] + w as i32,
+                        o[1] + (b / WORDS) as i32,
+                        o[2] + (b % WORDS) as i32,
+                    ];
+                    let all = neighbours(n as u32, nb, w, b);
+                    // +k, +j, +i: slots 5, 3, 1 and their prefixes.
+                    let at = |slot: usize| {
+                        let (m, w2, b2) = all[slot];
+                        if m as usize == n {
+                            self.index(n, &own, w2, b2)
+                        } else {
+                            let p = ahead[slot / 2].as_ref()?;
+                            self.index(m as usize, p, w2, b2)
+                        }
                     };
-                    let plus_k = if lk + 1 < WORDS {
-                        self.index(n, &own, w, b + 1)
-                    } else {
-                        across(0, w, lj * WORDS)
-                    };
-                    let plus_j = if lj + 1 < WORDS {
-                        self.index(n, &own, w, b + WORDS)
-                    } else {
-                        across(1, w, lk)
-                    };
-                    let plus_i = if w + 1 < WORDS {
-                        self.index(n, &own, w + 1, b)
-                    } else {
-                        across(2, 0, b)
-                    };
-                    f(idx, ijk, [plus_k, plus_j, plus_i]);
+                    f(idx, ijk, [at(5), at(3), at(1)]);
                     idx += 1;
                 }
             }
         }
+    }
+
+    /// The six neighbour leaves of every leaf (−i, +i, −j, +j, −k, +k; `u32::MAX` when
+    /// absent).
+    pub(super) fn neighbour_leaves(&self) -> Vec<[u32; 6]> {
+        self.origins
+            .iter()
+            .map(|o| {
+                let mut out = [u32::MAX; 6];
+                for a in 0..3 {
+                    for (s, d) in [(0, -BRICK), (1, BRICK)] {
+                        let mut c = *o;
+                        if let Some(x) = c[a].checked_add(d) {
+                            c[a] = x;
+                            if let Some(n) = self.leaf(c) {
+                                out[2 * a + s] = n as u32;
+                            }
+                        }
+                    }
+                }
+                out
+            })
+            .collect()
     }
 
     /// Index in [`NarrowBand::values`] of the active voxel at bit `b` of word `w` of leaf `n`.
@@ -636,6 +652,48 @@ impl FloodFill {
         debug_assert!(o[0] < nx && o[1] < ny && o[2] < nz);
         self.sign[(o[0] * ny + o[1]) * nz + o[2]]
     }
+}
+
+/// The six neighbours of local voxel `(w, b)` of leaf `leaf` (word `w` = local i, bit `b` =
+/// local j·8 + k), `nb` its neighbour leaves, in the order of
+/// [`NarrowBand::neighbour_leaves`]: `(leaf, w, b)`, the leaf `u32::MAX` when the neighbour's
+/// leaf is absent.
+#[inline]
+pub(super) fn neighbours(leaf: u32, nb: &[u32; 6], w: usize, b: usize) -> [(u32, usize, usize); 6] {
+    let (lj, lk) = (b / WORDS, b % WORDS);
+    let last = WORDS - 1;
+    [
+        if w > 0 {
+            (leaf, w - 1, b)
+        } else {
+            (nb[0], last, b)
+        },
+        if w < last {
+            (leaf, w + 1, b)
+        } else {
+            (nb[1], 0, b)
+        },
+        if lj > 0 {
+            (leaf, w, b - WORDS)
+        } else {
+            (nb[2], w, last * WORDS + lk)
+        },
+        if lj < last {
+            (leaf, w, b + WORDS)
+        } else {
+            (nb[3], w, lk)
+        },
+        if lk > 0 {
+            (leaf, w, b - 1)
+        } else {
+            (nb[4], w, lj * WORDS + last)
+        },
+        if lk < last {
+            (leaf, w, b + 1)
+        } else {
+            (nb[5], w, lj * WORDS)
+        },
+    ]
 }
 
 #[cfg(test)]

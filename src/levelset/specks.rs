@@ -2,78 +2,13 @@
 //! particle, found breadth-first over the leaves with bit masks as scratch (about 130 bytes
 //! per leaf, a quarter of a byte per voxel).
 
-use super::band::{Bits, NarrowBand, WORDS};
-use super::BRICK;
+use super::band::{neighbours, Bits, NarrowBand, WORDS};
 use std::collections::VecDeque;
 
 /// A voxel: its leaf (high bits) and its local bit `w·64 + b` (low 9 bits).
 type Voxel = u64;
 
 const LOCAL: u64 = 9;
-
-/// The six neighbour leaves of every leaf (−i, +i, −j, +j, −k, +k; `u32::MAX` when absent).
-fn neighbour_leaves(band: &NarrowBand) -> Vec<[u32; 6]> {
-    let origins = band.leaf_origins();
-    origins
-        .iter()
-        .map(|o| {
-            let mut out = [u32::MAX; 6];
-            for a in 0..3 {
-                for (s, d) in [(0, -BRICK), (1, BRICK)] {
-                    let mut c = *o;
-                    if let Some(x) = c[a].checked_add(d) {
-                        c[a] = x;
-                        if let Ok(n) = origins.binary_search(&c) {
-                            out[2 * a + s] = n as u32;
-                        }
-                    }
-                }
-            }
-            out
-        })
-        .collect()
-}
-
-/// The six neighbours of local voxel `(w, b)` (word `w` = local i, bit `b` = local j·8 + k)
-/// in the same order as [`neighbour_leaves`]: `(leaf, w, b)`, the leaf `u32::MAX` when the
-/// neighbour's leaf is absent.
-#[inline]
-fn neighbours(leaf: u32, nb: &[u32; 6], w: usize, b: usize) -> [(u32, usize, usize); 6] {
-    let (lj, lk) = (b / WORDS, b % WORDS);
-    let last = WORDS - 1;
-    [
-        if w > 0 {
-            (leaf, w - 1, b)
-        } else {
-            (nb[0], last, b)
-        },
-        if w < last {
-            (leaf, w + 1, b)
-        } else {
-            (nb[1], 0, b)
-        },
-        if lj > 0 {
-            (leaf, w, b - WORDS)
-        } else {
-            (nb[2], w, last * WORDS + lk)
-        },
-        if lj < last {
-            (leaf, w, b + WORDS)
-        } else {
-            (nb[3], w, lk)
-        },
-        if lk > 0 {
-            (leaf, w, b - 1)
-        } else {
-            (nb[4], w, lj * WORDS + last)
-        },
-        if lk < last {
-            (leaf, w, b + 1)
-        } else {
-            (nb[5], w, lj * WORDS)
-        },
-    ]
-}
 
 /// Removes the inside components (6-connected active voxels with negative values) of fewer
 /// than `min` voxels, and fills the enclosed outside components of fewer than `min` voxels
@@ -83,7 +18,7 @@ fn neighbours(leaf: u32, nb: &[u32; 6], w: usize, b: usize) -> [(u32, usize, usi
 /// crossing is left). The coarse simulation holds neither. The components do not depend on
 /// the order of the search, so neither does the result.
 pub(super) fn remove_specks(band: &mut NarrowBand, min: usize) -> (usize, usize) {
-    let nb = neighbour_leaves(band);
+    let nb = band.neighbour_leaves();
     let masks = band.leaf_masks();
     // Inside voxels per leaf, in the masks' layout.
     let mut inside = vec![[0u64; WORDS]; masks.len()];

@@ -8,6 +8,7 @@
 
 use super::BRICK;
 use crate::math::{floor_i32, Vec3};
+use rayon::prelude::*;
 
 /// Words of a leaf's mask (one per local `i`, 64 bits for the `(j, k)` plane).
 pub(super) const WORDS: usize = BRICK as usize;
@@ -342,7 +343,7 @@ impl NarrowBand {
     /// absent).
     pub(super) fn neighbour_leaves(&self) -> Vec<[u32; 6]> {
         self.origins
-            .iter()
+            .par_iter()
             .map(|o| {
                 let mut out = [u32::MAX; 6];
                 for a in 0..3 {
@@ -353,6 +354,25 @@ impl NarrowBand {
                             if let Some(n) = self.leaf(c) {
                                 out[2 * a + s] = n as u32;
                             }
+                        }
+                    }
+                }
+                out
+            })
+            .collect()
+    }
+
+    /// Per leaf, the active voxels with negative values, in the masks' layout.
+    pub(super) fn inside_masks(&self) -> Vec<[u64; WORDS]> {
+        (0..self.masks.len())
+            .into_par_iter()
+            .map(|n| {
+                let mut out = [0u64; WORDS];
+                let mut values = self.values[self.starts[n]..].iter();
+                for (w, o) in out.iter_mut().enumerate() {
+                    for b in Bits(self.masks[n][w]) {
+                        if *values.next().expect("a value per active voxel") < 0.0 {
+                            *o |= 1 << b;
                         }
                     }
                 }

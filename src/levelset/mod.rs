@@ -86,6 +86,7 @@ use crate::math::Vec3;
 use crate::obstacles::{mirror_point, ObstacleSpec, Obstacles, Solids};
 use crate::params::{ParamError, Params, Resolved};
 use crate::surface::band::{density_scale, CoarseField};
+use band::Bits;
 use rayon::prelude::*;
 use std::time::Instant;
 
@@ -414,7 +415,7 @@ pub fn build_level_set_with_stats(
     let t = Instant::now();
     let geo = fit::Geometry::new(settings, guard);
     let grid = Grid::build(&pos, geo.r_gather);
-    let mut keys = touched_bricks(&pos, h, |i| geo.r_eval[(i >= coarse_from) as usize]);
+    let mut ranges = brick_ranges(&pos, h, |i| geo.r_eval[(i >= coarse_from) as usize]);
     // Voxels within bg of the cut, up to a coarse cell beyond a mark (the gap between marks).
     let contact = (!obstacles.is_empty()).then(|| {
         let reach = (bg * bg + settings.band.lambda_c * settings.band.lambda_c).sqrt();
@@ -427,10 +428,10 @@ pub fn build_level_set_with_stats(
         }
     });
     if let Some(c) = &contact {
-        keys.extend(touched_bricks(&marks, h, |_| c.reach));
-        keys.par_sort_unstable();
-        keys.dedup();
+        ranges.extend(brick_ranges(&marks, h, |_| c.reach));
     }
+    let keys = bricks_in(&ranges);
+    drop(ranges);
     let seams = seam_field.as_ref().map(|(field, level)| {
         let outer = bg + 2.0 * settings.point_spacing;
         fit::Seams {
@@ -614,33 +615,79 @@ fn brick_of(i: i32) -> i32 {
 
 /// The bricks holding a voxel within `r(i)` of some point `i`, sorted and unique.
 fn touched_bricks<R: Fn(usize) -> f32 + Sync>(pos: &[Vec3], h: f32, r: R) -> Vec<[i32; 3]> {
+    bricks_in(&brick_ranges(pos, h, r))
+}
+
+/// Per point `i`, the bricks holding a voxel within `r(i)` of it: `[lo, hi]` inclusive.
+fn brick_ranges<R: Fn(usize) -> f32 + Sync>(pos: &[Vec3], h: f32, r: R) -> Vec<[[i32; 3]; 2]> {
     let inv = 1.0 / h;
-    let ranges: Vec<[i32; 6]> = pos
-        .par_iter()
+    pos.par_iter()
         .enumerate()
         .map(|(i, p)| {
             let r = r(i);
-            let mut out = [0i32; 6];
-            for a in 0..3 {
-                // Voxels i with |i h − p| ≤ r: ceil((p − r)/h) ..= floor((p + r)/h).
-                let lo = -floor_i32(-(p[a] - r) * inv);
-                let hi = floor_i32((p[a] + r) * inv);
-                out[a] = brick_of(lo);
-                out[a + 3] = brick_of(hi);
+            // Voxels i with |i h − p| ≤ r: ceil((p − r)/h) ..= floor((p + r)/h).
+            let lo = [0, 1, 2].map(|a| brick_of(-floor_i32(-(p[a] - r) * inv)));
+            let hi = [0, 1, 2].map(|a| brick_of(floor_i32((p[a] + r) * inv)));
+            [lo, hi]
+        })
+        .collect()
+}
+
+/// The bricks of the boxes `ranges`, sorted and unique. A bit per brick of the boxes' bounds
+/// marks them (linear; each point touches 8–64 bricks, which a sort of the keys spent most of
+/// the enumeration on); bounds far larger than the boxes fall back to the sort.
+fn bricks_in(ranges: &[[[i32; 3]; 2]]) -> Vec<[i32; 3]> {
+    let boxes = || ranges.iter().map(|[lo, hi]| (*lo, *hi));
+    let keys_in = |(lo, hi): ([i32; 3], [i32; 3])| {
+        (lo[0]..=hi[0]).flat_map(move |i| {
+            (lo[1]..=hi[1]).flat_map(move |j| (lo[2]..=hi[2]).map(move |k| [i, j, k]))
+        })
+    };
+    let Some((lo, hi)) = boxes().reduce(|(a, b), (c, d)| {
+        (
+            [0, 1, 2].map(|x| a[x].min(c[x])),
+            [0, 1, 2].map(|x| b[x].max(d[x])),
+        )
+    }) else {
+        return Vec::new();
+    };
+    let dims = [0, 1, 2].map(|a| (hi[a] as i64 - lo[a] as i64 + 1) as u64);
+    let cells = dims.iter().try_fold(1u64, |n, &d| n.checked_mul(d));
+    let volume: u64 = boxes()
+        .map(|(l, h)| (0..3).map(|a| (h[a] - l[a] + 1) as u64).product::<u64>())
+        .sum();
+    match cells {
+        Some(cells) if cells <= 64 * volume.max(1 << 16) => {
+            let at = |c: [i32; 3]| {
+                ((((c[0] - lo[0]) as u64 * dims[1]) + (c[1] - lo[1]) as u64) * dims[2]
+                    + (c[2] - lo[2]) as u64) as usize
+            };
+            let mut bits = vec![0u64; cells.div_ceil(64) as usize];
+            for b in boxes() {
+                for k in keys_in(b) {
+                    let n = at(k);
+                    bits[n / 64] |= 1 << (n % 64);
+                }
             }
-            out
-        })
-        .collect();
-    let mut keys: Vec<[i32; 3]> = ranges
-        .par_iter()
-        .flat_map_iter(|r| {
-            let (lo, hi) = ([r[0], r[1], r[2]], [r[3], r[4], r[5]]);
-            (lo[0]..=hi[0]).flat_map(move |i| {
-                (lo[1]..=hi[1]).flat_map(move |j| (lo[2]..=hi[2]).map(move |k| [i, j, k]))
-            })
-        })
-        .collect();
-    keys.par_sort_unstable();
-    keys.dedup();
-    keys
+            let (dj, dk) = (dims[1] as usize, dims[2] as usize);
+            let mut keys = Vec::new();
+            for (w, &word) in bits.iter().enumerate() {
+                for b in Bits(word) {
+                    let n = w * 64 + b;
+                    let (i, j, k) = (n / (dj * dk), n / dk % dj, n % dk);
+                    keys.push([lo[0] + i as i32, lo[1] + j as i32, lo[2] + k as i32]);
+                }
+            }
+            keys
+        }
+        _ => {
+            let mut keys: Vec<[i32; 3]> = ranges
+                .par_iter()
+                .flat_map_iter(|&[lo, hi]| keys_in((lo, hi)))
+                .collect();
+            keys.par_sort_unstable();
+            keys.dedup();
+            keys
+        }
+    }
 }

@@ -670,3 +670,42 @@ fn a_seam_between_two_faces_run_into_each_other_is_closed() {
     let open = build_level_set(&surf, None, &s).unwrap();
     assert!(outside_in(&open) > 100, "{}", outside_in(&open));
 }
+
+/// The bricks of a set of boxes, sorted and unique, by enumerating every key (the reference).
+fn bricks_sorted(ranges: &[[[i32; 3]; 2]]) -> Vec<[i32; 3]> {
+    let mut keys = Vec::new();
+    for [lo, hi] in ranges {
+        for i in lo[0]..=hi[0] {
+            for j in lo[1]..=hi[1] {
+                for k in lo[2]..=hi[2] {
+                    keys.push([i, j, k]);
+                }
+            }
+        }
+    }
+    keys.sort_unstable();
+    keys.dedup();
+    keys
+}
+
+#[test]
+fn bricks_of_boxes_are_sorted_and_unique_with_the_bitmap_and_the_sort() {
+    let mut rng = crate::hash::TestRng::new(7);
+    let mut boxes = |n: usize, spread: i32| -> Vec<[[i32; 3]; 2]> {
+        (0..n)
+            .map(|_| {
+                let lo = [0; 3].map(|_| (rng.unit() * spread as f32) as i32 - spread / 2);
+                let hi = [0, 1, 2].map(|a| lo[a] + (rng.unit() * 3.0) as i32);
+                [lo, hi]
+            })
+            .collect()
+    };
+    // Dense boxes (the bitmap), and two clusters a million bricks apart (the sort).
+    let dense = boxes(500, 40);
+    let mut sparse = boxes(50, 10);
+    let far = |c: i32| c + 1_000_000;
+    sparse.extend(boxes(50, 10).iter().map(|[l, h]| [l.map(far), h.map(far)]));
+    for r in [dense, sparse, Vec::new()] {
+        assert_eq!(bricks_in(&r), bricks_sorted(&r));
+    }
+}

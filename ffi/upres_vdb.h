@@ -271,6 +271,10 @@ UvStatus uv_levelset_set_name(UvLevelSet *ls, const char *name);
 /** Adds a string metadata entry to the grid. */
 UvStatus uv_levelset_set_meta(UvLevelSet *ls, const char *key, const char *value);
 UvStatus uv_levelset_info(const UvLevelSet *ls, UvLevelSetInfo *out);
+/** Widens the narrow band so that it holds the signed distance at least `width` (world
+ *  units) from the surface on both sides (fast sweeping, tools::dilateSdf); the background
+ *  becomes the largest distance. A band already that wide is left as it is. */
+UvStatus uv_levelset_widen(UvLevelSet *ls, double width);
 /** tools::checkLevelSet: `report` receives "" when valid, else the first problem found (lives
  *  until the next call on this handle). */
 UvStatus uv_levelset_check(UvLevelSet *ls, const char **report);

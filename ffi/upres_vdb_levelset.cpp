@@ -313,6 +313,34 @@ extern "C" UvStatus uv_levelset_info(const UvLevelSet* ls, UvLevelSetInfo* out)
     });
 }
 
+extern "C" UvStatus uv_levelset_widen(UvLevelSet* ls, double width)
+{
+    return uvshim::guard([&] {
+        UV_REQUIRE(ls != nullptr, UV_ERR_VALUE, "null argument");
+        UV_REQUIRE(std::isfinite(width) && width >= 0.0, UV_ERR_VALUE,
+                "the width must be finite and >= 0");
+        FloatGrid::Ptr grid = ls->grid;
+        const double vs = grid->transform().voxelSize()[0];
+        // The band holds the distances below its background; trilinear samples within
+        // `width` of the surface read voxels up to about two voxels farther.
+        const double missing = (width + 2.0 * vs - double(grid->background())) / vs;
+        if (missing <= 0.0 || grid->activeVoxelCount() == 0) return;
+        // Fast sweeping on both sides. Face, edge and vertex neighbours: n steps cover every
+        // voxel within n voxels (Euclidean) of the old band.
+        grid = tools::dilateSdf(*grid, int(std::ceil(missing)), tools::NN_FACE_EDGE_VERTEX, 1,
+                                tools::FastSweepingDomain::SWEEP_ALL);
+        // The background becomes the largest distance: beyond the band the distance is only
+        // known to be at least that (the sweep leaves no meaningful background of its own).
+        float top = 0.0f;
+        for (auto it = grid->cbeginValueOn(); it; ++it) top = std::max(top, std::abs(*it));
+        UV_REQUIRE(top > 0.0f && std::isfinite(top), UV_ERR_OTHER,
+                "widening the narrow band gave no finite distances");
+        tools::changeLevelSetBackground(grid->tree(), top);
+        grid->setGridClass(GRID_LEVEL_SET);
+        ls->grid = grid;
+    });
+}
+
 extern "C" UvStatus uv_levelset_check(UvLevelSet* ls, const char** report)
 {
     return uvshim::guard([&] {

@@ -285,6 +285,24 @@ pub struct Resolved {
     pub max_surface_points: usize,
 }
 
+impl Resolved {
+    /// How far from a solid (world units) the engine asks its signed distance: the ghosts of
+    /// the tangent, insertion, Laplacian and curvature neighbourhoods, and the seeding margin.
+    /// A solid known only in a narrow band (a VDB collider) must hold its distance this far
+    /// out; beyond, "far" is enough.
+    pub fn solid_reach(&self) -> f32 {
+        [
+            self.tangent_radius,
+            self.insert_distance,
+            self.laplacian_radius,
+            self.curvature_radius,
+            self.seed_solid_margin,
+        ]
+        .into_iter()
+        .fold(0.0, f32::max)
+    }
+}
+
 fn positive(name: &str, v: f32) -> Result<f32, ParamError> {
     if !v.is_finite() {
         return Err(perr(name, format!("must be a finite number, got {v}")));

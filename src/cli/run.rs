@@ -567,6 +567,18 @@ fn make_engine(params: &Params, state: Option<State>) -> Result<Engine, CliError
     .map_err(CliError::engine)
 }
 
+/// How far from a collider the engine and the level set ask its distance (world units): a
+/// VDB collider's narrow band is widened to it when read.
+fn collider_reach(res: &upres::Resolved, opts: &SurfaceOpts) -> f32 {
+    let (voxel_size, half_width) = opts.band_size(res);
+    let ls = upres::levelset::LevelSetSettings {
+        voxel_size,
+        half_width,
+        ..upres::levelset::LevelSetSettings::from_resolved(res)
+    };
+    res.solid_reach().max(ls.solid_reach())
+}
+
 /// What every frame of a run uses.
 struct FrameRun<'a> {
     a: &'a RunArgs,
@@ -604,7 +616,8 @@ impl FrameRun<'_> {
         let frame_colliders = {
             let colliders = &self.plan.colliders;
             let t = Instant::now();
-            let c = colliders.for_frame(f)?;
+            let reach = collider_reach(engine.resolved(), &self.plan.outputs.opts);
+            let c = colliders.for_frame(f, reach)?;
             engine.set_colliders(c.clone());
             if !matches!(colliders, vdb::Colliders::None) {
                 log::debug!("frame {f}: colliders in {:.2} s", t.elapsed().as_secs_f64());

@@ -173,6 +173,17 @@ impl LevelSetSettings {
         self.half_width * self.voxel_size
     }
 
+    /// How far from a solid (world units) the build asks its signed distance: the coarse
+    /// particles within 2R of a solid get mirror images, and coarse samples deeper in it than
+    /// the cut's band (contact depth and half-width) are skipped up to R deeper. A solid known
+    /// only in a narrow band (a VDB collider) must hold its distance this far on both sides;
+    /// a narrower band leaves the coarse liquid wrapped round along the solid, a sheet of
+    /// outside between the liquid and the cut.
+    pub fn solid_reach(&self) -> f32 {
+        let r = self.band.outer;
+        (2.0 * r).max(r + (self.contact_depth + self.half_width) * self.voxel_size)
+    }
+
     /// Checks every setting; the error names the offending one.
     pub fn validate(&self) -> Result<()> {
         let bad = |name: &str, reason: String| {

@@ -133,9 +133,10 @@ fn job_collider<W: Write>(
     path: &Path,
     grid: Option<&str>,
     pad: u32,
+    reach: f64,
     max_voxels: u64,
 ) -> Result<(), VdbError> {
-    let (ls, info) = read_levelset(path, grid)?;
+    let (mut ls, info) = read_levelset(path, grid)?;
     let name = ls.name();
     if !info.axis_aligned {
         return Err(VdbError::new(
@@ -146,6 +147,9 @@ fn job_collider<W: Write>(
             ),
         ));
     }
+    // A narrow band knows the distance only within it: widened to `reach`.
+    ls.widen(reach)?;
+    let info = ls.info()?;
     let (lo, hi) = info.bbox.expect("checked");
     let pad = pad as i64;
     let min: [i64; 3] = std::array::from_fn(|k| lo[k] as i64 - pad);
@@ -213,8 +217,9 @@ fn execute<W: Write>(job: &Job, w: W) -> Result<(), VdbError> {
             path,
             grid,
             pad,
+            reach,
             max_voxels,
-        } => job_collider(&mut out, path, grid.as_deref(), *pad, *max_voxels)?,
+        } => job_collider(&mut out, path, grid.as_deref(), *pad, *reach, *max_voxels)?,
         Job::Info { path, check } => {
             let info = shim::file_info(path, *check)?;
             let j = serde_json::to_vec(&info)

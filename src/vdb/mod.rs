@@ -419,9 +419,21 @@ pub(crate) fn read_surface_points(
 pub(crate) const COLLIDER_PAD: u32 = 2;
 
 /// Reads a collider: a FloatGrid level set (inside negative = inside the solid), copied into a
-/// dense [`GridSdf`] (trilinear sampling) so the engine stays OpenVDB-free.
-pub(crate) fn read_collider(path: &Path, grid: Option<&str>) -> Result<Arc<dyn Sdf>, ReadError> {
-    let d = worker::read_collider(path, grid, COLLIDER_PAD, worker::MAX_COLLIDER_VOXELS)?;
+/// dense [`GridSdf`] (trilinear sampling) so the engine stays OpenVDB-free. The engine and the
+/// level set ask a solid's distance up to `reach` (world units) from it, farther than a usual
+/// narrow band (3 voxels) holds: OpenVDB's fast sweeping first widens the band to `reach`.
+pub(crate) fn read_collider(
+    path: &Path,
+    grid: Option<&str>,
+    reach: f32,
+) -> Result<Arc<dyn Sdf>, ReadError> {
+    let d = worker::read_collider(
+        path,
+        grid,
+        COLLIDER_PAD,
+        reach as f64,
+        worker::MAX_COLLIDER_VOXELS,
+    )?;
     log::debug!(
         "collider {} grid '{}': {}x{}x{} samples, voxel {}",
         path.display(),

@@ -794,6 +794,14 @@ impl LevelSet {
         })
     }
 
+    /// Widens the narrow band so that it holds the signed distance at least `width` (world
+    /// units) from the surface on both sides (OpenVDB's fast sweeping, `tools::dilateSdf`);
+    /// the background becomes the largest distance. A band already that wide is unchanged.
+    pub(crate) fn widen(&mut self, width: f64) -> Result<(), VdbError> {
+        // SAFETY: live handle.
+        check(unsafe { ffi::uv_levelset_widen(self.0.as_ptr(), width) })
+    }
+
     /// OpenVDB's tools::checkLevelSet: None when valid, else the problem (`upres info
     /// --check` runs it on files, in the reader process).
     #[cfg(test)]

@@ -464,3 +464,48 @@ fn the_content_hash_does_not_depend_on_how_the_bytes_arrive() {
     h.update(&other);
     assert_ne!(h.finish(), whole);
 }
+
+/// The collider's dense copy (what `job_collider` hands the engine) of a level set.
+fn dense_sdf(ls: &LevelSet) -> upres::obstacles::GridSdf {
+    let info = ls.info().unwrap();
+    let (lo, hi) = info.bbox.unwrap();
+    let min = lo.map(|v| v - COLLIDER_PAD as i32);
+    let dims: [u32; 3] = std::array::from_fn(|k| (hi[k] - min[k]) as u32 + COLLIDER_PAD + 1);
+    let values = ls.dense(min, dims).unwrap();
+    let vs = info.voxel_size as f32;
+    let origin = Vec3::new(min[0] as f32, min[1] as f32, min[2] as f32) * vs;
+    upres::obstacles::GridSdf::new(origin, vs, dims.map(|d| d as usize), values).unwrap()
+}
+
+/// A collider's narrow band (3 voxels, OpenVDB's default) is widened to the reach the engine
+/// and the level set ask: there its distances and gradients are the sphere's. Unwidened, it
+/// says "far" beyond its band (no distance, no mirror images: the level set's coarse closure
+/// then wraps round along the solid).
+#[test]
+fn a_collider_band_is_widened_to_the_reach() {
+    use upres::obstacles::Sdf;
+    let (r, h) = (1.0f32, 0.05f32);
+    let mut ls = sphere(r, h);
+    let narrow = dense_sdf(&ls);
+    let reach = 0.6;
+    ls.widen(reach as f64).unwrap();
+    let wide = dense_sdf(&ls);
+    let dirs = upres::scene::fibonacci_sphere(500, 0.1);
+    let (mut err, mut turn) = (0.0f32, 0.0f32);
+    for d in &dirs {
+        for k in -12..=12 {
+            let s = k as f32 * 0.05 * reach;
+            let (v, g) = wide.eval(&(d * (r + s)));
+            err = err.max((v - s).abs() / h);
+            turn = turn.max(g.dot(d).clamp(-1.0, 1.0).acos().to_degrees());
+        }
+        assert_eq!(narrow.eval(&(d * (r + 0.3))).0, f32::MAX);
+    }
+    eprintln!("widened: largest distance error {err:.3} voxel, gradient turn {turn:.2}°");
+    assert!(err < 0.25 && turn < 3.0, "{err} voxel, {turn}°");
+    // A band already that wide stays as it is.
+    let n = ls.info().unwrap().active_voxels;
+    ls.widen(0.5 * reach as f64).unwrap();
+    assert_eq!(ls.info().unwrap().active_voxels, n);
+    assert!(ls.widen(f64::NAN).is_err());
+}

@@ -45,11 +45,13 @@ pub(crate) enum Job {
         vec3s: Vec<String>,
         optional: Vec<String>,
     },
-    /// Read a float level set as a dense block around its active voxels.
+    /// Read a float level set as a dense block around its active voxels, its band widened
+    /// to hold the distance `reach` (world units) from the surface.
     Collider {
         path: PathBuf,
         grid: Option<String>,
         pad: u32,
+        reach: f64,
         max_voxels: u64,
     },
     /// Describe every grid (and check level sets).
@@ -291,17 +293,19 @@ pub(crate) fn read_points(
 pub(crate) const MAX_COLLIDER_VOXELS: u64 = 1 << 28;
 
 /// Reads a float level set in a child process as a dense block padded by `pad` voxels around
-/// its active voxels.
+/// its active voxels, its band first widened to hold the distance `reach` from the surface.
 pub(crate) fn read_collider(
     path: &Path,
     grid: Option<&str>,
     pad: u32,
+    reach: f64,
     max_voxels: u64,
 ) -> Result<DenseLevelSet, ReadError> {
     let job = Job::Collider {
         path: path.to_path_buf(),
         grid: grid.map(str::to_string),
         pad,
+        reach,
         max_voxels,
     };
     let r = run(&job)?;

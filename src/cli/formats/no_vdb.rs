@@ -48,7 +48,11 @@ impl Colliders {
     }
 
     /// No colliders.
-    pub(crate) fn for_frame(&self, _frame: i64) -> Result<Vec<Arc<dyn Sdf>>, CliError> {
+    pub(crate) fn for_frame(
+        &self,
+        _frame: i64,
+        _reach: f32,
+    ) -> Result<Vec<Arc<dyn Sdf>>, CliError> {
         Ok(Vec::new())
     }
 

@@ -17,7 +17,9 @@ kink (an exact distance field of a sheet 3 voxels thick gives a mean of 22°, 4 
 `--min-unit` it exits with status 1 when a limit is not met (for tests). `--box` restricts
 the measure to zero-crossing voxels inside a world box. `--params FILE` (upres's parameter file)
 leaves out the voxels within `--solid-margin` voxels (default 4) of its obstacles: there the
-surface is cut by the solid on purpose (inside the solid, hidden by it).
+surface is cut by the solid on purpose (inside the solid, hidden by it). With `--near A,B`
+it measures only the voxels between A and B voxels from the obstacles instead: e.g. the
+closure next to a solid, `--near 2,12`.
 
     /usr/bin/python3 scripts/levelset_quality.py demo/levelset/levelset.0040.vdb --grid surface
 """
@@ -159,6 +161,8 @@ def main():
     ap.add_argument("--box", default=None, help="world box x0,y0,z0,x1,y1,z1 to measure in")
     ap.add_argument("--params", default=None, help="upres parameter file (its obstacles)")
     ap.add_argument("--solid-margin", type=float, default=4.0, help="voxels (with --params)")
+    ap.add_argument("--near", default=None,
+                    help="A,B: only the voxels A to B voxels from the obstacles (with --params)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--max-mean", type=float, default=None)
     ap.add_argument("--max-p90", type=float, default=None)
@@ -187,9 +191,18 @@ def main():
             print(f"levelset_quality: {args.params}: {e}", file=sys.stderr)
             return 2
         margin = args.solid_margin * h
+        near = None
+        if args.near:
+            near = [float(x) * h for x in args.near.split(",")]
+            if len(near) != 2:
+                print("levelset_quality: --near needs two numbers", file=sys.stderr)
+                return 2
 
         def keep_fn(idx):
-            return solid_distance(obstacles, (idx + lo) * h) > margin
+            s = solid_distance(obstacles, (idx + lo) * h)
+            if near is not None:
+                return (s >= near[0]) & (s <= near[1])
+            return s > margin
 
     r = measure(a / h, g.background / h, box, keep_fn)
     r["file"] = args.file

@@ -1439,3 +1439,185 @@ fn a_run_survives_its_executable_being_deleted() {
         assert!(out(*f).exists(), "frame {f} missing");
     }
 }
+
+/// Contact measures of grid `surface` of a file at a solid sphere (y up), against the same
+/// frame's level set with the sphere given another way (`ref`). Prints `key=value` pairs:
+/// - `cut`: where the liquid covers the sphere (one and two coarse cells out are well inside
+///   it), the largest |φ| on the sphere moved 1.5 voxels in (the cut), in voxels; `gap`: how
+///   many of those places have outside between the liquid and the solid;
+/// - `into`: how deep into the sphere the free surface's crossing voxels go near the
+///   waterline (voxels: the contact depth, 1.5, give or take half a voxel);
+/// - `step`: on vertical lines from the sphere's outline at the pool's level to 1.5 λc out, a
+///   quarter voxel apart, on 72 azimuths, the largest change of the top crossing's height
+///   between neighbouring lines beyond the profile's median change, in λc (inf when a line
+///   has no crossing: the waterline is broken);
+/// - `diff`: the largest |φ − φ_ref| at the voxels within a voxel of either surface, from
+///   1.5 voxels inside the sphere to 2 λc out, in λc.
+const PY_CONTACT: &str = r#"
+import sys
+import numpy as np
+import pyopenvdb as vdb
+path, ref = sys.argv[1], sys.argv[2]
+cx, cy, cz, R, lc = map(float, sys.argv[3:8])
+c = np.array([cx, cy, cz])
+def dense(p):
+    g = vdb.read(p, "surface")
+    lo, hi = g.evalActiveVoxelBoundingBox()
+    lo = np.array(lo) - 3
+    a = np.empty(tuple(np.array(hi) + 3 - lo + 1), np.float32)
+    g.copyToArray(a, ijk=tuple(int(v) for v in lo))
+    return g, a, lo
+g, a, lo = dense(path)
+h, bg = g.transform.voxelSize()[0], g.background
+def sample(w, a=a, lo=lo):
+    p = w / h - lo
+    b = np.floor(p).astype(int)
+    t = p - b
+    ok = np.all((b >= 0) & (b < np.array(a.shape) - 1), axis=1)
+    b = np.where(ok[:, None], b, 0)
+    out = np.zeros(len(w))
+    for k in range(8):
+        o = np.array([(k >> 2) & 1, (k >> 1) & 1, k & 1])
+        i = b + o
+        out += np.prod(np.where(o == 1, t, 1 - t), axis=1) * a[i[:, 0], i[:, 1], i[:, 2]]
+    return np.where(ok, out, bg)
+n = 4000
+k = np.arange(n) + 0.5
+el, az = np.arccos(1 - 2 * k / n), np.pi * (1 + 5 ** 0.5) * k
+u = np.stack([np.cos(az) * np.sin(el), np.cos(el), np.sin(az) * np.sin(el)], 1)
+at = lambda s: sample(c + u * (R + s))
+wet = (at(lc) < -0.5 * bg) & (at(2 * lc) < -0.5 * bg)
+cut = np.abs(at(-1.5 * h)[wet]).max() / h
+gap = int((wet & ((at(0.0) > 0) | (at(h) > 0) | (at(2 * h) > 0))).sum())
+ys = np.arange(cy, cy + R + 2 * lc, 0.25 * h)
+def top(x, z):
+    v = sample(np.stack([np.full_like(ys, x), ys, np.full_like(ys, z)], 1))
+    s = np.where((v[:-1] < 0) & (v[1:] >= 0))[0]
+    return np.nan if len(s) == 0 else ys[s[-1]] + v[s[-1]] / (v[s[-1]] - v[s[-1] + 1]) * 0.25 * h
+azs = np.arange(72) * 2 * np.pi / 72
+far = R + 2 * lc
+level = np.nanmedian([top(cx + far * np.cos(t), cz + far * np.sin(t)) for t in azs])
+rim = np.sqrt(max(R * R - (level - cy) ** 2, 0.0))
+ds = np.arange(0.0, 1.5 * lc + 1e-9, 0.25 * h)
+step = 0.0
+for t in azs:
+    z = np.array([top(cx + (rim + d) * np.cos(t), cz + (rim + d) * np.sin(t)) for d in ds])
+    dz = np.diff(z)
+    step = max(step, np.inf if np.isnan(z).any() else np.abs(dz - np.median(dz)).max() / lc)
+idx = np.argwhere(np.abs(a) < 0.5 * h) + lo
+s = np.linalg.norm(idx * h - c, axis=1) - R
+into = -s[np.abs(idx[:, 1] * h - level) < lc].min() / h
+_, b, lob = dense(ref)
+near = []
+for arr, o in ((a, lo), (b, lob)):
+    idx = np.argwhere(np.abs(arr) < h) + o
+    s = np.linalg.norm(idx * h - c, axis=1) - R
+    near.append(idx[(s > -1.5 * h) & (s < 2 * lc)])
+pts = np.unique(np.concatenate(near), axis=0) * h
+diff = np.abs(sample(pts) - sample(pts, b, lob)).max() / lc
+print(f"wet={int(wet.sum())} cut={cut} gap={gap} into={into} step={step} diff={diff}")
+"#;
+
+/// Issue 23, item 2 at a VDB collider: a pool at rest (λc = 1) around a sphere given as a
+/// level set written by OpenVDB itself (pyopenvdb's createLevelSetSphere, the usual 3-voxel
+/// band), at the level set's voxel size and at half of it. Under the liquid the surface is
+/// the sphere moved 1.5 voxels in, with no outside between; the free surface runs into the
+/// sphere to that depth without a step; the closure next to the sphere is as smooth as item
+/// 1 asks; and the level set is the one of the same run with the sphere as an analytic
+/// obstacle of the parameter file (the tank walls' path). A collider is asked its distance
+/// up to 2 λc out (the coarse particles' mirror images), far beyond its band: read as it is,
+/// the coarse closure wrapped round along the sphere (cut off by 3 voxels, the waterline
+/// broken, 0.4 λc from the obstacle's level set).
+#[test]
+fn the_contact_line_at_a_vdb_collider_is_that_of_an_obstacle() {
+    let d = tempfile::tempdir().unwrap();
+    let p = |x: &str| s(&d.path().join(x));
+    let (c, r) = (Vec3::new(5.0, 2.6, 5.0), 2.0f32);
+    // Coarse particles on the FLIP lattice of a 10 × 3 × 10 pool, none within a quarter cell
+    // of the sphere.
+    let mut pos = Vec::new();
+    for i in 0..20 {
+        for j in 0..6 {
+            for k in 0..20 {
+                let x = Vec3::new(i as f32, j as f32, k as f32) * 0.5 + Vec3::repeat(0.25);
+                if (x - c).norm() > r + 0.25 {
+                    pos.push(x);
+                }
+            }
+        }
+    }
+    let frame = CoarseFrame::from_positions(pos);
+    for f in [1, 2] {
+        write_coarse_ply(&d.path().join(format!("pool.{f:04}.ply")), &frame).unwrap();
+    }
+    let domain = r#"{"type": "domain", "min": [0, 0, 0], "max": [10, 20, 10]}"#;
+    let sphere = r#"{"type": "sphere", "center": [5, 2.6, 5], "radius": 2}"#;
+    for (name, obstacles) in [
+        ("tank.json", domain.to_string()),
+        ("solid.json", format!("{domain}, {sphere}")),
+        ("sphere.json", sphere.to_string()),
+    ] {
+        let json = format!(r#"{{"lambda_c": 1, "obstacles": [{obstacles}]}}"#);
+        fs::write(d.path().join(name), json).unwrap();
+    }
+    let run = |params: &str, out: &str, collider: Option<&str>| {
+        let (i, o, pf) = (p("pool.$F4.ply"), p(out), p(params));
+        let mut a = vec!["run", &i, "--levelset-out", &o, "--params", &pf];
+        a.extend_from_slice(&FAST[2..]);
+        let c;
+        if let Some(x) = collider {
+            c = p(x);
+            a.extend_from_slice(&["--colliders", &c]);
+        }
+        ok(&upres(&a));
+    };
+    run("solid.json", "solid.$F4.vdb", None);
+    // λf = 1/3: level-set voxels of 1/6.
+    for voxel in ["1/6", "1/12"] {
+        let col = format!("col{}.vdb", &voxel[2..]);
+        python(
+            "import sys, pyopenvdb as vdb\n\
+             g = vdb.createLevelSetSphere(radius=2.0, center=(5, 2.6, 5), \
+             voxelSize=eval(sys.argv[2]), halfWidth=3.0)\n\
+             vdb.write(sys.argv[1], grids=[g])",
+            &[&p(&col), voxel],
+        );
+        let out = format!("col{}.$F4.vdb", &voxel[2..]);
+        run("tank.json", &out, Some(&col));
+        let ls = p(&out.replace("$F4", "0002"));
+        let m = python(
+            PY_CONTACT,
+            &[&ls, &p("solid.0002.vdb"), "5", "2.6", "5", "2", "1"],
+        );
+        eprintln!("collider voxel {voxel}: {m}");
+        let f = |k: &str| field(&m, k);
+        assert!(f("wet") > 1000.0, "{m}");
+        assert!(
+            f("cut") < 0.25 && f("gap") == 0.0,
+            "collider voxel {voxel}: {m}"
+        );
+        assert!(
+            (1.0..=2.5).contains(&f("into")),
+            "collider voxel {voxel}: {m}"
+        );
+        assert!(f("step") < 0.05, "collider voxel {voxel}: {m}");
+        assert!(f("diff") < 0.1, "collider voxel {voxel}: {m}");
+        let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/levelset_quality.py");
+        let q = Command::new(common::python())
+            .args([
+                script,
+                &ls,
+                "--grid",
+                "surface",
+                "--params",
+                &p("sphere.json"),
+            ])
+            .args(["--near", "2,12", "--max-mean", "0.3", "--max-p90", "0.6"])
+            .args(["--min-unit", "99.5"])
+            .output()
+            .unwrap();
+        let text = stdout(&q) + &String::from_utf8_lossy(&q.stderr);
+        eprintln!("{text}");
+        assert!(q.status.success(), "collider voxel {voxel}: {text}");
+    }
+}

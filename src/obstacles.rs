@@ -242,7 +242,11 @@ impl Sdf for BoxSolid {
 }
 
 /// A dense signed distance grid (trilinear samples, central-difference gradient). Outside the
-/// grid the solid is considered absent (large positive distance).
+/// grid the solid is considered absent (large positive distance). A narrow band's clamped
+/// values are "far" (outside) or "deep" (inside), not distances: the band must hold the
+/// distance as far as the engine and the level set ask ([`crate::Resolved::solid_reach`],
+/// [`crate::levelset::LevelSetSettings::solid_reach`]), or the solid gets no mirror images
+/// there.
 #[derive(Clone, Debug)]
 pub struct GridSdf {
     origin: Vec3,

@@ -467,7 +467,9 @@ void upres_engine_free(struct upres_engine *engine);
  * JSON parameters): `n_planes` planes, `n_spheres` spheres, `n_boxes` boxes (each array may
  * be NULL only when its count is 0) and an optional dense SDF grid (`grid` NULL = none).
  * All counts 0 and `grid` NULL removes every collider. On failure the previous colliders
- * stay in place.
+ * stay in place. A grid whose outside is clamped nearer than the engine looks (a narrow band
+ * converted to a volume, its background everywhere beyond the band) is continued as
+ * distances across the grid.
  */
 enum upres_status upres_engine_set_colliders(struct upres_engine *engine,
                                              const struct upres_plane *planes,

@@ -669,7 +669,9 @@ pub unsafe extern "C" fn upres_engine_free(engine: *mut upres_engine) {
 /// JSON parameters): `n_planes` planes, `n_spheres` spheres, `n_boxes` boxes (each array may
 /// be NULL only when its count is 0) and an optional dense SDF grid (`grid` NULL = none).
 /// All counts 0 and `grid` NULL removes every collider. On failure the previous colliders
-/// stay in place.
+/// stay in place. A grid whose outside is clamped nearer than the engine looks (a narrow band
+/// converted to a volume, its background everywhere beyond the band) is continued as
+/// distances across the grid.
 #[no_mangle]
 pub unsafe extern "C" fn upres_engine_set_colliders(
     engine: *mut upres_engine,
@@ -723,7 +725,9 @@ pub unsafe extern "C" fn upres_engine_set_colliders(
                 g.dims,
                 values,
             )
-            .map_err(|m| fail(UPRES_INVALID_INPUT, m))?;
+            .map_err(|m| fail(UPRES_INVALID_INPUT, m))?
+            // A volume converted from a narrow-band VDB knows its distance 3 voxels out.
+            .widened(e.engine.resolved().solid_reach());
             sdfs.push(Arc::new(sdf));
         }
         e.engine.set_colliders(sdfs);

@@ -305,6 +305,94 @@ impl GridSdf {
         self.values[x + self.dims[0] * (y + self.dims[1] * z)]
     }
 
+    /// With a narrow band's outside (its samples at the background, `highest`, closer than
+    /// `reach`): that outside continued as distances across the grid by fast sweeping (Zhao
+    /// 2005, first-order upwind updates in the eight sweep orders). A volume converted from a
+    /// narrow-band VDB (3 voxels) holds its distance only that far, while the engine asks it
+    /// out to `reach`. A grid that already holds it, or whose largest value is at under 1% of
+    /// its samples (a distance field's far corner), is returned unchanged.
+    pub fn widened(mut self, reach: f32) -> GridSdf {
+        if !(self.highest > 0.0 && self.highest < reach) {
+            return self;
+        }
+        let far = self.highest - 1e-5 * self.highest;
+        let unknown: Vec<bool> = self.values.iter().map(|&v| v >= far).collect();
+        // A distance field reaches its largest value at a few far samples; a clamped band at
+        // every sample beyond it (most of a converted volume).
+        if unknown.iter().filter(|&&k| k).count() * 100 < unknown.len() {
+            return self;
+        }
+        let [nx, ny, nz] = self.dims;
+        let h = self.voxel;
+        let mut u: Vec<f32> = self
+            .values
+            .iter()
+            .zip(&unknown)
+            .map(|(&v, &k)| if k { f32::INFINITY } else { v.max(0.0) })
+            .collect();
+        let idx = |x: usize, y: usize, z: usize| x + nx * (y + ny * z);
+        // One round of the eight orders settles a distance field (a second one changes the
+        // test sphere's largest error, 0.31 voxel, by nothing).
+        for order in 0..8 {
+            let axis = |n: usize, rev: bool| -> Vec<usize> {
+                if rev {
+                    (0..n).rev().collect()
+                } else {
+                    (0..n).collect()
+                }
+            };
+            let (xs, ys, zs) = (
+                axis(nx, order & 1 == 1),
+                axis(ny, order & 2 == 2),
+                axis(nz, order & 4 == 4),
+            );
+            for &z in &zs {
+                for &y in &ys {
+                    for &x in &xs {
+                        let i = idx(x, y, z);
+                        if !unknown[i] {
+                            continue;
+                        }
+                        let m = |a: Option<usize>, b: Option<usize>| {
+                            let at = |j: Option<usize>| j.map_or(f32::INFINITY, |j| u[j]);
+                            at(a).min(at(b))
+                        };
+                        let mut d = [
+                            m(
+                                x.checked_sub(1).map(|x| idx(x, y, z)),
+                                (x + 1 < nx).then(|| idx(x + 1, y, z)),
+                            ),
+                            m(
+                                y.checked_sub(1).map(|y| idx(x, y, z)),
+                                (y + 1 < ny).then(|| idx(x, y + 1, z)),
+                            ),
+                            m(
+                                z.checked_sub(1).map(|z| idx(x, y, z)),
+                                (z + 1 < nz).then(|| idx(x, y, z + 1)),
+                            ),
+                        ];
+                        d.sort_by(f32::total_cmp);
+                        let v = eikonal(d, h);
+                        if v < u[i] {
+                            u[i] = v;
+                        }
+                    }
+                }
+            }
+        }
+        for (i, k) in unknown.iter().enumerate() {
+            if *k && u[i].is_finite() {
+                self.values[i] = u[i].max(self.values[i]);
+            }
+        }
+        self.highest = self
+            .values
+            .iter()
+            .copied()
+            .fold(f32::NEG_INFINITY, f32::max);
+        self
+    }
+
     fn sample(&self, p: &Vec3) -> Option<f32> {
         let g = (p - self.origin) / self.voxel;
         let mut i = [0usize; 3];
@@ -331,6 +419,23 @@ impl GridSdf {
         }
         Some(v)
     }
+}
+
+/// The upwind solution of |∇u| = 1 at a voxel from its neighbours' smallest values per axis
+/// (sorted ascending), voxel `h`: the largest number of axes that give a consistent value.
+fn eikonal(d: [f32; 3], h: f32) -> f32 {
+    let [a, b, c] = d;
+    let one = a + h;
+    if one <= b {
+        return one;
+    }
+    let two = 0.5 * (a + b + (2.0 * h * h - (a - b) * (a - b)).sqrt());
+    if two <= c {
+        return two;
+    }
+    let s = a + b + c;
+    let q = s * s - 3.0 * (a * a + b * b + c * c - h * h);
+    (s + q.max(0.0).sqrt()) / 3.0
 }
 
 impl Sdf for GridSdf {
@@ -730,5 +835,67 @@ mod tests {
         assert_eq!(near, vec![0]);
         obst.near_into(&Vec3::new(0.3, 0.8, 0.3), 0.01, 0.05, &mut near);
         assert_eq!(near, vec![0]);
+    }
+}
+
+#[cfg(test)]
+mod widening_tests {
+    use super::*;
+
+    /// A sphere of radius 10 voxels in a 48³ grid (voxel 0.5), its distances clamped at
+    /// `band` (a narrow band converted to a volume) or not (`band` infinite).
+    fn sphere_grid(band: f32) -> (GridSdf, impl Fn(&Vec3) -> f32) {
+        let (n, h) = (48usize, 0.5f32);
+        let c = Vec3::repeat(24.0 * h);
+        let dist = move |p: &Vec3| (p - c).norm() - 10.0 * h;
+        let mut values = Vec::with_capacity(n * n * n);
+        for z in 0..n {
+            for y in 0..n {
+                for x in 0..n {
+                    let p = Vec3::new(x as f32, y as f32, z as f32) * h;
+                    values.push(dist(&p).clamp(-band, band));
+                }
+            }
+        }
+        let g = GridSdf::new(Vec3::zeros(), h, [n, n, n], values).unwrap();
+        (g, dist)
+    }
+
+    #[test]
+    fn a_clamped_band_is_continued_as_distances_out_to_the_reach() {
+        let h = 0.5;
+        let (g, dist) = sphere_grid(3.0 * h);
+        // Clamped, a point 6 voxels out reads "far".
+        let p = Vec3::new(12.0 + 16.0 * h, 12.0, 12.0);
+        assert_eq!(g.eval(&p).0, f32::MAX);
+        let w = g.widened(12.0 * h);
+        let mut worst = 0.0f32;
+        for k in 0..400 {
+            // Points between the band and the reach, all round the sphere.
+            let t = k as f32 * 0.37;
+            let dir = Vec3::new(
+                t.cos() * (0.3 * t).sin(),
+                (0.3 * t).cos(),
+                t.sin() * (0.3 * t).sin(),
+            )
+            .normalize();
+            let r = 10.0 * h + (3.5 + (k % 9) as f32) * h;
+            let q = Vec3::repeat(12.0) + dir * r;
+            let (s, grad) = w.eval(&q);
+            worst = worst.max((s - dist(&q)).abs());
+            assert!(grad.dot(&dir) > 0.99, "{q:?}: gradient {grad:?}");
+        }
+        assert!(worst < 0.4 * h, "largest error {worst} (voxel {h})");
+    }
+
+    #[test]
+    fn a_distance_field_is_unchanged() {
+        // Its largest value (the far corners, 22 voxels out) is beyond the reach, and below it.
+        for reach in [6.0, 100.0] {
+            let (g, _) = sphere_grid(f32::INFINITY);
+            let before = g.values.clone();
+            let w = g.widened(reach);
+            assert_eq!(w.values, before, "reach {reach}");
+        }
     }
 }

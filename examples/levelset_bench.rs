@@ -8,7 +8,8 @@
 //! the surface) and caches the surface as PLY in `$TMPDIR/upres-levelset-bench/`; later runs
 //! read the cache. Prints build times, voxel counts and the peak memory of the build (VmHWM,
 //! reset just before it), also per output voxel. `LS_ONLY=with` (or `points`) runs one of the
-//! two builds; `LS_MARKDOWN=1` prints each as a row of the table in docs/benchmarks.md.
+//! two builds: the second build of a process reuses the first's freed memory, so its peak reads
+//! low. `LS_MARKDOWN=1` prints each as a row of the table in docs/benchmarks.md.
 
 use std::path::PathBuf;
 use std::time::Instant;

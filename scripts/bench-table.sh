@@ -48,9 +48,13 @@ surfacing="$(table_of --surfacing)"
 replace surfacing "$surfacing"
 levelset="| size | build | surface points | voxels | seconds | MB above the start | bytes per voxel |
 | --- | --- | ---: | ---: | ---: | ---: | ---: |"
+# One build per process: memory freed by an earlier build stays resident and hides the next
+# build's peak.
 for size in small medium; do
-    levelset+=$'\n'"$(LS_MARKDOWN=1 target/release/examples/levelset_bench "$size" 2>/dev/null |
-        grep '^|')"
+    for only in with points; do
+        levelset+=$'\n'"$(LS_ONLY=$only LS_MARKDOWN=1 target/release/examples/levelset_bench \
+            "$size" 2>/dev/null | grep '^|')"
+    done
 done
 replace levelset "$levelset"
 printf '%s\n%s\n%s\n' "$engine" "$surfacing" "$levelset"

@@ -353,24 +353,21 @@ impl GridSdf {
                         if !unknown[i] {
                             continue;
                         }
-                        let m = |a: Option<usize>, b: Option<usize>| {
-                            let at = |j: Option<usize>| j.map_or(f32::INFINITY, |j| u[j]);
-                            at(a).min(at(b))
-                        };
-                        let mut d = [
-                            m(
-                                x.checked_sub(1).map(|x| idx(x, y, z)),
-                                (x + 1 < nx).then(|| idx(x + 1, y, z)),
-                            ),
-                            m(
-                                y.checked_sub(1).map(|y| idx(x, y, z)),
-                                (y + 1 < ny).then(|| idx(x, y + 1, z)),
-                            ),
-                            m(
-                                z.checked_sub(1).map(|z| idx(x, y, z)),
-                                (z + 1 < nz).then(|| idx(x, y, z + 1)),
-                            ),
-                        ];
+                        // The smaller neighbour along each axis (none beyond the grid).
+                        let (at, strides) = ([x, y, z], [1, nx, nx * ny]);
+                        let mut d: [f32; 3] = std::array::from_fn(|a| {
+                            let lo = if at[a] > 0 {
+                                u[i - strides[a]]
+                            } else {
+                                f32::INFINITY
+                            };
+                            let hi = if at[a] + 1 < self.dims[a] {
+                                u[i + strides[a]]
+                            } else {
+                                f32::INFINITY
+                            };
+                            lo.min(hi)
+                        });
                         d.sort_by(f32::total_cmp);
                         let v = eikonal(d, h);
                         if v < u[i] {

@@ -56,6 +56,16 @@ fn split(ijk: [i32; 3]) -> ([i32; 3], usize, usize) {
     (o, l[0], l[1] * WORDS + l[2])
 }
 
+/// The voxel at bit `b` of word `w` of the leaf at `o` (the inverse of [`split`]).
+#[inline]
+fn voxel(o: [i32; 3], w: usize, b: usize) -> [i32; 3] {
+    [
+        o[0] + w as i32,
+        o[1] + (b / WORDS) as i32,
+        o[2] + (b % WORDS) as i32,
+    ]
+}
+
 /// Active voxels of a mask before each word.
 #[inline]
 fn prefix(mask: &[u64; WORDS]) -> [usize; WORDS] {
@@ -100,11 +110,7 @@ impl NarrowBand {
             }
             let mask = band.masks.last_mut().expect("a leaf was pushed");
             if mask[w] >> b & 1 == 1 {
-                let ijk = [
-                    o[0] + w as i32,
-                    o[1] + (b / WORDS) as i32,
-                    o[2] + (b % WORDS) as i32,
-                ];
+                let ijk = voxel(o, w, b);
                 return Err(format!("voxel {ijk:?} is given twice (entry {k})"));
             }
             mask[w] |= 1 << b;
@@ -165,15 +171,7 @@ impl NarrowBand {
             .iter()
             .zip(&self.masks)
             .flat_map(|(o, m)| {
-                (0..WORDS).flat_map(move |w| {
-                    Bits(m[w]).map(move |b| {
-                        [
-                            o[0] + w as i32,
-                            o[1] + (b / WORDS) as i32,
-                            o[2] + (b % WORDS) as i32,
-                        ]
-                    })
-                })
+                (0..WORDS).flat_map(move |w| Bits(m[w]).map(move |b| voxel(*o, w, b)))
             })
             .zip(self.values.iter().copied())
     }
@@ -316,11 +314,7 @@ impl NarrowBand {
             let mut idx = self.starts[n];
             for w in 0..WORDS {
                 for b in Bits(self.masks[n][w]) {
-                    let ijk = [
-                        o[0] + w as i32,
-                        o[1] + (b / WORDS) as i32,
-                        o[2] + (b % WORDS) as i32,
-                    ];
+                    let ijk = voxel(o, w, b);
                     let all = neighbours(n as u32, nb, w, b);
                     // +k, +j, +i: slots 5, 3, 1 and their prefixes.
                     let at = |slot: usize| {

@@ -648,24 +648,24 @@ fn brick_ranges<R: Fn(usize) -> f32 + Sync>(pos: &[Vec3], h: f32, r: R) -> Vec<[
 /// marks them (linear; each point touches 8–64 bricks, which a sort of the keys spent most of
 /// the enumeration on); bounds far larger than the boxes fall back to the sort.
 fn bricks_in(ranges: &[[[i32; 3]; 2]]) -> Vec<[i32; 3]> {
-    let boxes = || ranges.iter().map(|[lo, hi]| (*lo, *hi));
-    let keys_in = |(lo, hi): ([i32; 3], [i32; 3])| {
+    let keys_in = |&[lo, hi]: &[[i32; 3]; 2]| {
         (lo[0]..=hi[0]).flat_map(move |i| {
             (lo[1]..=hi[1]).flat_map(move |j| (lo[2]..=hi[2]).map(move |k| [i, j, k]))
         })
     };
-    let Some((lo, hi)) = boxes().reduce(|(a, b), (c, d)| {
-        (
+    let Some([lo, hi]) = ranges.iter().copied().reduce(|[a, b], [c, d]| {
+        [
             [0, 1, 2].map(|x| a[x].min(c[x])),
             [0, 1, 2].map(|x| b[x].max(d[x])),
-        )
+        ]
     }) else {
         return Vec::new();
     };
     let dims = [0, 1, 2].map(|a| (hi[a] as i64 - lo[a] as i64 + 1) as u64);
     let cells = dims.iter().try_fold(1u64, |n, &d| n.checked_mul(d));
-    let volume: u64 = boxes()
-        .map(|(l, h)| (0..3).map(|a| (h[a] - l[a] + 1) as u64).product::<u64>())
+    let volume: u64 = ranges
+        .iter()
+        .map(|[l, h]| (0..3).map(|a| (h[a] - l[a] + 1) as u64).product::<u64>())
         .sum();
     match cells {
         Some(cells) if cells <= 64 * volume.max(1 << 16) => {
@@ -674,8 +674,8 @@ fn bricks_in(ranges: &[[[i32; 3]; 2]]) -> Vec<[i32; 3]> {
                     + (c[2] - lo[2]) as u64) as usize
             };
             let mut bits = vec![0u64; cells.div_ceil(64) as usize];
-            for b in boxes() {
-                for k in keys_in(b) {
+            for r in ranges {
+                for k in keys_in(r) {
                     let n = at(k);
                     bits[n / 64] |= 1 << (n % 64);
                 }
@@ -692,10 +692,7 @@ fn bricks_in(ranges: &[[[i32; 3]; 2]]) -> Vec<[i32; 3]> {
             keys
         }
         _ => {
-            let mut keys: Vec<[i32; 3]> = ranges
-                .par_iter()
-                .flat_map_iter(|&[lo, hi]| keys_in((lo, hi)))
-                .collect();
+            let mut keys: Vec<[i32; 3]> = ranges.par_iter().flat_map_iter(keys_in).collect();
             keys.par_sort_unstable();
             keys.dedup();
             keys

@@ -249,15 +249,24 @@ impl CoarseField {
     /// `y` moved along the band direction to where φ is `level` (clamped into the band),
     /// by Newton steps on φ; `y` itself where the band is undefined.
     pub(crate) fn to_level(&self, y: &Vec3, level: f32) -> Vec3 {
+        self.to_level_err(y, level).0
+    }
+
+    /// [`CoarseField::to_level`], with φ − level before the last step (0 where the band is
+    /// undefined): far below zero when no point along the band direction has the level, i.e.
+    /// the coarse liquid covers the level there.
+    pub(crate) fn to_level_err(&self, y: &Vec3, level: f32) -> (Vec3, f32) {
         let target = level.clamp(0.0, 1.0);
         let w = self.outer - self.inner;
         let mut y = *y;
+        let mut last = 0.0;
         for _ in 0..LEVEL_STEPS {
             let s = self.eval(&y);
             if !s.phi.is_finite() || s.grad == Vec3::zeros() {
                 break;
             }
             let err = s.phi - target;
+            last = err;
             // |∇φ| where defined (the band's true rate), eq 9's (R − r) where φ is flat.
             let step = if s.slope.is_finite() && s.slope > 0.0 {
                 err / s.slope
@@ -266,7 +275,7 @@ impl CoarseField {
             };
             y -= s.grad * step;
         }
-        y
+        (y, last)
     }
 
     /// Projects `y` into the band (eq 9) given its sample.
@@ -343,21 +352,34 @@ pub(crate) fn levels(x: &[Vec3], field: &CoarseField) -> Vec<f32> {
 /// Newton steps of [`hold_levels`]: the second leaves about 1e-3 of the first's error.
 const LEVEL_STEPS: usize = 2;
 
+/// A point still this far below its level (in φ) after [`hold_levels`] cannot reach it: the
+/// coarse liquid has closed over its level (two bodies merged, a splash landed on a sheet).
+/// Held there, both faces of the merge collapse onto the ridge of φ between them, 0.26–0.52
+/// below their levels (median) on the dam break's splash frames (res 32), and face each other
+/// across a gap the coarse liquid does not have.
+pub(crate) const SUBMERGED: f32 = 0.25;
+
 /// Moves each point along the band direction until its φ is back at `level` (see
 /// [`CoarseField::to_level`]): an advected point keeps its depth in the band instead of
 /// taking the error that the particles' rearrangement gives its offset (the coarse surface is
 /// not material), which otherwise accumulates over a shot until the points sit on the band's
 /// inner bound. Points without a level (out of reach in the last frame) are left as they are.
-pub(crate) fn hold_levels(x: &mut [Vec3], level: &[f32], field: &CoarseField) {
+/// Returns the flags of the points that stay: false for the submerged ones (see
+/// [`SUBMERGED`]).
+pub(crate) fn hold_levels(x: &mut [Vec3], level: &[f32], field: &CoarseField) -> Vec<bool> {
     debug_assert_eq!(x.len(), level.len());
     x.par_iter_mut()
         .zip(level)
         .with_max_len(crate::par::GRAIN)
-        .for_each(|(y, &l)| {
-            if l.is_finite() {
-                *y = field.to_level(y, l);
+        .map(|(y, &l)| {
+            if !l.is_finite() {
+                return true;
             }
-        });
+            let (held, err) = field.to_level_err(y, l);
+            *y = held;
+            err >= -SUBMERGED
+        })
+        .collect()
 }
 
 /// Densities are prepared for the particles within the cutoff plus this many λc of the points
@@ -1011,7 +1033,11 @@ mod tests {
         };
         let drift = off(&ys);
         assert!(drift > 0.02, "the rearrangement moved no level ({drift})");
-        hold_levels(&mut ys, &levels, &after);
+        let kept = hold_levels(&mut ys, &levels, &after);
+        assert!(
+            kept.iter().all(|&k| k),
+            "a rearranged blob submerged a point"
+        );
         let held = off(&ys);
         assert!(
             held < 1e-3,
@@ -1020,5 +1046,41 @@ mod tests {
         // A level outside the band is held at its bound.
         let y = after.to_level(&ys[0], 1.7);
         assert!((after.eval(&y).phi - 1.0).abs() < 1e-3);
+    }
+
+    /// A second blob arriving against the first covers the level its facing points held:
+    /// those are flagged submerged, the points on the other faces stay and reach their levels.
+    #[test]
+    fn points_whose_level_the_coarse_liquid_covers_are_submerged() {
+        let p = res();
+        let one = CoarseField::new(&blob(), &p);
+        // Points at level 0.9 off the blob's faces x = 3.5 (where the second blob arrives)
+        // and x = 0 (free).
+        let mut ys = Vec::new();
+        for (x0, dir) in [(3.5f32, 1.0f32), (0.0, -1.0)] {
+            for j in 0..4 {
+                for k in 0..4 {
+                    let y = Vec3::new(x0 + dir * 0.5, 1.0 + 0.5 * j as f32, 1.0 + 0.5 * k as f32);
+                    ys.push(one.to_level(&y, 0.9));
+                }
+            }
+        }
+        let levels: Vec<f32> = ys.iter().map(|y| one.eval(y).phi).collect();
+        assert!(levels.iter().all(|l| (l - 0.9).abs() < 1e-3), "{levels:?}");
+        // The second blob one lattice spacing beyond the first: the two are one liquid.
+        let mut both = blob();
+        both.extend(blob().into_iter().map(|x| x + Vec3::new(4.0, 0.0, 0.0)));
+        let mut merged = CoarseField::new(&both, &p);
+        merged.prepare(&ys);
+        let keep = hold_levels(&mut ys, &levels, &merged);
+        let (covered, free) = keep.split_at(16);
+        assert!(
+            covered.iter().all(|k| !k),
+            "kept between the blobs: {covered:?}"
+        );
+        assert!(free.iter().all(|&k| k), "deleted on a free face: {free:?}");
+        for (y, l) in ys[16..].iter().zip(&levels[16..]) {
+            assert!((merged.eval(y).phi - l).abs() < 1e-3);
+        }
     }
 }

@@ -203,8 +203,8 @@ fn waves_on_a_frozen_surface_keep_their_energy() {
 
 /// The dam break seeded for 40 frames (up to the walls too, for waves enough at this
 /// resolution), then run to frame 100 without seeding or damping: the largest 4 λc patch
-/// offset (`FrameQa::patch_offset`) and the largest |mean d| over the surface after the
-/// seeding stops, in λc.
+/// offset (`FrameQa::patch_offset`) over frames 71–100 (the seeded packets have spread) and
+/// the largest |mean d| over the surface after the seeding stops, in λc.
 fn drift_after_seeding(anchor_wavelength: f32) -> (f32, f32) {
     let mut solver = Solver::new(SceneSpec::preset(Preset::DamBreak, 20)).unwrap();
     let mut p = params_for(&solver);
@@ -229,32 +229,34 @@ fn drift_after_seeding(anchor_wavelength: f32) -> (f32, f32) {
             let q = engine.qa(&c);
             let d = &engine.state().points.d;
             let m = d.iter().map(|&x| x as f64).sum::<f64>() / d.len().max(1) as f64;
-            patch = patch.max(q.patch_offset);
+            if k > 70 {
+                patch = patch.max(q.patch_offset);
+            }
             mean = mean.max((m as f32).abs() / engine.resolved().lambda_c);
         }
     }
     (patch, mean)
 }
 
-/// The mean displacement the moving surface feeds into the waves is held by the anchor: with
-/// seeding and damping off after frame 40, the anchor-free waves drift off the coarse surface
-/// as a whole (measured: mean |d| up to 0.021 λc, 4 λc patches 0.037 λc), the default
-/// anchor holds them (0.005 and 0.017 λc).
+/// With seeding and damping off after frame 40, the surface's motion feeds little into the
+/// mean height (the points the coarse liquid submerges are deleted; kept, they fed a steady
+/// drift): the anchor-free mean |d| stays below 0.018 λc (measured: 0.009). The anchor holds
+/// what is left: the mean (0.0055 λc) and the late 4 λc patches (0.020 λc against 0.033).
 #[test]
 fn the_anchor_holds_the_drift_of_a_moving_surface() {
     let (patch0, mean0) = drift_after_seeding(0.0);
     let (patch, mean) = drift_after_seeding(Params::default().anchor_wavelength);
     assert!(
-        mean0 > 0.015,
-        "without the anchor the mean wave height reached only {mean0} λc: the scene no longer \
-         shows the drift this test is about"
+        mean0 < 0.018,
+        "without the anchor the mean wave height drifted to {mean0} λc: the moving surface feeds \
+         the mean again"
     );
     assert!(
-        mean < 0.01 && mean < 0.5 * mean0,
+        mean < 0.01 && mean < mean0,
         "mean wave height {mean} λc with the anchor, {mean0} λc without"
     );
     assert!(
-        patch < 0.025,
+        patch < 0.025 && patch < patch0,
         "4 λc patches offset by {patch} λc with the anchor ({patch0} λc without)"
     );
 }

@@ -98,7 +98,13 @@ pub(super) fn advect_surface(
     );
     if p.hold_levels {
         f.prepare(&pts.x);
-        band::hold_levels(&mut pts.x, &pts.level, &f);
+        let keep = band::hold_levels(&mut pts.x, &pts.level, &f);
+        let before = pts.len();
+        pts.retain(&keep);
+        log::debug!(
+            "{} points submerged by the coarse liquid deleted",
+            before - pts.len()
+        );
     }
     let field = f;
     log::debug!(

@@ -7,7 +7,9 @@ use crate::math::Vec3;
 use crate::obstacles::Obstacles;
 use crate::params::Resolved;
 use crate::state::State;
-use crate::surface::band::{project_all, BandCache, BandSample, CoarseField, Reuse, LIN_MOVE};
+use crate::surface::band::{
+    project_all, BandCache, BandSample, CoarseField, Reuse, LIN_MOVE, SUBMERGED,
+};
 use crate::surface::cloud::Cloud;
 use crate::surface::flags::flags_at;
 use crate::surface::flags::gather_at;
@@ -386,6 +388,11 @@ impl<'a> Maintenance<'a> {
         if !(sample.phi >= p.band_delete_low && sample.phi <= p.band_delete_high)
             || obst.min_distance(&x) <= 0.0
         {
+            return None;
+        }
+        // Not where the coarse liquid covers the level the point would hold (it would be
+        // deleted as submerged in the next frame).
+        if p.hold_levels && sample.phi < b.level - SUBMERGED {
             return None;
         }
         if sample.grad == Vec3::zeros() {

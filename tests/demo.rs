@@ -165,3 +165,46 @@ fn demo_camera_values_are_checked_before_simulating() {
         assert!(!out.join("preview").exists(), "{args:?}: nothing written");
     }
 }
+
+/// A ball touching down on a pool (frame 4 of the pool drop at resolution 24) merges without
+/// a seam: the surface points the coarse liquid covers are deleted, so the level set passes
+/// issue 23's smoothness targets over every zero crossing, read back with OpenVDB's Python
+/// bindings. Kept, the two faces met along the contact ring with pits (mean turn 1.3°, |∇φ|
+/// in range at 96.2% of the crossing voxels).
+#[test]
+fn a_ball_touching_down_on_a_pool_merges_without_a_seam() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let o = upres(&[
+        "demo",
+        "--scene",
+        "pool-drop",
+        "--frames",
+        "4",
+        "--resolution",
+        "24",
+        "--size",
+        "160x120",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/levelset_quality.py");
+    let q = std::process::Command::new("/usr/bin/python3")
+        .arg(script)
+        .arg(out.join("levelset/levelset.0004.vdb"))
+        .args(["--grid", "surface", "--params"])
+        .arg(out.join("params.json"))
+        .args([
+            "--max-mean",
+            "0.3",
+            "--max-p90",
+            "0.6",
+            "--min-unit",
+            "99.5",
+        ])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&q.stdout).to_string() + &String::from_utf8_lossy(&q.stderr);
+    assert!(q.status.success(), "{text}");
+}

@@ -354,7 +354,7 @@ const LEVEL_STEPS: usize = 2;
 
 /// A point still this far below its level (in φ) after [`hold_levels`] cannot reach it: the
 /// coarse liquid has closed over its level (two bodies merged, a splash landed on a sheet).
-/// Held there, both faces of the merge collapse onto the ridge of φ between them, 0.26–0.52
+/// Held there, both faces of the merge collapse onto the ridge of φ between them, 0.27–0.61
 /// below their levels (median) on the dam break's splash frames (res 32), and face each other
 /// across a gap the coarse liquid does not have.
 pub(crate) const SUBMERGED: f32 = 0.25;

@@ -189,22 +189,10 @@ fn a_ball_touching_down_on_a_pool_merges_without_a_seam() {
         out.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/levelset_quality.py");
-    let q = std::process::Command::new("/usr/bin/python3")
-        .arg(script)
-        .arg(out.join("levelset/levelset.0004.vdb"))
-        .args(["--grid", "surface", "--params"])
-        .arg(out.join("params.json"))
-        .args([
-            "--max-mean",
-            "0.3",
-            "--max-p90",
-            "0.6",
-            "--min-unit",
-            "99.5",
-        ])
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&q.stdout).to_string() + &String::from_utf8_lossy(&q.stderr);
-    assert!(q.status.success(), "{text}");
+    let params = out.join("params.json");
+    let (ok, text) = common::meets_smoothness_targets(
+        &out.join("levelset/levelset.0004.vdb"),
+        &["--params".as_ref(), params.as_os_str()],
+    );
+    assert!(ok, "{text}");
 }

@@ -1,5 +1,7 @@
 //! The level set written by `upres surface`, read back with OpenVDB's Python bindings.
 
+mod common;
+
 /// The level set of a bumpy ball written by `upres surface` and read back with OpenVDB's
 /// Python bindings (scripts/levelset_quality.py) is smooth across voxels: the normal turns by
 /// at most 0.3° on average (0.6° at the 90th percentile) across the zero crossing, and |∇φ|
@@ -47,15 +49,7 @@ fn a_level_set_written_by_upres_surface_is_smooth_across_voxels() {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/levelset_quality.py");
-    let q = Command::new("/usr/bin/python3")
-        .arg(script)
-        .arg(dir.path().join("ls.0001.vdb"))
-        .args(["--grid", "surface", "--max-mean", "0.3", "--max-p90", "0.6"])
-        .args(["--min-unit", "99.5"])
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&q.stdout).to_string() + &String::from_utf8_lossy(&q.stderr);
+    let (ok, text) = common::meets_smoothness_targets(&dir.path().join("ls.0001.vdb"), &[]);
     eprintln!("{text}");
-    assert!(q.status.success(), "{text}");
+    assert!(ok, "{text}");
 }

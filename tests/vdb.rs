@@ -1602,22 +1602,12 @@ fn the_contact_line_at_a_vdb_collider_is_that_of_an_obstacle() {
         );
         assert!(f("step") < 0.05, "collider voxel {voxel}: {m}");
         assert!(f("diff") < 0.1, "collider voxel {voxel}: {m}");
-        let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/levelset_quality.py");
-        let q = Command::new(common::python())
-            .args([
-                script,
-                &ls,
-                "--grid",
-                "surface",
-                "--params",
-                &p("sphere.json"),
-            ])
-            .args(["--near", "2,12", "--max-mean", "0.3", "--max-p90", "0.6"])
-            .args(["--min-unit", "99.5"])
-            .output()
-            .unwrap();
-        let text = stdout(&q) + &String::from_utf8_lossy(&q.stderr);
+        let sphere = p("sphere.json");
+        let (ok, text) = common::meets_smoothness_targets(
+            ls.as_ref(),
+            &["--params", &sphere, "--near", "2,12"].map(std::ffi::OsStr::new),
+        );
         eprintln!("{text}");
-        assert!(q.status.success(), "collider voxel {voxel}: {text}");
+        assert!(ok, "collider voxel {voxel}: {text}");
     }
 }

@@ -531,11 +531,16 @@ impl Context<'_> {
         let dn = dmin.sqrt();
         // No sphere explains the normals (a rim sharper than a voxel, features closer than
         // the point spacing): the sharp-kernel implicit moving least squares value.
+        // Bounded by the nearest point's distance plus a voxel, which only stops a wild fit.
+        // A bound at that distance itself kinks the field where the points scatter about the
+        // fit (p90 normal turn away from thin features, dam break res 32, splash frame 32:
+        // 0.87° bounded at dn, 0.79° at dn + h).
+        let bound = dn + self.h;
         let mut d = fa
             .map(|f| f.at(&Vec3::zeros()).0)
             .filter(|v| v.is_finite())
             .unwrap_or_else(|| sharp_imls(l, wa, wb, x, chunks))
-            .clamp(-dn, dn);
+            .clamp(-bound, bound);
         // The other side counts where its fit is trusted and its foot point lies among its
         // points (not on the extension of a face beyond its rim). Back to back with the
         // nearest side (a sheet thinner than the kernel) the two surfaces bound the liquid

@@ -14,8 +14,10 @@
 //!   side an algebraic sphere `s(y) = u0 + u·y + u4|y|²` is fitted in closed form: gradient
 //!   `∇s(p_i) ≈ n_i` and `s(p_i) ≈ 0` in the weighted least-squares sense (algebraic point set
 //!   surfaces, Guennebaud & Gross 2007; with `u4 = 0` the implicit moving least squares plane
-//!   of Kolluri 2005). The value is the Euclidean distance to the sphere, clamped to the
-//!   distance of the nearest point (the surface passes through the points). The fit is exact
+//!   of Kolluri 2005). The value is the Euclidean distance to the sphere, bounded by the
+//!   distance of the nearest point plus a voxel (a wild fit cannot go far; a bound at the
+//!   nearest point's distance itself kinks the field wherever the points scatter about
+//!   the fit). The fit is exact
 //!   on planes and spheres: no curvature bias shrinks droplets (measured error on a sampled
 //!   sphere: 2·10⁻⁶ voxel). Every voxel gets its own fit, so the field is as smooth as the
 //!   weights (a fit shared by a block of voxels steps at the block faces: terraces).

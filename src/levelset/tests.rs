@@ -236,6 +236,39 @@ fn the_zero_crossing_follows_the_displacement() {
     assert!(crossing(&b, 0.0, 0.0, -0.3, 0.6) > 0.9 * amp);
 }
 
+/// Points scattered ±0.3 voxel about a plane (the regularization leaves such noise): the
+/// field grows by one voxel per voxel along the normal through the zero crossing, also above
+/// the points that stand out of the fitted plane (a bound at the nearest point's distance
+/// kinked it there).
+#[test]
+fn scattered_points_give_a_distance_without_kinks() {
+    let s = settings();
+    let h = s.voxel_size;
+    let mut surf = bumped_patch(0.9 * s.point_spacing, 2.5, |_, _| 0.0);
+    for (k, p) in surf.positions.iter_mut().enumerate() {
+        // A fixed scatter (golden-ratio sequence) in [−0.3, 0.3] voxels.
+        p.z = (((k as f32 * 0.618_034).fract()) - 0.5) * 0.6 * h;
+    }
+    surf.rest = surf.positions.clone();
+    let b = build_level_set(&surf, None, &s).unwrap();
+    let (mut worst, mut columns) = (0.0f32, 0);
+    let n = (1.5 / h) as i32;
+    for i in -n..=n {
+        for j in -n..=n {
+            let v: Vec<f32> = (-2..=2).map(|k| b.value_at([i, j, k])).collect();
+            // The steps between the voxels next to the crossing (values within 1.5 voxels).
+            for k in 0..4 {
+                if v[k].abs() < 1.5 * h && v[k + 1].abs() < 1.5 * h {
+                    worst = worst.max(((v[k + 1] - v[k]) / h - 1.0).abs());
+                }
+            }
+            columns += 1;
+        }
+    }
+    eprintln!("scattered plane: {columns} columns, worst step error {worst} (× voxel)");
+    assert!(worst < 0.05, "worst step error {worst}");
+}
+
 #[test]
 fn tilted_normals_sharpen_the_bump() {
     // Without the normal correction the fit sees flat normals and smooths the bump.

@@ -3,6 +3,7 @@
 pub(crate) mod advect;
 pub(crate) mod band;
 pub(crate) mod cloud;
+pub(crate) mod components;
 pub(crate) mod coverage;
 pub(crate) mod flags;
 pub(crate) mod init;

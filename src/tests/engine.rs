@@ -493,6 +493,44 @@ fn a_lone_falling_drop_gets_no_waves() {
     assert!(e.state().points.a.iter().all(|&a| a > 0.0));
 }
 
+/// A drop resting on a floor straddles the seeding margin (`seed_solid_margin`): its top is
+/// seeded and its foot is not. It still gets no waves, because a droplet seeds as one.
+#[test]
+fn a_drop_resting_on_a_floor_gets_no_waves() {
+    let lc = 1.0;
+    let mut p = params(lc, 4.0);
+    p.obstacles = vec![ObstacleSpec::Plane {
+        point: [0.0; 3],
+        normal: [0.0, 1.0, 0.0],
+    }];
+    let mut e = Engine::new(p).unwrap();
+    let frame = CoarseFrame {
+        positions: vec![Vec3::new(0.0, 0.5 * lc, 0.0)],
+        ids: Some(vec![7]),
+        ..Default::default()
+    };
+    let mut worst = 0.0f32;
+    for _ in 0..48 {
+        let s = e.step(&frame).unwrap();
+        assert!(!s.is_empty());
+        worst = worst.max(max_abs(&s.wave));
+    }
+    assert!(worst < 1e-6, "max |d| = {worst}");
+    // The drop is seeded (its top is curved), and it straddles the margin.
+    let pts = &e.state().points;
+    assert!(pts.a.iter().all(|&a| a > 0.0));
+    let (lo, hi) = pts
+        .x
+        .iter()
+        .fold((f32::MAX, f32::MIN), |(l, h), x| (l.min(x.y), h.max(x.y)));
+    eprintln!("drop from y = {lo} to {hi}");
+    let margin = Params::default().seed_solid_margin * lc;
+    assert!(
+        lo < 0.5 * margin && hi > margin,
+        "drop from y = {lo} to {hi}"
+    );
+}
+
 // ---------------------------------------------------------------- 8. advection
 
 fn rotate(x: &Vec3, angle: f32, centre: &Vec3) -> Vec3 {

@@ -16,6 +16,7 @@ use crate::params::{Params, Resolved};
 use crate::state::State;
 use crate::surface::advect::{self, PrevFrame};
 use crate::surface::cloud::Cloud;
+use crate::surface::components::small_pieces;
 use crate::surface::points::SurfacePoints;
 use crate::waves::curvature::{curvature, smooth_abs};
 use crate::waves::evolve;
@@ -210,7 +211,8 @@ impl Engine {
 /// The points' curvatures (eq 13) over the λc cloud of the final normals when the radii agree
 /// (the default), else over one of their own; returns the curvatures that seed the waves
 /// (smoothed magnitudes unless `curvature_smoothing` is off; 0 within `seed_solid_margin` of
-/// a solid, so the seeds there die down at the seeding rate).
+/// a solid, so the seeds there die down at the seeding rate; one value over each droplet,
+/// whose amplitudes are made one too).
 fn curvatures(
     pts: &mut SurfacePoints,
     reps: Option<&[u32]>,
@@ -239,8 +241,29 @@ fn curvatures(
             });
     }
     drop(curv_cloud);
+    // A droplet seeds as one: its points take its largest seeding curvature and amplitude,
+    // so its seed is uniform and makes no wave (the paper's isolated droplets). Otherwise the
+    // solid margin splits a droplet resting on a solid into a seeded top and an unseeded
+    // foot, and the boundary between them raises waves on it.
+    let link = DROPLET_LINK * p.lambda_f;
+    let max = (DROPLET_POINTS * (p.lambda_c / p.lambda_f).powi(2)) as usize;
+    for piece in small_pieces(&pts.x, link, max) {
+        let top = |v: &[f32]| piece.iter().map(|&i| v[i as usize]).fold(0.0f32, f32::max);
+        let (c, a) = (top(&seeding_curv), top(&pts.a));
+        for &i in &piece {
+            seeding_curv[i as usize] = c;
+            pts.a[i as usize] = a;
+        }
+    }
     seeding_curv
 }
+
+/// Surface points closer than this (× λf) belong to the same piece of surface (the
+/// maintenance keeps neighbours within about 1.5 λf).
+const DROPLET_LINK: f32 = 2.0;
+/// A piece of at most this many points per (λc/λf)² is a droplet: the points of a sphere of
+/// radius 2 λc at spacing λf (4π·2²).
+const DROPLET_POINTS: f32 = 16.0 * std::f32::consts::PI;
 
 /// The points' mask: the coarse frame's interpolated when it has one, else 1.
 fn set_mask(pts: &mut SurfacePoints, tail: &Tail, p: &Resolved) {

@@ -152,13 +152,14 @@ impl Engine {
 
         let t2 = Instant::now();
         let pts = &mut state.points;
-        let seeding_curv = curvatures(pts, reps.as_deref(), normal_cloud, &obst, &p);
+        let mut seeding_curv = curvatures(pts, reps.as_deref(), normal_cloud, &obst, &p);
         set_mask(pts, &tail, &p);
         stats.curvature = t2.elapsed().as_secs_f64();
 
         let t3 = Instant::now();
         let lap_cloud = Cloud::build_listed(&pts.x, &pts.n, None, &obst, p.laplacian_radius);
         let lap = Laplacian::build(&pts.x, &pts.n, &lap_cloud, p.laplacian_correction);
+        seed_droplets_as_one(pts, &mut seeding_curv, &lap_cloud, &p);
         drop(lap_cloud);
         stats.laplacian = t3.elapsed().as_secs_f64();
         stats.laplacian_nnz = lap.nnz();
@@ -211,8 +212,7 @@ impl Engine {
 /// The points' curvatures (eq 13) over the λc cloud of the final normals when the radii agree
 /// (the default), else over one of their own; returns the curvatures that seed the waves
 /// (smoothed magnitudes unless `curvature_smoothing` is off; 0 within `seed_solid_margin` of
-/// a solid, so the seeds there die down at the seeding rate; one value over each droplet,
-/// whose amplitudes are made one too).
+/// a solid, so the seeds there die down at the seeding rate).
 fn curvatures(
     pts: &mut SurfacePoints,
     reps: Option<&[u32]>,
@@ -241,28 +241,42 @@ fn curvatures(
             });
     }
     drop(curv_cloud);
-    // A droplet seeds as one: its points take its largest seeding curvature and amplitude,
-    // so its seed is uniform and makes no wave (the paper's isolated droplets). Otherwise the
-    // solid margin splits a droplet resting on a solid into a seeded top and an unseeded
-    // foot, and the boundary between them raises waves on it.
-    let link = DROPLET_LINK * p.lambda_f;
+    seeding_curv
+}
+
+/// A droplet seeds as one: the points of a piece of surface that the wave operator does not
+/// couple to the rest (pieces of the Laplacian's neighbourhoods) take its largest seeding
+/// curvature and amplitude when it is at most a sphere of radius 2 λc (16π (λc/λf)² points),
+/// so its seed is uniform and makes no wave (the paper's isolated droplets). Otherwise the
+/// solid margin splits a droplet resting on a solid into a seeded top and an unseeded foot,
+/// and the boundary between them raises waves on it.
+fn seed_droplets_as_one(
+    pts: &mut SurfacePoints,
+    seeding_curv: &mut [f32],
+    lap: &Cloud,
+    p: &Resolved,
+) {
     let max = (DROPLET_POINTS * (p.lambda_c / p.lambda_f).powi(2)) as usize;
-    for piece in small_pieces(&pts.x, link, max) {
+    let x = &pts.x;
+    let pieces = small_pieces(pts.len(), max, |i, f| {
+        lap.near(Some(i), &x[i], |e, _| {
+            if (e as usize) < lap.n_real {
+                f(lap.src[e as usize]);
+            }
+        })
+    });
+    for piece in pieces {
         let top = |v: &[f32]| piece.iter().map(|&i| v[i as usize]).fold(0.0f32, f32::max);
-        let (c, a) = (top(&seeding_curv), top(&pts.a));
+        let (c, a) = (top(seeding_curv), top(&pts.a));
         for &i in &piece {
             seeding_curv[i as usize] = c;
             pts.a[i as usize] = a;
         }
     }
-    seeding_curv
 }
 
-/// Surface points closer than this (× λf) belong to the same piece of surface (the
-/// maintenance keeps neighbours within about 1.5 λf).
-const DROPLET_LINK: f32 = 2.0;
-/// A piece of at most this many points per (λc/λf)² is a droplet: the points of a sphere of
-/// radius 2 λc at spacing λf (4π·2²).
+/// A piece of surface of at most this many points per (λc/λf)² is a droplet: the points of a
+/// sphere of radius 2 λc at spacing λf (4π·2²).
 const DROPLET_POINTS: f32 = 16.0 * std::f32::consts::PI;
 
 /// The points' mask: the coarse frame's interpolated when it has one, else 1.

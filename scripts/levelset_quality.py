@@ -19,7 +19,9 @@ the measure to zero-crossing voxels inside a world box. `--params FILE` (upres's
 leaves out the voxels within `--solid-margin` voxels (default 4) of its obstacles: there the
 surface is cut by the solid on purpose (inside the solid, hidden by it). With `--near A,B`
 it measures only the voxels between A and B voxels from the obstacles instead: e.g. the
-closure next to a solid, `--near 2,12`.
+closure next to a solid, `--near 2,12`. `--obstacle I` takes the distance to the parameter
+file's I-th obstacle only (from 0), for the voxels nearer to it than to any other: e.g. the
+sphere of a pool, apart from the tank's walls.
 
     /usr/bin/python3 scripts/levelset_quality.py demo/levelset/levelset.0040.vdb --grid surface
 """
@@ -163,6 +165,8 @@ def main():
     ap.add_argument("--solid-margin", type=float, default=4.0, help="voxels (with --params)")
     ap.add_argument("--near", default=None,
                     help="A,B: only the voxels A to B voxels from the obstacles (with --params)")
+    ap.add_argument("--obstacle", type=int, default=None,
+                    help="I: with --params, only the voxels nearest to obstacle I (from 0)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--max-mean", type=float, default=None)
     ap.add_argument("--max-p90", type=float, default=None)
@@ -183,6 +187,9 @@ def main():
         # Voxel (i, j, k) is centred at (i, j, k)·h (upres's cell-centred transform).
         box = (np.floor(np.array(v[:3]) / h) - lo, np.ceil(np.array(v[3:]) / h) - lo)
     keep_fn = None
+    if (args.near or args.obstacle is not None) and not args.params:
+        print("levelset_quality: --near and --obstacle need --params", file=sys.stderr)
+        return 2
     if args.params:
         try:
             with open(args.params) as f:
@@ -198,11 +205,25 @@ def main():
                 print("levelset_quality: --near needs two numbers", file=sys.stderr)
                 return 2
 
+        one = None
+        if args.obstacle is not None:
+            if not 0 <= args.obstacle < len(obstacles):
+                print(f"levelset_quality: --obstacle {args.obstacle}: the parameter file has "
+                      f"{len(obstacles)} obstacles", file=sys.stderr)
+                return 2
+            one = obstacles[args.obstacle]
+
         def keep_fn(idx):
-            s = solid_distance(obstacles, (idx + lo) * h)
+            w = (idx + lo) * h
+            s = solid_distance(obstacles, w)
+            keep = np.ones(len(idx), dtype=bool)
+            if one is not None:
+                own = solid_distance([one], w)
+                keep = own <= s
+                s = own
             if near is not None:
-                return (s >= near[0]) & (s <= near[1])
-            return s > margin
+                return keep & (s >= near[0]) & (s <= near[1])
+            return keep & (s > margin)
 
     r = measure(a / h, g.background / h, box, keep_fn)
     r["file"] = args.file

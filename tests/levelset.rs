@@ -53,3 +53,67 @@ fn a_level_set_written_by_upres_surface_is_smooth_across_voxels() {
     eprintln!("{text}");
     assert!(ok, "{text}");
 }
+
+/// `levelset_quality.py --obstacle I` measures only the voxels nearest to the parameter
+/// file's I-th obstacle: on a ball between a wall and a small sphere, the voxels near each
+/// add up to those near either, and a wrong index or a missing parameter file is an error.
+#[cfg(feature = "vdb")]
+#[test]
+fn levelset_quality_measures_near_one_obstacle() {
+    use std::process::Command;
+    let dir = tempfile::tempdir().unwrap();
+    let ls = dir.path().join("ball.vdb");
+    let make = Command::new(common::python())
+        .arg("-c")
+        .arg(
+            "import sys, pyopenvdb as v\n\
+             g = v.createLevelSetSphere(radius=0.5, center=(0, 0, 0), voxelSize=0.01, halfWidth=3)\n\
+             g.name = 'surface'\n\
+             v.write(sys.argv[1], grids=[g])",
+        )
+        .arg(&ls)
+        .output()
+        .unwrap();
+    assert!(
+        make.status.success(),
+        "{}",
+        String::from_utf8_lossy(&make.stderr)
+    );
+    let params = dir.path().join("params.json");
+    std::fs::write(
+        &params,
+        r#"{"obstacles": [
+            {"type": "plane", "point": [0.45, 0, 0], "normal": [-1, 0, 0]},
+            {"type": "sphere", "center": [-0.8, 0, 0], "radius": 0.25}]}"#,
+    )
+    .unwrap();
+    let run = |extra: &[&str]| {
+        Command::new(common::python())
+            .arg(common::root().join("scripts/levelset_quality.py"))
+            .arg(&ls)
+            .args(["--grid", "surface", "--json"])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let count = |extra: &[&str]| {
+        let mut args = vec!["--params", params.to_str().unwrap(), "--near", "2,12"];
+        args.extend_from_slice(extra);
+        let o = run(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        r["crossing_voxels"].as_u64().unwrap()
+    };
+    let (all, wall, sphere) = (
+        count(&[]),
+        count(&["--obstacle", "0"]),
+        count(&["--obstacle", "1"]),
+    );
+    eprintln!("near either: {all}, the wall: {wall}, the sphere: {sphere}");
+    assert!(wall > 100 && sphere > 100);
+    assert_eq!(wall + sphere, all);
+    let bad = run(&["--params", params.to_str().unwrap(), "--obstacle", "2"]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("2 obstacles"));
+    assert_eq!(run(&["--obstacle", "0"]).status.code(), Some(2));
+}

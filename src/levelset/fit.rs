@@ -529,13 +529,13 @@ impl Context<'_> {
         let a = side_sums::<L>(l, wa, d2, xs, chunks);
         let fa = a.solve(geo).filter(|f| f.residual < MAX_RESIDUAL);
         let dn = dmin.sqrt();
-        // No sphere explains the normals (a rim sharper than a voxel, features closer than
-        // the point spacing): the sharp-kernel implicit moving least squares value.
         // Bounded by the nearest point's distance plus a voxel, which only stops a wild fit.
         // A bound at that distance itself kinks the field where the points scatter about the
         // fit (p90 normal turn away from thin features, dam break res 32, splash frame 32:
         // 0.87° bounded at dn, 0.79° at dn + h).
         let bound = dn + self.h;
+        // No sphere explains the normals (a rim sharper than a voxel, features closer than
+        // the point spacing): the sharp-kernel implicit moving least squares value.
         let mut d = fa
             .map(|f| f.at(&Vec3::zeros()).0)
             .filter(|v| v.is_finite())

@@ -87,15 +87,7 @@ fn levelset_quality_measures_near_one_obstacle() {
             {"type": "sphere", "center": [-0.8, 0, 0], "radius": 0.25}]}"#,
     )
     .unwrap();
-    let run = |extra: &[&str]| {
-        Command::new(common::python())
-            .arg(common::root().join("scripts/levelset_quality.py"))
-            .arg(&ls)
-            .args(["--grid", "surface", "--json"])
-            .args(extra)
-            .output()
-            .unwrap()
-    };
+    let run = |extra: &[&str]| common::levelset_quality(&ls, ["--json"].iter().chain(extra));
     let count = |extra: &[&str]| {
         let mut args = vec!["--params", params.to_str().unwrap(), "--near", "2,12"];
         args.extend_from_slice(extra);

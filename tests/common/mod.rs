@@ -209,19 +209,39 @@ pub fn python() -> PathBuf {
     "python3".into()
 }
 
+/// Runs `scripts/levelset_quality.py` on grid `surface` of `ls` with the arguments `args`.
+pub fn levelset_quality<I, S>(ls: &Path, args: I) -> Output
+where
+    I: IntoIterator<Item = S>,
+    S: AsRef<std::ffi::OsStr>,
+{
+    Command::new(python())
+        .arg(root().join("scripts/levelset_quality.py"))
+        .arg(ls)
+        .args(["--grid", "surface"])
+        .args(args)
+        .output()
+        .unwrap()
+}
+
 /// Runs `scripts/levelset_quality.py` on grid `surface` of `ls` with issue 23's smoothness
 /// limits (mean normal turn at most 0.3°, p90 at most 0.6°, |∇φ| in [0.9, 1.1] at 99.5% of the
 /// crossing voxels) and the `extra` arguments; returns whether the limits are met and the
 /// script's output.
 pub fn meets_smoothness_targets(ls: &Path, extra: &[&std::ffi::OsStr]) -> (bool, String) {
-    let q = Command::new(python())
-        .arg(root().join("scripts/levelset_quality.py"))
-        .arg(ls)
-        .args(["--grid", "surface", "--max-mean", "0.3", "--max-p90", "0.6"])
-        .args(["--min-unit", "99.5"])
-        .args(extra)
-        .output()
-        .unwrap();
+    let limits = [
+        "--max-mean",
+        "0.3",
+        "--max-p90",
+        "0.6",
+        "--min-unit",
+        "99.5",
+    ];
+    let args = limits
+        .iter()
+        .map(std::ffi::OsStr::new)
+        .chain(extra.iter().copied());
+    let q = levelset_quality(ls, args);
     let text = String::from_utf8_lossy(&q.stdout).to_string() + &String::from_utf8_lossy(&q.stderr);
     (q.status.success(), text)
 }

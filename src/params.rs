@@ -87,7 +87,11 @@ pub struct Params {
     pub tangent_strength: f32,
     /// Maintenance iterations on the first frame. Paper: 30.
     pub iterations_first: u32,
-    /// Maintenance iterations on every later frame. Paper: 3–10 (Table 1 mostly 5).
+    /// Maintenance iterations on every later frame. Paper: 3–10 (Table 1 mostly 5). More give
+    /// a smoother surface where the liquid moves fast (each frame's advection roughens it, each
+    /// iteration smooths it): on the dam break's splash (res 32, frame 32) 10 take the level
+    /// set's normal turn p90 from 0.79° to 0.64° and 15 to 0.55°, for 1.5× and 2.4× the
+    /// regularization time (medium benchmark).
     pub iterations: u32,
     /// Spacing of the representative subset used for λc-scale neighbourhoods (× λc), the
     /// paper's Section 5 proposal: a Poisson-disk subset of the surface points with this

@@ -16,11 +16,11 @@
 //!   surfaces, Guennebaud & Gross 2007; with `u4 = 0` the implicit moving least squares plane
 //!   of Kolluri 2005). The value is the Euclidean distance to the sphere, bounded by the
 //!   distance of the nearest point plus a voxel (a wild fit cannot go far; a bound at the
-//!   nearest point's distance itself kinks the field wherever the points scatter about
-//!   the fit). The fit is exact
-//!   on planes and spheres: no curvature bias shrinks droplets (measured error on a sampled
-//!   sphere: 2·10⁻⁶ voxel). Every voxel gets its own fit, so the field is as smooth as the
-//!   weights (a fit shared by a block of voxels steps at the block faces: terraces).
+//!   nearest point's distance itself kinks the field wherever the points scatter about the
+//!   fit). The fit is exact on planes and spheres: no curvature bias shrinks droplets
+//!   (measured error on a sampled sphere: 2·10⁻⁶ voxel). Every voxel gets its own fit, so the
+//!   field is as smooth as the weights (a fit shared by a block of voxels steps at the block
+//!   faces: terraces).
 //! - **Thin features.** The other side counts where its fit is trusted and its foot point
 //!   lies among its points: back to back with the nearest side (a sheet thinner than the
 //!   kernel) the liquid is the intersection (`max`), face to face (two droplets, a gap) the
